@@ -1,0 +1,93 @@
+"""The spider's settings, ``rig.arachnid``: a PropertyGroup on the armature object."""
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+
+from .sim.skeleton import SPECIES
+
+GAIT_ITEMS = (
+    ("TETRAPOD", "Alternating tetrapod", "Two sets of four legs (L1 R2 L3 R4, R1 L2 R3 L4) half a cycle apart"),
+    ("WAVE", "Wave", "One leg at a time, a back-to-front wave on each side: slow and very stable"),
+)
+INTERP_ITEMS = (
+    ("LINEAR", "Linear", "Constant turn rate between the old and the new orientation"),
+    ("COSINE", "Cosine", "Eases in and out along a cosine"),
+    ("SMOOTH", "Slow in, slow out", "Smoothstep: slow start, fast middle, slow end"),
+)
+SPECIES_ITEMS = tuple((key, key.title(), f"Proportions of a {key} spider") for key in SPECIES)
+
+
+def _is_mesh(_self, obj):
+    return obj.type == "MESH"
+
+
+class ArachnidSettings(bpy.types.PropertyGroup):
+    """Everything Arachnid needs to simulate one spider rig."""
+
+    is_spider: BoolProperty(name="Is Spider", default=False, options={"HIDDEN"},
+                            description="Set on rigs made by Arachnid")
+    species: EnumProperty(name="Species", items=SPECIES_ITEMS, default="huntsman",
+                          description="Body proportions the rig was built with")
+    span: FloatProperty(name="Leg Span", default=0.25, min=1e-4, soft_min=0.01, soft_max=2.0, subtype="DISTANCE",
+                        unit="LENGTH", description="Tip-to-tip leg span of the rig at object scale 1")
+    rig_uid: StringProperty(name="Rig UID", default="", options={"HIDDEN"},
+                            description="Identifies this rig's bake and preview cache")
+
+    surface: PointerProperty(name="Surface", type=bpy.types.Collection,
+                             description="Meshes the spider walks on (all objects in the collection, recursively). "
+                                         "Empty: every visible mesh in the scene except spiders")
+    target: PointerProperty(name="Target", type=bpy.types.Object,
+                            description="Travel over the surface to this object's location and stop there. "
+                                        "Empty: wander")
+    speed: FloatProperty(name="Speed", default=0.25, min=0.0, soft_max=3.0, subtype="VELOCITY", unit="VELOCITY",
+                         description="Cruising speed of the body, metres per second")
+    seed: IntProperty(name="Seed", default=0, min=0, description="Random seed: same settings and seed, same walk")
+
+    wander_size: FloatProperty(name="Wander Size", default=0.6, min=0.0, soft_max=3.14, subtype="ANGLE",
+                               description="Size of each random displacement of the wander heading. Small and "
+                                           "frequent: smooth lizard-like arcs; large and rare: erratic darts")
+    wander_rate: FloatProperty(name="Wander Rate", default=2.0, min=0.0, soft_max=20.0,
+                               description="Random wander displacements per second")
+    wander_bias: FloatProperty(name="Wander Bias", default=0.0, soft_min=-3.14, soft_max=3.14, subtype="ANGLE",
+                               description="Manual steering: a constant turn added to the wander heading per second")
+
+    gait: EnumProperty(name="Gait", items=GAIT_ITEMS, default="TETRAPOD", description="Leg coordination pattern")
+    stride: FloatProperty(name="Stride", default=1.0, min=0.3, soft_max=2.0,
+                          description="Stride length relative to the species' natural stride")
+    step_height: FloatProperty(name="Step Height", default=1.0, min=0.0, soft_max=3.0,
+                               description="How high feet lift while swinging, relative to the natural height")
+    body_height: FloatProperty(name="Body Height", default=1.0, min=0.5, soft_max=1.5,
+                               description="Body height above the surface relative to the natural height")
+
+    pause: BoolProperty(name="Pause and Twitch", default=True,
+                        description="Stop at random moments, twitch the palps, then go on")
+    pause_rate: FloatProperty(name="Pause Rate", default=0.08, min=0.0, soft_max=1.0,
+                              description="Pauses per second of walking, on average")
+    pause_min: FloatProperty(name="Pause Min", default=0.6, min=0.0, soft_max=10.0, subtype="TIME_ABSOLUTE",
+                             unit="TIME_ABSOLUTE", description="Shortest pause, seconds")
+    pause_max: FloatProperty(name="Pause Max", default=2.0, min=0.0, soft_max=20.0, subtype="TIME_ABSOLUTE",
+                             unit="TIME_ABSOLUTE", description="Longest pause, seconds")
+
+    orient_interp: EnumProperty(name="Re-orientation", items=INTERP_ITEMS, default="SMOOTH",
+                                description="How the body turns toward a new surface orientation")
+    orient_time: FloatProperty(name="Re-orientation Time", default=0.2, min=0.0, soft_max=1.0,
+                               subtype="TIME_ABSOLUTE", unit="TIME_ABSOLUTE",
+                               description="Time to turn onto a new surface orientation (longer for larger turns)")
+
+    preview: BoolProperty(name="Live Preview", default=True,
+                          description="Pose the rig from the simulation as the timeline plays (until baked)")
+
+
+classes = (ArachnidSettings,)
+
+
+def register() -> None:
+    for cls in classes:
+        bpy.utils.register_class(cls)
+    bpy.types.Object.arachnid = PointerProperty(type=ArachnidSettings)
+
+
+def unregister() -> None:
+    del bpy.types.Object.arachnid
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

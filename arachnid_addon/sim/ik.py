@@ -1,0 +1,131 @@
+"""Differential inverse kinematics for the legs: damped least squares on the position-only Jacobian.
+
+A spider walks on the tips of its legs, so only the foot position matters (the "half Jacobian" the paper
+planned, 3 x 7 per leg). All legs (of all spiders) are solved together as one batch of N legs.
+Hard joint limits clamp the angles; comfort springs, projected into the Jacobian's null space, pull
+joints back into their comfortable range without moving the foot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .skeleton import _rot_z, hip_rotation, planar_chain
+
+
+@dataclass(frozen=True)
+class IKSettings:
+    """Tunables of the solver.
+
+    damping_share : DLS damping lambda as a share of the mean leg length (metres / metres).
+    comfort_gain : strength of the comfort springs, 1 / iteration.
+    max_step_rad : largest change of any joint in one iteration, radians.
+    tolerance_share : residual (share of the leg length) under which a leg counts as solved.
+    """
+
+    damping_share: float = 0.03
+    comfort_gain: float = 0.25
+    max_step_rad: float = 0.35
+    tolerance_share: float = 1e-4
+
+
+class IKSolver:
+    """Solver for a batch of N legs with fixed hips (body frame of each spider).
+
+    Parameters
+    ----------
+    hips : (N, 3) hip positions, metres.  mounts : (N, 3, 3) leg base frames.  lengths : (N, 5) metres.
+    joint_min, joint_max, comfort_min, comfort_max : (N, 7) radians.
+    """
+
+    def __init__(self, skeleton=None, *, hips=None, mounts=None, lengths=None, joint_min=None, joint_max=None,
+                 comfort_min=None, comfort_max=None, settings: IKSettings | None = None):
+        if skeleton is not None:
+            hips, mounts, lengths = skeleton.hips, skeleton.mounts, skeleton.lengths
+            joint_min, joint_max = skeleton.joint_min, skeleton.joint_max
+            comfort_min, comfort_max = skeleton.comfort_min, skeleton.comfort_max
+        self.hips = np.asarray(hips, float)
+        self.mounts = np.asarray(mounts, float)
+        self.lengths = np.asarray(lengths, float)
+        self.joint_min = np.asarray(joint_min, float)
+        self.joint_max = np.asarray(joint_max, float)
+        self.comfort_min = np.asarray(comfort_min, float)
+        self.comfort_max = np.asarray(comfort_max, float)
+        self.settings = settings or IKSettings()
+        n = self.hips.shape[0]
+        for name in ("mounts", "lengths", "joint_min", "joint_max", "comfort_min", "comfort_max"):
+            if getattr(self, name).shape[0] != n:
+                raise ValueError(f"{name} has shape {getattr(self, name).shape}, expected {n} legs like hips")
+        leg = self.lengths.sum(axis=1)
+        self._lambda2 = (self.settings.damping_share * leg) ** 2
+        self._tol = self.settings.tolerance_share * leg
+
+    @classmethod
+    def concat(cls, solvers: list[IKSolver]) -> IKSolver:
+        """One solver for the legs of several spiders, stacked in the given order."""
+        def cat(name):
+            return np.concatenate([getattr(s, name) for s in solvers])
+        return cls(hips=cat("hips"), mounts=cat("mounts"), lengths=cat("lengths"), joint_min=cat("joint_min"),
+                   joint_max=cat("joint_max"), comfort_min=cat("comfort_min"), comfort_max=cat("comfort_max"),
+                   settings=solvers[0].settings)
+
+    def foot(self, angles: np.ndarray) -> np.ndarray:
+        """(N, 3) foot tips for joint angles (N, 7), body frame, metres."""
+        R1 = hip_rotation(self.mounts, angles)
+        tip = planar_chain(self.lengths, angles)[:, -1]
+        return self.hips + tip[:, 0, None] * R1[:, :, 1] + tip[:, 1, None] * R1[:, :, 2]
+
+    def solve(self, angles: np.ndarray, targets: np.ndarray, iterations: int = 8):
+        """Move the feet toward ``targets``.
+
+        Parameters
+        ----------
+        angles : (N, 7) starting joint angles, radians (warm start: last frame's solution).
+        targets : (N, 3) foot targets in each leg's body frame, metres.
+        iterations : most iterations; stops early once every leg is within tolerance.
+
+        Returns
+        -------
+        angles : (N, 7) radians, inside the hard limits.
+        residual : (N,) distance from foot to target after solving, metres.
+        """
+        theta = np.clip(np.array(angles, float), self.joint_min, self.joint_max)
+        targets = np.asarray(targets, float)
+        if theta.shape != self.joint_min.shape or targets.shape != self.hips.shape:
+            raise ValueError(f"angles {theta.shape} / targets {targets.shape} do not match {self.hips.shape[0]} legs")
+        n = theta.shape[0]
+        eye3 = np.eye(3)
+        gain = self.settings.comfort_gain
+        max_step = self.settings.max_step_rad
+        residual = None
+        for _ in range(iterations + 1):
+            Rz = self.mounts @ _rot_z(theta[:, 0])
+            R1 = hip_rotation(self.mounts, theta)
+            chain = planar_chain(self.lengths, theta)
+            tip = chain[:, -1]
+            ey, ez = R1[:, :, 1], R1[:, :, 2]
+            foot = self.hips + tip[:, 0, None] * ey + tip[:, 1, None] * ez
+            err = targets - foot
+            residual = np.linalg.norm(err, axis=1)
+            if _ == iterations or np.all(residual < self._tol):
+                break
+            rel = foot - self.hips
+            J = np.empty((n, 3, 7))
+            J[:, :, 0] = np.cross(self.mounts[:, :, 2], rel)
+            J[:, :, 1] = np.cross(Rz[:, :, 0], rel)
+            J[:, :, 2] = np.cross(ey, rel)
+            d = tip[:, None, :] - chain[:, 1:5, :]  # (N, 4, 2) from each hinge to the tip
+            J[:, :, 3:7] = np.transpose(-d[..., 1, None] * ey[:, None, :] + d[..., 0, None] * ez[:, None, :],
+                                        (0, 2, 1))
+            A = J @ np.transpose(J, (0, 2, 1)) + self._lambda2[:, None, None] * eye3
+            spring = gain * (np.clip(theta, self.comfort_min, self.comfort_max) - theta)
+            rhs = np.stack([err, np.einsum("nij,nj->ni", J, spring)], -1)  # (N, 3, 2)
+            sol = np.linalg.solve(A, rhs)
+            Jt = np.transpose(J, (0, 2, 1))
+            step = np.einsum("nij,nj->ni", Jt, sol[..., 0]) + spring - np.einsum("nij,nj->ni", Jt, sol[..., 1])
+            biggest = np.abs(step).max(axis=1, keepdims=True)
+            step *= np.minimum(1.0, max_step / np.maximum(biggest, 1e-12))
+            theta = np.clip(theta + step, self.joint_min, self.joint_max)
+        return theta, residual

@@ -1,0 +1,337 @@
+"""The spider model as data: a huntsman-like skeleton, its joint limits and its forward kinematics.
+
+Conventions, used throughout ``sim``:
+
+* The **body frame** has its origin on the surface under the cephalothorax centre, +X to the spider's
+  right, +Y forward, +Z dorsal (away from the surface). It is also the rig's armature space.
+* Lengths are in metres; angles in radians; rotation matrices act on column vectors.
+* Legs are ordered ``L1..L4, R1..R4`` (index 0..7); 1 is the front leg.
+* A leg has a 3-DOF ball joint at the hip (yaw about the leg frame's Z, pitch about X, roll about Y)
+  and four hinges about the leg plane's X axis, joining five bones: coxa, femur, patella, tibia,
+  tarsus. Joint vector per leg, shape ``(7,)``: ``[yaw, pitch, roll, femur, patella, tibia, tarsus]``;
+  a positive pitch or hinge angle lifts the bone distally (rotates its +Y toward +Z).
+* Every bone points along its local +Y; its local +Z is the leg plane's "up". The rest frame of each
+  bone is exactly what Blender builds from (head, tail, z axis), so pose rotations carry over.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+LEG_NAMES: tuple[str, ...] = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
+SEGMENT_NAMES: tuple[str, ...] = ("coxa", "femur", "patella", "tibia", "tarsus")
+N_LEGS = 8
+N_JOINTS = 7
+FRONT_LEGS = np.array([0, 1, 4, 5])
+BACK_LEGS = np.array([2, 3, 6, 7])
+#: Neighbouring legs, which should not swing at once: same side adjacent, and left/right pairs.
+NEIGHBOUR_PAIRS: tuple[tuple[int, int], ...] = (
+    (0, 1), (1, 2), (2, 3), (4, 5), (5, 6), (6, 7), (0, 4), (1, 5), (2, 6), (3, 7),
+)
+
+
+@dataclass(frozen=True)
+class Species:
+    """Proportions of a spider, relative to its leg span S (the tip-to-tip extent of the standing spider).
+
+    Attributes
+    ----------
+    body_length : float
+        Cephalothorax plus abdomen length, in S (huntsman: about a quarter).
+    cephalothorax_share : float
+        Fraction of the body length taken by the cephalothorax.
+    leg_lengths : tuple of 4 floats
+        Length of legs 1..4 (sum of the five bones), in S.
+    segment_shares : tuple of 5 floats
+        Coxa, femur, patella, tibia, tarsus as fractions of the leg length (sum 1).
+    splay_deg : tuple of 4 floats
+        Rest direction of legs 1..4 seen from above, degrees from forward (laterigrade: sideways).
+    comfort_deg : tuple of 5 floats
+        The comfortable hip pitch and the four hinge angles (degrees) that shape the standing leg.
+    """
+
+    name: str = "huntsman"
+    body_length: float = 0.25
+    cephalothorax_share: float = 0.45
+    leg_lengths: tuple[float, float, float, float] = (0.65, 0.69, 0.58, 0.63)
+    segment_shares: tuple[float, float, float, float, float] = (0.07, 0.28, 0.12, 0.27, 0.26)
+    splay_deg: tuple[float, float, float, float] = (38.0, 78.0, 112.0, 146.0)
+    comfort_deg: tuple[float, float, float, float, float] = (10.0, 30.0, -5.0, -75.0, -30.0)
+
+
+SPECIES: dict[str, Species] = {
+    "huntsman": Species(),
+    # A wolf-spider-like build: heavier body, shorter legs pointing more fore and aft, lower knees.
+    "wolf": Species(
+        name="wolf",
+        body_length=0.32,
+        cephalothorax_share=0.42,
+        leg_lengths=(0.52, 0.50, 0.48, 0.58),
+        segment_shares=(0.08, 0.28, 0.13, 0.26, 0.25),
+        splay_deg=(28.0, 68.0, 118.0, 158.0),
+        comfort_deg=(8.0, 32.0, -6.0, -76.0, -30.0),
+    ),
+}
+
+
+@dataclass(frozen=True)
+class BoneSpec:
+    """One bone of the rig in its rest pose, body frame (metres)."""
+
+    name: str
+    parent: str | None
+    head: np.ndarray
+    tail: np.ndarray
+    z_axis: np.ndarray
+
+
+@dataclass
+class Skeleton:
+    """The rig's geometry for one spider of a given size.
+
+    Attributes
+    ----------
+    span : float
+        Leg span S in metres.
+    body_height : float
+        Height of the hips (and the cephalothorax centre) above the surface, metres.
+    hips : (8, 3) ndarray
+        Hip joint positions in the body frame, metres.
+    mounts : (8, 3, 3) ndarray
+        Leg base frames: columns are the leg frame's X, Y (outward), Z (up) in the body frame.
+    lengths : (8, 5) ndarray
+        Bone lengths, metres.
+    joint_min, joint_max : (8, 7) ndarray
+        Hard joint limits, radians.
+    comfort_min, comfort_max : (8, 7) ndarray
+        The comfortable range, radians; the IK's springs pull back into it.
+    rest_angles : (8, 7) ndarray
+        Joint angles of the standing rest pose (feet on the ground plane z = 0).
+    neutral_feet : (8, 3) ndarray
+        Foot tips of the rest pose in the body frame, metres (z = 0).
+    bones : list of BoneSpec
+        Every bone in parent-before-child order.
+    """
+
+    species: Species
+    span: float
+    body_height: float
+    hips: np.ndarray
+    mounts: np.ndarray
+    lengths: np.ndarray
+    joint_min: np.ndarray
+    joint_max: np.ndarray
+    comfort_min: np.ndarray
+    comfort_max: np.ndarray
+    rest_angles: np.ndarray
+    neutral_feet: np.ndarray
+    cephalothorax: tuple[float, float, float]
+    abdomen: tuple[float, float, float]
+    pedicel_y: float
+    bones: list[BoneSpec] = field(default_factory=list)
+
+    @property
+    def reach(self) -> np.ndarray:
+        """(8,) the fully stretched leg length, metres."""
+        return self.lengths.sum(axis=1)
+
+    def body_points(self) -> np.ndarray:
+        """(P, 3) points on the body surface in the rest body frame: used to check the body stays outside."""
+        cy, cz = 0.0, self.body_height
+        a_ct, b_ct, c_ct = self.cephalothorax
+        a_ab, b_ab, c_ab = self.abdomen
+        ab_center = self.pedicel_y - a_ab
+        pts = [
+            (0.0, cy + a_ct, cz), (0.0, cy - a_ct, cz), (b_ct, cy, cz), (-b_ct, cy, cz),
+            (0.0, cy, cz - c_ct), (0.0, cy, cz + c_ct),
+            (0.0, ab_center - a_ab, cz), (0.0, ab_center, cz - c_ab), (0.0, ab_center, cz + c_ab),
+            (b_ab, ab_center, cz), (-b_ab, ab_center, cz),
+            (0.0, ab_center - 0.7 * a_ab, cz - 0.7 * c_ab),
+        ]
+        return np.array(pts)
+
+
+def _rot_x(a: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations about X by angles ``a`` (...,) radians."""
+    c, s = np.cos(a), np.sin(a)
+    z, o = np.zeros_like(a), np.ones_like(a)
+    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
+
+
+def _rot_y(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    z, o = np.zeros_like(a), np.ones_like(a)
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+
+
+def _rot_z(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    z, o = np.zeros_like(a), np.ones_like(a)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def hip_rotation(mounts: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Rotation of the coxa frame in the body frame.
+
+    Parameters
+    ----------
+    mounts : (N, 3, 3) leg base frames.
+    angles : (N, 7) joint angles, radians (only the first three are used).
+
+    Returns
+    -------
+    (N, 3, 3) ndarray: ``mount @ Rz(yaw) @ Rx(pitch) @ Ry(roll)``.
+    """
+    return mounts @ _rot_z(angles[:, 0]) @ _rot_x(angles[:, 1]) @ _rot_y(angles[:, 2])
+
+
+def planar_chain(lengths: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Joint positions of the five-bone chain in the coxa frame's Y-Z plane.
+
+    Parameters
+    ----------
+    lengths : (N, 5) bone lengths, metres.
+    angles : (N, 7) joint angles, radians (the four hinges are used).
+
+    Returns
+    -------
+    (N, 6, 2) ndarray: (y, z) of the hip, the four inner joints and the foot tip.
+    """
+    n = lengths.shape[0]
+    cum = np.zeros((n, 5))
+    cum[:, 1:] = np.cumsum(angles[:, 3:7], axis=1)
+    seg = lengths[:, :, None] * np.stack([np.cos(cum), np.sin(cum)], -1)
+    out = np.zeros((n, 6, 2))
+    out[:, 1:] = np.cumsum(seg, axis=1)
+    return out
+
+
+def leg_fk(hips: np.ndarray, mounts: np.ndarray, lengths: np.ndarray, angles: np.ndarray):
+    """Forward kinematics of N legs in the body frame.
+
+    Parameters
+    ----------
+    hips : (N, 3) hip positions, metres.  mounts : (N, 3, 3).  lengths : (N, 5).  angles : (N, 7) radians.
+
+    Returns
+    -------
+    joints : (N, 6, 3) hip, four inner joints and foot tip, metres.
+    frames : (N, 5, 3, 3) rotation of each bone (columns: bone X, Y along the bone, Z).
+    """
+    R1 = hip_rotation(mounts, angles)
+    planar = planar_chain(lengths, angles)
+    joints = hips[:, None, :] + planar[..., 0, None] * R1[:, None, :, 1] + planar[..., 1, None] * R1[:, None, :, 2]
+    n = angles.shape[0]
+    cum = np.zeros((n, 5))
+    cum[:, 1:] = np.cumsum(angles[:, 3:7], axis=1)
+    frames = R1[:, None] @ _rot_x(cum)
+    return joints, frames
+
+
+def _mount_frames(splay_rad: np.ndarray, left: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) leg base frames for legs pointing ``splay`` from forward, on the left or right side."""
+    sx = np.where(left, -1.0, 1.0)
+    y_axis = np.stack([sx * np.sin(splay_rad), np.cos(splay_rad), np.zeros_like(splay_rad)], -1)
+    z_axis = np.tile([0.0, 0.0, 1.0], (len(splay_rad), 1))
+    x_axis = np.cross(y_axis, z_axis)
+    return np.stack([x_axis, y_axis, z_axis], -1)
+
+
+def build_skeleton(span: float = 0.25, species: Species | str = "huntsman") -> Skeleton:
+    """Build the skeleton of a spider with leg span ``span`` metres.
+
+    The rest pose is the species' comfortable posture with each leg then solved (by the same IK as the
+    walk) to put its foot on the ground plane, so the standing spider touches the surface with all eight
+    feet.
+    """
+    if isinstance(species, str):
+        if species not in SPECIES:
+            raise ValueError(f"unknown species {species!r}; known: {', '.join(SPECIES)}")
+        species = SPECIES[species]
+    if not span > 0:
+        raise ValueError(f"span must be positive, got {span!r}")
+    S = float(span)
+    body = species.body_length * S
+    ct_len = body * species.cephalothorax_share
+    ab_len = body - ct_len
+    cephalothorax = (0.5 * ct_len, 0.40 * ct_len, 0.22 * ct_len)  # semi-axes along y, x, z
+    abdomen = (0.5 * ab_len, 0.36 * ab_len, 0.30 * ab_len)
+    pedicel_y = -0.5 * ct_len
+
+    side_left = np.array([True] * 4 + [False] * 4)
+    splay = np.deg2rad(np.tile(species.splay_deg, 2))
+    mounts = _mount_frames(splay, side_left)
+    # Hips on an ellipse slightly inside the cephalothorax outline.
+    hx = 0.85 * cephalothorax[1] * np.sin(splay) * np.where(side_left, -1.0, 1.0)
+    hy = 0.75 * cephalothorax[0] * np.cos(splay)
+    leg_len = np.tile(species.leg_lengths, 2) * S
+    lengths = leg_len[:, None] * np.asarray(species.segment_shares)[None, :]
+
+    comfort = np.deg2rad(np.array([0.0, *species.comfort_deg[:1], 0.0, *species.comfort_deg[1:]]))
+    comfort = np.tile(comfort, (N_LEGS, 1))
+    half_range = np.deg2rad(np.array([14.0, 10.0, 4.0, 12.0, 12.0, 14.0, 14.0]))
+    limit_lo = np.deg2rad(np.array([-55.0, -45.0, -20.0, -35.0, -70.0, -105.0, -80.0]))
+    limit_hi = np.deg2rad(np.array([55.0, 70.0, 20.0, 85.0, 35.0, 25.0, 35.0]))
+    comfort_min = comfort - half_range
+    comfort_max = comfort + half_range
+    joint_min = np.minimum(np.tile(limit_lo, (N_LEGS, 1)), comfort_min)
+    joint_max = np.maximum(np.tile(limit_hi, (N_LEGS, 1)), comfort_max)
+
+    # Hip height: the mean drop of the comfortable legs, so the body sits naturally.
+    zero_hips = np.zeros((N_LEGS, 3))
+    joints, _ = leg_fk(zero_hips, mounts, lengths, comfort)
+    body_height = float(-joints[:, -1, 2].mean())
+    hips = np.stack([hx, hy, np.full(N_LEGS, body_height)], -1)
+    joints, _ = leg_fk(hips, mounts, lengths, comfort)
+    neutral = joints[:, -1].copy()
+    neutral[:, 2] = 0.0
+
+    skel = Skeleton(
+        species=species, span=S, body_height=body_height, hips=hips, mounts=mounts, lengths=lengths,
+        joint_min=joint_min, joint_max=joint_max, comfort_min=comfort_min, comfort_max=comfort_max,
+        rest_angles=comfort.copy(), neutral_feet=neutral, cephalothorax=cephalothorax, abdomen=abdomen,
+        pedicel_y=pedicel_y,
+    )
+    from .ik import IKSolver  # local import: ik depends on this module
+
+    solver = IKSolver(skel)
+    rest, _ = solver.solve(comfort.copy(), neutral, iterations=60)
+    skel.rest_angles = rest
+    skel.bones = _rest_bones(skel)
+    return skel
+
+
+def _rest_bones(skel: Skeleton) -> list[BoneSpec]:
+    """The rig's bones in the rest pose, parents first."""
+    S, h = skel.span, skel.body_height
+    up = np.array([0.0, 0.0, 1.0])
+    a_ct = skel.cephalothorax[0]
+    a_ab = skel.abdomen[0]
+    bones = [
+        BoneSpec("root", None, np.zeros(3), np.array([0.0, 0.12 * S, 0.0]), up),
+        BoneSpec("thorax", "root", np.array([0.0, -a_ct, h]), np.array([0.0, a_ct, h]), up),
+        BoneSpec("abdomen", "thorax", np.array([0.0, skel.pedicel_y, h]),
+                 np.array([0.0, skel.pedicel_y - 2 * a_ab, h]), up),
+        BoneSpec("head", "thorax", np.array([0.0, 0.2 * a_ct, h + 0.3 * skel.cephalothorax[2]]),
+                 np.array([0.0, a_ct, h + 0.3 * skel.cephalothorax[2]]), up),
+    ]
+    fang = 0.25 * a_ct
+    for side, sx in (("L", -1.0), ("R", 1.0)):
+        base = np.array([sx * 0.3 * skel.cephalothorax[1], a_ct * 0.95, h - 0.2 * skel.cephalothorax[2]])
+        bones.append(BoneSpec(f"chelicera.{side}", "head", base, base + np.array([0.0, fang, -0.8 * fang]), up))
+        pbase = np.array([sx * 0.55 * skel.cephalothorax[1], a_ct * 0.9, h - 0.1 * skel.cephalothorax[2]])
+        mid = pbase + np.array([sx * 0.25 * a_ct, 0.55 * a_ct, 0.2 * a_ct])
+        tip = mid + np.array([sx * 0.1 * a_ct, 0.5 * a_ct, -0.45 * a_ct])
+        bones.append(BoneSpec(f"palp.{side}", "head", pbase, mid, up))
+        bones.append(BoneSpec(f"palp_tip.{side}", f"palp.{side}", mid, tip, up))
+    joints, frames = leg_fk(skel.hips, skel.mounts, skel.lengths, skel.rest_angles)
+    for leg, name in enumerate(LEG_NAMES):
+        parent = "thorax"
+        for seg, seg_name in enumerate(SEGMENT_NAMES):
+            bone = f"{name}.{seg_name}"
+            bones.append(BoneSpec(bone, parent, joints[leg, seg].copy(), joints[leg, seg + 1].copy(),
+                                  frames[leg, seg, :, 2].copy()))
+            parent = bone
+    return bones
