@@ -1,0 +1,438 @@
+"""The spider's render mesh: a rigid exoskeleton of closed shells, one shell per bone, in the rest pose.
+
+Everything is in the skeleton's body frame (the armature's rest space, metres): +X right, +Y forward,
++Z up, origin on the ground under the cephalothorax centre. The mesh is made of closed, outward-facing
+surfaces that may interpenetrate (a coxa starts inside the carapace, neighbouring leg bones overlap
+in ball-like joints), so a leg can bend at any joint without opening a gap. Every vertex belongs to
+exactly one bone with weight 1: an exoskeleton does not stretch.
+
+Faces are stored the way ``bpy.types.Mesh`` stores them: a flat array of corner vertex indices
+(``loops``) and the index of each face's first corner (``loop_start``); a face's corners run
+counter-clockwise seen from outside. Faces are triangles (at the poles of each shell) and quads.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .skeleton import LEG_NAMES, SEGMENT_NAMES, Skeleton
+
+MATERIAL_BODY = 0
+MATERIAL_EYES = 1
+MATERIAL_BANDS = 2
+"""Reserved for darker bands as separate faces; this mesh paints bands into :attr:`BodyMesh.shade` instead."""
+
+
+@dataclass(frozen=True)
+class BodyStyle:
+    """Tunable proportions and resolution of the body mesh.
+
+    Radii are in units of the leg span S (so the mesh scales with the skeleton); "proximal" is the end
+    at the bone's head, "distal" at its tail.
+
+    Attributes
+    ----------
+    leg_radii : 5 pairs (proximal, distal), in S
+        Coxa, femur, patella, tibia, tarsus (the tarsus bone also stands for the metatarsus).
+    palp_radii : 2 pairs (proximal, distal), in S
+        ``palp`` and ``palp_tip``.
+    chelicera_radius : float, in S
+        Radius of a chelicera at its base; it tapers to ``chelicera_taper`` of that at its tail.
+    chelicera_taper : float
+        Distal radius of a chelicera as a share of its base radius.
+    joint_bulge : float
+        Extra radius at both ends of a leg bone, as a share of the radius (bulging joints).
+    eye_radius : float
+        Radius of the median eyes, in units of the cephalothorax half-length; laterals are a bit larger.
+    leg_sides, leg_cap_rings : int
+        Vertices around each leg tube; rings in each rounded end cap (poles excluded).
+    body_sides, body_rings : int
+        Segments around and rings (pole to pole) of the cephalothorax and abdomen shells.
+    eye_sides, eye_rings : int
+        Resolution of each eye sphere.
+    """
+
+    leg_radii: tuple[tuple[float, float], ...] = (
+        (0.0118, 0.0108), (0.0102, 0.0084), (0.0088, 0.0078), (0.0076, 0.0060), (0.0054, 0.0022),
+    )
+    palp_radii: tuple[tuple[float, float], ...] = ((0.0062, 0.0056), (0.0054, 0.0036))
+    chelicera_radius: float = 0.0088
+    chelicera_taper: float = 0.6
+    joint_bulge: float = 0.12
+    eye_radius: float = 0.065
+    leg_sides: int = 12
+    leg_cap_rings: int = 2
+    body_sides: int = 32
+    body_rings: int = 16
+    eye_sides: int = 12
+    eye_rings: int = 6
+
+
+@dataclass
+class BodyMesh:
+    """A polygon mesh skinned rigidly to the skeleton's bones.
+
+    Attributes
+    ----------
+    vertices : (V, 3) float ndarray
+        Rest positions in the armature's space, metres.
+    loops : (L,) int ndarray
+        Vertex index of every face corner; the corners of a face are counter-clockwise seen from outside.
+    loop_start : (F,) int ndarray
+        Index into ``loops`` of each face's first corner (faces are stored back to back).
+    vertex_bone : (V,) int ndarray
+        Index into ``skeleton.bones`` (and :attr:`bone_names`) of the one bone each vertex follows.
+    face_material : (F,) int ndarray
+        :data:`MATERIAL_BODY` (0) for the cuticle, :data:`MATERIAL_EYES` (1) for the eyes.
+    shade : (V,) float ndarray
+        Darkness of the cuticle colour in [0, 1] (0: the lightest tan, 1: almost black): mottling,
+        leg bands, the abdomen's dorsal pattern. Meant for a per-vertex attribute read by the material.
+    bone_names : tuple of str
+        The names of ``skeleton.bones``, in order.
+    """
+
+    vertices: np.ndarray
+    loops: np.ndarray
+    loop_start: np.ndarray
+    vertex_bone: np.ndarray
+    face_material: np.ndarray
+    shade: np.ndarray
+    bone_names: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def loop_total(self) -> np.ndarray:
+        """(F,) int: corners per face (3 or 4)."""
+        return np.diff(np.append(self.loop_start, len(self.loops)))
+
+    def faces(self) -> list[tuple[int, ...]]:
+        """The faces as tuples of vertex indices (the layout ``Mesh.from_pydata`` takes)."""
+        ends = np.append(self.loop_start[1:], len(self.loops))
+        return [tuple(self.loops[a:b].tolist()) for a, b in zip(self.loop_start, ends, strict=True)]
+
+    def bone_vertices(self, bone: str) -> np.ndarray:
+        """(K,) int indices of the vertices that follow ``bone`` (empty if it owns none)."""
+        return np.flatnonzero(self.vertex_bone == self.bone_names.index(bone))
+
+
+class _Builder:
+    """Accumulates closed shells, each owned by one bone with one material."""
+
+    def __init__(self, bone_names: tuple[str, ...]):
+        self.bone_names = bone_names
+        self._verts: list[np.ndarray] = []
+        self._loops: list[np.ndarray] = []
+        self._starts: list[np.ndarray] = []
+        self._bone: list[np.ndarray] = []
+        self._mat: list[np.ndarray] = []
+        self._shade: list[np.ndarray] = []
+        self._n_verts = 0
+        self._n_loops = 0
+
+    def add(self, shell: tuple[np.ndarray, np.ndarray, np.ndarray], bone: str, material: int,
+            shade: np.ndarray | float) -> None:
+        verts, loops, starts = shell
+        self._verts.append(verts)
+        self._loops.append(loops + self._n_verts)
+        self._starts.append(starts + self._n_loops)
+        self._bone.append(np.full(len(verts), self.bone_names.index(bone)))
+        self._mat.append(np.full(len(starts), material))
+        self._shade.append(np.broadcast_to(np.asarray(shade, float), (len(verts),)).copy())
+        self._n_verts += len(verts)
+        self._n_loops += len(loops)
+
+    def build(self) -> BodyMesh:
+        return BodyMesh(
+            vertices=np.concatenate(self._verts), loops=np.concatenate(self._loops).astype(np.int64),
+            loop_start=np.concatenate(self._starts).astype(np.int64),
+            vertex_bone=np.concatenate(self._bone).astype(np.int64),
+            face_material=np.concatenate(self._mat).astype(np.int64),
+            shade=np.clip(np.concatenate(self._shade), 0.0, 1.0), bone_names=self.bone_names,
+        )
+
+
+def _lathe(origin: np.ndarray, frame: np.ndarray, s: np.ndarray, rx: np.ndarray, rz_top: np.ndarray,
+           rz_bottom: np.ndarray, sides: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A closed shell swept along a frame's Y axis: a pole, rings, a pole.
+
+    Ring ``k`` is the curve ``x = rx cos t``, ``z = sin t (A + B sin t)`` at ``y = s[k]`` (local frame),
+    with ``A + B = rz_top`` and ``A - B = rz_bottom``: an ellipse whose upper and lower halves may differ,
+    still smooth at the sides.
+
+    Parameters
+    ----------
+    origin : (3,) position of the local origin.
+    frame : (3, 3) right-handed rotation; its columns are the local X, Y (the sweep axis), Z.
+    s : (K,) increasing axial positions; ``s[0]`` and ``s[-1]`` are the poles (their radii are ignored).
+    rx, rz_top, rz_bottom : (K,) semi-axes of each ring, metres.
+    sides : vertices per ring.
+
+    Returns
+    -------
+    vertices : (2 + (K - 2) sides, 3).  loops : (4 (K - 3) sides + 6 sides,).  loop_start : (faces,).
+    """
+    s, rx, rz_top, rz_bottom = (np.asarray(a, float) for a in (s, rx, rz_top, rz_bottom))
+    if s.ndim != 1 or len(s) < 3 or not (rx.shape == rz_top.shape == rz_bottom.shape == s.shape):
+        raise ValueError(f"need matching (K>=3,) profiles, got shapes {s.shape} {rx.shape} {rz_top.shape}")
+    t = 2.0 * np.pi * np.arange(sides) / sides
+    c, sn = np.cos(t), np.sin(t)
+    a = 0.5 * (rz_top + rz_bottom)[1:-1, None]
+    b = 0.5 * (rz_top - rz_bottom)[1:-1, None]
+    local = np.stack([rx[1:-1, None] * c, np.broadcast_to(s[1:-1, None], (len(s) - 2, sides)),
+                      sn * (a + b * sn)], -1).reshape(-1, 3)
+    poles = np.array([[0.0, s[0], 0.0], [0.0, s[-1], 0.0]])
+    local = np.concatenate([poles[:1], local, poles[1:]])
+    verts = origin + local @ frame.T
+
+    n_rings = len(s) - 2
+    ring = 1 + np.arange(n_rings)[:, None] * sides + np.arange(sides)[None, :]  # (rings, sides)
+    nxt = np.roll(ring, -1, axis=1)
+    last = 1 + n_rings * sides
+    fan0 = np.stack([np.zeros(sides, int), ring[0], nxt[0]], -1)
+    quads = np.stack([ring[:-1], ring[1:], nxt[1:], nxt[:-1]], -1).reshape(-1, 4)
+    fan1 = np.stack([ring[-1], np.full(sides, last), nxt[-1]], -1)
+    loops = np.concatenate([fan0.ravel(), quads.ravel(), fan1.ravel()])
+    starts = np.concatenate([3 * np.arange(sides), 3 * sides + 4 * np.arange(len(quads)),
+                             3 * sides + 4 * len(quads) + 3 * np.arange(sides)])
+    return verts, loops, starts
+
+
+def _bone_frame(head: np.ndarray, tail: np.ndarray, z_axis: np.ndarray) -> np.ndarray:
+    """(3, 3) the bone's rest rotation: Y along head->tail, Z toward ``z_axis``, X = Y x Z."""
+    y = tail - head
+    y = y / np.linalg.norm(y)
+    z = z_axis - np.dot(z_axis, y) * y
+    if np.linalg.norm(z) < 1e-9:  # z_axis along the bone: any perpendicular will do
+        z = np.cross(y, [1.0, 0.0, 0.0] if abs(y[0]) < 0.9 else [0.0, 1.0, 0.0])
+    z = z / np.linalg.norm(z)
+    return np.stack([np.cross(y, z), y, z], -1)
+
+
+def _tube_profile(length: float, r0: float, r1: float, cap_rings: int, bulge: float,
+                  tip_inside: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Axial positions, radii and normalised position t in [0, 1] of a capsule-like tapered tube.
+
+    The tube runs from 0 to ``length`` along its axis with a hemispherical cap at each end, centred on
+    the joint (so neighbouring bones overlap in a ball joint whatever the angle between them). With
+    ``tip_inside`` the distal cap ends at ``length`` instead (a foot or palp tip).
+    """
+    u = np.array([0.0, 0.07, 0.2, 0.4, 0.6, 0.8, 0.93, 1.0])
+
+    def radius(x):
+        swell = np.exp(-(x / 0.12) ** 2) + np.exp(-((1.0 - x) / 0.12) ** 2)
+        return (r0 + (r1 - r0) * x) * (1.0 + bulge * swell)
+
+    re0, re1 = radius(0.0), radius(1.0)
+    end = length - re1 if tip_inside else length
+    end = max(end, 0.5 * length)
+    alpha = 0.5 * np.pi * np.arange(cap_rings + 1) / (cap_rings + 1)  # pole .. just before the equator
+    s = np.concatenate([-re0 * np.cos(alpha), u * end, end + re1 * np.cos(alpha[::-1])])
+    r = np.concatenate([re0 * np.sin(alpha), radius(u), re1 * np.sin(alpha[::-1])])
+    t = np.clip(s / length, 0.0, 1.0)
+    return s, r, t
+
+
+def _mottle(points: np.ndarray, scale: float) -> np.ndarray:
+    """(N,) smooth pseudo-random values in about [-1, 1] at ``points`` (N, 3); ``scale`` is the feature size, m.
+
+    A fixed sum of plane waves: deterministic, the same for every spider of a species and size.
+    """
+    rng = np.random.default_rng(20240611)
+    dirs = rng.normal(size=(12, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    freq = rng.uniform(0.6, 1.6, size=12) * 2.0 * np.pi / scale
+    phase = rng.uniform(0, 2 * np.pi, size=12)
+    waves = np.sin(points @ (dirs * freq[:, None]).T + phase)
+    return waves.sum(axis=1) / np.sqrt(12 / 2.0) / 1.6
+
+
+def _smoothstep(e0: float, e1: float, x: np.ndarray) -> np.ndarray:
+    t = np.clip((x - e0) / (e1 - e0), 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+class _Shell:
+    """A body shell (cephalothorax or abdomen) as a function of (psi, theta): psi 0 rear pole .. pi front."""
+
+    def __init__(self, center: np.ndarray, a: float, b: float, c_top: float, c_bottom: float,
+                 front_blunt: float, rear_blunt: float, width_slope: float):
+        self.center, self.a, self.b = center, a, b
+        self.c_top, self.c_bottom = c_top, c_bottom
+        self.front_blunt, self.rear_blunt, self.width_slope = front_blunt, rear_blunt, width_slope
+
+    def profile(self, psi: np.ndarray):
+        """Axial position, semi-axes (x, z top, z bottom) of the ring at polar angle ``psi``."""
+        u = -np.cos(psi)
+        power = np.where(u > 0, 1.0 - self.front_blunt * u, 1.0 + self.rear_blunt * u)
+        rho = np.sin(psi) ** power
+        w = 1.0 + self.width_slope * u
+        return self.a * u, self.b * rho * w, self.c_top * rho, self.c_bottom * rho
+
+    def mesh(self, sides: int, rings: int):
+        psi = np.pi * np.arange(rings + 1) / rings
+        s, rx, zt, zb = self.profile(psi)
+        return _lathe(self.center, np.eye(3), s, rx, zt, zb, sides)
+
+    def front_psi(self, rho: float) -> float:
+        """The polar angle in the front half where the normalised ring radius is ``rho`` (0 at the front pole)."""
+        psi = np.linspace(0.5 * np.pi, np.pi, 512)
+        u = -np.cos(psi)
+        ring = np.sin(psi) ** (1.0 - self.front_blunt * u)
+        return float(np.interp(rho, ring[::-1], psi[::-1]))
+
+    def point(self, psi: float, theta: float) -> tuple[np.ndarray, np.ndarray]:
+        """A surface point and its outward unit normal."""
+
+        def at(p, t):
+            s, rx, zt, zb = self.profile(np.asarray(p))
+            a, b = 0.5 * (zt + zb), 0.5 * (zt - zb)
+            return self.center + np.array([rx * np.cos(t), s, np.sin(t) * (a + b * np.sin(t))])
+
+        h = 1e-5
+        p = at(psi, theta)
+        d_psi = at(psi + h, theta) - at(psi - h, theta)
+        d_theta = at(psi, theta + h) - at(psi, theta - h)
+        n = np.cross(d_psi, d_theta)
+        n /= np.linalg.norm(n)
+        if np.dot(n, p - self.center) < 0:
+            n = -n
+        return p, n
+
+
+def _sphere(center: np.ndarray, radius: float, sides: int, rings: int, axis: np.ndarray):
+    """A UV sphere with its poles along ``axis``."""
+    y = axis / np.linalg.norm(axis)
+    frame = _bone_frame(np.zeros(3), y, np.array([0.0, 0.0, 1.0]) if abs(y[2]) < 0.9 else np.array([1.0, 0, 0]))
+    psi = np.pi * np.arange(rings + 1) / rings
+    r = radius * np.sin(psi)
+    return _lathe(center, frame, -radius * np.cos(psi), r, r, r, sides)
+
+
+def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyMesh:
+    """The render mesh of a huntsman-like spider for ``skeleton``, in its rest pose.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+        From :func:`~.skeleton.build_skeleton`; sizes follow ``skeleton.span`` and its body semi-axes.
+    style : BodyStyle, optional
+        Proportions and resolution; the defaults give about 8,000 vertices.
+
+    Returns
+    -------
+    BodyMesh whose ``vertex_bone`` indexes ``skeleton.bones``.
+    """
+    style = style or BodyStyle()
+    bones = {b.name: b for b in skeleton.bones}
+    names = tuple(b.name for b in skeleton.bones)
+    out = _Builder(names)
+    S = skeleton.span
+    h = skeleton.body_height
+    feature = 0.02 * S  # size of the mottling blotches
+
+    # Cephalothorax: low and round, blunt in front where the eyes sit, flat underneath (the sternum).
+    a_ct, b_ct, c_ct = skeleton.cephalothorax
+    carapace = _Shell(np.array([0.0, 0.0, h]), a_ct, b_ct, c_ct, 0.75 * c_ct,
+                      front_blunt=0.35, rear_blunt=0.1, width_slope=-0.04)
+    verts, loops, starts = carapace.mesh(style.body_sides, style.body_rings)
+    rel = verts - carapace.center
+    u, fx, fz = rel[:, 1] / a_ct, rel[:, 0] / b_ct, rel[:, 2] / c_ct
+    # Dark striae radiating from the fovea, a pale margin, darker in the eye region.
+    fy = u + 0.25
+    angle = np.arctan2(fx, fy)
+    dist = np.hypot(fx, fy)
+    striae = 0.18 * np.clip(np.cos(8 * angle), 0, 1) ** 2 * _smoothstep(0.15, 0.35, dist) * (fz > 0)
+    fovea = 0.35 * np.exp(-((fx / 0.06) ** 2 + (fy / 0.14) ** 2))
+    margin = -0.18 * _smoothstep(0.55, 0.8, np.hypot(fx, u)) * _smoothstep(-0.2, 0.4, fz)
+    shade = 0.42 + striae + fovea + margin + 0.08 * _mottle(verts, feature) - 0.12 * (fz < -0.2)
+    out.add((verts, loops, starts), "thorax", MATERIAL_BODY, shade)
+
+    # Eight eyes in two rows on the front of the carapace: (lateral x / b, height z / c, size factor).
+    eyes = ((0.11, 0.30, 1.0), (0.30, 0.36, 1.12), (0.13, 0.68, 0.95), (0.36, 0.66, 1.12))
+    r_eye = style.eye_radius * a_ct
+    for ex, ez, size in eyes:
+        for sign in (-1.0, 1.0):
+            # Normalised ring radius and angle of a point seen from the front.
+            rho = float(np.hypot(ex, ez))
+            theta = float(np.arctan2(ez, sign * ex))
+            p, n = carapace.point(carapace.front_psi(rho), theta)
+            r = r_eye * size
+            out.add(_sphere(p - 0.3 * r * n, r, style.eye_sides, style.eye_rings, n), "thorax", MATERIAL_EYES, 1.0)
+
+    # Abdomen: an oval from the pedicel back to the bone's tail, tucked a little under the carapace.
+    a_ab, b_ab, c_ab = skeleton.abdomen
+    ab = bones["abdomen"]
+    a_mesh = 1.04 * a_ab
+    ab_center = ab.tail + np.array([0.0, a_mesh, 0.0])
+    belly = _Shell(ab_center, a_mesh, b_ab, 0.92 * c_ab, c_ab, front_blunt=0.05, rear_blunt=0.05,
+                   width_slope=-0.06)
+    verts, loops, starts = belly.mesh(style.body_sides, style.body_rings)
+    rel = verts - ab_center
+    u, fx, fz = rel[:, 1] / a_mesh, rel[:, 0] / b_ab, rel[:, 2] / c_ab
+    # The dorsal folium: a dark median band with chevrons, paler sides, a pale belly.
+    half_width = 0.28 + 0.08 * np.cos(7.0 * np.pi * (u + 1.0) / 2.0) * _smoothstep(-0.9, 0.2, -u) - 0.1 * u
+    folium = 0.35 * _smoothstep(0.06, -0.04, np.abs(fx) - half_width) * _smoothstep(0.1, 0.5, fz)
+    heart = 0.15 * _smoothstep(0.06, 0.0, np.abs(fx) - 0.07) * (u > 0.1) * (fz > 0.3)
+    shade = 0.36 + folium - heart + 0.1 * _mottle(verts, feature) - 0.18 * _smoothstep(0.0, -0.5, fz)
+    out.add((verts, loops, starts), "abdomen", MATERIAL_BODY, shade)
+    # Spinnerets: two short cones at the rear tip.
+    for sign in (-1.0, 1.0):
+        base = ab.tail + np.array([sign * 0.12 * b_ab, 0.12 * a_ab, -0.25 * c_ab])
+        tip = base + np.array([sign * 0.04 * a_ab, -0.22 * a_ab, -0.05 * c_ab])
+        out.add(_tube(base, tip, np.array([0.0, 0.0, 1.0]), 0.09 * b_ab, 0.05 * b_ab, style, tip_inside=True),
+                "abdomen", MATERIAL_BODY, 0.5)
+
+    # Chelicerae: stout, rooted inside the carapace front, each with a fang folded inward at its tip.
+    r_ch = style.chelicera_radius * S
+    for side, sign in (("L", -1.0), ("R", 1.0)):
+        bone = bones[f"chelicera.{side}"]
+        axis = (bone.tail - bone.head) / np.linalg.norm(bone.tail - bone.head)
+        base = bone.head - 1.6 * r_ch * axis
+        shell = _tube(base, bone.tail, bone.z_axis, r_ch, style.chelicera_taper * r_ch, style)
+        out.add(shell, bone.name, MATERIAL_BODY, 0.7 + 0.1 * _mottle(shell[0], feature))
+        fang_dir = np.array([-sign * 0.8, -0.35, -0.5])
+        fang_tip = bone.tail + 1.3 * r_ch * fang_dir / np.linalg.norm(fang_dir)
+        out.add(_tube(bone.tail, fang_tip, bone.z_axis, 0.32 * r_ch, 0.08 * r_ch, style, tip_inside=True),
+                bone.name, MATERIAL_BODY, 1.0)
+
+    # Palps: small legs of two bones.
+    for side in ("L", "R"):
+        for name, (r0, r1), tip in ((f"palp.{side}", style.palp_radii[0], False),
+                                    (f"palp_tip.{side}", style.palp_radii[1], True)):
+            bone = bones[name]
+            shell = _tube(bone.head, bone.tail, bone.z_axis, r0 * S, r1 * S, style, tip_inside=tip)
+            out.add(shell, name, MATERIAL_BODY, 0.45 + 0.1 * _mottle(shell[0], feature))
+
+    # Legs: tapered tubes, thicker on the longer legs, with dark bands at the knees and dark feet.
+    reach = skeleton.reach
+    thickness = np.sqrt(reach / reach.mean())
+    for leg, leg_name in enumerate(LEG_NAMES):
+        for seg, seg_name in enumerate(SEGMENT_NAMES):
+            bone = bones[f"{leg_name}.{seg_name}"]
+            r0, r1 = (r * S * thickness[leg] for r in style.leg_radii[seg])
+            is_tip = seg == len(SEGMENT_NAMES) - 1
+            shell, t = _tube(bone.head, bone.tail, bone.z_axis, r0, r1, style, tip_inside=is_tip,
+                             return_t=True)
+            shade = 0.38 + 0.1 * _mottle(shell[0], feature)
+            if seg_name in ("femur", "tibia"):
+                shade = shade + 0.28 * np.exp(-((t - 0.78) / 0.08) ** 2)
+            if seg_name == "patella":
+                shade = shade + 0.12
+            if is_tip:
+                shade = shade + 0.45 * _smoothstep(0.55, 0.95, t)
+            out.add(shell, bone.name, MATERIAL_BODY, shade)
+    return out.build()
+
+
+def _tube(head: np.ndarray, tail: np.ndarray, z_axis: np.ndarray, r0: float, r1: float, style: BodyStyle,
+          tip_inside: bool = False, return_t: bool = False):
+    """A closed tapered tube from ``head`` to ``tail`` (3,), its cross-section oriented by the bone frame."""
+    frame = _bone_frame(head, tail, np.asarray(z_axis, float))
+    length = float(np.linalg.norm(tail - head))
+    s, r, t = _tube_profile(length, r0, r1, style.leg_cap_rings, style.joint_bulge, tip_inside)
+    shell = _lathe(head, frame, s, r, r, r, style.leg_sides)
+    if not return_t:
+        return shell
+    t_vert = np.concatenate([[t[0]], np.repeat(t[1:-1], style.leg_sides), [t[-1]]])
+    return shell, t_vert

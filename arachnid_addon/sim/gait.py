@@ -1,0 +1,129 @@
+"""When each leg steps: octopod gait patterns as phase offsets, and the per-leg swing/stance state machine.
+
+Each leg follows a shared cycle phase (0..1) shifted by its pattern offset; its swing window is the first
+``1 - duty`` of its own cycle. A leg lifts only while no neighbouring leg is in the air, and a reflex lifts
+it early when its foot is about to leave its reach. Legs are ordered L1..L4, R1..R4.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .skeleton import N_LEGS, NEIGHBOUR_PAIRS
+
+#: Tetrapod sets (Barth): A = L1 R2 L3 R4, B = R1 L2 R3 L4, half a cycle apart.
+TETRAPOD_SET_B = np.array([0, 1, 0, 1, 1, 0, 1, 0], dtype=float)
+#: Position of each leg in its set's back-to-front wave (back leg lifts first).
+WAVE_RANK = np.array([3, 2, 1, 0, 3, 2, 1, 0], dtype=float)
+
+NEIGHBOURS = np.zeros((N_LEGS, N_LEGS), dtype=bool)
+for _a, _b in NEIGHBOUR_PAIRS:
+    NEIGHBOURS[_a, _b] = NEIGHBOURS[_b, _a] = True
+
+
+@dataclass(frozen=True)
+class GaitSettings:
+    """Timing of the walk.
+
+    stride_share : natural stride length (foot travel per cycle) at a walk, in leg spans S.
+    walk_speed_share : the walking speed, in S per second, up to which the duty factor is ``duty_walk``.
+    duty_walk, duty_run : duty factor at a walk and at ``run_speed_share`` (S/s) and above.
+    min_frequency_hz, max_frequency_hz : stride frequency bounds.
+    min_swing_s : shortest swing, seconds.
+    """
+
+    pattern: str = "TETRAPOD"
+    stride_share: float = 0.34
+    walk_speed_share: float = 1.0
+    run_speed_share: float = 4.0
+    duty_walk: float = 0.68
+    duty_run: float = 0.52
+    min_frequency_hz: float = 0.6
+    max_frequency_hz: float = 8.0
+    min_swing_s: float = 0.09
+
+
+def duty_factor(settings: GaitSettings, speed_share: float) -> float:
+    """Duty factor (share of the cycle a foot is planted) at ``speed_share`` S/s: 0.68 at a walk, falling."""
+    if settings.pattern == "WAVE":
+        lo, hi = 0.80, 0.86
+    else:
+        lo, hi = settings.duty_run, settings.duty_walk
+    span = max(settings.run_speed_share - settings.walk_speed_share, 1e-6)
+    t = np.clip((speed_share - settings.walk_speed_share) / span, 0.0, 1.0)
+    return float(hi + (lo - hi) * t)
+
+
+def stride_frequency(settings: GaitSettings, speed_share: float, stride_scale: float = 1.0) -> float:
+    """Cycles per second at ``speed_share`` S/s: speed over stride length, within bounds."""
+    stride = settings.stride_share * stride_scale
+    if speed_share > settings.walk_speed_share:  # running spiders lengthen their stride too
+        stride *= 1.0 + 0.25 * min((speed_share - settings.walk_speed_share) / settings.walk_speed_share, 2.0)
+    return float(np.clip(speed_share / stride, settings.min_frequency_hz, settings.max_frequency_hz))
+
+
+def phase_offsets(pattern: str, duty: float) -> np.ndarray:
+    """(8,) phase offsets of the legs' swing windows for a pattern, in cycles.
+
+    TETRAPOD: the two sets half a cycle apart, each a back-to-front wave with a lag that keeps
+    neighbouring legs' swings apart. WAVE: one side's back-to-front wave, the other side half a cycle later.
+    """
+    swing = 1.0 - duty
+    if pattern == "TETRAPOD":
+        lag = float(np.clip(0.5 - swing - 0.03, 0.0, 0.08))
+        return (0.5 * TETRAPOD_SET_B + lag * WAVE_RANK) % 1.0
+    if pattern == "WAVE":
+        side = np.array([0, 0, 0, 0, 1, 1, 1, 1], dtype=float)
+        return (0.125 * WAVE_RANK + 0.5 * side + 0.0625 * side) % 1.0
+    raise ValueError(f"unknown gait pattern {pattern!r}; known: TETRAPOD, WAVE")
+
+
+@dataclass
+class GaitState:
+    """Per-leg stepping state.
+
+    phase : shared cycle phase, cycles (grows without bound).
+    swinging : (8,) bool.  swing_t : (8,) swing progress 0..1.  swing_time : (8,) seconds of the swing.
+    done_cycle : (8,) int, the last cycle in which each leg has stepped (or skipped).
+    """
+
+    phase: float = 0.0
+    swinging: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS, dtype=bool))
+    swing_t: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS))
+    swing_time: np.ndarray = field(default_factory=lambda: np.full(N_LEGS, 0.2))
+    done_cycle: np.ndarray = field(default_factory=lambda: np.full(N_LEGS, -1, dtype=np.int64))
+
+
+def legs_to_lift(state: GaitState, offsets: np.ndarray, duty: float, moving: bool, reflex: np.ndarray) -> np.ndarray:
+    """Which planted legs start a swing now.
+
+    Parameters
+    ----------
+    offsets : (8,) phase offsets.  duty : duty factor.  moving : the body travels (the cycle runs).
+    reflex : (8,) bool, legs whose foot must be moved now (about to leave reach), even off-cycle.
+
+    Returns
+    -------
+    (8,) bool. At most one of any neighbouring pair is in the air afterwards; back legs go first.
+    """
+    leg_phase = state.phase - offsets
+    cycle = np.floor(leg_phase).astype(np.int64)
+    frac = leg_phase - cycle
+    window = frac < (1.0 - duty)
+    due = moving & window & (cycle > state.done_cycle)
+    want = (due | reflex) & ~state.swinging
+    # Skip a cycle whose window passed without a chance to lift.
+    missed = moving & ~window & (cycle > state.done_cycle) & ~state.swinging
+    state.done_cycle[missed] = cycle[missed]
+    lift = np.zeros(N_LEGS, dtype=bool)
+    airborne = state.swinging.copy()
+    # Reflex first (urgent), then by how far into the window a leg is; ties: back legs first.
+    urgency = np.where(reflex, 10.0, 0.0) + frac + 0.001 * (3 - WAVE_RANK)
+    for leg in np.argsort(-urgency):
+        if want[leg] and not (NEIGHBOURS[leg] & airborne).any():
+            lift[leg] = True
+            airborne[leg] = True
+    state.done_cycle[lift & due] = cycle[lift & due]
+    return lift

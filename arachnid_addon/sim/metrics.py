@@ -1,0 +1,484 @@
+"""Measuring a recorded walk: grip, sliding, sinking into the surface, posture, smoothness and gait.
+
+Conventions:
+
+* Inputs are world-space numpy arrays in metres with the frame axis first; legs are ordered ``L1..L4, R1..R4``
+  (index 0..7) as in :mod:`.skeleton`. The surface is a ``mathutils.bvhtree.BVHTree`` (BVH calls loop in
+  Python; everything else is vectorised).
+* Figures are plain Python values (JSON-friendly). Lengths are in leg spans S and carry the suffix ``_S``;
+  speeds ``_S_per_s``; shares are fractions of frames in ``[0, 1]``.
+* **Inside** is decided by the side the spider is on, never by face normals (surfaces may be open or
+  one-sided, and spiders walk inside spheres and rooms). Every point has a parent chain back to the body
+  centre, which is outside by construction: body points hang straight off the centre, and a leg runs
+  centre -> hip -> four inner joints -> foot tip. A point is inside when the chain from the centre to it
+  crosses the surface an odd number of times (BVH ray casts along every segment, all hits counted). Its
+  depth is its distance to the nearest surface point; that is never more than the distance from the
+  crossing to the point, and equals it when the last bone pierces the surface square on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .skeleton import LEG_NAMES, NEIGHBOUR_PAIRS
+
+if TYPE_CHECKING:
+    from mathutils.bvhtree import BVHTree
+
+#: Tilt limit of the ``tilt_share_30`` figure, degrees.
+TILT_LIMIT_DEG = 30.0
+#: Foot tip index in a leg's joint chain ``(hip, 4 inner joints, foot)``.
+FOOT = 5
+
+
+@dataclass(frozen=True)
+class MetricSettings:
+    """How the figures are measured; all lengths in leg spans S.
+
+    Attributes
+    ----------
+    contact_gap_S : float
+        A foot this close to the surface (or closer) counts as touching it.
+    joint_tol_S : float
+        A hip or inner joint counts as inside only when deeper than this.
+    body_tol_S : float
+        A body point counts as inside only when deeper than this.
+    reach_S : float
+        The target counts as reached when the body centre's surface point is this close to it.
+    crossing_eps_S : float
+        Ray-cast step past a hit, and the slack that gives each crossing to exactly one segment of a chain.
+        Raised automatically to the float32 precision of the scene's coordinates.
+    """
+
+    contact_gap_S: float = 0.03
+    joint_tol_S: float = 0.01
+    body_tol_S: float = 0.001
+    reach_S: float = 1.0
+    crossing_eps_S: float = 1e-5
+
+
+@dataclass(frozen=True)
+class IssueTargets:
+    """Pass marks of the project issue, checked by :func:`check_issue_targets` (lengths in S, angles degrees)."""
+
+    reach_S: float = 1.0
+    contact4_share: float = 0.90
+    contact3_share: float = 0.99
+    slip_ratio: float = 0.10
+    foot_depth_S: float = 0.02
+    body_inside_frames: int = 0
+    joint_inside_share: float = 0.01
+    tilt_share_30: float = 0.90
+    turn_deg: float = 15.0
+    jump_S: float = 0.5
+
+
+@dataclass
+class Recording:
+    """Per-frame state of one spider's walk, world space, metres.
+
+    Any object with these attributes can be passed to :func:`walk_figures`; it is converted to this class,
+    which checks the shapes.
+
+    Attributes
+    ----------
+    body_center : (F, 3) float array
+        Body centre (thorax origin) per frame; outside the geometry by construction.
+    body_up : (F, 3) float array
+        Unit thorax +Z (dorsal) per frame.
+    body_forward : (F, 3) float array
+        Unit thorax +Y (forward) per frame.
+    body_points : (F, P, 3) float array
+        Points on the body surface (thorax front, abdomen tip, abdomen underside ...); P may be 0.
+    leg_joints : (F, 8, 6, 3) float array
+        Per leg ``L1..L4, R1..R4``: the hip, the 4 inner joints and the foot tip (the chain of 5 bones).
+    contact : (F, 8) bool array
+        Foot planted, per the simulation.
+    span : float
+        Leg span S in metres.
+    fps : float
+        Frames per second.
+    target : (3,) float array or None
+        Where the spider was sent, metres.
+    """
+
+    body_center: np.ndarray
+    body_up: np.ndarray
+    body_forward: np.ndarray
+    body_points: np.ndarray
+    leg_joints: np.ndarray
+    contact: np.ndarray
+    span: float
+    fps: float = 24.0
+    target: np.ndarray | None = None
+
+    def __post_init__(self):
+        def floats(name, tail):
+            arr = np.asarray(getattr(self, name), dtype=np.float64)
+            if arr.ndim != 1 + len(tail) or any(t is not None and s != t for s, t in zip(arr.shape[1:], tail)):
+                want = ", ".join(["F"] + ["P" if t is None else str(t) for t in tail])
+                raise ValueError(f"{name} must have shape ({want}), got {arr.shape}")
+            setattr(self, name, arr)
+            return arr
+
+        centre = floats("body_center", (3,))
+        n = len(centre)
+        if n == 0:
+            raise ValueError("a recording needs at least one frame")
+        for name, tail in (("body_up", (3,)), ("body_forward", (3,)), ("body_points", (None, 3)),
+                           ("leg_joints", (8, 6, 3))):
+            if len(floats(name, tail)) != n:
+                raise ValueError(f"{name} has {len(getattr(self, name))} frames, body_center has {n}")
+        contact = np.asarray(self.contact, dtype=bool)
+        if contact.shape != (n, 8):
+            raise ValueError(f"contact must have shape ({n}, 8), got {contact.shape}")
+        self.contact = contact
+        if self.target is not None:
+            target = np.asarray(self.target, dtype=np.float64)
+            if target.shape != (3,):
+                raise ValueError(f"target must have shape (3,), got {target.shape}")
+            self.target = target
+        self.span = float(self.span)
+        self.fps = float(self.fps)
+        if not self.span > 0.0 or not self.fps > 0.0:
+            raise ValueError(f"span and fps must be positive, got span={self.span}, fps={self.fps}")
+
+    @property
+    def frames(self) -> int:
+        """Number of frames F."""
+        return len(self.body_center)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Surface queries
+
+
+def _points(points: np.ndarray) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
+    return pts
+
+
+def nearest_surface(bvh: BVHTree, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest surface point of each point.
+
+    Parameters
+    ----------
+    bvh : mathutils.bvhtree.BVHTree
+    points : (N, 3) float array, metres.
+
+    Returns
+    -------
+    location : (N, 3) float array, metres; NaN where the point is not finite or nothing was found.
+    normal : (N, 3) float array, the face normal as wound (not turned toward the point); NaN likewise.
+    distance : (N,) float array, metres; NaN for non-finite points, inf when the BVH found nothing.
+    """
+    pts = _points(points)
+    n = len(pts)
+    location = np.full((n, 3), np.nan)
+    normal = np.full((n, 3), np.nan)
+    distance = np.full(n, np.nan)
+    finite = np.flatnonzero(np.isfinite(pts).all(axis=1))
+    distance[finite] = np.inf
+    find = bvh.find_nearest
+    for i, p in zip(finite.tolist(), pts[finite].tolist(), strict=True):
+        hit, nor, _index, dist = find(p)
+        if hit is not None:
+            location[i] = hit
+            normal[i] = nor
+            distance[i] = dist
+    return location, normal, distance
+
+
+def surface_distance(bvh: BVHTree, points: np.ndarray) -> np.ndarray:
+    """Unsigned distance (N,) in metres from each of ``points`` (N, 3) to the surface (NaN if not finite)."""
+    return nearest_surface(bvh, points)[2]
+
+
+def _count_hits(ray_cast, a: list[float], d: list[float], length: float, eps: float) -> int:
+    """Surface crossings along the segment ``a + t d``, ``eps <= t < length + eps`` (``d`` unit)."""
+    count = 0
+    t = 0.0
+    limit = length + eps
+    for _ in range(64):
+        origin = (a[0] + d[0] * t, a[1] + d[1] * t, a[2] + d[2] * t)
+        hit, _nor, _index, dist = ray_cast(origin, d, limit - t)
+        if hit is None:
+            break
+        t_hit = t + dist
+        if t_hit >= eps:
+            count += 1
+        t = t_hit + eps
+        if t >= limit:
+            break
+    return count
+
+
+def _chain_crossings(bvh: BVHTree, chains: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Inside flags (N, K-1) of chain points 1..K-1, and flags of segments crossed twice or more (N, K-1)."""
+    n, k = chains.shape[:2]
+    seg = np.diff(chains, axis=1)
+    length = np.linalg.norm(seg, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        direction = np.where(length[..., None] > 0.0, seg / length[..., None], 0.0)
+    finite = np.isfinite(chains).all(axis=(1, 2))
+    inside = np.zeros((n, k - 1), dtype=bool)
+    through = np.zeros((n, k - 1), dtype=bool)
+    ray_cast = bvh.ray_cast
+    starts, dirs, lengths = chains[:, :-1].tolist(), direction.tolist(), length.tolist()
+    for i in np.flatnonzero(finite).tolist():
+        parity = False
+        for j in range(k - 1):
+            if lengths[i][j] > 0.0:
+                hits = _count_hits(ray_cast, starts[i][j], dirs[i][j], lengths[i][j], eps)
+                parity ^= bool(hits & 1)
+                through[i, j] = hits >= 2
+            inside[i, j] = parity
+    return inside, through
+
+
+def _eps(settings_eps_S: float, span: float, coords: np.ndarray) -> float:
+    scale = np.nanmax(np.abs(coords)) if np.isfinite(coords).any() else 0.0
+    return max(settings_eps_S * span, 4e-7 * float(scale))
+
+
+def penetration_depth(bvh: BVHTree, chains: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    """How deep each chain point lies inside the geometry, relative to the side the chain's root is on.
+
+    Parameters
+    ----------
+    bvh : mathutils.bvhtree.BVHTree
+    chains : (..., K, 3) float array, metres
+        Polylines; point 0 is the root (e.g. the body centre), taken to be outside. K >= 2.
+    eps : float, metres
+        Ray-cast slack (see :attr:`MetricSettings.crossing_eps_S`).
+
+    Returns
+    -------
+    (..., K-1) float array, metres
+        0 for points outside; for points inside (odd number of crossings from the root) the distance to
+        the nearest surface point. NaN for chains with non-finite points.
+    """
+    chains = np.asarray(chains, dtype=np.float64)
+    if chains.ndim < 2 or chains.shape[-1] != 3 or chains.shape[-2] < 2:
+        raise ValueError(f"chains must have shape (..., K, 3) with K >= 2, got {chains.shape}")
+    lead = chains.shape[:-2]
+    flat = chains.reshape(-1, chains.shape[-2], 3)
+    inside, _ = _chain_crossings(bvh, flat, eps)
+    return _depths(bvh, flat, inside).reshape(*lead, flat.shape[1] - 1)
+
+
+def _depths(bvh: BVHTree, flat: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    depth = np.zeros(inside.shape)
+    depth[~np.isfinite(flat).all(axis=(1, 2))] = np.nan
+    if inside.any():
+        depth[inside] = surface_distance(bvh, flat[:, 1:][inside])
+    return depth
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Figures
+
+
+def body_frames(up: np.ndarray, forward: np.ndarray) -> np.ndarray:
+    """Rotation matrices (F, 3, 3) with columns x = right, y = forward, z = up, from (F, 3) up and forward.
+
+    Forward is made orthogonal to up (Gram-Schmidt); neither needs to be exactly unit.
+    """
+    z = up / np.linalg.norm(up, axis=-1, keepdims=True)
+    y = forward - (forward * z).sum(-1, keepdims=True) * z
+    y = y / np.linalg.norm(y, axis=-1, keepdims=True)
+    return np.stack([np.cross(y, z), y, z], axis=-1)
+
+
+def _nanmax(a: np.ndarray, default: float = 0.0) -> float:
+    a = np.asarray(a, dtype=np.float64)
+    a = a[~np.isnan(a)]
+    return float(a.max()) if a.size else default
+
+
+def _nanmean(a: np.ndarray, default: float = 0.0) -> float:
+    a = np.asarray(a, dtype=np.float64)
+    a = a[~np.isnan(a)]
+    return float(a.mean()) if a.size else default
+
+
+def _as_recording(rec: Any) -> Recording:
+    if isinstance(rec, Recording):
+        return rec
+    names = [f.name for f in fields(Recording)]
+    return Recording(**{name: getattr(rec, name) for name in names if hasattr(rec, name)})
+
+
+def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | None = None) -> dict[str, Any]:
+    """Everything measured about one walk.
+
+    Parameters
+    ----------
+    rec : Recording, or any object with its attributes
+    bvh : mathutils.bvhtree.BVHTree
+        The surface walked on, world space.
+    settings : MetricSettings, optional
+
+    Returns
+    -------
+    dict
+        ``frames`` (int); ``target_error_S`` (final distance from the body centre's nearest surface point to
+        the target, None without target), ``reached`` (bool or None), ``frames_to_reach`` (first frame index
+        within ``reach_S``, or None); ``contact4_share``/``contact3_share`` (frames with >= 4 / >= 3 feet within
+        ``contact_gap_S`` of the surface, by measured distance whatever ``contact`` says);
+        ``planted_gap_max_S`` (farthest a planted foot is from the surface); ``slip_ratio`` (mean speed of
+        feet planted in both of two consecutive frames over the mean body-centre speed; inf when the body
+        stands still but feet slide); ``foot_slip_S_per_s``, ``mean_speed_S_per_s``; ``max_foot_depth_S``;
+        ``body_inside_frames`` (int); ``joint_inside_share`` (hips and inner joints, not the foot tips, which
+        have ``max_foot_depth_S``); ``bone_through_share`` (frames where a bone passes right through the
+        geometry with both ends outside); ``tilt_share_30`` (frames where body_up is within 30 degrees of the
+        surface normal at the centre's nearest point, turned toward the centre; the direction from that point
+        to the centre is used, which is the face normal inside a face and the bisector at an edge);
+        ``mean_tilt_deg``; ``max_turn_deg`` (largest frame-to-frame rotation of the body frame);
+        ``max_jump_S`` (largest frame-to-frame body-centre move); ``any_nan`` (NaN or inf anywhere in the
+        input); gait: ``duty_factor`` (list of 8 shares of frames planted, ``L1..R4``), ``duty_by_leg``
+        (the same keyed by leg name), ``max_swinging`` (int), ``mean_swinging``, ``neighbour_swing_frames``
+        (int: frames where two neighbouring legs swing together).
+    """
+    rec = _as_recording(rec)
+    cfg = settings or MetricSettings()
+    span, n = rec.span, rec.frames
+    centre = rec.body_center
+    eps = _eps(cfg.crossing_eps_S, span, centre)
+    fig: dict[str, Any] = {"frames": n}
+
+    location, face_normal, centre_gap = nearest_surface(bvh, centre)
+
+    # Target.
+    fig["target_error_S"] = fig["reached"] = fig["frames_to_reach"] = None
+    if rec.target is not None:
+        error = np.linalg.norm(location - rec.target, axis=-1) / span
+        fig["target_error_S"] = float(error[-1])
+        fig["reached"] = bool(error[-1] <= cfg.reach_S)
+        within = np.flatnonzero(error <= cfg.reach_S)
+        fig["frames_to_reach"] = int(within[0]) if within.size else None
+
+    # Feet on the surface.
+    feet = rec.leg_joints[:, :, FOOT]
+    foot_gap = surface_distance(bvh, feet.reshape(-1, 3)).reshape(n, 8) / span
+    touching = (foot_gap <= cfg.contact_gap_S).sum(axis=1)
+    fig["contact4_share"] = float(np.mean(touching >= 4))
+    fig["contact3_share"] = float(np.mean(touching >= 3))
+    fig["planted_gap_max_S"] = _nanmax(np.where(rec.contact, foot_gap, np.nan))
+
+    # Sliding feet.
+    body_step = np.linalg.norm(np.diff(centre, axis=0), axis=-1)
+    foot_step = np.linalg.norm(np.diff(feet, axis=0), axis=-1)
+    held = rec.contact[1:] & rec.contact[:-1]
+    body_speed = _nanmean(body_step) * rec.fps / span
+    foot_speed = _nanmean(foot_step[held]) * rec.fps / span
+    fig["mean_speed_S_per_s"] = body_speed
+    fig["foot_slip_S_per_s"] = foot_speed
+    if body_speed > 1e-9:
+        fig["slip_ratio"] = foot_speed / body_speed
+    else:
+        fig["slip_ratio"] = 0.0 if foot_speed <= 1e-9 else float("inf")
+
+    # Penetration: legs as chains centre -> hip -> ... -> foot, body points straight off the centre.
+    legs = np.concatenate([np.broadcast_to(centre[:, None, None], (n, 8, 1, 3)), rec.leg_joints], axis=2)
+    legs = legs.reshape(n * 8, 7, 3)
+    inside, through = _chain_crossings(bvh, legs, eps)
+    leg_depth = _depths(bvh, legs, inside).reshape(n, 8, 6) / span
+    fig["max_foot_depth_S"] = _nanmax(leg_depth[:, :, FOOT])
+    fig["joint_inside_share"] = float(np.mean((leg_depth[:, :, :FOOT] > cfg.joint_tol_S).any(axis=(1, 2))))
+    fig["bone_through_share"] = float(np.mean(through.reshape(n, 8 * 6).any(axis=1)))
+    n_body = rec.body_points.shape[1]
+    if n_body:
+        body = np.stack([np.broadcast_to(centre[:, None], rec.body_points.shape), rec.body_points], axis=2)
+        body = body.reshape(n * n_body, 2, 3)
+        inside, _ = _chain_crossings(bvh, body, eps)
+        body_depth = _depths(bvh, body, inside).reshape(n, n_body) / span
+        fig["body_inside_frames"] = int((body_depth > cfg.body_tol_S).any(axis=1).sum())
+    else:
+        fig["body_inside_frames"] = 0
+
+    # Tilt against the surface normal at the centre's nearest point, turned toward the centre.
+    up = rec.body_up / np.linalg.norm(rec.body_up, axis=-1, keepdims=True)
+    offset = centre - location
+    offset_len = np.linalg.norm(offset, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        toward = offset / offset_len
+        flip = np.where((face_normal * up).sum(-1, keepdims=True) < 0.0, -1.0, 1.0)
+        normal = np.where(offset_len > eps, toward, face_normal * flip)
+        tilt = np.degrees(np.arccos(np.clip((up * normal).sum(-1), -1.0, 1.0)))
+    fig["tilt_share_30"] = float(np.mean(tilt <= TILT_LIMIT_DEG))
+    fig["mean_tilt_deg"] = _nanmean(tilt)
+
+    # Smoothness.
+    if n > 1:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            frames = body_frames(rec.body_up, rec.body_forward)
+            relative = np.einsum("fji,fjk->fik", frames[:-1], frames[1:])
+            cos_turn = np.clip((np.trace(relative, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+        fig["max_turn_deg"] = _nanmax(np.degrees(np.arccos(cos_turn)))
+    else:
+        fig["max_turn_deg"] = 0.0
+    fig["max_jump_S"] = _nanmax(body_step) / span
+
+    arrays = (centre, rec.body_up, rec.body_forward, rec.body_points, rec.leg_joints)
+    fig["any_nan"] = bool(not all(np.isfinite(a).all() for a in arrays))
+
+    # Gait.
+    swinging = ~rec.contact
+    duty = rec.contact.mean(axis=0)
+    fig["duty_factor"] = [float(d) for d in duty]
+    fig["duty_by_leg"] = {name: float(d) for name, d in zip(LEG_NAMES, duty, strict=True)}
+    n_swing = swinging.sum(axis=1)
+    fig["max_swinging"] = int(n_swing.max())
+    fig["mean_swinging"] = float(n_swing.mean())
+    pairs = np.array(NEIGHBOUR_PAIRS)
+    fig["neighbour_swing_frames"] = int((swinging[:, pairs[:, 0]] & swinging[:, pairs[:, 1]]).any(axis=1).sum())
+    return fig
+
+
+def _fails(value: Any, limit: float, at_most: bool = True) -> bool:
+    """True when ``value`` is missing, NaN, or on the wrong side of ``limit``."""
+    if value is None:
+        return True
+    return not (value <= limit if at_most else value >= limit)
+
+
+def check_issue_targets(fig: dict[str, Any], targets: IssueTargets | None = None) -> list[str]:
+    """Failures of the figures of :func:`walk_figures` against the issue's targets, as readable sentences.
+
+    The target check is skipped when the walk had no target. An empty list means every target is met.
+    """
+    t = targets or IssueTargets()
+    failures: list[str] = []
+    if fig.get("target_error_S") is not None and _fails(fig["target_error_S"], t.reach_S):
+        failures.append(f"target not reached: final distance {fig['target_error_S']:.2f} S > {t.reach_S:g} S")
+    if _fails(fig["contact4_share"], t.contact4_share, at_most=False):
+        failures.append(f">= 4 feet on the surface in only {fig['contact4_share']:.1%} of frames "
+                        f"(needs {t.contact4_share:.0%})")
+    if _fails(fig["contact3_share"], t.contact3_share, at_most=False):
+        failures.append(f">= 3 feet on the surface in only {fig['contact3_share']:.1%} of frames "
+                        f"(needs {t.contact3_share:.0%})")
+    if _fails(fig["slip_ratio"], t.slip_ratio):
+        failures.append(f"planted feet slide: slip ratio {fig['slip_ratio']:.3f} > {t.slip_ratio:g}")
+    if _fails(fig["max_foot_depth_S"], t.foot_depth_S):
+        failures.append(f"a foot sinks {fig['max_foot_depth_S']:.3f} S below the surface (limit {t.foot_depth_S:g} S)")
+    if _fails(fig["body_inside_frames"], t.body_inside_frames):
+        failures.append(f"a body point is inside the geometry in {fig['body_inside_frames']} frames")
+    if fig["joint_inside_share"] is None or not fig["joint_inside_share"] < t.joint_inside_share:
+        failures.append(f"leg joints inside the geometry in {fig['joint_inside_share']:.1%} of frames "
+                        f"(must be < {t.joint_inside_share:.0%})")
+    if _fails(fig["tilt_share_30"], t.tilt_share_30, at_most=False):
+        failures.append(f"body within 30 degrees of the surface normal in only {fig['tilt_share_30']:.1%} "
+                        f"of frames (needs {t.tilt_share_30:.0%})")
+    if _fails(fig["max_turn_deg"], t.turn_deg):
+        failures.append(f"body turns {fig['max_turn_deg']:.1f} degrees in one frame (limit {t.turn_deg:g})")
+    if _fails(fig["max_jump_S"], t.jump_S):
+        failures.append(f"body jumps {fig['max_jump_S']:.2f} S in one frame (limit {t.jump_S:g} S)")
+    if fig["any_nan"]:
+        failures.append("the recording contains NaN or infinite values")
+    return failures

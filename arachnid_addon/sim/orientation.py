@@ -1,0 +1,183 @@
+"""Keeping the body parallel to the surface: the paper's polygon sensor, a forward wall probe, and the
+interpolated re-orientation that restarts toward each new target.
+
+Vectors are world-space (3,) numpy arrays; angles radians; times seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .surface import Hit, Surface, _rotate_axis
+
+
+class PolygonTracker:
+    """The paper's orientation sensor: which polygon is under the body, found by a ray along −up.
+
+    The ray is tested against the triangles around the last known one (the connectivity map), widening
+    ring by ring when the body outran them, then against the whole BVH; when it meets nothing (a convex
+    edge), it scans back and forth about the body's right axis at increasing angles.
+    """
+
+    def __init__(self, surface: Surface, rings: int = 2):
+        from .topology import vertex_triangles, weld_vertices
+
+        remap, welded = weld_vertices(surface.vertices, 1e-6 * max(surface.extent, 1e-6))
+        self._tris = remap[surface.triangles]
+        self._offsets, self._tri_ids = vertex_triangles(self._tris, len(welded))
+        self._surface = surface
+        self.rings = rings
+        self._a = surface.vertices[surface.triangles[:, 0]]
+        self._e1 = surface.vertices[surface.triangles[:, 1]] - self._a
+        self._e2 = surface.vertices[surface.triangles[:, 2]] - self._a
+
+    def _neighbourhood(self, tri: int, rings: int) -> np.ndarray:
+        from .topology import triangle_rings
+
+        return triangle_rings(tri, self._offsets, self._tri_ids, self._tris, rings)
+
+    def _ray_local(self, cand: np.ndarray, origin: np.ndarray, direction: np.ndarray, max_dist: float):
+        """Möller–Trumbore against candidate triangles ``cand`` (K,); returns (index, distance) or None."""
+        e1, e2 = self._e1[cand], self._e2[cand]
+        p = np.cross(direction, e2)
+        det = np.einsum("ij,ij->i", e1, p)
+        ok = np.abs(det) > 1e-15
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        t_vec = origin - self._a[cand]
+        u = np.einsum("ij,ij->i", t_vec, p) * inv
+        q = np.cross(t_vec, e1)
+        v = (q @ direction) * inv
+        t = np.einsum("ij,ij->i", e2, q) * inv
+        good = ok & (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9) & (t > 0) & (t <= max_dist)
+        if not good.any():
+            return None
+        k = np.argmin(np.where(good, t, np.inf))
+        return int(cand[k]), float(t[k])
+
+    def sense(self, origin: np.ndarray, up: np.ndarray, right: np.ndarray, tri: int, max_dist: float):
+        """Find the polygon under ``origin`` (3,) along −``up`` (3,).
+
+        Returns (Hit, scanned) where ``scanned`` says the scanning ray was needed, or (None, True).
+        """
+        down = -up
+        if tri >= 0:
+            for rings in range(1, self.rings + 1):
+                found = self._ray_local(self._neighbourhood(tri, rings), origin, down, max_dist)
+                if found is not None:
+                    index, dist = found
+                    n = self._surface.normals[index]
+                    if np.dot(n, up) < 0:
+                        n = -n
+                    return Hit(origin + down * dist, n, index, dist), False
+        hit = self._surface.ray(origin, down, max_dist)
+        if hit is not None:
+            return hit, False
+        for angle in np.deg2rad([15, 30, 45, 60, 75, 90, 110, 130, 150]):
+            for sign in (1.0, -1.0):
+                d = _rotate_axis(down, right, sign * angle)
+                hit = self._surface.ray(origin, d, max_dist * 1.5)
+                if hit is not None:
+                    return hit, True
+        return None, True
+
+
+def slerp_unit(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
+    """Spherical interpolation between unit vectors ``a`` and ``b`` (3,), ``t`` in [0, 1]."""
+    c = float(np.clip(np.dot(a, b), -1.0, 1.0))
+    angle = np.arccos(c)
+    if angle < 1e-6:
+        return b.copy()
+    if angle > np.pi - 1e-4:
+        # Opposite vectors: turn about any perpendicular axis.
+        axis = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(axis) < 1e-6:
+            axis = np.cross(a, [0.0, 1.0, 0.0])
+        return _rotate_axis(a, axis / np.linalg.norm(axis), angle * t)
+    s = np.sin(angle)
+    return (np.sin((1 - t) * angle) * a + np.sin(t * angle) * b) / s
+
+
+EASINGS = {
+    "LINEAR": lambda t: t,
+    "COSINE": lambda t: 0.5 - 0.5 * np.cos(np.pi * t),
+    "SMOOTH": lambda t: t * t * (3.0 - 2.0 * t),
+}
+
+
+@dataclass
+class UpInterpolator:
+    """The body's up vector easing from where it was toward the latest target orientation.
+
+    A new target (more than ``retarget_rad`` away from the current one) restarts the interpolation from
+    the current up, as in the paper. The duration grows with the angle to turn, so big turns stay slow.
+
+    Attributes
+    ----------
+    current, start, target : (3,) unit vectors.  elapsed, duration : seconds.
+    """
+
+    current: np.ndarray
+    start: np.ndarray
+    target: np.ndarray
+    elapsed: float = 0.0
+    duration: float = 0.0
+    mode: str = "SMOOTH"
+    base_time: float = 0.2
+    retarget_rad: float = np.deg2rad(1.0)
+
+    @classmethod
+    def at(cls, up: np.ndarray, mode: str = "SMOOTH", base_time: float = 0.2) -> UpInterpolator:
+        return cls(up.copy(), up.copy(), up.copy(), 0.0, 0.0, mode, base_time)
+
+    def set_target(self, target: np.ndarray) -> None:
+        """Aim at ``target`` (3,) unit; restarts the interpolation when it differs from the current target."""
+        if np.arccos(np.clip(np.dot(target, self.target), -1, 1)) < self.retarget_rad:
+            return
+        angle = np.arccos(np.clip(np.dot(target, self.current), -1, 1))
+        self.start = self.current.copy()
+        self.target = target.copy()
+        self.elapsed = 0.0
+        self.duration = self.base_time * max(1.0, angle / np.deg2rad(45.0))
+
+    def step(self, dt: float, max_turn: float) -> np.ndarray:
+        """Advance ``dt`` seconds, turning at most ``max_turn`` radians; returns the new current up."""
+        self.elapsed += dt
+        t = 1.0 if self.duration <= 0 else min(1.0, self.elapsed / self.duration)
+        want = slerp_unit(self.start, self.target, float(EASINGS[self.mode](t)))
+        angle = np.arccos(np.clip(np.dot(want, self.current), -1, 1))
+        if angle > max_turn:
+            want = slerp_unit(self.current, want, max_turn / angle)
+        self.current = want / np.linalg.norm(want)
+        return self.current
+
+
+def wall_ahead(surface: Surface, origin: np.ndarray, forward: np.ndarray, up: np.ndarray,
+               distance: float) -> Hit | None:
+    """The forward probe: a surface ahead within ``distance`` metres that is steeper than 25° to ``up``.
+
+    Senses walls before the body reaches them, so it turns up concave corners (the inside of a cube).
+    """
+    hit = surface.ray(origin, forward, distance)
+    if hit is None or np.dot(hit.normal, up) > np.cos(np.deg2rad(25.0)):
+        return None
+    return hit
+
+
+def body_frame(up: np.ndarray, forward_hint: np.ndarray, previous_forward: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation with columns right, forward, up: the body frame in world space.
+
+    ``forward_hint`` is projected onto the plane of ``up``; when it is too short (standing still, or
+    heading along ``up``), the previous forward is projected instead.
+    """
+    f = forward_hint - np.dot(forward_hint, up) * up
+    if np.linalg.norm(f) < 1e-6:
+        f = previous_forward - np.dot(previous_forward, up) * up
+    if np.linalg.norm(f) < 1e-6:
+        f = np.cross(up, [1.0, 0.0, 0.0])
+        if np.linalg.norm(f) < 1e-6:
+            f = np.cross(up, [0.0, 1.0, 0.0])
+    f = f / np.linalg.norm(f)
+    r = np.cross(f, up)
+    return np.stack([r, f, up], axis=1)

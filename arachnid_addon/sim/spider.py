@@ -1,0 +1,415 @@
+"""One step of the whole spider: behaviour, steering, surface-following body, orientation, gait, IK.
+
+``World`` holds what does not change during a simulation (the surface and its queries); ``SpiderState``
+holds everything that does, and is copyable with ``copy.deepcopy`` (the Blender shell caches one per
+frame so that frame N always looks the same). ``step_spiders`` advances a list of spiders by ``dt``
+seconds, solving all their legs in one IK batch.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import gait as gait_mod
+from .behaviour import PauseSettings, PauseState, pause_step
+from .ik import IKSolver
+from .orientation import PolygonTracker, UpInterpolator, body_frame, slerp_unit, wall_ahead
+from .skeleton import BACK_LEGS, FRONT_LEGS, LEG_NAMES, N_LEGS, Skeleton, build_skeleton, leg_fk
+from .steering import SteeringSettings, arrive_velocity, integrate, tangent, wander_update, wander_velocity
+from .stepping import find_foothold, swing_control, swing_point
+from .surface import Surface, Walker, _rotate_axis
+
+
+@dataclass(frozen=True)
+class SpiderParams:
+    """A spider's settings (the Blender shell fills these from ``rig.arachnid``).
+
+    span : leg span S, metres.  speed : cruising speed, m/s.  seed : random seed.
+    target : (3,) world point to travel to, or None to wander.
+    wander_size : radians; wander_rate : displacements per second; wander_bias : rad/s manual turn.
+    stride, step_height, body_height : multipliers of the species' natural values.
+    orient_interp : LINEAR, COSINE or SMOOTH; orient_time : seconds for a 45° re-orientation.
+    """
+
+    span: float = 0.25
+    species: str = "huntsman"
+    speed: float = 0.25
+    seed: int = 0
+    target: tuple[float, float, float] | None = None
+    wander_size: float = 0.6
+    wander_rate: float = 2.0
+    wander_bias: float = 0.0
+    gait: str = "TETRAPOD"
+    stride: float = 1.0
+    step_height: float = 1.0
+    body_height: float = 1.0
+    pause: PauseSettings = field(default_factory=PauseSettings)
+    orient_interp: str = "SMOOTH"
+    orient_time: float = 0.2
+    steering: SteeringSettings = field(default_factory=SteeringSettings)
+    gait_settings: gait_mod.GaitSettings | None = None
+
+
+@dataclass
+class SpiderState:
+    """Everything about one spider that changes from frame to frame (world space, metres, seconds)."""
+
+    time: float
+    walker: Walker
+    velocity: np.ndarray
+    up: UpInterpolator
+    frame: np.ndarray  # (3, 3) body rotation, columns right / forward / up
+    origin: np.ndarray  # (3,) the point under the body on the surface: the rig's root bone
+    tracker_tri: int
+    wander_angle: float
+    gait: gait_mod.GaitState
+    feet: np.ndarray  # (8, 3) foot targets (planted: where they landed)
+    foot_normals: np.ndarray  # (8, 3)
+    swing_start: np.ndarray
+    swing_ctrl: np.ndarray
+    swing_end: np.ndarray
+    swing_end_normal: np.ndarray
+    angles: np.ndarray  # (8, 7) joint angles, radians
+    residual: np.ndarray  # (8,) IK residual, metres
+    abdomen_pitch: float
+    pause: PauseState
+    rng: np.random.Generator
+    yaw_rate: float = 0.0  # rad/s about the body up, signed (counter-clockwise seen from above)
+    arrived: bool = False
+    follower: object | None = None
+    route_found: bool = False
+
+    @property
+    def contact(self) -> np.ndarray:
+        """(8,) bool, True while a foot is planted."""
+        return ~self.gait.swinging
+
+    def copy(self) -> SpiderState:
+        return copy.deepcopy(self)
+
+
+class Spider:
+    """A spider's unchanging parts: its parameters, skeleton, IK solver and derived sizes."""
+
+    def __init__(self, params: SpiderParams):
+        self.params = params
+        base = build_skeleton(params.span, params.species)
+        self.skeleton = _scaled_height(base, params.body_height)
+        self.solver = IKSolver(self.skeleton)
+        S = params.span
+        self.S = S
+        self.h = self.skeleton.body_height
+        # The body rides on a ball of this radius rolling over the surface: concave corners are sensed
+        # early enough for the whole body to turn without touching the wall.
+        self.ball = max(0.28 * S, 1.2 * self.h)
+        self.gait_settings = params.gait_settings or gait_mod.GaitSettings(pattern=params.gait)
+        self.step_height = 0.09 * S * params.step_height
+        self.probe_radius = 0.05 * S
+
+
+@dataclass
+class World:
+    """The static surface and its sensors, shared by every spider in it."""
+
+    surface: Surface
+    tracker: PolygonTracker
+    route_graph: object | None = None
+
+    @classmethod
+    def build(cls, vertices: np.ndarray, triangles: np.ndarray) -> World:
+        surface = Surface(vertices, triangles)
+        return cls(surface, PolygonTracker(surface))
+
+    def route(self, start: np.ndarray, goal: np.ndarray, reach: float):
+        """A polyline over the surface from ``start`` to ``goal`` (both (3,)), or None if unreachable."""
+        from .route import RouteGraph
+
+        if self.route_graph is None or getattr(self.route_graph, "reach", reach) < reach:
+            self.route_graph = RouteGraph.build(self.surface.vertices, self.surface.triangles, self.surface.bvh,
+                                                reach)
+        return self.route_graph.path(start, goal)
+
+
+def _scaled_height(skel: Skeleton, factor: float) -> Skeleton:
+    if abs(factor - 1.0) < 1e-9:
+        return skel
+    # A different body height is the same skeleton with hips raised or lowered and the rest pose re-solved.
+    skel = copy.deepcopy(skel)
+    dz = skel.body_height * (factor - 1.0)
+    skel.body_height *= factor
+    skel.hips = skel.hips + np.array([0.0, 0.0, dz])
+    solver = IKSolver(skel)
+    skel.rest_angles, _ = solver.solve(skel.rest_angles, skel.neutral_feet, iterations=60)
+    from .skeleton import _rest_bones
+
+    skel.bones = _rest_bones(skel)
+    return skel
+
+
+def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.ndarray | None = None,
+                up_hint: np.ndarray | None = None) -> SpiderState:
+    """The spider standing on the surface point nearest ``position``, oriented to that surface.
+
+    ``forward`` (3,) is the preferred heading (projected onto the surface), ``up_hint`` which side of a
+    surface to stand on when ``position`` lies exactly on it.
+    """
+    surface = world.surface
+    position = np.asarray(position, float)
+    walker = Walker.drop(surface, position, spider.ball, up_hint)
+    up = walker.normal.copy()
+    fwd = np.array(forward if forward is not None else (0.0, 1.0, 0.0), float)
+    frame = body_frame(up, fwd, np.cross(up, [1.0, 0.0, 0.0]) + np.cross(up, [0.0, 1.0, 0.0]))
+    center = walker.center - (spider.ball - spider.h) * up
+    origin = center - spider.h * up
+    skel = spider.skeleton
+    feet = np.empty((N_LEGS, 3))
+    normals = np.empty((N_LEGS, 3))
+    hips_world = origin + skel.hips @ frame.T
+    for leg in range(N_LEGS):
+        offset = frame @ skel.neutral_feet[leg]
+        hit = find_foothold(surface, walker.ground, up, offset, hips_world[leg], 0.97 * skel.reach[leg],
+                            spider.probe_radius)
+        if hit is None:
+            hit = surface.nearest(origin + offset)
+        feet[leg] = hit.point
+        normals[leg] = hit.normal
+    rng = np.random.default_rng(spider.params.seed)
+    state = SpiderState(
+        time=0.0, walker=walker, velocity=np.zeros(3), up=UpInterpolator.at(up, spider.params.orient_interp,
+                                                                             spider.params.orient_time),
+        frame=frame, origin=origin, tracker_tri=-1, wander_angle=0.0, gait=gait_mod.GaitState(),
+        feet=feet, foot_normals=normals, swing_start=feet.copy(), swing_ctrl=feet.copy(), swing_end=feet.copy(),
+        swing_end_normal=normals.copy(), angles=skel.rest_angles.copy(), residual=np.zeros(N_LEGS),
+        abdomen_pitch=0.0, pause=PauseState(), rng=rng,
+    )
+    if spider.params.target is not None:
+        from .route import PathFollower
+
+        path = world.route(walker.ground, np.asarray(spider.params.target, float), 0.3 * spider.S)
+        state.route_found = path is not None
+        if path is not None:
+            state.follower = PathFollower(path)
+    local = _to_body(state, feet)
+    state.angles, state.residual = spider.solver.solve(state.angles, local, iterations=30)
+    return state
+
+
+def _to_body(state: SpiderState, points: np.ndarray) -> np.ndarray:
+    """World points (N, 3) into the body frame of ``state``."""
+    return (points - state.origin) @ state.frame
+
+
+def _desired_velocity(world: World, spider: Spider, state: SpiderState, dt: float, paused: bool) -> np.ndarray:
+    p = spider.params
+    n = state.walker.normal
+    if paused or state.arrived:
+        return np.zeros(3)
+    if p.target is not None:
+        if state.follower is None:
+            return np.zeros(3)  # no route over the surface: stay put rather than walk through things
+        ground = state.walker.ground
+        ahead = state.follower.lookahead(ground, p.steering.lookahead_share * spider.S)
+        remaining = state.follower.remaining(ground)
+        if remaining <= p.steering.arrive_tolerance_share * spider.S:
+            state.arrived = True
+            return np.zeros(3)
+        return arrive_velocity(tangent(ahead - ground, n), remaining, p.speed, spider.S, p.steering)
+    state.wander_angle = wander_update(state.wander_angle, state.rng, dt, p.wander_size, p.wander_rate,
+                                       p.wander_bias)
+    forward = tangent(state.frame[:, 1], n)
+    fn = np.linalg.norm(forward)
+    forward = forward / fn if fn > 1e-9 else state.frame[:, 1]
+    return wander_velocity(forward, n, state.wander_angle, p.speed, p.steering)
+
+
+def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
+    """Behaviour, steering, locomotion and orientation of the body for one step of ``dt`` seconds."""
+    p = spider.params
+    walking = np.linalg.norm(state.velocity) > 0.2 * p.speed
+    paused = pause_step(state.pause, p.pause, state.rng, dt, walking)
+    desired = _desired_velocity(world, spider, state, dt, paused)
+    state.velocity = integrate(state.velocity, desired, state.walker.normal, dt, p.speed, p.steering)
+    speed = float(np.linalg.norm(state.velocity))
+    if speed > 1e-9:
+        direction = state.walker.advance(world.surface, state.velocity / speed, speed * dt)
+        state.velocity = direction * speed
+    else:
+        state.walker.settle(world.surface, 1)
+    # Orientation: polygon under the body (paper), a wall sensed ahead (forward probe), interpolation.
+    up = state.up.current
+    center = state.walker.center
+    hit, _scanned = world.tracker.sense(center, up, state.frame[:, 0], state.tracker_tri, 3.0 * spider.ball)
+    target = state.walker.normal if hit is None else hit.normal
+    if hit is not None:
+        state.tracker_tri = hit.index
+        if np.dot(target, state.walker.normal) < np.cos(np.deg2rad(75.0)):
+            target = state.walker.normal
+    heading = state.velocity / speed if speed > 1e-9 else state.frame[:, 1]
+    wall = wall_ahead(world.surface, center, tangent(heading, up), up, 1.6 * spider.ball)
+    if wall is not None:
+        closeness = float(np.clip((1.6 * spider.ball - wall.distance) / (0.9 * spider.ball), 0.0, 1.0))
+        target = slerp_unit(target, wall.normal, 0.5 * closeness)
+    state.up.set_target(target)
+    new_up = state.up.step(dt, np.deg2rad(12.0))
+    previous_forward = state.frame[:, 1]
+    frame = body_frame(new_up, heading if speed > 0.05 * p.speed else previous_forward, previous_forward)
+    # bound the heading change per step (believable turning, no flips)
+    f_new = frame[:, 1]
+    f_old = tangent(previous_forward, new_up)
+    if np.linalg.norm(f_old) > 1e-6:
+        f_old /= np.linalg.norm(f_old)
+        ang = np.arccos(np.clip(np.dot(f_old, f_new), -1, 1))
+        limit = np.deg2rad(6.0)
+        if ang > limit:
+            frame = body_frame(new_up, slerp_unit(f_old, f_new, limit / ang), previous_forward)
+    turn = np.cross(previous_forward, frame[:, 1])
+    state.yaw_rate = float(np.arcsin(np.clip(np.dot(turn, new_up), -1.0, 1.0))) / dt if dt > 0 else 0.0
+    state.frame = frame
+    body_center = state.walker.center - (spider.ball - spider.h) * new_up
+    state.origin = body_center - spider.h * new_up
+    state.time += dt
+
+
+def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
+    """Gait timing, stride targets and swing paths for one step (the IK comes after, batched)."""
+    p = spider.params
+    gs = spider.gait_settings
+    skel = spider.skeleton
+    speed = float(np.linalg.norm(state.velocity))
+    speed_share = speed / spider.S
+    moving = speed > 0.05 * p.speed and speed > 1e-6
+    duty = gait_mod.duty_factor(gs, speed_share)
+    freq = gait_mod.stride_frequency(gs, max(speed_share, 1e-3), p.stride)
+    offsets = gait_mod.phase_offsets(gs.pattern, duty)
+    g = state.gait
+    if moving:
+        g.phase += freq * dt
+    # Swinging feet move along their arcs; landed feet plant.
+    if g.swinging.any():
+        g.swing_t[g.swinging] += dt / g.swing_time[g.swinging]
+        idx = np.flatnonzero(g.swinging)
+        state.feet[idx] = swing_point(state.swing_start[idx], state.swing_ctrl[idx], state.swing_end[idx],
+                                      g.swing_t[idx])
+        landed = idx[g.swing_t[idx] >= 1.0]
+        state.feet[landed] = state.swing_end[landed]
+        state.foot_normals[landed] = state.swing_end_normal[landed]
+        g.swinging[landed] = False
+    # Reflex: planted feet near the end of their reach, or far behind where they should be.
+    hips_world = state.origin + skel.hips @ state.frame.T
+    reach = skel.reach
+    dist = np.linalg.norm(state.feet - hips_world, axis=1)
+    neutral_world = state.origin + skel.neutral_feet @ state.frame.T
+    drift = np.linalg.norm(state.feet - neutral_world, axis=1)
+    stride_len = speed / freq if moving else 0.0
+    reflex = ~g.swinging & ((dist > 0.9 * reach) | (state.residual > 0.02 * spider.S)
+                            | (drift > max(0.75 * stride_len, 0.12 * spider.S) + 0.08 * spider.S))
+    if not moving:
+        reflex &= drift > 0.16 * spider.S
+    lift = gait_mod.legs_to_lift(g, offsets, duty, moving, reflex)
+    if not lift.any():
+        return
+    swing_time = max(gs.min_swing_s, (1.0 - duty) / freq) if moving else 0.2
+    stance_time = duty / freq if moving else 0.0
+    lead = state.velocity * (swing_time + 0.5 * stance_time)
+    future_origin = state.origin + lead
+    up = state.frame[:, 2]
+    # Turning: aim where the neutral foot will be once the body has turned on.
+    yaw = float(np.clip(state.yaw_rate * (swing_time + 0.5 * stance_time), -0.6, 0.6))
+    future_frame = body_frame(up, _rotate_axis(state.frame[:, 1], up, yaw), state.frame[:, 1])
+    for leg in np.flatnonzero(lift):
+        offset = future_frame @ skel.neutral_feet[leg] + lead
+        hip_future = future_origin + future_frame @ skel.hips[leg]
+        hit = find_foothold(world.surface, state.walker.ground, state.walker.normal, offset, hip_future,
+                            0.93 * reach[leg], spider.probe_radius)
+        if hit is None:
+            continue
+        if np.linalg.norm(hit.point - state.feet[leg]) < 0.01 * spider.S:
+            continue  # already there: no step needed
+        g.swinging[leg] = True
+        g.swing_t[leg] = 0.0
+        g.swing_time[leg] = swing_time
+        state.swing_start[leg] = state.feet[leg]
+        state.swing_end[leg] = hit.point
+        state.swing_end_normal[leg] = hit.normal
+        height = spider.step_height * (1.0 if moving else 0.6)
+        n_start = state.foot_normals[leg] if np.dot(state.foot_normals[leg], up) > -0.5 else up
+        state.swing_ctrl[leg] = swing_control(world.surface, state.feet[leg], hit.point, n_start, hit.normal, height)
+
+
+def finish_pose(spider: Spider, state: SpiderState) -> None:
+    """Body details after the IK: the abdomen bend from the front/back feet elevation difference."""
+    local = _to_body(state, state.feet)
+    front = local[FRONT_LEGS].mean(axis=0)
+    back = local[BACK_LEGS].mean(axis=0)
+    # Pitch of the line from the back feet to the front feet, in the body's sagittal plane.
+    elevation = np.arctan2(front[2] - back[2], max(front[1] - back[1], 1e-6))
+    target = float(np.clip(-0.8 * elevation, -0.5, 0.5))
+    state.abdomen_pitch += (target - state.abdomen_pitch) * 0.35
+
+
+def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState], dt: float,
+                 solver: IKSolver | None = None, iterations: int = 4) -> None:
+    """Advance every spider by ``dt`` seconds in place; their legs are solved in one IK batch.
+
+    ``solver`` may be a precomputed ``IKSolver.concat`` of the spiders' solvers (saves rebuilding it).
+    """
+    for spider, state in zip(spiders, states, strict=True):
+        advance_body(world, spider, state, dt)
+        advance_legs(world, spider, state, dt)
+    if solver is None:
+        solver = spiders[0].solver if len(spiders) == 1 else IKSolver.concat([s.solver for s in spiders])
+    angles = np.concatenate([s.angles for s in states])
+    targets = np.concatenate([_to_body(s, s.feet) for s in states])
+    angles, residual = solver.solve(angles, targets, iterations=iterations)
+    for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
+        state.angles = angles[k * N_LEGS:(k + 1) * N_LEGS]
+        state.residual = residual[k * N_LEGS:(k + 1) * N_LEGS]
+        finish_pose(spider, state)
+
+
+def step(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
+    """Advance one spider by ``dt`` seconds in place."""
+    step_spiders(world, [spider], [state], dt)
+
+
+@dataclass
+class FrameRecord:
+    """What one frame of a spider looks like, world space: enough to pose a rig or measure a walk."""
+
+    origin: np.ndarray  # (3,)
+    frame: np.ndarray  # (3, 3)
+    body_center: np.ndarray  # (3,)
+    body_points: np.ndarray  # (P, 3)
+    leg_joints: np.ndarray  # (8, 6, 3)
+    contact: np.ndarray  # (8,)
+    angles: np.ndarray  # (8, 7)
+    abdomen_pitch: float
+    palps: np.ndarray  # (2, 2)
+
+
+def record(spider: Spider, state: SpiderState) -> FrameRecord:
+    """The world-space pose of ``state``."""
+    skel = spider.skeleton
+    joints, _ = leg_fk(skel.hips, skel.mounts, skel.lengths, state.angles)
+    R = state.frame
+    world_joints = state.origin + joints @ R.T
+    pts = skel.body_points()
+    # abdomen points follow the abdomen bend about the pedicel
+    ab = pts[:, 1] < skel.pedicel_y
+    c, s = np.cos(state.abdomen_pitch), np.sin(state.abdomen_pitch)
+    rel = pts[ab] - np.array([0.0, skel.pedicel_y, skel.body_height])
+    rot = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    pts = pts.copy()
+    pts[ab] = rel @ rot.T + np.array([0.0, skel.pedicel_y, skel.body_height])
+    center = state.origin + R[:, 2] * skel.body_height
+    return FrameRecord(state.origin.copy(), R.copy(), center, state.origin + pts @ R.T, world_joints,
+                       state.contact.copy(), state.angles.copy(), state.abdomen_pitch, state.pause.palps.copy())
+
+
+__all__ = [
+    "LEG_NAMES", "Spider", "SpiderParams", "SpiderState", "World", "FrameRecord", "record", "start_state", "step",
+    "step_spiders",
+]

@@ -1,0 +1,105 @@
+"""Reynolds steering on a point mass in the surface's tangent plane, integrated with forward Euler.
+
+Behaviours return a desired velocity (3,) m/s; the vehicle turns it into a bounded steering force, and
+the force into a new velocity. Everything is projected onto the plane of the surface normal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .surface import _rotate_axis
+
+
+@dataclass(frozen=True)
+class SteeringSettings:
+    """Vehicle limits, relative to the cruising speed.
+
+    accel_share : the largest steering acceleration, in cruising speeds per second.
+    turn_rate_rad : the largest heading change, radians per second.
+    wander_distance_share, wander_radius_share : the wander circle ahead, in leg spans.
+    arrive_radius_share : distance (S) over which the spider slows down before its target.
+    arrive_tolerance_share : distance (S) to the target at which it stops.
+    lookahead_share : how far ahead (S) on its route the spider aims.
+    """
+
+    accel_share: float = 4.0
+    turn_rate_rad: float = np.deg2rad(100.0)
+    wander_distance_share: float = 1.0
+    wander_radius_share: float = 0.5
+    arrive_radius_share: float = 0.6
+    arrive_tolerance_share: float = 0.12
+    lookahead_share: float = 0.45
+
+
+def tangent(v: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """``v`` (3,) with its component along unit ``normal`` (3,) removed."""
+    return v - np.dot(v, normal) * normal
+
+
+def wander_update(angle: float, rng: np.random.Generator, dt: float, size: float, rate: float,
+                  bias: float) -> float:
+    """Advance the wander angle (radians) over ``dt`` seconds.
+
+    Displacements of typical size ``size`` radians arrive at ``rate`` per second (a Poisson process):
+    small and frequent make smooth arcs, large and rare make erratic darts. ``bias`` (rad/s) is the
+    manual override, a steady turn added on top.
+    """
+    n = rng.poisson(rate * dt) if rate > 0 else 0
+    if n:
+        angle += float(rng.normal(0.0, size, n).sum())
+    angle += bias * dt
+    # Keep the wander point on the front half of the circle so the heading stays coherent.
+    return float(np.clip(angle, -0.5 * np.pi, 0.5 * np.pi))
+
+
+def wander_velocity(forward: np.ndarray, normal: np.ndarray, angle: float, speed: float,
+                    settings: SteeringSettings) -> np.ndarray:
+    """Desired velocity toward the point at ``angle`` on the wander circle ahead (Reynolds' wander)."""
+    d, r = settings.wander_distance_share, settings.wander_radius_share
+    heading = np.arctan2(r * np.sin(angle), d + r * np.cos(angle))
+    return _rotate_axis(forward, normal, heading) * speed
+
+
+def arrive_velocity(direction: np.ndarray, remaining: float, speed: float, span: float,
+                    settings: SteeringSettings) -> np.ndarray:
+    """Desired velocity along ``direction`` (3,) slowing within the arrive radius; zero at the target."""
+    if remaining <= settings.arrive_tolerance_share * span:
+        return np.zeros(3)
+    slow = min(1.0, remaining / (settings.arrive_radius_share * span))
+    norm = np.linalg.norm(direction)
+    if norm < 1e-12:
+        return np.zeros(3)
+    return direction / norm * speed * max(slow, 0.15)
+
+
+def integrate(velocity: np.ndarray, desired: np.ndarray, normal: np.ndarray, dt: float, speed: float,
+              settings: SteeringSettings) -> np.ndarray:
+    """One forward-Euler step of the point mass: bounded force toward ``desired``, bounded turning.
+
+    Returns the new velocity (3,), in the tangent plane of ``normal``, no faster than ``speed``.
+    """
+    v = tangent(velocity, normal)
+    desired = tangent(desired, normal)
+    force = desired - v
+    max_force = settings.accel_share * max(speed, 1e-9)
+    fn = np.linalg.norm(force)
+    if fn > max_force * dt:
+        force *= max_force * dt / fn
+    new_v = v + force
+    # bound the heading change for a believable turn rate
+    old_s, new_s = np.linalg.norm(v), np.linalg.norm(new_v)
+    if old_s > 1e-9 and new_s > 1e-9:
+        c = np.clip(np.dot(v, new_v) / (old_s * new_s), -1.0, 1.0)
+        angle = np.arccos(c)
+        max_turn = settings.turn_rate_rad * dt
+        if angle > max_turn:
+            axis = np.cross(v, new_v)
+            an = np.linalg.norm(axis)
+            axis = axis / an if an > 1e-12 else normal
+            new_v = _rotate_axis(v / old_s, axis, max_turn) * new_s
+    if new_s > speed:
+        new_v *= speed / new_s
+    return tangent(new_v, normal)

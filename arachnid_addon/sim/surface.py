@@ -1,0 +1,211 @@
+"""The surface the spiders walk on: one world-space triangle set, its BVH and the queries on it.
+
+All points, directions and distances are world-space numpy arrays in metres. Surfaces may be open,
+one-sided, made of separate touching objects, and contain degenerate triangles (dropped on input).
+Which side of a surface counts as "outside" is decided by where the spider is, never by face normals:
+returned normals are always turned to face the query point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from mathutils import Vector
+from mathutils.bvhtree import BVHTree
+
+
+@dataclass(frozen=True)
+class Hit:
+    """A point on the surface: position (3,), unit normal (3,) facing the query, triangle index, distance."""
+
+    point: np.ndarray
+    normal: np.ndarray
+    index: int
+    distance: float
+
+
+class Surface:
+    """Triangles merged from all surface meshes, with a BVH and per-triangle normals.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array, world space, metres.
+    triangles : (T, 3) int array of vertex indices.
+    """
+
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray):
+        vertices = np.asarray(vertices, dtype=np.float64)
+        triangles = np.asarray(triangles, dtype=np.int64)
+        if vertices.ndim != 2 or vertices.shape[1] != 3:
+            raise ValueError(f"vertices must have shape (V, 3), got {vertices.shape}")
+        if triangles.ndim != 2 or triangles.shape[1] != 3:
+            raise ValueError(f"triangles must have shape (T, 3), got {triangles.shape}")
+        if not np.all(np.isfinite(vertices)):
+            raise ValueError("vertices contain NaN or infinite coordinates")
+        if triangles.size and (triangles.min() < 0 or triangles.max() >= len(vertices)):
+            raise ValueError("triangles index vertices that do not exist")
+        a, b, c = (vertices[triangles[:, k]] for k in range(3))
+        cross = np.cross(b - a, c - a)
+        area2 = np.linalg.norm(cross, axis=1)
+        extent = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
+        keep = area2 > (1e-12 * max(extent, 1e-9) ** 2)
+        self.dropped = int((~keep).sum())
+        self.vertices = vertices
+        self.triangles = triangles[keep]
+        if len(self.triangles) == 0:
+            raise ValueError("the surface has no triangles with area")
+        self.normals = cross[keep] / area2[keep, None]
+        self.extent = extent
+        self.bvh = BVHTree.FromPolygons(vertices.tolist(), self.triangles.tolist(), all_triangles=True)
+        self.ray_count = 0
+
+    @property
+    def n_triangles(self) -> int:
+        return len(self.triangles)
+
+    def _hit(self, found, origin: np.ndarray) -> Hit | None:
+        loc, normal, index, dist = found
+        if loc is None:
+            return None
+        p = np.array(loc)
+        n = self.normals[index]
+        if np.dot(n, origin - p) < 0.0:
+            n = -n
+        return Hit(p, n, index, dist)
+
+    def ray(self, origin: np.ndarray, direction: np.ndarray, distance: float) -> Hit | None:
+        """First hit of the ray from ``origin`` (3,) along unit ``direction`` (3,) within ``distance`` metres."""
+        self.ray_count += 1
+        return self._hit(self.bvh.ray_cast(Vector(origin), Vector(direction), distance), origin)
+
+    def nearest(self, point: np.ndarray, distance: float | None = None) -> Hit | None:
+        """Nearest surface point to ``point`` (3,), within ``distance`` metres if given."""
+        self.ray_count += 1
+        found = self.bvh.find_nearest(Vector(point)) if distance is None else \
+            self.bvh.find_nearest(Vector(point), distance)
+        return self._hit(found, point)
+
+    def foothold(self, point: np.ndarray, up: np.ndarray, reach: float) -> Hit | None:
+        """The surface point under or over ``point`` along the unit ``up`` (3,), as the paper's ±up ray casts.
+
+        Casts from ``point + up * reach`` downward, and from ``point`` upward (for a point that ended up
+        under the terrain), and keeps the hit nearest to ``point``; None when both miss.
+        """
+        down = self.ray(point + up * reach, -up, 2.0 * reach)
+        if down is not None:
+            return down
+        return self.ray(point, up, reach)
+
+
+def _rotate_between(v: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotate vector(s) ``v`` (..., 3) by the smallest rotation taking unit ``a`` (3,) to unit ``b`` (3,)."""
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis)
+    c = float(np.dot(a, b))
+    if s < 1e-12:
+        return v if c > 0 else v - 2.0 * np.multiply.outer(v @ a, a) if np.ndim(v) > 1 else v - 2.0 * np.dot(v, a) * a
+    k = axis / s
+    return v * c + np.cross(k, v) * s + np.multiply.outer(v @ k, k).reshape(np.shape(v)) * (1.0 - c)
+
+
+@dataclass
+class Walker:
+    """A point kept at ``radius`` from the surface while it travels over it (the surface-following probe).
+
+    It clips at walls ahead (the walker turns up a concave corner) and wraps over convex edges (it rolls
+    around them), carrying its direction of travel with it; the paper's proposed fix (section 5.1).
+
+    Attributes
+    ----------
+    center : (3,) position at ``radius`` from the surface, metres.
+    normal : (3,) unit direction from the nearest surface point to ``center``.
+    radius : metres.
+    """
+
+    center: np.ndarray
+    normal: np.ndarray
+    radius: float
+
+    @classmethod
+    def drop(cls, surface: Surface, point: np.ndarray, radius: float, up_hint: np.ndarray | None = None) -> Walker:
+        """Place a walker on the surface point nearest ``point``, on the side ``point`` is on."""
+        hit = surface.nearest(point)
+        n = hit.normal
+        offset = point - hit.point
+        dist = np.linalg.norm(offset)
+        if dist > 1e-9 * max(surface.extent, 1.0):
+            n = offset / dist
+        elif up_hint is not None and np.dot(n, up_hint) < 0:
+            n = -n
+        w = cls(hit.point + n * radius, n, radius)
+        w.settle(surface)
+        return w
+
+    @property
+    def ground(self) -> np.ndarray:
+        """(3,) the surface point under the walker."""
+        return self.center - self.normal * self.radius
+
+    def settle(self, surface: Surface, iterations: int = 4) -> None:
+        """Re-project to exactly ``radius`` from the surface (a concave corner may need a few rounds)."""
+        for _ in range(iterations):
+            hit = surface.nearest(self.center, 2.0 * self.radius)
+            if hit is None:
+                return
+            offset = self.center - hit.point
+            dist = np.linalg.norm(offset)
+            n = offset / dist if dist > 1e-12 else hit.normal
+            if np.dot(n, self.normal) < -0.5 and dist < 0.5 * self.radius:
+                n = hit.normal if np.dot(hit.normal, self.normal) > 0 else -hit.normal
+            self.normal = n
+            self.center = hit.point + n * self.radius
+            if abs(dist - self.radius) < 1e-6 * self.radius:
+                return
+
+    def advance(self, surface: Surface, direction: np.ndarray, distance: float,
+                max_step: float | None = None) -> np.ndarray:
+        """Travel ``distance`` metres along the surface, starting along ``direction`` (3,).
+
+        Returns the direction of travel at the end (unit, in the tangent plane), carried over edges.
+        """
+        d = direction - np.dot(direction, self.normal) * self.normal
+        norm = np.linalg.norm(d)
+        if norm < 1e-12 or distance <= 0:
+            return d / norm if norm > 1e-12 else d
+        d = d / norm
+        step_len = max_step or 0.5 * self.radius
+        remaining = float(distance)
+        while remaining > 1e-12:
+            step = min(step_len, remaining)
+            remaining -= step
+            wall = surface.ray(self.center, d, step + 1e-3 * self.radius)
+            if wall is not None:
+                # Something is in the way: stop just short of it; the re-projection turns us onto it.
+                target = self.center + d * max(wall.distance - 0.02 * self.radius, 0.0)
+            else:
+                target = self.center + d * step
+            old_n = self.normal
+            hit = surface.nearest(target, 2.0 * self.radius + step)
+            if hit is None:
+                hit = surface.nearest(target)
+            offset = target - hit.point
+            dist = np.linalg.norm(offset)
+            n = offset / dist if dist > 1e-9 * self.radius else hit.normal
+            if np.dot(n, old_n) < -0.2:
+                n = hit.normal if np.dot(hit.normal, old_n) > 0 else -hit.normal
+            self.center = hit.point + n * self.radius
+            self.normal = n
+            d = _rotate_between(d, old_n, n)
+            d = d - np.dot(d, n) * n
+            dn = np.linalg.norm(d)
+            if dn < 1e-9:
+                break
+            d /= dn
+        return d
+
+
+def _rotate_axis(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotate ``v`` (3,) about unit ``axis`` (3,) by ``angle`` radians (right-hand rule)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return v * c + np.cross(axis, v) * s + axis * np.dot(axis, v) * (1.0 - c)

@@ -1,0 +1,258 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Mesh connectivity over numpy arrays: welding coincident vertices, vertex→triangle maps, rings, components.
+
+Everything here is vectorised numpy (no Python loop over vertices or triangles), so it stays fast on
+meshes of a million triangles. Positions are world-space metres; indices are int64 unless stated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["connected_components", "triangle_rings", "vertex_triangles", "weld_vertices"]
+
+# The eight grids offset by half a cell along each combination of axes used by ``weld_vertices``.
+_HALF_CELL_SHIFTS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)
+_PACKABLE_CELLS = 2**62  # grid keys are packed into one int64 while the grid has fewer cells than this
+
+
+def _check_vertices(vertices, name: str = "vertices") -> np.ndarray:
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (V, 3), got {vertices.shape}")
+    if not np.all(np.isfinite(vertices)):
+        raise ValueError(f"{name} contain NaN or infinite coordinates")
+    return vertices
+
+
+def _check_tris(tris, n_vertices: int, name: str = "tris") -> np.ndarray:
+    tris = np.asarray(tris)
+    if tris.ndim != 2 or tris.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (T, 3), got {tris.shape}")
+    if tris.size and not np.issubdtype(tris.dtype, np.integer):
+        raise ValueError(f"{name} must hold integer vertex indices, got dtype {tris.dtype}")
+    tris = tris.astype(np.int64, copy=False)
+    if tris.size and (tris.min() < 0 or tris.max() >= n_vertices):
+        raise ValueError(f"{name} index vertices outside [0, {n_vertices})")
+    return tris
+
+
+def union_find(n: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Roots of the graph on ``n`` nodes with undirected edges ``u[i]``–``v[i]``, by vectorised union-find.
+
+    Each round hooks the larger of the two roots of every edge that still joins two trees onto the smaller
+    one, then compresses all paths by pointer jumping; edges inside one tree are dropped for good. The
+    rounds are O(log n) in practice and each is a few whole-array numpy operations.
+
+    Parameters
+    ----------
+    n : number of nodes.
+    u, v : (E,) int arrays of edge end points in ``[0, n)``.
+
+    Returns
+    -------
+    (n,) int64 array: the root of each node's component, which is the smallest node index in it.
+    """
+    parent = np.arange(n, dtype=np.int64)
+    u = np.asarray(u, dtype=np.int64).ravel()
+    v = np.asarray(v, dtype=np.int64).ravel()
+    if u.shape != v.shape:
+        raise ValueError(f"edge end point arrays differ in shape: {u.shape} and {v.shape}")
+    keep = u != v
+    u, v = u[keep], v[keep]
+    while u.size:
+        pu, pv = parent[u], parent[v]
+        keep = pu != pv
+        if not keep.any():
+            break
+        u, v, pu, pv = u[keep], v[keep], pu[keep], pv[keep]
+        # Both are roots (paths are fully compressed); any smaller root will do, so plain assignment
+        # (one arbitrary writer per repeated index) is enough and pointers only ever go down: no cycles.
+        parent[np.maximum(pu, pv)] = np.minimum(pu, pv)
+        while True:
+            grand = parent[parent]
+            if np.array_equal(grand, parent):
+                break
+            parent = grand
+    return parent
+
+
+def _compact(roots: np.ndarray) -> tuple[np.ndarray, int]:
+    """Labels 0..n-1 for ``roots`` (N,), numbered in order of each root value (the smallest member)."""
+    uniq, labels = np.unique(roots, return_inverse=True)
+    return labels.astype(np.int64, copy=False).ravel(), len(uniq)
+
+
+def _grid_keys(cells: np.ndarray) -> np.ndarray:
+    """One int64 key per row of integer grid coordinates ``cells`` (N, 3), equal iff the rows are equal."""
+    low = cells.min(axis=0)
+    span = cells.max(axis=0) - low + 1
+    shifted = cells - low
+    if float(span[0]) * float(span[1]) * float(span[2]) < _PACKABLE_CELLS:
+        return (shifted[:, 0] * span[1] + shifted[:, 1]) * span[2] + shifted[:, 2]
+    _, inverse = np.unique(shifted, axis=0, return_inverse=True)
+    return inverse.ravel().astype(np.int64)
+
+
+def weld_vertices(vertices: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Merge coincident vertices (UV seams of primitives, objects that share positions).
+
+    Positions are snapped to a grid of ``tolerance`` cells; vertices are merged when they share a cell of
+    any of eight grids of ``2 * tolerance`` cells offset by half a cell along each combination of axes,
+    so vertices closer than ``tolerance`` along every axis are always merged, whichever cell boundaries
+    lie between them, and vertices in no common cell (more than ``2 * sqrt(3) * tolerance`` apart) only
+    merge through a chain of close vertices. ``tolerance == 0`` merges exactly equal positions only.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array, metres.
+    tolerance : merge distance in metres, ``>= 0``.
+
+    Returns
+    -------
+    remap : (V,) int64 array, the welded index of each input vertex; welded vertices are numbered in
+        order of their first input vertex, so ``welded[remap]`` reproduces ``vertices`` within tolerance.
+    welded : (W, 3) float array, the position of the first input vertex of each welded vertex (an exact
+        input position, so welded vertices stay on the surface).
+    """
+    vertices = _check_vertices(vertices)
+    tolerance = float(tolerance)
+    if not np.isfinite(tolerance) or tolerance < 0.0:
+        raise ValueError(f"tolerance must be a finite distance >= 0, got {tolerance}")
+    n = len(vertices)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    if tolerance == 0.0:
+        _, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
+        roots = first[inverse.ravel()]
+    else:
+        scaled = vertices / tolerance
+        if np.abs(scaled).max() >= 2.0**60:
+            raise ValueError(f"tolerance {tolerance} is too small for coordinates of {np.abs(vertices).max()}")
+        fine = np.floor(scaled).astype(np.int64)  # cells of `tolerance`; each coarse grid is a union of them
+        fine_keys = _grid_keys(fine)
+        _, rep, fine_of = np.unique(fine_keys, return_index=True, return_inverse=True)
+        fine_of = fine_of.ravel()
+        fine_cells = fine[rep]
+        n_fine = len(rep)
+        us, vs = [], []
+        for shift in _HALF_CELL_SHIFTS:  # (fine + shift) // 2 is the grid of 2*tolerance offset by shift / 2
+            coarse = _grid_keys((fine_cells + shift) // 2)
+            _, coarse_of = np.unique(coarse, return_inverse=True)
+            coarse_of = coarse_of.ravel()
+            member = np.empty(coarse_of.max() + 1, dtype=np.int64)
+            member[coarse_of] = np.arange(n_fine)  # one fine cell per coarse cell; which one does not matter
+            us.append(np.arange(n_fine))
+            vs.append(member[coarse_of])
+        fine_root = union_find(n_fine, np.concatenate(us), np.concatenate(vs))
+        roots = fine_root[fine_of]
+    # Number the groups by their first input vertex.
+    labels, n_groups = _compact(roots)
+    first = np.full(n_groups, n, dtype=np.int64)
+    np.minimum.at(first, labels, np.arange(n, dtype=np.int64))
+    order = np.argsort(first)
+    rank = np.empty(n_groups, dtype=np.int64)
+    rank[order] = np.arange(n_groups)
+    return rank[labels], vertices[first[order]].copy()
+
+
+def vertex_triangles(tris: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Compressed (CSR) map from each vertex to the triangles that use it.
+
+    Parameters
+    ----------
+    tris : (T, 3) int array of vertex indices in ``[0, n_vertices)``.
+    n_vertices : number of vertices W.
+
+    Returns
+    -------
+    offsets : (W + 1,) int64 array; the triangles of vertex ``v`` are ``tri_ids[offsets[v]:offsets[v + 1]]``.
+    tri_ids : (3T,) int64 array of triangle indices, ascending within each vertex (a triangle that uses a
+        vertex twice, a degenerate one, is listed twice).
+    """
+    n_vertices = int(n_vertices)
+    if n_vertices < 0:
+        raise ValueError(f"n_vertices must be >= 0, got {n_vertices}")
+    tris = _check_tris(tris, n_vertices)
+    flat = tris.ravel()
+    order = np.argsort(flat, kind="stable")
+    counts = np.bincount(flat, minlength=n_vertices)
+    offsets = np.zeros(n_vertices + 1, dtype=np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    return offsets, (order // 3).astype(np.int64)
+
+
+def csr_gather(offsets: np.ndarray, values: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """The concatenated CSR rows ``values[offsets[r]:offsets[r + 1]]`` for every ``r`` in ``rows`` (R,)."""
+    rows = np.asarray(rows, dtype=np.int64).ravel()
+    starts = offsets[rows]
+    lengths = offsets[rows + 1] - starts
+    total = int(lengths.sum())
+    if total == 0:
+        return values[:0]
+    ends = np.cumsum(lengths)
+    index = np.arange(total, dtype=np.int64) + np.repeat(starts - (ends - lengths), lengths)
+    return values[index]
+
+
+def triangle_rings(tri: int, offsets: np.ndarray, tri_ids: np.ndarray, tris: np.ndarray, rings: int) -> np.ndarray:
+    """Triangles within ``rings`` vertex rings of triangle ``tri`` (the paper's polygon connectivity map).
+
+    Ring 0 is the triangle itself; ring ``k + 1`` adds every triangle sharing a vertex with ring ``k``.
+
+    Parameters
+    ----------
+    tri : triangle index in ``[0, T)``.
+    offsets, tri_ids : the vertex→triangle map of ``tris`` from :func:`vertex_triangles`.
+    tris : (T, 3) int array of (welded) vertex indices.
+    rings : number of rings, ``>= 0``.
+
+    Returns
+    -------
+    (K,) int64 array of distinct triangle indices, ascending, including ``tri``.
+    """
+    tris = np.asarray(tris)
+    if tris.ndim != 2 or tris.shape[1] != 3:
+        raise ValueError(f"tris must have shape (T, 3), got {tris.shape}")
+    tri = int(tri)
+    if not 0 <= tri < len(tris):
+        raise ValueError(f"triangle {tri} is outside [0, {len(tris)})")
+    if int(rings) < 0:
+        raise ValueError(f"rings must be >= 0, got {rings}")
+    found = np.array([tri], dtype=np.int64)
+    frontier = found
+    seen_vertices = np.zeros(0, dtype=np.int64)
+    for _ in range(int(rings)):
+        verts = np.setdiff1d(np.unique(tris[frontier]), seen_vertices, assume_unique=True)
+        if verts.size == 0:
+            break
+        seen_vertices = np.union1d(seen_vertices, verts)
+        reached = np.unique(csr_gather(offsets, tri_ids, verts))
+        frontier = np.setdiff1d(reached, found, assume_unique=True)
+        if frontier.size == 0:
+            break
+        found = np.union1d(found, frontier)
+    return found.astype(np.int64, copy=False)
+
+
+def connected_components(tris: np.ndarray, n_vertices: int) -> tuple[np.ndarray, int]:
+    """Connected components of the vertices of a welded triangle mesh (vertices joined by triangle edges).
+
+    Parameters
+    ----------
+    tris : (T, 3) int array of welded vertex indices in ``[0, n_vertices)``.
+    n_vertices : number of vertices W. Vertices used by no triangle are components of their own.
+
+    Returns
+    -------
+    labels : (W,) int64 array of component labels ``0..n_components - 1``, numbered in order of each
+        component's smallest vertex index.
+    n_components : number of components.
+    """
+    n_vertices = int(n_vertices)
+    if n_vertices < 0:
+        raise ValueError(f"n_vertices must be >= 0, got {n_vertices}")
+    tris = _check_tris(tris, n_vertices)
+    u = np.concatenate([tris[:, 0], tris[:, 1]])
+    v = np.concatenate([tris[:, 1], tris[:, 2]])
+    return _compact(union_find(n_vertices, u, v))
