@@ -55,9 +55,9 @@ class BodyStyle:
     """
 
     leg_radii: tuple[tuple[float, float], ...] = (
-        (0.0118, 0.0108), (0.0102, 0.0084), (0.0088, 0.0078), (0.0076, 0.0060), (0.0054, 0.0022),
+        (0.0150, 0.0138), (0.0135, 0.0112), (0.0115, 0.0102), (0.0098, 0.0078), (0.0070, 0.0030),
     )
-    palp_radii: tuple[tuple[float, float], ...] = ((0.0062, 0.0056), (0.0054, 0.0036))
+    palp_radii: tuple[tuple[float, float], ...] = ((0.0075, 0.0068), (0.0066, 0.0045))
     chelicera_radius: float = 0.0088
     chelicera_taper: float = 0.6
     joint_bulge: float = 0.12
@@ -333,7 +333,7 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
 
     # Cephalothorax: low and round, blunt in front where the eyes sit, flat underneath (the sternum).
     a_ct, b_ct, c_ct = skeleton.cephalothorax
-    carapace = _Shell(np.array([0.0, 0.0, h]), a_ct, b_ct, c_ct, 0.75 * c_ct,
+    carapace = _Shell(np.array([0.0, 0.0, h]), a_ct, b_ct, 0.85 * c_ct, 0.75 * c_ct,
                       front_blunt=0.35, rear_blunt=0.1, width_slope=-0.04)
     verts, loops, starts = carapace.mesh(style.body_sides, style.body_rings)
     rel = verts - carapace.center
@@ -342,10 +342,10 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
     fy = u + 0.25
     angle = np.arctan2(fx, fy)
     dist = np.hypot(fx, fy)
-    striae = 0.18 * np.clip(np.cos(8 * angle), 0, 1) ** 2 * _smoothstep(0.15, 0.35, dist) * (fz > 0)
+    striae = 0.25 * np.clip(np.cos(8 * angle), 0, 1) ** 2 * _smoothstep(0.15, 0.35, dist) * (fz > 0)
     fovea = 0.35 * np.exp(-((fx / 0.06) ** 2 + (fy / 0.14) ** 2))
-    margin = -0.18 * _smoothstep(0.55, 0.8, np.hypot(fx, u)) * _smoothstep(-0.2, 0.4, fz)
-    shade = 0.42 + striae + fovea + margin + 0.08 * _mottle(verts, feature) - 0.12 * (fz < -0.2)
+    margin = -0.3 * _smoothstep(0.55, 0.8, np.hypot(fx, u)) * _smoothstep(-0.2, 0.4, fz)
+    shade = 0.45 + striae + fovea + margin + 0.12 * _mottle(verts, feature) - 0.15 * (fz < -0.2)
     out.add((verts, loops, starts), "thorax", MATERIAL_BODY, shade)
 
     # Eight eyes in two rows on the front of the carapace: (lateral x / b, height z / c, size factor).
@@ -365,16 +365,16 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
     ab = bones["abdomen"]
     a_mesh = 1.04 * a_ab
     ab_center = ab.tail + np.array([0.0, a_mesh, 0.0])
-    belly = _Shell(ab_center, a_mesh, b_ab, 0.92 * c_ab, c_ab, front_blunt=0.05, rear_blunt=0.05,
+    belly = _Shell(ab_center, a_mesh, b_ab, 0.8 * c_ab, 0.85 * c_ab, front_blunt=0.05, rear_blunt=0.05,
                    width_slope=-0.06)
     verts, loops, starts = belly.mesh(style.body_sides, style.body_rings)
     rel = verts - ab_center
     u, fx, fz = rel[:, 1] / a_mesh, rel[:, 0] / b_ab, rel[:, 2] / c_ab
     # The dorsal folium: a dark median band with chevrons, paler sides, a pale belly.
     half_width = 0.28 + 0.08 * np.cos(7.0 * np.pi * (u + 1.0) / 2.0) * _smoothstep(-0.9, 0.2, -u) - 0.1 * u
-    folium = 0.35 * _smoothstep(0.06, -0.04, np.abs(fx) - half_width) * _smoothstep(0.1, 0.5, fz)
+    folium = 0.4 * _smoothstep(0.06, -0.04, np.abs(fx) - half_width) * _smoothstep(0.1, 0.5, fz)
     heart = 0.15 * _smoothstep(0.06, 0.0, np.abs(fx) - 0.07) * (u > 0.1) * (fz > 0.3)
-    shade = 0.36 + folium - heart + 0.1 * _mottle(verts, feature) - 0.18 * _smoothstep(0.0, -0.5, fz)
+    shade = 0.3 + folium - heart + 0.15 * _mottle(verts, feature) - 0.2 * _smoothstep(0.0, -0.5, fz)
     out.add((verts, loops, starts), "abdomen", MATERIAL_BODY, shade)
     # Spinnerets: two short cones at the rear tip.
     for sign in (-1.0, 1.0):
@@ -414,7 +414,7 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
             is_tip = seg == len(SEGMENT_NAMES) - 1
             shell, t = _tube(bone.head, bone.tail, bone.z_axis, r0, r1, style, tip_inside=is_tip,
                              return_t=True)
-            shade = 0.38 + 0.1 * _mottle(shell[0], feature)
+            shade = 0.36 + 0.15 * _mottle(shell[0], feature)
             if seg_name in ("femur", "tibia"):
                 shade = shade + 0.28 * np.exp(-((t - 0.78) / 0.08) ** 2)
             if seg_name == "patella":
@@ -422,7 +422,41 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
             if is_tip:
                 shade = shade + 0.45 * _smoothstep(0.55, 0.95, t)
             out.add(shell, bone.name, MATERIAL_BODY, shade)
+            for spine in _spines(bone, seg_name, r0, r1, style):
+                out.add(spine, bone.name, MATERIAL_BODY, 0.85)
     return out.build()
+
+
+# Spines per leg bone: (position along the bone 0..1, angle around it from dorsal, radians).
+_SPINES: dict[str, tuple[tuple[float, float], ...]] = {
+    "femur": ((0.3, 0.0), (0.55, 0.0), (0.8, 0.0), (0.65, 1.2), (0.65, -1.2)),
+    "patella": ((0.5, 0.0),),
+    "tibia": ((0.25, 2.4), (0.25, -2.4), (0.6, 2.4), (0.6, -2.4), (0.4, 1.3), (0.4, -1.3), (0.7, 0.0)),
+    "tarsus": ((0.15, 2.4), (0.15, -2.4), (0.4, 2.4), (0.4, -2.4)),
+}
+
+
+def _spines(bone, seg_name: str, r0: float, r1: float, style: BodyStyle):
+    """Short cones standing out of a leg bone and leaning distally (the huntsman's leg spines)."""
+    frame = _bone_frame(bone.head, bone.tail, np.asarray(bone.z_axis, float))
+    x, y, z = frame.T
+    length = float(np.linalg.norm(bone.tail - bone.head))
+    for t, angle in _SPINES.get(seg_name, ()):
+        radius = r0 + (r1 - r0) * t
+        radial = np.cos(angle) * z + np.sin(angle) * x
+        base = bone.head + t * length * y + 0.7 * radius * radial
+        direction = radial * np.cos(np.radians(55)) + y * np.sin(np.radians(55))
+        tip = base + 1.6 * radius * direction
+        yield _cone(base, tip, radial, 0.16 * radius, sides=5)
+
+
+def _cone(base: np.ndarray, tip: np.ndarray, z_axis: np.ndarray, radius: float, sides: int):
+    """A slender closed cone (two rings) from a rounded ``base`` to a point at ``tip``."""
+    frame = _bone_frame(base, tip, z_axis)
+    length = float(np.linalg.norm(tip - base))
+    s = np.array([-0.5 * radius, 0.0, 0.45 * length, length])
+    r = np.array([0.0, radius, 0.5 * radius, 0.0])
+    return _lathe(base, frame, s, r, r, r, sides)
 
 
 def _tube(head: np.ndarray, tail: np.ndarray, z_axis: np.ndarray, r0: float, r1: float, style: BodyStyle,

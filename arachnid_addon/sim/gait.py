@@ -121,8 +121,11 @@ def legs_to_lift(state: GaitState, offsets: np.ndarray, duty: float, moving: boo
     airborne = state.swinging.copy()
     # Reflex first (urgent), then by how far into the window a leg is; ties: back legs first.
     urgency = np.where(reflex, 10.0, 0.0) + frac + 0.001 * (3 - WAVE_RANK)
+    waiting = reflex & ~state.swinging
     for leg in np.argsort(-urgency):
-        if want[leg] and not (NEIGHBOURS[leg] & airborne).any():
+        # A leg that must step soon has priority: its neighbours do not start a routine swing meanwhile.
+        blocked = (NEIGHBOURS[leg] & airborne).any() or (not reflex[leg] and (NEIGHBOURS[leg] & waiting).any())
+        if want[leg] and not blocked:
             lift[leg] = True
             airborne[leg] = True
     state.done_cycle[lift & due] = cycle[lift & due]

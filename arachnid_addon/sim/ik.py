@@ -77,7 +77,7 @@ class IKSolver:
         tip = planar_chain(self.lengths, angles)[:, -1]
         return self.hips + tip[:, 0, None] * R1[:, :, 1] + tip[:, 1, None] * R1[:, :, 2]
 
-    def solve(self, angles: np.ndarray, targets: np.ndarray, iterations: int = 8):
+    def solve(self, angles: np.ndarray, targets: np.ndarray, iterations: int = 8, restart: bool = True):
         """Move the feet toward ``targets``.
 
         Parameters
@@ -90,6 +90,9 @@ class IKSolver:
         -------
         angles : (N, 7) radians, inside the hard limits.
         residual : (N,) distance from foot to target after solving, metres.
+
+        A leg left far from its target (stuck against its limits in a folded pose) is solved again from
+        the comfortable pose, and the better of the two solutions is kept (``restart``).
         """
         theta = np.clip(np.array(angles, float), self.joint_min, self.joint_max)
         targets = np.asarray(targets, float)
@@ -128,4 +131,21 @@ class IKSolver:
             biggest = np.abs(step).max(axis=1, keepdims=True)
             step *= np.minimum(1.0, max_step / np.maximum(biggest, 1e-12))
             theta = np.clip(theta + step, self.joint_min, self.joint_max)
+        if restart:
+            stuck = residual > 0.03 * self.lengths.sum(axis=1)
+            if stuck.any():
+                sub = self.subset(stuck)
+                comfort = 0.5 * (sub.comfort_min + sub.comfort_max)
+                again, again_res = sub.solve(comfort, targets[stuck], iterations=max(iterations, 10), restart=False)
+                better = again_res < residual[stuck] - 1e-9
+                idx = np.flatnonzero(stuck)[better]
+                theta[idx] = again[better]
+                residual[idx] = again_res[better]
         return theta, residual
+
+    def subset(self, mask: np.ndarray) -> IKSolver:
+        """A solver for the legs selected by ``mask`` (N,) bool."""
+        return IKSolver(hips=self.hips[mask], mounts=self.mounts[mask], lengths=self.lengths[mask],
+                        joint_min=self.joint_min[mask], joint_max=self.joint_max[mask],
+                        comfort_min=self.comfort_min[mask], comfort_max=self.comfort_max[mask],
+                        settings=self.settings)

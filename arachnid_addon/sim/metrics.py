@@ -36,44 +36,44 @@ FOOT = 5
 
 @dataclass(frozen=True)
 class MetricSettings:
-    """How the figures are measured; all lengths in leg spans S.
+    """How the figures are measured; all lengths in leg spans S (suffix ``_spans``).
 
     Attributes
     ----------
-    contact_gap_S : float
+    contact_gap_spans : float
         A foot this close to the surface (or closer) counts as touching it.
-    joint_tol_S : float
+    joint_tol_spans : float
         A hip or inner joint counts as inside only when deeper than this.
-    body_tol_S : float
+    body_tol_spans : float
         A body point counts as inside only when deeper than this.
-    reach_S : float
+    reach_spans : float
         The target counts as reached when the body centre's surface point is this close to it.
-    crossing_eps_S : float
+    crossing_eps_spans : float
         Ray-cast step past a hit, and the slack that gives each crossing to exactly one segment of a chain.
         Raised automatically to the float32 precision of the scene's coordinates.
     """
 
-    contact_gap_S: float = 0.03
-    joint_tol_S: float = 0.01
-    body_tol_S: float = 0.001
-    reach_S: float = 1.0
-    crossing_eps_S: float = 1e-5
+    contact_gap_spans: float = 0.03
+    joint_tol_spans: float = 0.01
+    body_tol_spans: float = 0.001
+    reach_spans: float = 1.0
+    crossing_eps_spans: float = 1e-5
 
 
 @dataclass(frozen=True)
 class IssueTargets:
-    """Pass marks of the project issue, checked by :func:`check_issue_targets` (lengths in S, angles degrees)."""
+    """Pass marks of the project issue, checked by :func:`check_issue_targets` (lengths in spans S, angles degrees)."""
 
-    reach_S: float = 1.0
+    reach_spans: float = 1.0
     contact4_share: float = 0.90
     contact3_share: float = 0.99
     slip_ratio: float = 0.10
-    foot_depth_S: float = 0.02
+    foot_depth_spans: float = 0.02
     body_inside_frames: int = 0
     joint_inside_share: float = 0.01
     tilt_share_30: float = 0.90
     turn_deg: float = 15.0
-    jump_S: float = 0.5
+    jump_spans: float = 0.5
 
 
 @dataclass
@@ -86,7 +86,8 @@ class Recording:
     Attributes
     ----------
     body_center : (F, 3) float array
-        Body centre (thorax origin) per frame; outside the geometry by construction.
+        Body centre per frame: a point inside the thorax, clearly off the surface on the spider's side (not
+        the body-frame origin on the surface). Every inside test starts from it, so it must be outside.
     body_up : (F, 3) float array
         Unit thorax +Z (dorsal) per frame.
     body_forward : (F, 3) float array
@@ -118,7 +119,9 @@ class Recording:
     def __post_init__(self):
         def floats(name, tail):
             arr = np.asarray(getattr(self, name), dtype=np.float64)
-            if arr.ndim != 1 + len(tail) or any(t is not None and s != t for s, t in zip(arr.shape[1:], tail)):
+            bad = arr.ndim != 1 + len(tail) or any(
+                t is not None and s != t for s, t in zip(arr.shape[1:], tail, strict=True))
+            if bad:
                 want = ", ".join(["F"] + ["P" if t is None else str(t) for t in tail])
                 raise ValueError(f"{name} must have shape ({want}), got {arr.shape}")
             setattr(self, name, arr)
@@ -241,9 +244,10 @@ def _chain_crossings(bvh: BVHTree, chains: np.ndarray, eps: float) -> tuple[np.n
     return inside, through
 
 
-def _eps(settings_eps_S: float, span: float, coords: np.ndarray) -> float:
+def _eps(eps_spans: float, span: float, coords: np.ndarray) -> float:
+    """Ray-cast slack in metres: ``eps_spans`` spans, at least the float32 resolution of the coordinates."""
     scale = np.nanmax(np.abs(coords)) if np.isfinite(coords).any() else 0.0
-    return max(settings_eps_S * span, 4e-7 * float(scale))
+    return max(eps_spans * span, 4e-7 * float(scale))
 
 
 def penetration_depth(bvh: BVHTree, chains: np.ndarray, eps: float = 1e-6) -> np.ndarray:
@@ -255,7 +259,7 @@ def penetration_depth(bvh: BVHTree, chains: np.ndarray, eps: float = 1e-6) -> np
     chains : (..., K, 3) float array, metres
         Polylines; point 0 is the root (e.g. the body centre), taken to be outside. K >= 2.
     eps : float, metres
-        Ray-cast slack (see :attr:`MetricSettings.crossing_eps_S`).
+        Ray-cast slack (see :attr:`MetricSettings.crossing_eps_spans`).
 
     Returns
     -------
@@ -327,29 +331,42 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
     Returns
     -------
     dict
-        ``frames`` (int); ``target_error_S`` (final distance from the body centre's nearest surface point to
-        the target, None without target), ``reached`` (bool or None), ``frames_to_reach`` (first frame index
-        within ``reach_S``, or None); ``contact4_share``/``contact3_share`` (frames with >= 4 / >= 3 feet within
-        ``contact_gap_S`` of the surface, by measured distance whatever ``contact`` says);
-        ``planted_gap_max_S`` (farthest a planted foot is from the surface); ``slip_ratio`` (mean speed of
-        feet planted in both of two consecutive frames over the mean body-centre speed; inf when the body
-        stands still but feet slide); ``foot_slip_S_per_s``, ``mean_speed_S_per_s``; ``max_foot_depth_S``;
-        ``body_inside_frames`` (int); ``joint_inside_share`` (hips and inner joints, not the foot tips, which
-        have ``max_foot_depth_S``); ``bone_through_share`` (frames where a bone passes right through the
-        geometry with both ends outside); ``tilt_share_30`` (frames where body_up is within 30 degrees of the
-        surface normal at the centre's nearest point, turned toward the centre; the direction from that point
-        to the centre is used, which is the face normal inside a face and the bisector at an edge);
-        ``mean_tilt_deg``; ``max_turn_deg`` (largest frame-to-frame rotation of the body frame);
-        ``max_jump_S`` (largest frame-to-frame body-centre move); ``any_nan`` (NaN or inf anywhere in the
-        input); gait: ``duty_factor`` (list of 8 shares of frames planted, ``L1..R4``), ``duty_by_leg``
-        (the same keyed by leg name), ``max_swinging`` (int), ``mean_swinging``, ``neighbour_swing_frames``
-        (int: frames where two neighbouring legs swing together).
+        Lengths in spans S, speeds in S per second, shares of frames in [0, 1]:
+
+        * ``frames`` : int, F.
+        * ``target_error_S`` : final distance from the body centre's nearest surface point to the target
+          (straight line); None without a target, NaN if the last centre is NaN.
+        * ``reached`` : ``target_error_S <= reach_spans`` (None without a target).
+        * ``frames_to_reach`` : first frame index within ``reach_spans`` of the target, or None.
+        * ``contact4_share``, ``contact3_share`` : frames with >= 4 / >= 3 feet within ``contact_gap_spans`` of
+          the surface, by measured distance whatever ``contact`` says.
+        * ``planted_gap_max_S`` : farthest any foot flagged in ``contact`` is from the surface.
+        * ``slip_ratio`` : mean speed of the feet planted in both of two consecutive frames over the mean
+          body-centre speed; 0 when nothing moves, inf when the body stands still but planted feet slide.
+        * ``foot_slip_S_per_s``, ``mean_speed_S_per_s`` : the two speeds of that ratio.
+        * ``max_foot_depth_S`` : deepest foot tip inside the geometry (0 if none).
+        * ``body_inside_frames`` : int, frames with a body point deeper than ``body_tol_spans``.
+        * ``joint_inside_share`` : frames with a hip or inner joint deeper than ``joint_tol_spans`` (foot tips
+          are left to ``max_foot_depth_S``).
+        * ``bone_through_share`` : frames where a bone passes right through the geometry (two crossings).
+        * ``tilt_share_30`` : frames where body_up is within 30 degrees of the surface normal at the centre's
+          nearest point, turned toward the centre. The direction from that point to the centre is used: the
+          face normal inside a face, the bisector at an edge or corner.
+        * ``mean_tilt_deg`` : mean of that angle.
+        * ``max_turn_deg`` : largest frame-to-frame rotation of the body frame (from up and forward).
+        * ``max_jump_S`` : largest frame-to-frame body-centre move.
+        * ``any_nan`` : bool, NaN or inf in any input array. NaN frames are left out of the other figures.
+        * ``duty_factor`` : list of 8 shares of frames planted, ``L1..L4, R1..R4``; ``duty_by_leg`` the same
+          keyed by leg name.
+        * ``max_swinging`` : int, most legs swinging at once; ``mean_swinging`` its mean.
+        * ``neighbour_swing_frames`` : int, frames where two neighbouring legs swing together
+          (``skeleton.NEIGHBOUR_PAIRS``: same side adjacent and left/right pairs).
     """
     rec = _as_recording(rec)
     cfg = settings or MetricSettings()
     span, n = rec.span, rec.frames
     centre = rec.body_center
-    eps = _eps(cfg.crossing_eps_S, span, centre)
+    eps = _eps(cfg.crossing_eps_spans, span, centre)
     fig: dict[str, Any] = {"frames": n}
 
     location, face_normal, centre_gap = nearest_surface(bvh, centre)
@@ -359,14 +376,14 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
     if rec.target is not None:
         error = np.linalg.norm(location - rec.target, axis=-1) / span
         fig["target_error_S"] = float(error[-1])
-        fig["reached"] = bool(error[-1] <= cfg.reach_S)
-        within = np.flatnonzero(error <= cfg.reach_S)
+        fig["reached"] = bool(error[-1] <= cfg.reach_spans)
+        within = np.flatnonzero(error <= cfg.reach_spans)
         fig["frames_to_reach"] = int(within[0]) if within.size else None
 
     # Feet on the surface.
     feet = rec.leg_joints[:, :, FOOT]
     foot_gap = surface_distance(bvh, feet.reshape(-1, 3)).reshape(n, 8) / span
-    touching = (foot_gap <= cfg.contact_gap_S).sum(axis=1)
+    touching = (foot_gap <= cfg.contact_gap_spans).sum(axis=1)
     fig["contact4_share"] = float(np.mean(touching >= 4))
     fig["contact3_share"] = float(np.mean(touching >= 3))
     fig["planted_gap_max_S"] = _nanmax(np.where(rec.contact, foot_gap, np.nan))
@@ -390,7 +407,7 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
     inside, through = _chain_crossings(bvh, legs, eps)
     leg_depth = _depths(bvh, legs, inside).reshape(n, 8, 6) / span
     fig["max_foot_depth_S"] = _nanmax(leg_depth[:, :, FOOT])
-    fig["joint_inside_share"] = float(np.mean((leg_depth[:, :, :FOOT] > cfg.joint_tol_S).any(axis=(1, 2))))
+    fig["joint_inside_share"] = float(np.mean((leg_depth[:, :, :FOOT] > cfg.joint_tol_spans).any(axis=(1, 2))))
     fig["bone_through_share"] = float(np.mean(through.reshape(n, 8 * 6).any(axis=1)))
     n_body = rec.body_points.shape[1]
     if n_body:
@@ -398,7 +415,7 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
         body = body.reshape(n * n_body, 2, 3)
         inside, _ = _chain_crossings(bvh, body, eps)
         body_depth = _depths(bvh, body, inside).reshape(n, n_body) / span
-        fig["body_inside_frames"] = int((body_depth > cfg.body_tol_S).any(axis=1).sum())
+        fig["body_inside_frames"] = int((body_depth > cfg.body_tol_spans).any(axis=1).sum())
     else:
         fig["body_inside_frames"] = 0
 
@@ -455,8 +472,8 @@ def check_issue_targets(fig: dict[str, Any], targets: IssueTargets | None = None
     """
     t = targets or IssueTargets()
     failures: list[str] = []
-    if fig.get("target_error_S") is not None and _fails(fig["target_error_S"], t.reach_S):
-        failures.append(f"target not reached: final distance {fig['target_error_S']:.2f} S > {t.reach_S:g} S")
+    if fig.get("target_error_S") is not None and _fails(fig["target_error_S"], t.reach_spans):
+        failures.append(f"target not reached: final distance {fig['target_error_S']:.2f} S > {t.reach_spans:g} S")
     if _fails(fig["contact4_share"], t.contact4_share, at_most=False):
         failures.append(f">= 4 feet on the surface in only {fig['contact4_share']:.1%} of frames "
                         f"(needs {t.contact4_share:.0%})")
@@ -465,8 +482,9 @@ def check_issue_targets(fig: dict[str, Any], targets: IssueTargets | None = None
                         f"(needs {t.contact3_share:.0%})")
     if _fails(fig["slip_ratio"], t.slip_ratio):
         failures.append(f"planted feet slide: slip ratio {fig['slip_ratio']:.3f} > {t.slip_ratio:g}")
-    if _fails(fig["max_foot_depth_S"], t.foot_depth_S):
-        failures.append(f"a foot sinks {fig['max_foot_depth_S']:.3f} S below the surface (limit {t.foot_depth_S:g} S)")
+    if _fails(fig["max_foot_depth_S"], t.foot_depth_spans):
+        failures.append(f"a foot sinks {fig['max_foot_depth_S']:.3f} S below the surface "
+                        f"(limit {t.foot_depth_spans:g} S)")
     if _fails(fig["body_inside_frames"], t.body_inside_frames):
         failures.append(f"a body point is inside the geometry in {fig['body_inside_frames']} frames")
     if fig["joint_inside_share"] is None or not fig["joint_inside_share"] < t.joint_inside_share:
@@ -477,8 +495,8 @@ def check_issue_targets(fig: dict[str, Any], targets: IssueTargets | None = None
                         f"of frames (needs {t.tilt_share_30:.0%})")
     if _fails(fig["max_turn_deg"], t.turn_deg):
         failures.append(f"body turns {fig['max_turn_deg']:.1f} degrees in one frame (limit {t.turn_deg:g})")
-    if _fails(fig["max_jump_S"], t.jump_S):
-        failures.append(f"body jumps {fig['max_jump_S']:.2f} S in one frame (limit {t.jump_S:g} S)")
+    if _fails(fig["max_jump_S"], t.jump_spans):
+        failures.append(f"body jumps {fig['max_jump_S']:.2f} S in one frame (limit {t.jump_spans:g} S)")
     if fig["any_nan"]:
         failures.append("the recording contains NaN or infinite values")
     return failures

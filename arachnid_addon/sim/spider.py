@@ -245,7 +245,7 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
     target = state.walker.normal if hit is None else hit.normal
     if hit is not None:
         state.tracker_tri = hit.index
-        if np.dot(target, state.walker.normal) < np.cos(np.deg2rad(75.0)):
+        if np.dot(target, state.walker.normal) < np.cos(np.deg2rad(40.0)):
             target = state.walker.normal
     heading = state.velocity / speed if speed > 1e-9 else state.frame[:, 1]
     wall = wall_ahead(world.surface, center, tangent(heading, up), up, 1.6 * spider.ball)
@@ -336,7 +336,8 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
         state.swing_end_normal[leg] = hit.normal
         height = spider.step_height * (1.0 if moving else 0.6)
         n_start = state.foot_normals[leg] if np.dot(state.foot_normals[leg], up) > -0.5 else up
-        state.swing_ctrl[leg] = swing_control(world.surface, state.feet[leg], hit.point, n_start, hit.normal, height)
+        state.swing_ctrl[leg] = swing_control(world.surface, state.feet[leg], hit.point, n_start, hit.normal, height,
+                                              hips_world[leg])
 
 
 def finish_pose(spider: Spider, state: SpiderState) -> None:

@@ -30,7 +30,8 @@ def find_foothold(surface: Surface, ground: np.ndarray, normal: np.ndarray, offs
     for scale in (1.0, 0.75, 0.5, 0.25):
         walker = Walker(ground + normal * probe_radius, normal.copy(), probe_radius)
         if length > 1e-9:
-            walker.advance(surface, offset / length, length * scale, max_step=1.5 * probe_radius)
+            walker.advance(surface, offset / length, length * scale, max_step=1.5 * probe_radius,
+                           max_roll=np.deg2rad(50.0))
         hit = surface.foothold(walker.ground, walker.normal, 2.0 * probe_radius)
         if hit is None:
             hit = surface.nearest(walker.center)
@@ -50,28 +51,46 @@ def find_foothold(surface: Surface, ground: np.ndarray, normal: np.ndarray, offs
 
 
 def swing_control(surface: Surface, start: np.ndarray, end: np.ndarray, n_start: np.ndarray, n_end: np.ndarray,
-                  height: float) -> np.ndarray:
+                  height: float, hip: np.ndarray) -> np.ndarray:
     """(3,) control point of the quadratic swing arc from ``start`` to ``end``, lifted ``height`` metres.
 
-    The arc lies in the plane through the start and end points and their mean normal; its apex is
-    ``height`` above the surface point under the chord's middle, so it clears an edge between them.
+    The arc lies in the plane of the start and end points and their mean normal, its apex ``height``
+    above the chord. When the chord cuts through geometry (a foot stepping around an edge), the apex is
+    pulled back toward the ``hip`` (which sees both footholds) until it is ``height`` clear of the surface.
+    The arc is then checked and raised further until no part of it passes through the surface.
     """
     mid = 0.5 * (start + end)
     n = n_start + n_end
     norm = np.linalg.norm(n)
     n = n / norm if norm > 1e-9 else n_start
-    probe = mid + n * height
-    hit = surface.nearest(probe)
-    if hit is not None:
-        away = probe - hit.point
-        d = np.linalg.norm(away)
-        apex = hit.point + (away / d if d > 1e-9 else n) * height
-        # never lower than the plain lift above the chord
-        if np.dot(apex - mid, n) < height:
-            apex = apex + n * (height - np.dot(apex - mid, n))
-    else:
-        apex = probe
-    return 2.0 * apex - mid
+    apex = mid + n * height
+    to_apex = apex - hip
+    dist = float(np.linalg.norm(to_apex))
+    if dist > 1e-9:
+        hit = surface.ray(hip, to_apex / dist, dist + height)
+        if hit is not None:
+            apex = hip + to_apex / dist * max(hit.distance - height, 0.0)
+    ctrl = 2.0 * apex - mid
+    lift = hip - mid
+    lift_len = np.linalg.norm(lift)
+    lift = lift / lift_len if lift_len > 1e-9 else n
+    ts = np.linspace(0.0, 1.0, 7)
+    eps = 1e-3 * height
+    for _ in range(4):
+        pts = swing_point(np.tile(start, (7, 1)), np.tile(ctrl, (7, 1)), np.tile(end, (7, 1)), ts)
+        seg = np.diff(pts, axis=0)
+        lens = np.linalg.norm(seg, axis=1)
+        clear = True
+        for k in range(6):  # skip a sliver at the ends, which touch the surface by design
+            if lens[k] > 4 * eps:
+                d = seg[k] / lens[k]
+                if surface.ray(pts[k] + d * eps, d, lens[k] - 2 * eps) is not None:
+                    clear = False
+                    break
+        if clear:
+            break
+        ctrl = ctrl + lift * height
+    return ctrl
 
 
 def swing_point(start: np.ndarray, ctrl: np.ndarray, end: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -164,9 +164,12 @@ class Walker:
                 return
 
     def advance(self, surface: Surface, direction: np.ndarray, distance: float,
-                max_step: float | None = None) -> np.ndarray:
+                max_step: float | None = None, max_roll: float | None = None) -> np.ndarray:
         """Travel ``distance`` metres along the surface, starting along ``direction`` (3,).
 
+        ``max_roll`` (radians), if given, stops the walker where it has rolled that far forward over a
+        convex edge (its normal tipped toward the travel direction): a foot should not be placed around
+        a corner the leg cannot reach around.
         Returns the direction of travel at the end (unit, in the tangent plane), carried over edges.
         """
         d = direction - np.dot(direction, self.normal) * self.normal
@@ -176,6 +179,7 @@ class Walker:
         d = d / norm
         step_len = max_step or 0.5 * self.radius
         remaining = float(distance)
+        n0, d0 = self.normal.copy(), d.copy()
         while remaining > 1e-12:
             step = min(step_len, remaining)
             remaining -= step
@@ -186,6 +190,7 @@ class Walker:
             else:
                 target = self.center + d * step
             old_n = self.normal
+            old_center = self.center
             hit = surface.nearest(target, 2.0 * self.radius + step)
             if hit is None:
                 hit = surface.nearest(target)
@@ -194,6 +199,9 @@ class Walker:
             n = offset / dist if dist > 1e-9 * self.radius else hit.normal
             if np.dot(n, old_n) < -0.2:
                 n = hit.normal if np.dot(hit.normal, old_n) > 0 else -hit.normal
+            if max_roll is not None and np.dot(n, d0) > np.sin(max_roll) and np.dot(n, n0) < np.cos(max_roll):
+                self.center = old_center
+                break
             self.center = hit.point + n * self.radius
             self.normal = n
             d = _rotate_between(d, old_n, n)
