@@ -39,7 +39,7 @@ class ArachnidSettings(bpy.types.PropertyGroup):
     target: PointerProperty(name="Target", type=bpy.types.Object,
                             description="Travel over the surface to this object's location and stop there. "
                                         "Empty: wander")
-    speed: FloatProperty(name="Speed", default=0.25, min=0.0, soft_max=3.0, subtype="VELOCITY", unit="VELOCITY",
+    speed: FloatProperty(name="Speed", default=0.25, min=0.0, soft_max=3.0, unit="VELOCITY",
                          description="Cruising speed of the body, metres per second")
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed: same settings and seed, same walk")
 

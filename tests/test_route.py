@@ -387,13 +387,19 @@ def test_follower_advances_monotonically_and_never_skips_the_loop():
         if x < 1.6:
             assert follower.progress == pytest.approx(x, abs=1e-9)
             assert_allclose(target, [x + 0.3, 0.0, 0.0], atol=1e-9)
-    assert follower.remaining(np.array([1.0, 0.1, 0.0])) == pytest.approx(4.1 - 2.0 - 0.1 - 1.0, abs=1e-9)
+    # Past the bend the walker is nearer the way back; the window reaches it (2.1 + 0.15 = 2.25).
+    assert follower.progress == pytest.approx(2.25, abs=1e-9)
+    assert follower.remaining(np.array([1.6, 0.1, 0.0])) == pytest.approx(1.6, abs=1e-9)
+    # A point farther ahead than the window only moves the progress by the window.
+    assert follower.remaining(np.array([0.2, 0.1, 0.0])) == pytest.approx(4.1 - 2.5 - 0.5, abs=1e-9)
     # Walking backward never winds the progress back.
     before = follower.progress
     follower.advance(np.array([1.5, 0.1, 0.0]))
     assert follower.progress == before
     assert_allclose(follower.lookahead(np.array([0.0, 0.1, 0.0]), 10.0), line[-1])
-    assert follower.remaining(np.array([0.0, 0.1, 0.0])) == pytest.approx(0.0, abs=1e-9)
+    # Each query moves at most a window ahead, so reaching the far end takes a few.
+    remaining = [follower.remaining(np.array([0.0, 0.1, 0.0])) for _ in range(3)]
+    assert remaining == pytest.approx([0.1, 0.0, 0.0], abs=1e-9)
     assert follower.finished
 
 

@@ -39,7 +39,7 @@ def main() -> int:
     build = [sys.executable, str(cli), "build", "--source-dir", str(ROOT), "--output-filepath", str(zip_path)]
     if tags.exists():
         build += ["--valid-tags", str(tags)]
-    subprocess.run(build, check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(build, check=True)
     validate = [sys.executable, str(cli), "validate", str(zip_path)]
     if tags.exists():
         validate += ["--valid-tags", str(tags)]

@@ -21,6 +21,8 @@ MATERIAL_OWNER_KEY = "arachnid_material"
 """Custom property on materials the add-on created; its value is the material's role."""
 SHADE_ATTRIBUTE = "arachnid_shade"
 """Per-vertex float attribute of the body mesh: cuticle darkness in [0, 1], read by the spider material."""
+REST_ATTRIBUTE = "arachnid_rest"
+"""Per-vertex vector attribute: the rest position in units of span, so procedural speckles stick to the cuticle."""
 CONNECT_TOLERANCE = 1e-6
 """A child bone is connected to its parent when its head is this close to the parent's tail, in units of span."""
 
@@ -56,10 +58,11 @@ class ARACHNID_OT_spider_add(bpy.types.Operator):
         settings.span = self.span
         settings.rig_uid = uuid.uuid4().hex
 
-        body = _add_body(collection, rig, build_body_mesh(skeleton))
-        body.select_set(False)
-        rig.select_set(True)
-        context.view_layer.objects.active = rig
+        body = _add_body(collection, rig, build_body_mesh(skeleton), skeleton.span)
+        if rig.name in context.view_layer.objects:  # not when the active collection is excluded
+            body.select_set(False)
+            rig.select_set(True)
+            context.view_layer.objects.active = rig
         return {'FINISHED'}
 
 
@@ -69,7 +72,10 @@ def _add_armature(context, collection: bpy.types.Collection, skeleton: Skeleton)
     arm.display_type = 'STICK'
     rig = bpy.data.objects.new("Spider", arm)
     rig.rotation_mode = 'QUATERNION'
-    collection.objects.link(rig)
+    # Edit Mode needs the rig visible in the view layer, which the scene's own collection always is; the
+    # active collection may be hidden or excluded, so the rig moves there once its bones are made.
+    scene_collection = context.scene.collection
+    scene_collection.objects.link(rig)
     context.view_layer.objects.active = rig
     rig.select_set(True)
 
@@ -86,13 +92,17 @@ def _add_armature(context, collection: bpy.types.Collection, skeleton: Skeleton)
             bone.use_connect = bool(np.linalg.norm(spec.head - tails[spec.parent]) <= tolerance)
         tails[spec.name] = spec.tail
     bpy.ops.object.mode_set(mode='OBJECT')
+    if collection != scene_collection:
+        collection.objects.link(rig)
+        scene_collection.objects.unlink(rig)
 
     for pose_bone in rig.pose.bones:
         pose_bone.rotation_mode = 'QUATERNION'
     return rig
 
 
-def _add_body(collection: bpy.types.Collection, rig: bpy.types.Object, body: BodyMesh) -> bpy.types.Object:
+def _add_body(collection: bpy.types.Collection, rig: bpy.types.Object, body: BodyMesh,
+              span: float) -> bpy.types.Object:
     """The body mesh object "Spider Body": skinned to ``rig`` by vertex groups and an Armature modifier."""
     mesh = bpy.data.meshes.new("Spider Body")
     mesh.vertices.add(len(body.vertices))
@@ -106,6 +116,8 @@ def _add_body(collection: bpy.types.Collection, rig: bpy.types.Object, body: Bod
     mesh.shade_smooth()
     shade = mesh.attributes.new(SHADE_ATTRIBUTE, 'FLOAT', 'POINT')
     shade.data.foreach_set("value", body.shade.astype(np.float32))
+    rest = mesh.attributes.new(REST_ATTRIBUTE, 'FLOAT_VECTOR', 'POINT')
+    rest.data.foreach_set("vector", (body.vertices / span).astype(np.float32).ravel())
     mesh.materials.append(_spider_material())
     mesh.materials.append(_eye_material())
     assert len(mesh.materials) == MATERIAL_EYES + 1
@@ -155,6 +167,14 @@ def _principled(mat: bpy.types.Material) -> bpy.types.Node:
     return bsdf
 
 
+def _attribute(nodes, name: str, location: tuple[float, float]) -> bpy.types.Node:
+    node = nodes.new("ShaderNodeAttribute")
+    node.attribute_type = 'GEOMETRY'
+    node.attribute_name = name
+    node.location = location
+    return node
+
+
 def _spider_material() -> bpy.types.Material:
     """Dark brown, slightly hairy cuticle whose colour follows the mesh's shade attribute."""
     mat, created = _owned_material("Arachnid Spider", "spider")
@@ -164,24 +184,48 @@ def _spider_material() -> bpy.types.Material:
     mat.roughness = 0.45
     bsdf = _principled(mat)
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
-    attribute = nodes.new("ShaderNodeAttribute")
-    attribute.attribute_type = 'GEOMETRY'
-    attribute.attribute_name = SHADE_ATTRIBUTE
-    attribute.location = (-600, 0)
+    # Darkness = painted shade + fine speckles (noise on the rest position), through a brown colour ramp.
+    shade = _attribute(nodes, SHADE_ATTRIBUTE, (-900, 100))
+    rest = _attribute(nodes, REST_ATTRIBUTE, (-1100, -200))
+    speckle = nodes.new("ShaderNodeTexNoise")
+    speckle.location = (-900, -150)
+    _set_inputs(speckle, {"Scale": 140.0, "Detail": 3.0, "Roughness": 0.6})
+    links.new(rest.outputs["Vector"], speckle.inputs["Vector"])
+    mix = nodes.new("ShaderNodeMath")
+    mix.operation = 'MULTIPLY_ADD'
+    mix.location = (-650, 0)
+    mix.inputs[1].default_value = 0.7
+    links.new(speckle.outputs["Fac"], mix.inputs[0])
+    links.new(shade.outputs["Fac"], mix.inputs[2])
+    centre = nodes.new("ShaderNodeMath")
+    centre.operation = 'SUBTRACT'
+    centre.use_clamp = True
+    centre.location = (-450, 0)
+    centre.inputs[1].default_value = 0.35
+    links.new(mix.outputs["Value"], centre.inputs[0])
     ramp = nodes.new("ShaderNodeValToRGB")
-    ramp.location = (-350, 0)
+    ramp.location = (-250, 0)
     stops = ramp.color_ramp.elements
-    stops[0].position, stops[0].color = 0.0, (0.30, 0.18, 0.085, 1.0)
-    stops[1].position, stops[1].color = 1.0, (0.012, 0.008, 0.005, 1.0)
-    middle = stops.new(0.45)
-    middle.color = (0.095, 0.052, 0.026, 1.0)
-    links.new(attribute.outputs["Fac"], ramp.inputs["Fac"])
+    stops[0].position, stops[0].color = 0.0, (0.42, 0.27, 0.14, 1.0)
+    stops[1].position, stops[1].color = 1.0, (0.01, 0.007, 0.005, 1.0)
+    for position, colour in ((0.35, (0.17, 0.10, 0.05, 1.0)), (0.7, (0.045, 0.027, 0.015, 1.0))):
+        stops.new(position).color = colour
+    links.new(centre.outputs["Value"], ramp.inputs["Fac"])
     links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
+    # A fine bump for the hairy, matt cuticle.
+    hair = nodes.new("ShaderNodeTexNoise")
+    hair.location = (-650, -350)
+    _set_inputs(hair, {"Scale": 900.0, "Detail": 2.0})
+    links.new(rest.outputs["Vector"], hair.inputs["Vector"])
+    bump = nodes.new("ShaderNodeBump")
+    bump.location = (-250, -350)
+    _set_inputs(bump, {"Strength": 0.25, "Distance": 0.0005})
+    links.new(hair.outputs["Fac"], bump.inputs["Height"])
+    links.new(bump.outputs["Normal"], bsdf.inputs["Normal"])
     _set_inputs(bsdf, {
         "Roughness": 0.45,
         "Sheen Weight": 0.35, "Sheen Roughness": 0.4,
         "Subsurface Weight": 0.05, "Subsurface Scale": 0.002,
-        "Coat Weight": 0.1, "Coat Roughness": 0.3,
     })
     return mat
 

@@ -29,6 +29,12 @@ def is_owned(action: bpy.types.Action | None) -> bool:
     return action is not None and action.get(OWNER_KEY) is not None
 
 
+def is_baked(obj: bpy.types.Object) -> bool:
+    """Whether ``obj`` plays an Arachnid bake (its assigned action is owned by the add-on)."""
+    anim = obj.animation_data
+    return anim is not None and is_owned(anim.action)
+
+
 def _uses_slots(action: bpy.types.Action) -> bool:
     """Whether this Blender has layered actions (4.4+); 4.2 keys into ``action.fcurves`` directly."""
     return hasattr(action, "slots") and hasattr(action, "layers")

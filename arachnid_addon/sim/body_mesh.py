@@ -376,10 +376,10 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
     heart = 0.15 * _smoothstep(0.06, 0.0, np.abs(fx) - 0.07) * (u > 0.1) * (fz > 0.3)
     shade = 0.3 + folium - heart + 0.15 * _mottle(verts, feature) - 0.2 * _smoothstep(0.0, -0.5, fz)
     out.add((verts, loops, starts), "abdomen", MATERIAL_BODY, shade)
-    # Spinnerets: two short cones at the rear tip.
+    # Spinnerets: two short cones under the rear tip, ending at the bone's tail.
     for sign in (-1.0, 1.0):
-        base = ab.tail + np.array([sign * 0.12 * b_ab, 0.12 * a_ab, -0.25 * c_ab])
-        tip = base + np.array([sign * 0.04 * a_ab, -0.22 * a_ab, -0.05 * c_ab])
+        base = ab.tail + np.array([sign * 0.12 * b_ab, 0.28 * a_ab, -0.3 * c_ab])
+        tip = base + np.array([sign * 0.04 * a_ab, -0.26 * a_ab, -0.03 * c_ab])
         out.add(_tube(base, tip, np.array([0.0, 0.0, 1.0]), 0.09 * b_ab, 0.05 * b_ab, style, tip_inside=True),
                 "abdomen", MATERIAL_BODY, 0.5)
 

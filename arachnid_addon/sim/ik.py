@@ -112,7 +112,8 @@ class IKSolver:
             foot = self.hips + tip[:, 0, None] * ey + tip[:, 1, None] * ez
             err = targets - foot
             residual = np.linalg.norm(err, axis=1)
-            if _ == iterations or np.all(residual < self._tol):
+            active = residual >= self._tol  # converged legs stay put: a leg's result never depends on its batch
+            if _ == iterations or not active.any():
                 break
             rel = foot - self.hips
             J = np.empty((n, 3, 7))
@@ -129,7 +130,7 @@ class IKSolver:
             Jt = np.transpose(J, (0, 2, 1))
             step = np.einsum("nij,nj->ni", Jt, sol[..., 0]) + spring - np.einsum("nij,nj->ni", Jt, sol[..., 1])
             biggest = np.abs(step).max(axis=1, keepdims=True)
-            step *= np.minimum(1.0, max_step / np.maximum(biggest, 1e-12))
+            step *= np.minimum(1.0, max_step / np.maximum(biggest, 1e-12)) * active[:, None]
             theta = np.clip(theta + step, self.joint_min, self.joint_max)
         if restart:
             stuck = residual > 0.03 * self.lengths.sum(axis=1)

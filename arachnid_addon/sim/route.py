@@ -322,29 +322,29 @@ class RouteGraph:
         goal_links = dict(zip(g_nodes.tolist(), np.linalg.norm(positions[g_nodes] - g_point, axis=1).tolist(),
                               strict=True))
         start_cost = np.linalg.norm(positions[s_nodes] - s_point, axis=1).tolist()
-        goal, origin, inf = -1, -2, math.inf
-        best: dict[int, float] = {}
-        came: dict[int, int] = {}
+        goal, origin, inf = len(positions), -2, math.inf  # the goal point is one extra node
+        best = [inf] * (goal + 1)
+        came = [origin] * (goal + 1)
         heap: list[tuple[float, float, int]] = []
-        push, pop, best_get = heapq.heappush, heapq.heappop, best.get
+        push, pop = heapq.heappush, heapq.heappop
         for node, cost in zip(s_nodes.tolist(), start_cost, strict=True):
-            if cost < best_get(node, inf):
-                best[node], came[node] = cost, origin
+            if cost < best[node]:
+                best[node] = cost
                 push(heap, (cost + heuristic[node], cost, node))
         while heap:
             _, cost, node = pop(heap)
             if node == goal:
                 break
             if cost > best[node]:
-                continue
+                continue  # a stale entry: the node was reached more cheaply since
             last = goal_links.get(node)
-            if last is not None and cost + last < best_get(goal, inf):
+            if last is not None and cost + last < best[goal]:
                 best[goal], came[goal] = cost + last, node
                 push(heap, (cost + last, cost + last, goal))
             lo, hi = indptr[node], indptr[node + 1]
-            for nxt, length in zip(indices[lo:hi], weights[lo:hi], strict=True):
+            for nxt, length in zip(indices[lo:hi], weights[lo:hi], strict=False):
                 new = cost + length
-                if new < best_get(nxt, inf):
+                if new < best[nxt]:
                     best[nxt] = new
                     came[nxt] = node
                     push(heap, (new + heuristic[nxt], new, nxt))
@@ -628,9 +628,9 @@ class PathFollower:
 
     def point_at(self, s: float) -> np.ndarray:
         """The polyline point (3,) at arclength ``s`` metres, clamped to the route."""
-        if len(self._lengths) == 0:
-            return self.points[0].copy()
-        s = min(max(float(s), 0.0), self.total)
+        s = max(float(s), 0.0)
+        if len(self._lengths) == 0 or s >= self.total:
+            return self.points[-1].copy()
         i = int(np.clip(np.searchsorted(self._cumulative, s, side="right") - 1, 0, len(self._lengths) - 1))
         length = self._lengths[i]
         t = (s - self._cumulative[i]) / length if length > 0.0 else 0.0

@@ -1,6 +1,6 @@
 """Run whole simulations without Blender: the frames of one or several spiders on a surface.
 
-Used by the Blender shell's bake, by the tests and by the benchmark, so all three see the same walk.
+Used by the Blender shell's bake and preview, by the tests and by the benchmark, so all see the same walk.
 """
 
 from __future__ import annotations
@@ -12,26 +12,34 @@ from .metrics import Recording
 from .spider import FrameRecord, Spider, SpiderState, World, record, start_state, step_spiders
 
 
-def simulate(world: World, spiders: list[Spider], starts: list[SpiderState] | list[np.ndarray], frames: int,
-             fps: float, progress=None) -> list[list[FrameRecord]]:
-    """Simulate ``frames`` frames at ``fps`` for every spider; returns per spider the records of each frame.
+class Simulation:
+    """Spiders on one world, advanced a frame at a time; ``records[k]`` holds spider k's frames so far.
 
-    ``starts`` are start states, or (3,) drop points (each spider then stands on the surface point nearest).
-    Frame 0 is the start pose. ``progress(done, total)`` may return True to stop early (the records so
-    far are returned).
+    Frame 0 is the start pose. ``starts`` are start states (copied) or (3,) drop points.
     """
-    states = [s if isinstance(s, SpiderState) else start_state(world, sp, s) for sp, s in zip(spiders, starts,
-                                                                                               strict=True)]
-    solver = spiders[0].solver if len(spiders) == 1 else IKSolver.concat([s.solver for s in spiders])
-    out = [[record(sp, st)] for sp, st in zip(spiders, states, strict=True)]
-    dt = 1.0 / fps
-    for f in range(1, frames):
-        step_spiders(world, spiders, states, dt, solver=solver)
-        for k, (sp, st) in enumerate(zip(spiders, states, strict=True)):
-            out[k].append(record(sp, st))
-        if progress is not None and progress(f, frames):
-            break
-    return out
+
+    def __init__(self, world: World, spiders: list[Spider], starts, fps: float):
+        self.world = world
+        self.spiders = spiders
+        self.states = [s.copy() if isinstance(s, SpiderState) else start_state(world, sp, s)
+                       for sp, s in zip(spiders, starts, strict=True)]
+        self.dt = 1.0 / fps
+        self.solver = spiders[0].solver if len(spiders) == 1 else IKSolver.concat([s.solver for s in spiders])
+        self.records = [[record(sp, st)] for sp, st in zip(spiders, self.states, strict=True)]
+
+    def advance(self) -> None:
+        """Simulate one more frame for every spider."""
+        step_spiders(self.world, self.spiders, self.states, self.dt, solver=self.solver)
+        for k, (sp, st) in enumerate(zip(self.spiders, self.states, strict=True)):
+            self.records[k].append(record(sp, st))
+
+
+def simulate(world: World, spiders: list[Spider], starts, frames: int, fps: float) -> list[list[FrameRecord]]:
+    """Simulate ``frames`` frames (including the start frame) at ``fps``; per spider, the records of each frame."""
+    sim = Simulation(world, spiders, starts, fps)
+    for _ in range(1, frames):
+        sim.advance()
+    return sim.records
 
 
 def to_recording(records: list[FrameRecord], span: float, fps: float, target=None) -> Recording:

@@ -1,0 +1,182 @@
+"""Baking the walk into keyframes, and clearing the bake."""
+
+from __future__ import annotations
+
+import time
+
+import bpy
+import numpy as np
+from bpy.props import IntProperty
+
+from ..sim.simulate import Simulation
+from . import keys, posing, scene_io, session
+from .scene_io import InputError
+
+
+def _frame_range(op, scene) -> tuple[int, int]:
+    start = op.frame_start if op.properties.is_property_set("frame_start") else scene.frame_start
+    end = op.frame_end if op.properties.is_property_set("frame_end") else scene.frame_end
+    if end < start:
+        raise InputError(f"Empty frame range: end frame {end} is before start frame {start}")
+    return start, end
+
+
+def _prepare_all(op, context):
+    """Validate everything and build the simulations; raises InputError before anything is changed."""
+    rigs = scene_io.selected_spiders(context)
+    start, end = _frame_range(op, context.scene)
+    for rig in rigs:
+        conflict = keys.bake_conflict(rig)
+        if conflict:
+            raise InputError(conflict)
+    depsgraph = context.evaluated_depsgraph_get()
+    prepared = [session.prepare(context.scene, context.view_layer, depsgraph, rig) for rig in rigs]
+    fps = scene_io.scene_fps(context.scene)
+    # Spiders on the same surface are simulated together (one IK batch for all their legs).
+    groups: dict[int, list] = {}
+    for p in prepared:
+        groups.setdefault(id(p.world), []).append(p)
+    sims = [(group, Simulation(group[0].world, [p.spider for p in group], [p.start for p in group], fps))
+            for group in groups.values()]
+    return rigs, start, end, sims
+
+
+def _write(context, start: int, sims) -> int:
+    """Write the simulated frames as keyframes; returns the number of rigs baked."""
+    scene = context.scene
+    count = 0
+    for group, sim in sims:
+        for p, records in zip(group, sim.records, strict=True):
+            rig = scene.objects[p.rig_name]
+            for prop in posing.CONTACT_PROPS:
+                if prop not in rig:
+                    rig[prop] = 0.0
+            frames = np.arange(start, start + len(records), dtype=np.float64)
+            keys.write_bake(rig, posing.bake_channels(p.mapper, records), frames)
+            count += 1
+    return count
+
+
+class ARACHNID_OT_bake(bpy.types.Operator):
+    """Simulate the selected spiders over the frame range and bake their walk into keyframes"""
+
+    bl_idname = "arachnid.bake"
+    bl_label = "Bake Walk"
+    bl_options = {"REGISTER", "UNDO"}
+
+    frame_start: IntProperty(name="Start Frame", default=1, description="First frame of the bake "
+                             "(default: the scene's start frame)")
+    frame_end: IntProperty(name="End Frame", default=250, description="Last frame of the bake "
+                           "(default: the scene's end frame)")
+
+    _timer = None
+
+    def execute(self, context):
+        try:
+            _rigs, start, end, sims = _prepare_all(self, context)
+        except InputError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        t0 = time.perf_counter()
+        wm = context.window_manager
+        total = end - start
+        wm.progress_begin(0, max(total, 1))
+        try:
+            for f in range(total):
+                for _group, sim in sims:
+                    sim.advance()
+                wm.progress_update(f + 1)
+        finally:
+            wm.progress_end()
+        return self._finish(context, start, end, sims, t0)
+
+    def _finish(self, context, start, end, sims, t0):
+        try:
+            count = _write(context, start, sims)
+        except ValueError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        context.scene.frame_set(context.scene.frame_current)
+        self.report({"INFO"}, f"Baked {count} spider{'s' * (count != 1)} over frames {start}-{end} "
+                              f"in {time.perf_counter() - t0:.1f} s")
+        return {"FINISHED"}
+
+    def invoke(self, context, event):
+        try:
+            _rigs, self._start, self._end, self._sims = _prepare_all(self, context)
+        except InputError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self._frame = 0
+        self._t0 = time.perf_counter()
+        wm = context.window_manager
+        wm.progress_begin(0, max(self._end - self._start, 1))
+        self._timer = wm.event_timer_add(0.001, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        wm = context.window_manager
+        if event.type == "ESC":
+            self._stop(context)
+            self.report({"WARNING"}, "Bake cancelled: nothing was changed")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        total = self._end - self._start
+        budget = time.perf_counter() + 0.05  # stay responsive: simulate in slices of about 50 ms
+        while self._frame < total and time.perf_counter() < budget:
+            for _group, sim in self._sims:
+                sim.advance()
+            self._frame += 1
+        wm.progress_update(self._frame)
+        context.workspace.status_text_set(f"Arachnid: baking frame {self._start + self._frame} of {self._end} "
+                                          "(Esc to cancel)")
+        if self._frame < total:
+            return {"RUNNING_MODAL"}
+        self._stop(context)
+        return self._finish(context, self._start, self._end, self._sims, self._t0)
+
+    def _stop(self, context):
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+
+
+class ARACHNID_OT_bake_clear(bpy.types.Operator):
+    """Remove the baked walk of the selected spiders (only what Arachnid wrote)"""
+
+    bl_idname = "arachnid.bake_clear"
+    bl_label = "Clear Bake"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        try:
+            rigs = scene_io.selected_spiders(context)
+            for rig in rigs:
+                anim = rig.animation_data
+                if anim is not None and anim.use_tweak_mode:
+                    raise InputError(f"'{rig.name}' is in NLA tweak mode; exit tweak mode before clearing")
+        except InputError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        cleared = 0
+        for rig in rigs:
+            if keys.clear_bake(rig):
+                cleared += 1
+                for prop in posing.CONTACT_PROPS:
+                    if prop in rig:
+                        del rig[prop]
+                posing.reset_pose(rig)
+        if not cleared:
+            self.report({"WARNING"}, "No Arachnid bake on the selected spiders")
+            return {"CANCELLED"}
+        context.scene.frame_set(context.scene.frame_current)
+        self.report({"INFO"}, f"Cleared the bake of {cleared} spider{'s' * (cleared != 1)}")
+        return {"FINISHED"}
+
+
+classes = (ARACHNID_OT_bake, ARACHNID_OT_bake_clear)

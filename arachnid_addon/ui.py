@@ -1,0 +1,76 @@
+"""The sidebar panel: View3D > Sidebar > Arachnid."""
+
+import bpy
+
+from . import handler
+from .operators import keys, scene_io
+
+
+class ARACHNID_PT_spider(bpy.types.Panel):
+    """Add spiders, set them up, preview, bake and clear"""
+
+    bl_label = "Arachnid"
+    bl_idname = "ARACHNID_PT_spider"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Arachnid"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.operator("arachnid.spider_add", icon="ADD")
+        rig = scene_io.spider_of(context.active_object)
+        if rig is None:
+            layout.label(text="Select a spider to set it up", icon="INFO")
+            return
+        s = rig.arachnid
+        layout.label(text=rig.name, icon="ARMATURE_DATA")
+        col = layout.column(align=True)
+        col.prop(s, "surface")
+        col.prop(s, "target")
+        col.prop(s, "speed")
+        col.prop(s, "seed")
+        box = layout.box()
+        box.label(text="Wander")
+        box.prop(s, "wander_size")
+        box.prop(s, "wander_rate")
+        box.prop(s, "wander_bias")
+        box = layout.box()
+        box.label(text="Gait")
+        box.prop(s, "gait")
+        box.prop(s, "stride")
+        box.prop(s, "step_height")
+        box.prop(s, "body_height")
+        box = layout.box()
+        box.label(text="Behaviour")
+        box.prop(s, "pause")
+        sub = box.column(align=True)
+        sub.active = s.pause
+        sub.prop(s, "pause_rate")
+        sub.prop(s, "pause_min")
+        sub.prop(s, "pause_max")
+        box.prop(s, "orient_interp")
+        box.prop(s, "orient_time")
+        layout.prop(s, "preview")
+        error = handler.errors.get(s.rig_uid or rig.name)
+        if error:
+            layout.label(text=error, icon="ERROR")
+        row = layout.row(align=True)
+        op = row.operator("arachnid.bake", icon="REC")
+        op.frame_start = context.scene.frame_start
+        op.frame_end = context.scene.frame_end
+        row.operator("arachnid.bake_clear", icon="TRASH")
+        if keys.is_baked(rig):
+            layout.label(text="Baked: playing from keyframes", icon="CHECKMARK")
+
+
+classes = (ARACHNID_PT_spider,)
+
+
+def register() -> None:
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister() -> None:
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)
