@@ -1,11 +1,17 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Shortest routes over the surface: a graph on the mesh, A* on it, and a follower that tracks progress.
 
-The route graph's nodes are the welded mesh vertices, the centroids of triangles with area, and bridge
-points where one separate object comes within ``reach`` of another (a box standing on a floor shares no
-vertex with it). Edges run along triangle edges, from each centroid to its triangle's corners, and from
-each bridge point to the vertex it serves and to the nodes of the triangle it lies on; weights are
-Euclidean lengths in metres. All points are world-space numpy arrays in metres.
+The route graph's nodes are the welded mesh vertices, the centroids of triangles with area, Steiner
+points spaced along long edges (so routes over coarse meshes cross edges where they should, not only at
+corners), and bridge points where one separate object comes within ``reach`` of another (a box standing
+on a floor shares no vertex with it). Edges run along triangle edges, from each centroid to its
+triangle's corners, across each triangle between the Steiner points of its sides, and from each bridge
+point to the vertex it serves and to the nodes of the triangle it lies on; weights are Euclidean lengths
+in metres. Every edge but a bridge's jump lies on the surface. All points are world-space numpy arrays in
+metres.
+
+The graph knows surfaces, not solids: a surface hidden inside another object (terrain running through a
+box) is as walkable as any other.
 """
 
 from __future__ import annotations
@@ -90,14 +96,14 @@ class RouteGraph:
 
     Build it with :meth:`build`. Node ``i`` is at ``positions[i]``: welded vertices come first
     (``0 .. n_vertices - 1``), then one centroid per triangle (``n_vertices + t``; isolated for degenerate
-    triangles), then the bridge points. The neighbours of node ``i`` are
+    triangles), then the Steiner points, then the bridge points. The neighbours of node ``i`` are
     ``indices[indptr[i]:indptr[i + 1]]`` at distances ``weights[...]`` (metres).
 
     Attributes
     ----------
     positions : (N, 3) float array, metres.
     indptr : (N + 1,) int64 array; indices : (E,) int32 or int64 array; weights : (E,) float array, metres.
-    n_vertices, n_triangles, n_bridges : node counts of each kind.
+    n_vertices, n_triangles, n_steiner, n_bridges : node counts of each kind.
     vertex_remap : (V,) int64 array, the welded vertex (node) of each input vertex.
     triangles : (T, 3) int64 array of the welded vertex of each triangle corner.
     node_component : (N,) int64 array; two nodes are joined by some route iff their entries are equal.
@@ -432,13 +438,22 @@ def _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings):
     best_tri = np.full(len(welded), -1, dtype=np.int64)
 
     if len(comps) <= settings.per_component_trees_max:
+        corners = vertices[tris]
+        tri_low, tri_high = corners.min(axis=1), corners.max(axis=1)
         for comp in comps.tolist():
             tri_ids = np.flatnonzero(tri_comp == comp)
-            used, local = np.unique(tris[tri_ids], return_inverse=True)
-            pts = vertices[used]
-            tree = BVHTree.FromPolygons(pts.tolist(), local.reshape(-1, 3).tolist(), all_triangles=True)
-            low, high = pts.min(axis=0) - reach, pts.max(axis=0) + reach
+            low, high = tri_low[tri_ids].min(axis=0) - reach, tri_high[tri_ids].max(axis=0) + reach
             cand = np.flatnonzero(on_tri & (labels != comp) & np.all((welded >= low) & (welded <= high), axis=1))
+            if cand.size == 0:
+                continue
+            # Only this piece's triangles near the candidates go into its tree (a small box on a large
+            # terrain needs the terrain around the box, not all of it).
+            near_low, near_high = welded[cand].min(axis=0) - reach, welded[cand].max(axis=0) + reach
+            tri_ids = tri_ids[np.all((tri_high[tri_ids] >= near_low) & (tri_low[tri_ids] <= near_high), axis=1)]
+            if tri_ids.size == 0:
+                continue
+            used, local = np.unique(tris[tri_ids], return_inverse=True)
+            tree = BVHTree.FromPolygons(vertices[used].tolist(), local.reshape(-1, 3).tolist(), all_triangles=True)
             find = tree.find_nearest
             hit_v, hit_pos, hit_tri, hit_d = [], [], [], []
             for vert, p in zip(cand.tolist(), welded[cand].tolist(), strict=True):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["connected_components", "triangle_rings", "vertex_triangles", "weld_vertices"]
+__all__ = ["connected_components", "csr_gather", "triangle_rings", "union_find", "vertex_triangles", "weld_vertices"]
 
 # The eight grids offset by half a cell along each combination of axes used by ``weld_vertices``.
 _HALF_CELL_SHIFTS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)

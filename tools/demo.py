@@ -1,0 +1,138 @@
+"""The demo: install the built extension as a user would, build a scene, bake spiders, render frames.
+
+Usage: ``python tools/demo.py --out out`` (after ``tools/build_zip.py``). Writes ``out/demo/demo.blend``
+and PNG frames ``out/demo/frame_####.png``; prints what it measured.
+"""
+
+import argparse
+import math
+import os
+import pathlib
+import sys
+import tempfile
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def build_scene(bpy):
+    """A room (walls and ceiling, normals inward) with a box and a ball on the floor; a target on the ceiling."""
+    scene = bpy.context.scene
+    bpy.ops.mesh.primitive_cube_add(size=4.0, location=(0, 0, 2.0))
+    room = bpy.context.active_object
+    room.name = "Room"
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.mesh.flip_normals()
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.ops.mesh.primitive_cube_add(size=0.6, location=(0.5, 0.4, 0.3))
+    box = bpy.context.active_object
+    box.name = "Box"
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.35, location=(-0.7, 0.6, 0.35))
+    ball = bpy.context.active_object
+    ball.name = "Ball"
+    bpy.ops.object.shade_smooth()
+    surface = bpy.data.collections.new("Walkable")
+    scene.collection.children.link(surface)
+    for obj in (room, box, ball):
+        for coll in list(obj.users_collection):
+            coll.objects.unlink(obj)
+        surface.objects.link(obj)
+    mat = bpy.data.materials.new("Plaster")
+    mat.use_nodes = True
+    bsdf = mat.node_tree.nodes.get("Principled BSDF")
+    bsdf.inputs["Base Color"].default_value = (0.75, 0.72, 0.66, 1.0)
+    bsdf.inputs["Roughness"].default_value = 0.8
+    for obj in (room, box, ball):
+        obj.data.materials.append(mat)
+    target = bpy.data.objects.new("Ceiling Target", None)
+    target.location = (-0.6, -0.5, 4.0)
+    scene.collection.objects.link(target)
+    return surface, target, box
+
+
+def add_camera_and_light(bpy, scene):
+    cam_data = bpy.data.cameras.new("Camera")
+    cam_data.lens = 22
+    cam = bpy.data.objects.new("Camera", cam_data)
+    cam.location = (1.7, -1.8, 1.3)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    direction = (0.3 - 1.7, 0.3 + 1.8, 0.45 - 1.3)
+    rot = math.atan2(direction[1], direction[0]) - math.pi / 2
+    pitch = math.atan2(direction[2], math.hypot(direction[0], direction[1]))
+    cam.rotation_euler = (math.pi / 2 + pitch, 0.0, rot)
+    light_data = bpy.data.lights.new("Lamp", type="POINT")
+    light_data.energy = 300
+    light_data.shadow_soft_size = 0.3
+    light = bpy.data.objects.new("Lamp", light_data)
+    light.location = (0.5, -0.8, 3.2)
+    scene.collection.objects.link(light)
+    world = bpy.data.worlds.new("World")
+    world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.6
+    scene.world = world
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--out", default="out")
+    parser.add_argument("--frames", type=int, default=240)
+    parser.add_argument("--render", default="1,60,120,180,240", help="frames to render (comma separated)")
+    parser.add_argument("--samples", type=int, default=24)
+    args = parser.parse_args()
+    out = (ROOT / args.out / "demo").resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    zip_path = ROOT / args.out / "arachnid.zip"
+    if not zip_path.exists():
+        sys.exit(f"{zip_path} is missing: build it first (python tools/build_zip.py --out {args.out})")
+    os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="arachnid-demo-user-")
+    import bpy
+
+    bpy.ops.extensions.package_install_files(filepath=str(zip_path), repo="user_default", enable_on_install=True)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, args.frames
+    surface, target, box = build_scene(bpy)
+    add_camera_and_light(bpy, scene)
+
+    spiders = []
+    for location, heading, settings in (
+        ((0.2, -0.3, 0.0), 0.6, {"target": target, "seed": 1}),
+        ((0.5, 0.4, 0.6), 2.2, {"target": None, "seed": 7, "speed": 0.18}),
+    ):
+        scene.cursor.location = location
+        bpy.ops.arachnid.spider_add(span=0.25)
+        rig = bpy.context.active_object
+        rig.rotation_euler = (0.0, 0.0, heading)
+        rig.arachnid.surface = surface
+        for key, value in settings.items():
+            setattr(rig.arachnid, key, value)
+        spiders.append(rig)
+    bpy.ops.object.select_all(action="DESELECT")
+    for rig in spiders:
+        rig.select_set(True)
+    bpy.context.view_layer.objects.active = spiders[0]
+    t0 = time.perf_counter()
+    result = bpy.ops.arachnid.bake(frame_start=1, frame_end=args.frames)
+    bake_s = time.perf_counter() - t0
+    print(f"bake: {result} {len(spiders)} spiders x {args.frames} frames in {bake_s:.1f} s")
+    blend = out / "demo.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = args.samples
+    scene.cycles.use_denoising = False
+    scene.render.resolution_x, scene.render.resolution_y = 800, 600
+    scene.render.image_settings.file_format = "PNG"
+    for frame in [int(f) for f in args.render.split(",") if f.strip()]:
+        scene.frame_set(frame)
+        scene.render.filepath = str(out / f"frame_{frame:04d}.png")
+        bpy.ops.render.render(write_still=True)
+        print(f"rendered {scene.render.filepath}")
+    print(f"demo scene: {blend}")
+    return 0 if result == {"FINISHED"} else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
