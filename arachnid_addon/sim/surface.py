@@ -134,7 +134,7 @@ class Walker:
         n = hit.normal
         offset = point - hit.point
         dist = np.linalg.norm(offset)
-        if dist > 1e-9 * max(surface.extent, 1.0):
+        if dist > 0.05 * radius:  # clearly off the surface (the BVH works in single precision)
             n = offset / dist
         elif up_hint is not None and np.dot(n, up_hint) < 0:
             n = -n
