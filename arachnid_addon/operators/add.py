@@ -206,9 +206,9 @@ def _spider_material() -> bpy.types.Material:
     ramp = nodes.new("ShaderNodeValToRGB")
     ramp.location = (-250, 0)
     stops = ramp.color_ramp.elements
-    stops[0].position, stops[0].color = 0.0, (0.42, 0.27, 0.14, 1.0)
+    stops[0].position, stops[0].color = 0.0, (0.32, 0.2, 0.1, 1.0)
     stops[1].position, stops[1].color = 1.0, (0.01, 0.007, 0.005, 1.0)
-    for position, colour in ((0.35, (0.17, 0.10, 0.05, 1.0)), (0.7, (0.045, 0.027, 0.015, 1.0))):
+    for position, colour in ((0.35, (0.12, 0.07, 0.035, 1.0)), (0.7, (0.035, 0.021, 0.012, 1.0))):
         stops.new(position).color = colour
     links.new(centre.outputs["Value"], ramp.inputs["Fac"])
     links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
@@ -224,7 +224,7 @@ def _spider_material() -> bpy.types.Material:
     links.new(bump.outputs["Normal"], bsdf.inputs["Normal"])
     _set_inputs(bsdf, {
         "Roughness": 0.45,
-        "Sheen Weight": 0.35, "Sheen Roughness": 0.4,
+        "Sheen Weight": 0.2, "Sheen Roughness": 0.4, "Sheen Tint": (0.5, 0.36, 0.22, 1.0),
         "Subsurface Weight": 0.05, "Subsurface Scale": 0.002,
     })
     return mat

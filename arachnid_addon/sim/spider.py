@@ -279,8 +279,10 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     gs = spider.gait_settings
     skel = spider.skeleton
     speed = float(np.linalg.norm(state.velocity))
-    speed_share = speed / spider.S
-    moving = speed > 0.05 * p.speed and speed > 1e-6
+    # Feet must keep up with turning as well as travel: a turn on the spot moves them too.
+    foot_speed = speed + abs(state.yaw_rate) * 0.45 * spider.S
+    speed_share = foot_speed / spider.S
+    moving = foot_speed > 0.05 * max(p.speed, 1e-6) and foot_speed > 1e-6
     duty = gait_mod.duty_factor(gs, speed_share)
     freq = gait_mod.stride_frequency(gs, max(speed_share, 1e-3), p.stride)
     offsets = gait_mod.phase_offsets(gs.pattern, duty)
@@ -303,7 +305,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     dist = np.linalg.norm(state.feet - hips_world, axis=1)
     neutral_world = state.origin + skel.neutral_feet @ state.frame.T
     drift = np.linalg.norm(state.feet - neutral_world, axis=1)
-    stride_len = speed / freq if moving else 0.0
+    stride_len = foot_speed / freq if moving else 0.0
     reflex = ~g.swinging & ((dist > 0.9 * reach) | (state.residual > 0.02 * spider.S)
                             | (drift > max(0.75 * stride_len, 0.12 * spider.S) + 0.08 * spider.S))
     if not moving:
@@ -364,6 +366,13 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
         solver = spiders[0].solver if len(spiders) == 1 else IKSolver.concat([s.solver for s in spiders])
     angles = np.concatenate([s.angles for s in states])
     targets = np.concatenate([_to_body(s, s.feet) for s in states])
+    # A foot left out of reach is drawn toward its hip (so the leg lifts clear instead of diving through
+    # the surface) until the gait's reflex steps it.
+    reach = 0.985 * solver.lengths.sum(axis=1)
+    rel = targets - solver.hips
+    dist = np.linalg.norm(rel, axis=1)
+    far = dist > reach
+    targets[far] = solver.hips[far] + rel[far] * (reach[far] / dist[far])[:, None]
     angles, residual = solver.solve(angles, targets, iterations=iterations)
     for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
         state.angles = angles[k * N_LEGS:(k + 1) * N_LEGS]

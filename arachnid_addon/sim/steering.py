@@ -26,7 +26,7 @@ class SteeringSettings:
     """
 
     accel_share: float = 4.0
-    turn_rate_rad: float = np.deg2rad(100.0)
+    turn_rate_rad: float = np.deg2rad(90.0)
     wander_distance_share: float = 1.0
     wander_radius_share: float = 0.5
     arrive_radius_share: float = 0.6
