@@ -31,7 +31,8 @@ class GaitSettings:
     walk_speed_share : the walking speed, in S per second, up to which the duty factor is ``duty_walk``.
     duty_walk, duty_run : duty factor at a walk and at ``run_speed_share`` (S/s) and above.
     min_frequency_hz, max_frequency_hz : stride frequency bounds.
-    min_swing_s : shortest swing, seconds.
+    min_swing_s, max_swing_s : shortest and longest swing, seconds (a slow walk lengthens the stance,
+        not the swing).
     """
 
     pattern: str = "TETRAPOD"
@@ -43,6 +44,7 @@ class GaitSettings:
     min_frequency_hz: float = 0.6
     max_frequency_hz: float = 8.0
     min_swing_s: float = 0.09
+    max_swing_s: float = 0.16
 
 
 def duty_factor(settings: GaitSettings, speed_share: float) -> float:

@@ -225,13 +225,30 @@ def _desired_velocity(world: World, spider: Spider, state: SpiderState, dt: floa
     return wander_velocity(forward, n, state.wander_angle, p.speed, p.steering)
 
 
+def _leg_strain(spider: Spider, state: SpiderState) -> float:
+    """0..1: how close the worst planted foot is to leaving its reach (or how far the IK missed it)."""
+    skel = spider.skeleton
+    planted = ~state.gait.swinging
+    if not planted.any():
+        return 0.0
+    hips = state.origin + skel.hips @ state.frame.T
+    stretch = np.linalg.norm(state.feet - hips, axis=1) / skel.reach
+    strain = np.clip((stretch - 0.82) / 0.12, 0.0, 1.0)
+    miss = np.clip(state.residual / (0.02 * spider.S), 0.0, 1.0)
+    return float(np.max(np.maximum(strain, miss)[planted]))
+
+
 def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
     """Behaviour, steering, locomotion and orientation of the body for one step of ``dt`` seconds."""
     p = spider.params
     walking = np.linalg.norm(state.velocity) > 0.2 * p.speed
     paused = pause_step(state.pause, p.pause, state.rng, dt, walking)
     desired = _desired_velocity(world, spider, state, dt, paused)
-    state.velocity = integrate(state.velocity, desired, state.walker.normal, dt, p.speed, p.steering)
+    # The body waits for its legs: when a planted foot is near the end of its reach, slow down and turn less.
+    strain = _leg_strain(spider, state)
+    desired = desired * (1.0 - 0.6 * strain)
+    state.velocity = integrate(state.velocity, desired, state.walker.normal, dt, p.speed, p.steering,
+                               turn_scale=1.0 - 0.85 * strain)
     speed = float(np.linalg.norm(state.velocity))
     if speed > 1e-9:
         direction = state.walker.advance(world.surface, state.velocity / speed, speed * dt)
@@ -313,7 +330,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     lift = gait_mod.legs_to_lift(g, offsets, duty, moving, reflex)
     if not lift.any():
         return
-    swing_time = max(gs.min_swing_s, (1.0 - duty) / freq) if moving else 0.2
+    swing_time = float(np.clip((1.0 - duty) / freq, gs.min_swing_s, gs.max_swing_s)) if moving else gs.max_swing_s
     stance_time = duty / freq if moving else 0.0
     lead = state.velocity * (swing_time + 0.5 * stance_time)
     future_origin = state.origin + lead
@@ -349,12 +366,14 @@ def finish_pose(spider: Spider, state: SpiderState) -> None:
     back = local[BACK_LEGS].mean(axis=0)
     # Pitch of the line from the back feet to the front feet, in the body's sagittal plane.
     elevation = np.arctan2(front[2] - back[2], max(front[1] - back[1], 1e-6))
-    target = float(np.clip(-0.8 * elevation, -0.5, 0.5))
+    # Positive pitch bends the abdomen ventrally. Following the back feet over a crest bends it up (up to
+    # about 30 degrees); in a concave corner it may only droop a little, or it would touch the floor.
+    target = float(np.clip(0.8 * elevation, -0.5, 0.12))
     state.abdomen_pitch += (target - state.abdomen_pitch) * 0.35
 
 
 def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState], dt: float,
-                 solver: IKSolver | None = None, iterations: int = 4) -> None:
+                 solver: IKSolver | None = None, iterations: int = 8) -> None:
     """Advance every spider by ``dt`` seconds in place; their legs are solved in one IK batch.
 
     ``solver`` may be a precomputed ``IKSolver.concat`` of the spiders' solvers (saves rebuilding it).

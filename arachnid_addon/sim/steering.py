@@ -76,7 +76,7 @@ def arrive_velocity(direction: np.ndarray, remaining: float, speed: float, span:
 
 
 def integrate(velocity: np.ndarray, desired: np.ndarray, normal: np.ndarray, dt: float, speed: float,
-              settings: SteeringSettings) -> np.ndarray:
+              settings: SteeringSettings, turn_scale: float = 1.0) -> np.ndarray:
     """One forward-Euler step of the point mass: bounded force toward ``desired``, bounded turning.
 
     Returns the new velocity (3,), in the tangent plane of ``normal``, no faster than ``speed``.
@@ -94,7 +94,7 @@ def integrate(velocity: np.ndarray, desired: np.ndarray, normal: np.ndarray, dt:
     if old_s > 1e-9 and new_s > 1e-9:
         c = np.clip(np.dot(v, new_v) / (old_s * new_s), -1.0, 1.0)
         angle = np.arccos(c)
-        max_turn = settings.turn_rate_rad * dt
+        max_turn = settings.turn_rate_rad * turn_scale * dt
         if angle > max_turn:
             axis = np.cross(v, new_v)
             an = np.linalg.norm(axis)
