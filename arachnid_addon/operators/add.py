@@ -224,7 +224,8 @@ def _spider_material() -> bpy.types.Material:
     links.new(bump.outputs["Normal"], bsdf.inputs["Normal"])
     _set_inputs(bsdf, {
         "Roughness": 0.45,
-        "Sheen Weight": 0.2, "Sheen Roughness": 0.4, "Sheen Tint": (0.5, 0.36, 0.22, 1.0),
+        "Specular IOR Level": 0.2,  # setae scatter: a softer highlight than bare cuticle
+        "Sheen Weight": 0.1, "Sheen Roughness": 0.4, "Sheen Tint": (0.5, 0.36, 0.22, 1.0),
         "Subsurface Weight": 0.05, "Subsurface Scale": 0.002,
     })
     return mat

@@ -345,7 +345,7 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
     striae = 0.25 * np.clip(np.cos(8 * angle), 0, 1) ** 2 * _smoothstep(0.15, 0.35, dist) * (fz > 0)
     fovea = 0.35 * np.exp(-((fx / 0.06) ** 2 + (fy / 0.14) ** 2))
     margin = -0.2 * _smoothstep(0.55, 0.8, np.hypot(fx, u)) * _smoothstep(-0.2, 0.4, fz)
-    shade = 0.55 + striae + fovea + margin + 0.12 * _mottle(verts, feature) - 0.15 * (fz < -0.2)
+    shade = 0.36 + striae + fovea + margin + 0.12 * _mottle(verts, feature) - 0.15 * (fz < -0.2)
     out.add((verts, loops, starts), "thorax", MATERIAL_BODY, shade)
 
     # Eight eyes in two rows on the front of the carapace: (lateral x / b, height z / c, size factor).
@@ -374,7 +374,7 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
     half_width = 0.28 + 0.08 * np.cos(7.0 * np.pi * (u + 1.0) / 2.0) * _smoothstep(-0.9, 0.2, -u) - 0.1 * u
     folium = 0.4 * _smoothstep(0.06, -0.04, np.abs(fx) - half_width) * _smoothstep(0.1, 0.5, fz)
     heart = 0.15 * _smoothstep(0.06, 0.0, np.abs(fx) - 0.07) * (u > 0.1) * (fz > 0.3)
-    shade = 0.38 + folium - heart + 0.15 * _mottle(verts, feature) - 0.2 * _smoothstep(0.0, -0.5, fz)
+    shade = 0.32 + folium - heart + 0.15 * _mottle(verts, feature) - 0.2 * _smoothstep(0.0, -0.5, fz)
     out.add((verts, loops, starts), "abdomen", MATERIAL_BODY, shade)
     # Spinnerets: two short cones under the rear tip, ending at the bone's tail.
     for sign in (-1.0, 1.0):

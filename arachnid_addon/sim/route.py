@@ -219,6 +219,15 @@ class RouteGraph:
         # Bridges between separate pieces.
         labels, _ = connected_components(wt, n_w)
         b_src, b_pos, b_tri = _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings)
+        if len(s_pos):
+            # Steiner points bridge too: a box's long bottom edge touches the floor all along, not only at
+            # its corners, so a route can climb its side anywhere.
+            s_labels = labels[edge_u[np.repeat(np.arange(len(s_count)), s_count)]]
+            sb_src, sb_pos, sb_tri = _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings,
+                                                   points=s_pos, point_labels=s_labels)
+            b_src = np.concatenate([b_src, s_base + sb_src])
+            b_pos = np.concatenate([b_pos, sb_pos])
+            b_tri = np.concatenate([b_tri, sb_tri])
         n_b = len(b_src)
         graph.n_bridges = n_b
         graph.bridge_source, graph.bridge_triangle = b_src, b_tri
@@ -419,10 +428,11 @@ def _csr(n: int, u: np.ndarray, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarra
     return indptr, dst[order].astype(dtype), np.concatenate([w, w])[order].astype(np.float64)
 
 
-def _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings):
-    """Bridge points: for each welded vertex on a triangle, the nearest point on another piece within reach.
+def _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings, points=None, point_labels=None):
+    """Bridge points: for each welded vertex on a triangle (or each of ``points`` (P, 3), in the pieces
+    ``point_labels`` (P,)), the nearest point on another piece within reach.
 
-    Returns (source vertex (B,), position (B, 3), triangle (B,)).
+    Returns (source index into the vertices or points (B,), position (B, 3), triangle (B,)).
     """
     empty = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64))
     if reach <= 0.0 or len(tris) == 0:
@@ -431,11 +441,15 @@ def _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings):
     comps = np.unique(tri_comp)
     if len(comps) < 2:
         return empty
-    on_tri = np.zeros(len(welded), dtype=bool)
-    on_tri[wt.ravel()] = True
-    best_d = np.full(len(welded), np.inf)
-    best_pos = np.zeros((len(welded), 3))
-    best_tri = np.full(len(welded), -1, dtype=np.int64)
+    if points is None:
+        points, point_labels = welded, labels
+        on_tri = np.zeros(len(welded), dtype=bool)
+        on_tri[wt.ravel()] = True
+    else:
+        on_tri = np.ones(len(points), dtype=bool)
+    best_d = np.full(len(points), np.inf)
+    best_pos = np.zeros((len(points), 3))
+    best_tri = np.full(len(points), -1, dtype=np.int64)
 
     if len(comps) <= settings.per_component_trees_max:
         corners = vertices[tris]
@@ -443,12 +457,12 @@ def _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings):
         for comp in comps.tolist():
             tri_ids = np.flatnonzero(tri_comp == comp)
             low, high = tri_low[tri_ids].min(axis=0) - reach, tri_high[tri_ids].max(axis=0) + reach
-            cand = np.flatnonzero(on_tri & (labels != comp) & np.all((welded >= low) & (welded <= high), axis=1))
+            cand = np.flatnonzero(on_tri & (point_labels != comp) & np.all((points >= low) & (points <= high), axis=1))
             if cand.size == 0:
                 continue
             # Only this piece's triangles near the candidates go into its tree (a small box on a large
             # terrain needs the terrain around the box, not all of it).
-            near_low, near_high = welded[cand].min(axis=0) - reach, welded[cand].max(axis=0) + reach
+            near_low, near_high = points[cand].min(axis=0) - reach, points[cand].max(axis=0) + reach
             tri_ids = tri_ids[np.all((tri_high[tri_ids] >= near_low) & (tri_low[tri_ids] <= near_high), axis=1)]
             if tri_ids.size == 0:
                 continue
@@ -456,7 +470,7 @@ def _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings):
             tree = BVHTree.FromPolygons(vertices[used].tolist(), local.reshape(-1, 3).tolist(), all_triangles=True)
             find = tree.find_nearest
             hit_v, hit_pos, hit_tri, hit_d = [], [], [], []
-            for vert, p in zip(cand.tolist(), welded[cand].tolist(), strict=True):
+            for vert, p in zip(cand.tolist(), points[cand].tolist(), strict=True):
                 loc, _normal, index, dist = find(p, reach)
                 if loc is not None:
                     hit_v.append(vert)
@@ -472,10 +486,10 @@ def _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings):
                 best_tri[hv] = tri_ids[np.asarray(hit_tri, dtype=np.int64)[better]]
     else:
         comp_of_tri = tri_comp.tolist()
-        comp_of_vertex = labels.tolist()
+        comp_of_vertex = point_labels.tolist()
         find_range = bvh.find_nearest_range
         cand = np.flatnonzero(on_tri)
-        for vert, p in zip(cand.tolist(), welded[cand].tolist(), strict=True):
+        for vert, p in zip(cand.tolist(), points[cand].tolist(), strict=True):
             own = comp_of_vertex[vert]
             found, found_d = None, reach
             for loc, _normal, index, dist in find_range(p, reach):

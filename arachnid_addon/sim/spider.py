@@ -323,7 +323,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     neutral_world = state.origin + skel.neutral_feet @ state.frame.T
     drift = np.linalg.norm(state.feet - neutral_world, axis=1)
     stride_len = foot_speed / freq if moving else 0.0
-    reflex = ~g.swinging & ((dist > 0.9 * reach) | (state.residual > 0.02 * spider.S)
+    reflex = ~g.swinging & ((dist > 0.86 * reach) | (state.residual > 0.01 * spider.S)
                             | (drift > max(0.75 * stride_len, 0.12 * spider.S) + 0.08 * spider.S))
     if not moving:
         reflex &= drift > 0.16 * spider.S
@@ -393,10 +393,41 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
     far = dist > reach
     targets[far] = solver.hips[far] + rel[far] * (reach[far] / dist[far])[:, None]
     angles, residual = solver.solve(angles, targets, iterations=iterations)
+    angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual)
     for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
         state.angles = angles[k * N_LEGS:(k + 1) * N_LEGS]
         state.residual = residual[k * N_LEGS:(k + 1) * N_LEGS]
         finish_pose(spider, state)
+
+
+def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, targets, residual):
+    """Legs that missed their target may have pushed the foot through the surface: re-aim those at the
+    point where their last bone meets the surface and solve them again (one ray per missing leg)."""
+    missing = np.flatnonzero(residual > 0.004 * np.repeat([sp.S for sp in spiders], N_LEGS))
+    if missing.size == 0:
+        return angles, residual
+    joints, _ = leg_fk(solver.hips[missing], solver.mounts[missing], solver.lengths[missing], angles[missing])
+    redo = []
+    for row, leg in enumerate(missing):
+        state = states[leg // N_LEGS]
+        a = state.origin + state.frame @ joints[row, 4]
+        b = state.origin + state.frame @ joints[row, 5]
+        seg = b - a
+        length = float(np.linalg.norm(seg))
+        if length < 1e-12:
+            continue
+        hit = world.surface.ray(a, seg / length, length)
+        if hit is not None:
+            # Pull the foot back along its last bone to just outside the surface: reachable from here.
+            inside = a + seg / length * max(hit.distance - 2e-3 * spiders[leg // N_LEGS].S, 0.0)
+            targets[leg] = (inside - state.origin) @ state.frame
+            redo.append(leg)
+    if redo:
+        mask = np.zeros(len(angles), dtype=bool)
+        mask[redo] = True
+        sub = solver.subset(mask)
+        angles[mask], residual[mask] = sub.solve(angles[mask], targets[mask], iterations=6, restart=False)
+    return angles, residual
 
 
 def step(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
