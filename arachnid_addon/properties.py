@@ -43,7 +43,7 @@ class ArachnidSettings(bpy.types.PropertyGroup):
                          description="Cruising speed of the body, metres per second")
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed: same settings and seed, same walk")
 
-    wander_size: FloatProperty(name="Wander Size", default=0.6, min=0.0, soft_max=3.14, subtype="ANGLE",
+    wander_size: FloatProperty(name="Wander Size", default=0.35, min=0.0, soft_max=3.14, subtype="ANGLE",
                                description="Size of each random displacement of the wander heading. Small and "
                                            "frequent: smooth lizard-like arcs; large and rare: erratic darts")
     wander_rate: FloatProperty(name="Wander Rate", default=2.0, min=0.0, soft_max=20.0,

@@ -75,7 +75,7 @@ def test_mesh_layout(skeleton_and_mesh):
     assert mesh.loop_total.sum() == len(mesh.loops)
     assert mesh.loops.min() >= 0 and mesh.loops.max() == n_verts - 1
     assert mesh.bone_names == tuple(b.name for b in skeleton.bones)
-    assert 0 <= mesh.vertex_bone.min() and mesh.vertex_bone.max() < len(skeleton.bones)
+    assert mesh.vertex_bone.min() >= 0 and mesh.vertex_bone.max() < len(skeleton.bones)
     assert set(np.unique(mesh.face_material)) == {0, MATERIAL_EYES}
     assert np.all((mesh.shade >= 0) & (mesh.shade <= 1))
     assert len(mesh.faces()) == n_faces and mesh.faces()[0] == tuple(mesh.loops[: mesh.loop_total[0]])

@@ -14,7 +14,7 @@ import numpy as np
 from bpy.props import EnumProperty, FloatProperty
 
 from ..properties import SPECIES_ITEMS
-from ..sim.body_mesh import MATERIAL_EYES, BodyMesh, build_body_mesh
+from ..sim.body_mesh import BodyMesh, build_body_mesh
 from ..sim.skeleton import Skeleton, build_skeleton
 
 MATERIAL_OWNER_KEY = "arachnid_material"
@@ -118,9 +118,8 @@ def _add_body(collection: bpy.types.Collection, rig: bpy.types.Object, body: Bod
     shade.data.foreach_set("value", body.shade.astype(np.float32))
     rest = mesh.attributes.new(REST_ATTRIBUTE, 'FLOAT_VECTOR', 'POINT')
     rest.data.foreach_set("vector", (body.vertices / span).astype(np.float32).ravel())
-    mesh.materials.append(_spider_material())
-    mesh.materials.append(_eye_material())
-    assert len(mesh.materials) == MATERIAL_EYES + 1
+    mesh.materials.append(_spider_material())  # slot MATERIAL_BODY
+    mesh.materials.append(_eye_material())  # slot MATERIAL_EYES
 
     obj = bpy.data.objects.new("Spider Body", mesh)
     collection.objects.link(obj)

@@ -40,7 +40,7 @@ def reset_pose(rig) -> None:
 def bake_channels(mapper: PoseMapper, records: list[FrameRecord]) -> list[tuple[str, int, np.ndarray]]:
     """Keyframe channels ``(data_path, index, values (F,))`` for the bones and contact properties."""
     locs, quats = mapper.bake(records)
-    channels = [(f'pose.bones["root"].location', i, locs[:, i]) for i in range(3)]
+    channels = [('pose.bones["root"].location', i, locs[:, i]) for i in range(3)]
     for b, name in enumerate(POSED_BONES):
         for i in range(4):
             channels.append((f'pose.bones["{name}"].rotation_quaternion', i, quats[:, b, i]))

@@ -1,4 +1,5 @@
-"""The spider's render mesh: a rigid exoskeleton of closed shells, one shell per bone, in the rest pose.
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The spider's render mesh: a rigid exoskeleton of closed shells, each owned by one bone, in the rest pose.
 
 Everything is in the skeleton's body frame (the armature's rest space, metres): +X right, +Y forward,
 +Z up, origin on the ground under the cephalothorax centre. The mesh is made of closed, outward-facing
@@ -317,103 +318,124 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
     skeleton : Skeleton
         From :func:`~.skeleton.build_skeleton`; sizes follow ``skeleton.span`` and its body semi-axes.
     style : BodyStyle, optional
-        Proportions and resolution; the defaults give about 8,000 vertices.
+        Proportions and resolution; the defaults give about 10,000 vertices.
 
     Returns
     -------
     BodyMesh whose ``vertex_bone`` indexes ``skeleton.bones``.
     """
     style = style or BodyStyle()
+    out = _Builder(tuple(b.name for b in skeleton.bones))
     bones = {b.name: b for b in skeleton.bones}
-    names = tuple(b.name for b in skeleton.bones)
-    out = _Builder(names)
-    S = skeleton.span
-    h = skeleton.body_height
-    feature = 0.02 * S  # size of the mottling blotches
+    carapace = _add_cephalothorax(out, skeleton, style)
+    _add_eyes(out, carapace, skeleton, style)
+    _add_abdomen(out, skeleton, bones["abdomen"], style)
+    _add_mouthparts(out, skeleton, bones, style)
+    _add_legs(out, skeleton, bones, style)
+    return out.build()
 
-    # Cephalothorax: low and round, blunt in front where the eyes sit, flat underneath (the sternum).
-    a_ct, b_ct, c_ct = skeleton.cephalothorax
-    carapace = _Shell(np.array([0.0, 0.0, h]), a_ct, b_ct, 0.85 * c_ct, 0.75 * c_ct,
+
+def _feature_size(skeleton: Skeleton) -> float:
+    """Size of the mottling blotches, metres."""
+    return 0.02 * skeleton.span
+
+
+def _add_cephalothorax(out: _Builder, skeleton: Skeleton, style: BodyStyle) -> _Shell:
+    """Low and round, blunt in front where the eyes sit, flatter underneath (the sternum)."""
+    a, b, c = skeleton.cephalothorax
+    carapace = _Shell(np.array([0.0, 0.0, skeleton.body_height]), a, b, 0.85 * c, 0.75 * c,
                       front_blunt=0.35, rear_blunt=0.1, width_slope=-0.04)
     verts, loops, starts = carapace.mesh(style.body_sides, style.body_rings)
     rel = verts - carapace.center
-    u, fx, fz = rel[:, 1] / a_ct, rel[:, 0] / b_ct, rel[:, 2] / c_ct
-    # Dark striae radiating from the fovea, a pale margin, darker in the eye region.
+    u, fx, fz = rel[:, 1] / a, rel[:, 0] / b, rel[:, 2] / c
+    # Dark striae radiating from the fovea, a paler margin and sternum.
     fy = u + 0.25
-    angle = np.arctan2(fx, fy)
-    dist = np.hypot(fx, fy)
+    angle, dist = np.arctan2(fx, fy), np.hypot(fx, fy)
     striae = 0.25 * np.clip(np.cos(8 * angle), 0, 1) ** 2 * _smoothstep(0.15, 0.35, dist) * (fz > 0)
     fovea = 0.35 * np.exp(-((fx / 0.06) ** 2 + (fy / 0.14) ** 2))
     margin = -0.2 * _smoothstep(0.55, 0.8, np.hypot(fx, u)) * _smoothstep(-0.2, 0.4, fz)
-    shade = 0.36 + striae + fovea + margin + 0.12 * _mottle(verts, feature) - 0.15 * (fz < -0.2)
+    shade = 0.36 + striae + fovea + margin + 0.12 * _mottle(verts, _feature_size(skeleton)) - 0.15 * (fz < -0.2)
     out.add((verts, loops, starts), "thorax", MATERIAL_BODY, shade)
+    return carapace
 
-    # Eight eyes in two rows on the front of the carapace: (lateral x / b, height z / c, size factor).
-    eyes = ((0.11, 0.30, 1.0), (0.30, 0.36, 1.12), (0.13, 0.68, 0.95), (0.36, 0.66, 1.12))
-    r_eye = style.eye_radius * a_ct
-    for ex, ez, size in eyes:
+
+#: The eyes on the front of the carapace, one side: (lateral x / half-width, height z / half-height, size).
+#: Anterior row (median, lateral), then the posterior row, both nearly straight as in huntsman spiders.
+_EYES: tuple[tuple[float, float, float], ...] = (
+    (0.11, 0.30, 1.0), (0.30, 0.36, 1.12), (0.13, 0.68, 0.95), (0.36, 0.66, 1.12),
+)
+
+
+def _add_eyes(out: _Builder, carapace: _Shell, skeleton: Skeleton, style: BodyStyle) -> None:
+    """Eight glossy spheres, a third sunk into the carapace (bone "thorax": the eyes sit on the carapace)."""
+    r_eye = style.eye_radius * skeleton.cephalothorax[0]
+    for ex, ez, size in _EYES:
         for sign in (-1.0, 1.0):
-            # Normalised ring radius and angle of a point seen from the front.
-            rho = float(np.hypot(ex, ez))
-            theta = float(np.arctan2(ez, sign * ex))
+            # Seen from the front, the eye sits at this normalised ring radius and angle.
+            rho, theta = float(np.hypot(ex, ez)), float(np.arctan2(ez, sign * ex))
             p, n = carapace.point(carapace.front_psi(rho), theta)
             r = r_eye * size
             out.add(_sphere(p - 0.3 * r * n, r, style.eye_sides, style.eye_rings, n), "thorax", MATERIAL_EYES, 1.0)
 
-    # Abdomen: an oval from the pedicel back to the bone's tail, tucked a little under the carapace.
-    a_ab, b_ab, c_ab = skeleton.abdomen
-    ab = bones["abdomen"]
-    a_mesh = 1.04 * a_ab
-    ab_center = ab.tail + np.array([0.0, a_mesh, 0.0])
-    belly = _Shell(ab_center, a_mesh, b_ab, 0.8 * c_ab, 0.85 * c_ab, front_blunt=0.05, rear_blunt=0.05,
-                   width_slope=-0.06)
+
+def _add_abdomen(out: _Builder, skeleton: Skeleton, bone, style: BodyStyle) -> None:
+    """An oval from the pedicel back to the bone's tail, tucked a little under the carapace; spinnerets."""
+    a, b, c = skeleton.abdomen
+    a_mesh = 1.04 * a
+    center = bone.tail + np.array([0.0, a_mesh, 0.0])
+    belly = _Shell(center, a_mesh, b, 0.8 * c, 0.85 * c, front_blunt=0.05, rear_blunt=0.05, width_slope=-0.06)
     verts, loops, starts = belly.mesh(style.body_sides, style.body_rings)
-    rel = verts - ab_center
-    u, fx, fz = rel[:, 1] / a_mesh, rel[:, 0] / b_ab, rel[:, 2] / c_ab
-    # The dorsal folium: a dark median band with chevrons, paler sides, a pale belly.
+    rel = verts - center
+    u, fx, fz = rel[:, 1] / a_mesh, rel[:, 0] / b, rel[:, 2] / c
+    # The dorsal folium: a dark median band with chevrons, a paler heart mark, a pale belly.
     half_width = 0.28 + 0.08 * np.cos(7.0 * np.pi * (u + 1.0) / 2.0) * _smoothstep(-0.9, 0.2, -u) - 0.1 * u
     folium = 0.4 * _smoothstep(0.06, -0.04, np.abs(fx) - half_width) * _smoothstep(0.1, 0.5, fz)
     heart = 0.15 * _smoothstep(0.06, 0.0, np.abs(fx) - 0.07) * (u > 0.1) * (fz > 0.3)
-    shade = 0.32 + folium - heart + 0.15 * _mottle(verts, feature) - 0.2 * _smoothstep(0.0, -0.5, fz)
-    out.add((verts, loops, starts), "abdomen", MATERIAL_BODY, shade)
+    belly_shade = -0.2 * _smoothstep(0.0, -0.5, fz)
+    shade = 0.32 + folium - heart + belly_shade + 0.15 * _mottle(verts, _feature_size(skeleton))
+    out.add((verts, loops, starts), bone.name, MATERIAL_BODY, shade)
     # Spinnerets: two short cones under the rear tip, ending at the bone's tail.
     for sign in (-1.0, 1.0):
-        base = ab.tail + np.array([sign * 0.12 * b_ab, 0.28 * a_ab, -0.3 * c_ab])
-        tip = base + np.array([sign * 0.04 * a_ab, -0.26 * a_ab, -0.03 * c_ab])
-        out.add(_tube(base, tip, np.array([0.0, 0.0, 1.0]), 0.09 * b_ab, 0.05 * b_ab, style, tip_inside=True),
-                "abdomen", MATERIAL_BODY, 0.5)
+        base = bone.tail + np.array([sign * 0.12 * b, 0.28 * a, -0.3 * c])
+        tip = base + np.array([sign * 0.04 * a, -0.26 * a, -0.03 * c])
+        shell, _ = _tube(base, tip, np.array([0.0, 0.0, 1.0]), 0.09 * b, 0.05 * b, style, tip_inside=True)
+        out.add(shell, bone.name, MATERIAL_BODY, 0.5)
 
-    # Chelicerae: stout, rooted inside the carapace front, each with a fang folded inward at its tip.
+
+def _add_mouthparts(out: _Builder, skeleton: Skeleton, bones: dict, style: BodyStyle) -> None:
+    """Stout chelicerae rooted inside the carapace front, each with a fang folded inward; two-bone palps."""
+    S = skeleton.span
+    feature = _feature_size(skeleton)
     r_ch = style.chelicera_radius * S
     for side, sign in (("L", -1.0), ("R", 1.0)):
         bone = bones[f"chelicera.{side}"]
         axis = (bone.tail - bone.head) / np.linalg.norm(bone.tail - bone.head)
-        base = bone.head - 1.6 * r_ch * axis
-        shell = _tube(base, bone.tail, bone.z_axis, r_ch, style.chelicera_taper * r_ch, style)
+        shell, _ = _tube(bone.head - 1.6 * r_ch * axis, bone.tail, bone.z_axis, r_ch,
+                         style.chelicera_taper * r_ch, style)
         out.add(shell, bone.name, MATERIAL_BODY, 0.7 + 0.1 * _mottle(shell[0], feature))
         fang_dir = np.array([-sign * 0.8, -0.35, -0.5])
         fang_tip = bone.tail + 1.3 * r_ch * fang_dir / np.linalg.norm(fang_dir)
-        out.add(_tube(bone.tail, fang_tip, bone.z_axis, 0.32 * r_ch, 0.08 * r_ch, style, tip_inside=True),
-                bone.name, MATERIAL_BODY, 1.0)
+        shell, _ = _tube(bone.tail, fang_tip, bone.z_axis, 0.32 * r_ch, 0.08 * r_ch, style, tip_inside=True)
+        out.add(shell, bone.name, MATERIAL_BODY, 1.0)
 
-    # Palps: small legs of two bones.
-    for side in ("L", "R"):
         for name, (r0, r1), tip in ((f"palp.{side}", style.palp_radii[0], False),
                                     (f"palp_tip.{side}", style.palp_radii[1], True)):
-            bone = bones[name]
-            shell = _tube(bone.head, bone.tail, bone.z_axis, r0 * S, r1 * S, style, tip_inside=tip)
+            palp = bones[name]
+            shell, _ = _tube(palp.head, palp.tail, palp.z_axis, r0 * S, r1 * S, style, tip_inside=tip)
             out.add(shell, name, MATERIAL_BODY, 0.45 + 0.1 * _mottle(shell[0], feature))
 
-    # Legs: tapered tubes, thicker on the longer legs, with dark bands at the knees and dark feet.
+
+def _add_legs(out: _Builder, skeleton: Skeleton, bones: dict, style: BodyStyle) -> None:
+    """Tapered spiny tubes, thicker on the longer legs, with dark bands before the knees and dark feet."""
     reach = skeleton.reach
     thickness = np.sqrt(reach / reach.mean())
+    feature = _feature_size(skeleton)
     for leg, leg_name in enumerate(LEG_NAMES):
         for seg, seg_name in enumerate(SEGMENT_NAMES):
             bone = bones[f"{leg_name}.{seg_name}"]
-            r0, r1 = (r * S * thickness[leg] for r in style.leg_radii[seg])
+            r0, r1 = (r * skeleton.span * thickness[leg] for r in style.leg_radii[seg])
             is_tip = seg == len(SEGMENT_NAMES) - 1
-            shell, t = _tube(bone.head, bone.tail, bone.z_axis, r0, r1, style, tip_inside=is_tip,
-                             return_t=True)
+            shell, t = _tube(bone.head, bone.tail, bone.z_axis, r0, r1, style, tip_inside=is_tip)
             shade = 0.36 + 0.15 * _mottle(shell[0], feature)
             if seg_name in ("femur", "tibia"):
                 shade = shade + 0.28 * np.exp(-((t - 0.78) / 0.08) ** 2)
@@ -422,12 +444,11 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
             if is_tip:
                 shade = shade + 0.45 * _smoothstep(0.55, 0.95, t)
             out.add(shell, bone.name, MATERIAL_BODY, shade)
-            for spine in _spines(bone, seg_name, r0, r1, style):
+            for spine in _spines(bone, _SPINES.get(seg_name, ()), r0, r1):
                 out.add(spine, bone.name, MATERIAL_BODY, 0.85)
-    return out.build()
 
 
-# Spines per leg bone: (position along the bone 0..1, angle around it from dorsal, radians).
+#: Spines per leg bone: (position along the bone 0..1, angle around it from dorsal toward +X, radians).
 _SPINES: dict[str, tuple[tuple[float, float], ...]] = {
     "femur": ((0.3, 0.0), (0.55, 0.0), (0.8, 0.0), (0.65, 1.2), (0.65, -1.2)),
     "patella": ((0.5, 0.0),),
@@ -436,17 +457,16 @@ _SPINES: dict[str, tuple[tuple[float, float], ...]] = {
 }
 
 
-def _spines(bone, seg_name: str, r0: float, r1: float, style: BodyStyle):
-    """Short cones standing out of a leg bone and leaning distally (the huntsman's leg spines)."""
-    frame = _bone_frame(bone.head, bone.tail, np.asarray(bone.z_axis, float))
-    x, y, z = frame.T
+def _spines(bone, layout: tuple[tuple[float, float], ...], r0: float, r1: float):
+    """Short cones standing out of a leg bone of radius ``r0``..``r1`` and leaning 55 degrees distally."""
+    x, y, z = _bone_frame(bone.head, bone.tail, np.asarray(bone.z_axis, float)).T
     length = float(np.linalg.norm(bone.tail - bone.head))
-    for t, angle in _SPINES.get(seg_name, ()):
+    lean = np.radians(55.0)
+    for t, angle in layout:
         radius = r0 + (r1 - r0) * t
         radial = np.cos(angle) * z + np.sin(angle) * x
         base = bone.head + t * length * y + 0.7 * radius * radial
-        direction = radial * np.cos(np.radians(55)) + y * np.sin(np.radians(55))
-        tip = base + 1.6 * radius * direction
+        tip = base + 1.6 * radius * (radial * np.cos(lean) + y * np.sin(lean))
         yield _cone(base, tip, radial, 0.16 * radius, sides=5)
 
 
@@ -460,13 +480,13 @@ def _cone(base: np.ndarray, tip: np.ndarray, z_axis: np.ndarray, radius: float, 
 
 
 def _tube(head: np.ndarray, tail: np.ndarray, z_axis: np.ndarray, r0: float, r1: float, style: BodyStyle,
-          tip_inside: bool = False, return_t: bool = False):
-    """A closed tapered tube from ``head`` to ``tail`` (3,), its cross-section oriented by the bone frame."""
+          tip_inside: bool = False):
+    """A closed tapered tube from ``head`` to ``tail`` (3,), its cross-section oriented by the bone frame.
+
+    Returns the shell ``(vertices, loops, loop_start)`` and each vertex's position along the bone, (V,) in [0, 1].
+    """
     frame = _bone_frame(head, tail, np.asarray(z_axis, float))
     length = float(np.linalg.norm(tail - head))
     s, r, t = _tube_profile(length, r0, r1, style.leg_cap_rings, style.joint_bulge, tip_inside)
     shell = _lathe(head, frame, s, r, r, r, style.leg_sides)
-    if not return_t:
-        return shell
-    t_vert = np.concatenate([[t[0]], np.repeat(t[1:-1], style.leg_sides), [t[-1]]])
-    return shell, t_vert
+    return shell, np.concatenate([[t[0]], np.repeat(t[1:-1], style.leg_sides), [t[-1]]])

@@ -70,7 +70,8 @@ def phase_offsets(pattern: str, duty: float) -> np.ndarray:
     """(8,) phase offsets of the legs' swing windows for a pattern, in cycles.
 
     TETRAPOD: the two sets half a cycle apart, each a back-to-front wave with a lag that keeps
-    neighbouring legs' swings apart. WAVE: one side's back-to-front wave, the other side half a cycle later.
+    neighbouring legs' swings apart. WAVE: on each side L4, L3, L2, L1 a quarter cycle apart (a
+    metachronal wave); the right side half a cycle after the left.
     """
     swing = 1.0 - duty
     if pattern == "TETRAPOD":
@@ -78,7 +79,7 @@ def phase_offsets(pattern: str, duty: float) -> np.ndarray:
         return (0.5 * TETRAPOD_SET_B + lag * WAVE_RANK) % 1.0
     if pattern == "WAVE":
         side = np.array([0, 0, 0, 0, 1, 1, 1, 1], dtype=float)
-        return (0.125 * WAVE_RANK + 0.5 * side + 0.0625 * side) % 1.0
+        return (0.25 * WAVE_RANK + 0.5 * side) % 1.0
     raise ValueError(f"unknown gait pattern {pattern!r}; known: TETRAPOD, WAVE")
 
 
@@ -113,7 +114,9 @@ def legs_to_lift(state: GaitState, offsets: np.ndarray, duty: float, moving: boo
     leg_phase = state.phase - offsets
     cycle = np.floor(leg_phase).astype(np.int64)
     frac = leg_phase - cycle
-    window = frac < (1.0 - duty)
+    # A leg held back by a swinging neighbour may still lift a little after its window (grace), rather
+    # than skip its step and fall behind.
+    window = frac < min(1.0 - duty + 0.15, 0.6)
     due = moving & window & (cycle > state.done_cycle)
     want = (due | reflex) & ~state.swinging
     # Skip a cycle whose window passed without a chance to lift.

@@ -18,9 +18,9 @@ from .behaviour import PauseSettings, PauseState, pause_step
 from .ik import IKSolver
 from .orientation import PolygonTracker, UpInterpolator, body_frame, slerp_unit, wall_ahead
 from .skeleton import BACK_LEGS, FRONT_LEGS, LEG_NAMES, N_LEGS, Skeleton, build_skeleton, leg_fk
-from .steering import SteeringSettings, arrive_velocity, integrate, tangent, wander_update, wander_velocity
+from .steering import SteeringSettings, arrive_velocity, integrate, tangent, wander_turn, wander_velocity
 from .stepping import find_foothold, swing_control, swing_point
-from .surface import Surface, Walker, _rotate_axis
+from .surface import Surface, Walker, _rotate_axis, _rotate_between
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ class SpiderParams:
     speed: float = 0.25
     seed: int = 0
     target: tuple[float, float, float] | None = None
-    wander_size: float = 0.6
+    wander_size: float = 0.35
     wander_rate: float = 2.0
     wander_bias: float = 0.0
     gait: str = "TETRAPOD"
@@ -64,7 +64,8 @@ class SpiderState:
     frame: np.ndarray  # (3, 3) body rotation, columns right / forward / up
     origin: np.ndarray  # (3,) the point under the body on the surface: the rig's root bone
     tracker_tri: int
-    wander_angle: float
+    wander_heading: np.ndarray  # (3,) unit, where wandering heads; carried over edges with the body
+    wander_omega: float  # rad/s, the wander heading's current turn rate
     gait: gait_mod.GaitState
     feet: np.ndarray  # (8, 3) foot targets (planted: where they landed)
     foot_normals: np.ndarray  # (8, 3)
@@ -180,7 +181,8 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
     state = SpiderState(
         time=0.0, walker=walker, velocity=np.zeros(3), up=UpInterpolator.at(up, spider.params.orient_interp,
                                                                              spider.params.orient_time),
-        frame=frame, origin=origin, tracker_tri=-1, wander_angle=0.0, gait=gait_mod.GaitState(),
+        frame=frame, origin=origin, tracker_tri=-1, wander_heading=frame[:, 1].copy(), wander_omega=0.0,
+        gait=gait_mod.GaitState(),
         feet=feet, foot_normals=normals, swing_start=feet.copy(), swing_ctrl=feet.copy(), swing_end=feet.copy(),
         swing_end_normal=normals.copy(), angles=skel.rest_angles.copy(), residual=np.zeros(N_LEGS),
         abdomen_pitch=0.0, pause=PauseState(), rng=rng,
@@ -217,12 +219,13 @@ def _desired_velocity(world: World, spider: Spider, state: SpiderState, dt: floa
             state.arrived = True
             return np.zeros(3)
         return arrive_velocity(tangent(ahead - ground, n), remaining, p.speed, spider.S, p.steering)
-    state.wander_angle = wander_update(state.wander_angle, state.rng, dt, p.wander_size, p.wander_rate,
-                                       p.wander_bias)
-    forward = tangent(state.frame[:, 1], n)
-    fn = np.linalg.norm(forward)
-    forward = forward / fn if fn > 1e-9 else state.frame[:, 1]
-    return wander_velocity(forward, n, state.wander_angle, p.speed, p.steering)
+    state.wander_omega, turn = wander_turn(state.wander_omega, state.rng, dt, p.wander_size, p.wander_rate,
+                                           p.wander_bias)
+    desired = wander_velocity(state.wander_heading, n, turn, p.speed)
+    if np.linalg.norm(desired) < 1e-12:
+        desired = wander_velocity(state.frame[:, 1], n, turn, p.speed)
+    state.wander_heading = desired / max(np.linalg.norm(desired), 1e-12)
+    return desired
 
 
 def _leg_strain(spider: Spider, state: SpiderState) -> float:
@@ -250,11 +253,13 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
     state.velocity = integrate(state.velocity, desired, state.walker.normal, dt, p.speed, p.steering,
                                turn_scale=1.0 - 0.85 * strain)
     speed = float(np.linalg.norm(state.velocity))
+    old_normal = state.walker.normal
     if speed > 1e-9:
         direction = state.walker.advance(world.surface, state.velocity / speed, speed * dt)
         state.velocity = direction * speed
     else:
         state.walker.settle(world.surface, 1)
+    state.wander_heading = _rotate_between(state.wander_heading, old_normal, state.walker.normal)
     # Orientation: polygon under the body (paper), a wall sensed ahead (forward probe), interpolation.
     up = state.up.current
     center = state.walker.center
@@ -302,6 +307,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     moving = foot_speed > 0.05 * max(p.speed, 1e-6) and foot_speed > 1e-6
     duty = gait_mod.duty_factor(gs, speed_share)
     freq = gait_mod.stride_frequency(gs, max(speed_share, 1e-3), p.stride)
+    freq = min(freq, (1.0 - duty) / gs.min_swing_s)  # a swing must fit in its window of the cycle
     offsets = gait_mod.phase_offsets(gs.pattern, duty)
     g = state.gait
     if moving:
@@ -323,7 +329,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     neutral_world = state.origin + skel.neutral_feet @ state.frame.T
     drift = np.linalg.norm(state.feet - neutral_world, axis=1)
     stride_len = foot_speed / freq if moving else 0.0
-    reflex = ~g.swinging & ((dist > 0.86 * reach) | (state.residual > 0.01 * spider.S)
+    reflex = ~g.swinging & ((dist > 0.88 * reach) | (state.residual > 0.01 * spider.S)
                             | (drift > max(0.75 * stride_len, 0.12 * spider.S) + 0.08 * spider.S))
     if not moving:
         reflex &= drift > 0.16 * spider.S
@@ -342,7 +348,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
         offset = future_frame @ skel.neutral_feet[leg] + lead
         hip_future = future_origin + future_frame @ skel.hips[leg]
         hit = find_foothold(world.surface, state.walker.ground, state.walker.normal, offset, hip_future,
-                            0.93 * reach[leg], spider.probe_radius)
+                            0.84 * reach[leg], spider.probe_radius)
         if hit is None:
             continue
         if np.linalg.norm(hit.point - state.feet[leg]) < 0.01 * spider.S:

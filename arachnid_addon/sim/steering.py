@@ -19,7 +19,6 @@ class SteeringSettings:
 
     accel_share : the largest steering acceleration, in cruising speeds per second.
     turn_rate_rad : the largest heading change, radians per second.
-    wander_distance_share, wander_radius_share : the wander circle ahead, in leg spans.
     arrive_radius_share : distance (S) over which the spider slows down before its target.
     arrive_tolerance_share : distance (S) to the target at which it stops.
     lookahead_share : how far ahead (S) on its route the spider aims.
@@ -27,8 +26,6 @@ class SteeringSettings:
 
     accel_share: float = 4.0
     turn_rate_rad: float = np.deg2rad(90.0)
-    wander_distance_share: float = 1.0
-    wander_radius_share: float = 0.5
     arrive_radius_share: float = 0.6
     arrive_tolerance_share: float = 0.12
     lookahead_share: float = 0.45
@@ -39,28 +36,33 @@ def tangent(v: np.ndarray, normal: np.ndarray) -> np.ndarray:
     return v - np.dot(v, normal) * normal
 
 
-def wander_update(angle: float, rng: np.random.Generator, dt: float, size: float, rate: float,
-                  bias: float) -> float:
-    """Advance the wander angle (radians) over ``dt`` seconds.
+def wander_turn(omega: float, rng: np.random.Generator, dt: float, size: float, rate: float, bias: float,
+                settle_s: float = 0.3) -> tuple[float, float]:
+    """Advance the wander by ``dt`` seconds: returns (new turn rate rad/s, heading turn this step rad).
 
-    Displacements of typical size ``size`` radians arrive at ``rate`` per second (a Poisson process):
-    small and frequent make smooth arcs, large and rare make erratic darts. ``bias`` (rad/s) is the
-    manual override, a steady turn added on top.
+    Displacements of typical size ``size`` radians arrive at ``rate`` per second (a Poisson process); each
+    is spent as a burst of turning that dies away over ``settle_s`` seconds. Small and frequent ones make
+    smooth, deliberate arcs (a lizard); large and rare ones make erratic darts (a house spider).
+    ``bias`` (rad/s) is the manual override: a steady turn added on top.
     """
     n = rng.poisson(rate * dt) if rate > 0 else 0
     if n:
-        angle += float(rng.normal(0.0, size, n).sum())
-    angle += bias * dt
-    # Keep the wander point on the front half of the circle so the heading stays coherent.
-    return float(np.clip(angle, -0.5 * np.pi, 0.5 * np.pi))
+        omega += float(rng.normal(0.0, size, n).sum()) / settle_s
+    turn = omega * dt + bias * dt
+    return omega * float(np.exp(-dt / settle_s)), turn
 
 
-def wander_velocity(forward: np.ndarray, normal: np.ndarray, angle: float, speed: float,
-                    settings: SteeringSettings) -> np.ndarray:
-    """Desired velocity toward the point at ``angle`` on the wander circle ahead (Reynolds' wander)."""
-    d, r = settings.wander_distance_share, settings.wander_radius_share
-    heading = np.arctan2(r * np.sin(angle), d + r * np.cos(angle))
-    return _rotate_axis(forward, normal, heading) * speed
+def wander_velocity(heading: np.ndarray, normal: np.ndarray, turn: float, speed: float) -> np.ndarray:
+    """The wander heading (3,) turned by ``turn`` radians about ``normal``, as a desired velocity (3,).
+
+    The heading is kept on the surface (projected onto the tangent plane); the body steers toward it with
+    its bounded steering force, so a sudden displacement becomes a quick turn, not a jump.
+    """
+    h = tangent(heading, normal)
+    norm = np.linalg.norm(h)
+    if norm < 1e-9:
+        return np.zeros(3)
+    return _rotate_axis(h / norm, normal, turn) * speed
 
 
 def arrive_velocity(direction: np.ndarray, remaining: float, speed: float, span: float,

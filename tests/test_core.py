@@ -1,0 +1,263 @@
+"""The simulation core on its own: the issue's walk figures on every scene, and each part's behaviour."""
+
+import copy
+
+import bpy  # noqa: F401  (mathutils needs bpy imported first)
+import numpy as np
+import pytest
+
+from arachnid_addon.sim import gait as gait_mod
+from arachnid_addon.sim.behaviour import PauseSettings
+from arachnid_addon.sim.ik import IKSolver
+from arachnid_addon.sim.metrics import check_issue_targets, walk_figures
+from arachnid_addon.sim.orientation import UpInterpolator
+from arachnid_addon.sim.simulate import simulate, to_recording
+from arachnid_addon.sim.skeleton import LEG_NAMES, NEIGHBOUR_PAIRS, build_skeleton
+from arachnid_addon.sim.spider import Spider, SpiderParams, World, record, start_state, step, step_spiders
+from arachnid_addon.sim.surface import Surface
+from tests import scenes
+
+FPS = 24.0
+FRAMES = 300  # 12.5 s: every target is 5-8 S away at 1 S/s
+SCENES = {s.name: s for s in scenes.all_scenes(1.0)}
+
+
+def walk(scene, frames=FRAMES, target=True, **params):
+    world = World.build(scene.vertices, scene.triangles)
+    settings = {"span": 1.0, "speed": 1.0, "seed": 1, "target": tuple(scene.target) if target else None}
+    settings.update(params)
+    spider = Spider(SpiderParams(**settings))
+    records = simulate(world, [spider], [scene.start], frames, FPS)[0]
+    rec = to_recording(records, 1.0, FPS, settings["target"])
+    return world, spider, records, walk_figures(rec, world.surface.bvh)
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_walk_meets_every_target_of_the_issue(name):
+    """On each scene the spider reaches its target with planted feet, upright, never inside the geometry."""
+    _world, _spider, _records, fig = walk(SCENES[name])
+    failures = check_issue_targets(fig)
+    assert not failures, f"{name}: " + "; ".join(failures)
+
+
+def test_the_room_walk_goes_up_the_wall_and_across_the_ceiling():
+    """The paper's failure case: from the floor of a room to the ceiling, over the inside corners."""
+    _world, _spider, records, fig = walk(SCENES["cube_inside"])
+    ups = np.array([r.frame[:, 2] for r in records])
+    assert ups[0, 2] > 0.99, "starts standing on the floor"
+    assert (np.abs(ups[:, 2]) < 0.2).any(), "never stood on a wall"
+    assert ups[-1, 2] < -0.99, "does not end upside down on the ceiling"
+    assert fig["reached"]
+
+
+def test_wandering_covers_ground_and_keeps_feet_planted():
+    scene = SCENES["noise_terrain"]
+    _world, _spider, records, fig = walk(scene, frames=240, target=False)
+    travel = np.linalg.norm(records[-1].body_center - records[0].body_center)
+    assert travel > 3.0, f"wandered only {travel:.2f} S in 10 s"
+    assert fig["slip_ratio"] <= 0.10
+    assert fig["contact4_share"] >= 0.9
+
+
+def test_same_seed_same_walk_and_other_seed_other_walk():
+    scene = SCENES["plane"]
+    a = walk(scene, frames=96, target=False, seed=3)[2]
+    b = walk(scene, frames=96, target=False, seed=3)[2]
+    c = walk(scene, frames=96, target=False, seed=4)[2]
+    np.testing.assert_array_equal(np.array([r.leg_joints for r in a]), np.array([r.leg_joints for r in b]))
+    assert np.abs(a[-1].body_center - c[-1].body_center).max() > 1e-3
+
+
+def test_a_copied_state_continues_exactly_like_the_original():
+    scene = SCENES["sphere_outside"]
+    world = World.build(scene.vertices, scene.triangles)
+    spider = Spider(SpiderParams(span=1.0, speed=1.0, target=tuple(scene.target)))
+    state = start_state(world, spider, scene.start)
+    for _ in range(20):
+        step(world, spider, state, 1 / FPS)
+    twin = state.copy()
+    for _ in range(20):
+        step(world, spider, state, 1 / FPS)
+        step(world, spider, twin, 1 / FPS)
+    np.testing.assert_array_equal(record(spider, state).leg_joints, record(spider, twin).leg_joints)
+
+
+def test_spiders_stepped_together_match_spiders_stepped_alone():
+    """Batching all legs into one IK solve must not change any spider's walk."""
+    scene = SCENES["noise_terrain"]
+    world = World.build(scene.vertices, scene.triangles)
+    spiders = [Spider(SpiderParams(span=1.0, speed=1.0, seed=s)) for s in range(3)]
+    starts = [scene.start + np.array([2.0 * k, 0.0, 0.0]) for k in range(3)]
+    together = [start_state(world, sp, p) for sp, p in zip(spiders, starts, strict=True)]
+    alone = [copy.deepcopy(s) for s in together]
+    for _ in range(30):
+        step_spiders(world, spiders, together, 1 / FPS)
+        for sp, st in zip(spiders, alone, strict=True):
+            step(world, sp, st, 1 / FPS)
+    for sp, a, b in zip(spiders, together, alone, strict=True):
+        np.testing.assert_allclose(record(sp, a).leg_joints, record(sp, b).leg_joints, atol=1e-9)
+
+
+def test_gait_is_an_alternating_tetrapod_with_a_walking_duty_factor():
+    _world, _spider, records, fig = walk(SCENES["plane"], frames=120, target=False, wander_rate=0.0)
+    contact = np.array([r.contact for r in records])[24:]  # after the start-up
+    duty = contact.mean(axis=0)
+    assert np.all((duty > 0.58) & (duty < 0.78)), f"duty factors {duty.round(2)}"
+    assert fig["neighbour_swing_frames"] == 0, "neighbouring legs swung together"
+    swing = ~contact
+    set_a = [LEG_NAMES.index(n) for n in ("L1", "R2", "L3", "R4")]
+    set_b = [LEG_NAMES.index(n) for n in ("R1", "L2", "R3", "L4")]
+    # Legs of one set swing in the same half cycle; the two sets never overlap.
+    assert not (swing[:, set_a].any(axis=1) & swing[:, set_b].any(axis=1)).all()
+    overlap = (swing[:, set_a].any(axis=1) & swing[:, set_b].any(axis=1)).mean()
+    assert overlap < 0.35, f"the two tetrapods are in the air together in {overlap:.0%} of frames"
+    # Back-to-front wave within a set: the back leg lifts before the front one.
+    lift = np.flatnonzero(swing[1:, LEG_NAMES.index("R4")] & ~swing[:-1, LEG_NAMES.index("R4")])[0]
+    front = np.flatnonzero(swing[lift:, LEG_NAMES.index("L1")])[0] + lift
+    assert front > lift
+
+
+def test_wave_gait_steps_back_to_front_along_each_side():
+    """The slow octopod wave: on each side L4, L3, L2, L1 lift in turn; most feet stay planted."""
+    _w, _s, records, fig = walk(SCENES["plane"], frames=168, target=False, wander_rate=0.0, gait="WAVE", speed=0.4)
+    contact = np.array([r.contact for r in records])
+    assert fig["neighbour_swing_frames"] == 0
+    assert fig["slip_ratio"] <= 0.10
+    assert contact[24:].mean() > 0.75
+    for side in ("L", "R"):
+        legs = [LEG_NAMES.index(f"{side}{k}") for k in (4, 3, 2, 1)]
+        lifts = [legs.index(leg) for f in range(24, len(contact)) for leg in legs
+                 if contact[f - 1, leg] and not contact[f, leg]]
+        in_order = np.mean([(b - a) % 4 == 1 for a, b in zip(lifts, lifts[1:], strict=False)])
+        assert len(lifts) >= 8 and in_order >= 0.7, f"{side} side lift order {lifts}"
+
+
+def test_duty_factor_falls_and_frequency_rises_with_speed():
+    settings = gait_mod.GaitSettings()
+    assert gait_mod.duty_factor(settings, 1.0) == pytest.approx(0.68)
+    assert gait_mod.duty_factor(settings, 3.0) < 0.62
+    assert gait_mod.stride_frequency(settings, 2.0) > gait_mod.stride_frequency(settings, 1.0)
+
+
+def test_all_feet_down_once_arrived():
+    _world, _spider, records, fig = walk(SCENES["plane"], frames=FRAMES)
+    assert fig["reached"]
+    tail = np.array([r.contact for r in records[-24:]])
+    assert tail.all(), "feet still swinging a second after arriving"
+    speed = np.linalg.norm(records[-1].body_center - records[-2].body_center) * FPS
+    assert speed < 1e-3
+
+
+def test_ik_reaches_reachable_targets_within_limits():
+    skel = build_skeleton(1.0)
+    solver = IKSolver(skel)
+    rng = np.random.default_rng(0)
+    targets = skel.neutral_feet + rng.normal(0.0, 0.06, (8, 3))
+    angles, residual = solver.solve(skel.rest_angles, targets, iterations=40)
+    assert residual.max() < 1e-3
+    assert np.all(angles >= skel.joint_min - 1e-12) and np.all(angles <= skel.joint_max + 1e-12)
+    # An unreachable target: limits still hold and the residual says how far it is.
+    far = targets.copy()
+    far[0] = skel.hips[0] + np.array([-5.0, 0.0, 0.0])
+    angles, residual = solver.solve(skel.rest_angles, far, iterations=40)
+    assert residual[0] > 3.0 and residual[1:].max() < 1e-3
+    assert np.all(angles >= skel.joint_min - 1e-12) and np.all(angles <= skel.joint_max + 1e-12)
+
+
+def test_ik_is_batched_over_spiders():
+    skel = build_skeleton(1.0)
+    one = IKSolver(skel)
+    many = IKSolver.concat([one, one, one])
+    rng = np.random.default_rng(1)
+    targets = np.concatenate([skel.neutral_feet + rng.normal(0, 0.05, (8, 3)) for _ in range(3)])
+    angles, _ = many.solve(np.tile(skel.rest_angles, (3, 1)), targets, iterations=6)
+    for k in range(3):
+        single, _ = one.solve(skel.rest_angles, targets[8 * k:8 * k + 8], iterations=6)
+        np.testing.assert_allclose(angles[8 * k:8 * k + 8], single, atol=1e-12)
+    with pytest.raises(ValueError, match="legs"):
+        one.solve(skel.rest_angles, targets, iterations=1)
+
+
+def test_skeleton_has_huntsman_proportions():
+    skel = build_skeleton(0.25)
+    feet = skel.neutral_feet
+    span = max(np.ptp(feet[:, 0]), np.linalg.norm(feet[0] - feet[7]))
+    assert span == pytest.approx(0.25, rel=0.12)
+    body = skel.cephalothorax[0] * 2 + skel.abdomen[0] * 2
+    assert span / body == pytest.approx(4.0, rel=0.15)
+    assert np.all(np.abs(feet[:, 0]) > 0.5 * np.abs(feet[:, 1]).min()), "legs should splay sideways"
+    names = [b.name for b in skel.bones]
+    for leg in LEG_NAMES:
+        assert [n for n in names if n.startswith(leg + ".")][-1] == f"{leg}.tarsus"
+    with pytest.raises(ValueError, match="species"):
+        build_skeleton(0.25, "tarantula-of-doom")
+
+
+def test_pause_and_twitch_stops_the_spider_and_moves_the_palps():
+    scene = SCENES["plane"]
+    often = PauseSettings(enabled=True, rate_hz=2.0, min_s=0.5, max_s=0.8)
+    _w, _s, records, _f = walk(scene, frames=144, target=False, wander_rate=0.0, pause=often)
+    speeds = np.linalg.norm(np.diff([r.body_center for r in records], axis=0), axis=1) * FPS
+    palps = np.array([np.abs(r.palps).max() for r in records])
+    assert (speeds[24:] < 0.05).sum() >= 6, "never paused"
+    assert palps.max() > 0.05, "palps never twitched"
+    never = PauseSettings(enabled=False)
+    _w, _s, records, _f = walk(scene, frames=144, target=False, wander_rate=0.0, pause=never)
+    speeds = np.linalg.norm(np.diff([r.body_center for r in records], axis=0), axis=1) * FPS
+    assert speeds[36:].min() > 0.5, "stopped although pausing is off"
+
+
+def test_wander_size_and_rate_change_the_character_of_the_path():
+    scene = SCENES["plane"]
+
+    def turning(size, rate):
+        records = walk(scene, frames=240, target=False, wander_size=size, wander_rate=rate, seed=5,
+                       pause=PauseSettings(enabled=False))[2]
+        fwd = np.array([r.frame[:, 1] for r in records])
+        heading = np.unwrap(np.arctan2(fwd[:, 1], fwd[:, 0]))
+        return np.abs(np.diff(heading)) * FPS
+
+    smooth = turning(0.08, 10.0)
+    erratic = turning(1.4, 0.5)
+    # Erratic darts: straight runs broken by sharp turns; smooth arcs: gentle turning all along.
+    sharp = lambda rate: (rate > 1.0).mean()  # noqa: E731
+    gentle = lambda rate: ((rate > 0.05) & (rate < 0.8)).mean()  # noqa: E731
+    straight = lambda rate: (rate < 0.05).mean()  # noqa: E731
+    assert sharp(erratic) > sharp(smooth) + 0.2, (sharp(erratic), sharp(smooth))
+    assert gentle(smooth) > gentle(erratic) + 0.3, (gentle(smooth), gentle(erratic))
+    assert straight(erratic) > straight(smooth) + 0.15, (straight(erratic), straight(smooth))
+
+
+def test_reorientation_restarts_toward_a_new_target_and_respects_the_turn_limit():
+    up = UpInterpolator.at(np.array([0.0, 0.0, 1.0]), "COSINE", 0.2)
+    up.set_target(np.array([1.0, 0.0, 0.0]))
+    for _ in range(3):
+        before = up.current.copy()
+        now = up.step(1 / 24, np.deg2rad(12.0))
+        assert np.degrees(np.arccos(np.clip(before @ now, -1, 1))) <= 12.0 + 1e-6
+    mid = up.current.copy()
+    up.set_target(np.array([0.0, 1.0, 0.0]))
+    np.testing.assert_allclose(up.start, mid)
+    assert up.elapsed == 0.0
+    for _ in range(48):
+        up.step(1 / 24, np.deg2rad(12.0))
+    np.testing.assert_allclose(up.current, [0.0, 1.0, 0.0], atol=1e-9)
+
+
+def test_surface_refuses_bad_input_and_drops_degenerate_triangles():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0]], float)
+    s = Surface(v, np.array([[0, 1, 2], [0, 1, 3]]))  # the second is a sliver of zero area
+    assert s.n_triangles == 1 and s.dropped == 1
+    with pytest.raises(ValueError, match="shape"):
+        Surface(v[:, :2], np.array([[0, 1, 2]]))
+    with pytest.raises(ValueError, match="no triangles"):
+        Surface(v, np.array([[0, 1, 3]]))
+    with pytest.raises(ValueError, match="exist"):
+        Surface(v, np.array([[0, 1, 9]]))
+    with pytest.raises(ValueError, match="NaN"):
+        Surface(np.full((3, 3), np.nan), np.array([[0, 1, 2]]))
+
+
+def test_neighbour_pairs_cover_both_sides():
+    assert len(NEIGHBOUR_PAIRS) == 10
+    assert (0, 4) in NEIGHBOUR_PAIRS and (2, 3) in NEIGHBOUR_PAIRS
