@@ -15,7 +15,7 @@ $(VENV)/.ready: requirements-dev.txt
 
 $(VENV42)/.ready:
 	$(PYTHON) -m venv $(VENV42)
-	$(PY42) -m pip install --quiet --disable-pip-version-check 'bpy==4.2.*' pytest==9.2.0
+	$(PY42) -m pip install --quiet --disable-pip-version-check 'bpy==4.2.*'
 	touch $@
 
 zip: $(VENV)/.ready

@@ -1,4 +1,8 @@
-"""Baking the walk into keyframes, and clearing the bake."""
+"""Baking the walk into keyframes, and clearing the bake.
+
+Bad input is reported as a warning (shown in the status bar) and the operator returns {'CANCELLED'}: an
+error report would raise in scripts instead of returning, and render-farm scripts check the result.
+"""
 
 from __future__ import annotations
 
@@ -75,7 +79,7 @@ class ARACHNID_OT_bake(bpy.types.Operator):
         try:
             _rigs, start, end, sims = _prepare_all(self, context)
         except InputError as exc:
-            self.report({"ERROR"}, str(exc))
+            self.report({"WARNING"}, str(exc))
             return {"CANCELLED"}
         t0 = time.perf_counter()
         wm = context.window_manager
@@ -94,7 +98,7 @@ class ARACHNID_OT_bake(bpy.types.Operator):
         try:
             count = _write(context, start, sims)
         except ValueError as exc:
-            self.report({"ERROR"}, str(exc))
+            self.report({"WARNING"}, str(exc))
             return {"CANCELLED"}
         context.scene.frame_set(context.scene.frame_current)
         self.report({"INFO"}, f"Baked {count} spider{'s' * (count != 1)} over frames {start}-{end} "
@@ -105,7 +109,7 @@ class ARACHNID_OT_bake(bpy.types.Operator):
         try:
             _rigs, self._start, self._end, self._sims = _prepare_all(self, context)
         except InputError as exc:
-            self.report({"ERROR"}, str(exc))
+            self.report({"WARNING"}, str(exc))
             return {"CANCELLED"}
         self._frame = 0
         self._t0 = time.perf_counter()
@@ -161,7 +165,7 @@ class ARACHNID_OT_bake_clear(bpy.types.Operator):
                 if anim is not None and anim.use_tweak_mode:
                     raise InputError(f"'{rig.name}' is in NLA tweak mode; exit tweak mode before clearing")
         except InputError as exc:
-            self.report({"ERROR"}, str(exc))
+            self.report({"WARNING"}, str(exc))
             return {"CANCELLED"}
         cleared = 0
         for rig in rigs:

@@ -1,0 +1,231 @@
+"""The Blender shell, driven through its operators exactly as a user would, from the installed zip."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import bpy
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+SPAN = 0.25
+
+
+def add_room(size=0.8, box=0.2):
+    """A room (a cube with inward normals) with a box on its floor, both in a collection 'Room'."""
+    coll = bpy.data.collections.new("Room")
+    bpy.context.scene.collection.children.link(coll)
+    bpy.ops.mesh.primitive_cube_add(size=size, location=(0, 0, size / 2))
+    room = bpy.context.active_object
+    room.name = "Walls"
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.mesh.flip_normals()
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.ops.mesh.primitive_cube_add(size=box, location=(0.15, 0.12, box / 2))
+    cube = bpy.context.active_object
+    cube.name = "Crate"
+    for obj in (room, cube):
+        for c in list(obj.users_collection):
+            c.objects.unlink(obj)
+        coll.objects.link(obj)
+    return coll, room, cube
+
+
+def add_spider(location=(0.0, -0.2, 0.0), **settings):
+    bpy.context.scene.cursor.location = location
+    assert bpy.ops.arachnid.spider_add(span=SPAN) == {"FINISHED"}
+    rig = bpy.context.active_object
+    for key, value in settings.items():
+        setattr(rig.arachnid, key, value)
+    return rig
+
+
+def select_only(*objs):
+    bpy.ops.object.select_all(action="DESELECT")
+    for obj in objs:
+        obj.select_set(True)
+    bpy.context.view_layer.objects.active = objs[0] if objs else None
+
+
+def pose_snapshot(rig):
+    return np.array([list(pb.matrix_basis.col[3]) + list(pb.matrix_basis.to_quaternion())
+                     for pb in rig.pose.bones])
+
+
+@pytest.fixture()
+def room_scene(addon):
+    coll, room, cube = add_room()
+    target = bpy.data.objects.new("Ceiling Target", None)
+    target.location = (-0.1, 0.1, 0.8)
+    bpy.context.scene.collection.objects.link(target)
+    rig = add_spider(surface=coll, target=target, seed=2)
+    select_only(rig)
+    return coll, rig, target
+
+
+def test_room_bake_meets_the_core_figures_after_reload_without_the_addon(room_scene, tmp_path):
+    """Bake 240 frames in a room to a ceiling target; measure the saved file in a Blender without Arachnid."""
+    coll, rig, target = room_scene
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=240) == {"FINISHED"}
+    action = rig.animation_data.action
+    assert action is not None and action.get("arachnid_bake") is not None
+    before = []
+    for frame in (1, 120, 240):
+        bpy.context.scene.frame_set(frame)
+        before.append([list(rig.pose.bones[n].matrix_basis.to_quaternion())
+                       for n in ("root", "L1.femur", "R4.tarsus", "abdomen")])
+    path = tmp_path / "room.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    out = subprocess.run([sys.executable, str(ROOT / "tests" / "measure_blend.py"), str(path), rig.name, "1", "240",
+                          coll.name, *map(str, target.location)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout.split("RESULT", 1)[1])
+    assert not result["addon_loaded"]
+    assert not result["failures"], result["failures"]
+    np.testing.assert_allclose(result["channels"], before, atol=1e-5)
+    assert result["figures"]["reached"]
+    print("baked room figures", {k: result["figures"][k] for k in ("target_error_S", "contact4_share", "slip_ratio", "max_foot_depth_S", "joint_inside_share", "tilt_share_30", "max_turn_deg")})
+
+
+def test_preview_and_bake_agree_frame_by_frame(room_scene):
+    _coll, rig, _target = room_scene
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 100
+    preview = {}
+    for frame in (1, 40, 100, 25, 60):  # forward, then scrubbing back and forth
+        scene.frame_set(frame)
+        preview[frame] = pose_snapshot(rig)
+    assert np.abs(preview[100] - preview[1]).max() > 1e-3, "the preview did not move the rig"
+    scene.frame_set(60)
+    np.testing.assert_allclose(pose_snapshot(rig), preview[60], atol=1e-9)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=100) == {"FINISHED"}
+    for frame, snap in preview.items():
+        scene.frame_set(frame)
+        np.testing.assert_allclose(pose_snapshot(rig), snap, atol=2e-5, err_msg=f"frame {frame}")
+
+
+def test_rebake_replaces_only_its_own_action_and_clear_removes_it(room_scene):
+    _coll, rig, _target = room_scene
+    mine = bpy.data.actions.new("UserAction")
+    mine.use_fake_user = True
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=20) == {"FINISHED"}
+    first = rig.animation_data.action.name
+    rig.arachnid.seed = 9
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=30) == {"FINISHED"}
+    owned = [a for a in bpy.data.actions if a.get("arachnid_bake") is not None]
+    assert len(owned) == 1 and owned[0] == rig.animation_data.action
+    assert "UserAction" in bpy.data.actions and first in {a.name for a in bpy.data.actions}
+    assert all(f"contact_{leg}" in rig for leg in ("L1", "R4"))
+    assert bpy.ops.arachnid.bake_clear() == {"FINISHED"}
+    assert rig.animation_data is None or rig.animation_data.action is None
+    assert not [a for a in bpy.data.actions if a.get("arachnid_bake") is not None]
+    assert "UserAction" in bpy.data.actions
+    assert "contact_L1" not in rig
+
+
+def test_contact_properties_follow_the_feet(room_scene):
+    _coll, rig, _target = room_scene
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=60) == {"FINISHED"}
+    values = []
+    for frame in range(1, 61):
+        bpy.context.scene.frame_set(frame)
+        values.append([rig[f"contact_{leg}"] for leg in ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")])
+    values = np.array(values)
+    assert set(np.unique(values)) <= {0.0, 1.0}
+    assert 0.5 < values.mean() < 0.9, "feet should be planted most, not all, of the time"
+
+
+def snapshot_scene():
+    return (sorted(o.name for o in bpy.data.objects), sorted(a.name for a in bpy.data.actions),
+            {o.name: sorted(k for k in o.keys()) for o in bpy.data.objects})
+
+
+def cancelled(capfd, words, **kwargs):
+    before = snapshot_scene()
+    result = bpy.ops.arachnid.bake(**kwargs)
+    err = capfd.readouterr()
+    assert result == {"CANCELLED"}
+    assert snapshot_scene() == before, "a refused bake changed the scene"
+    text = (err.out + err.err).lower()
+    assert all(w in text for w in words), text[-500:]
+
+
+def test_bad_input_is_refused_with_a_clear_message_and_nothing_changes(addon, capfd):
+    rig = add_spider(location=(0, 0, 0))
+    select_only(rig)
+    cancelled(capfd, ["no visible mesh"], frame_start=1, frame_end=10)
+    coll = bpy.data.collections.new("Nothing")
+    bpy.context.scene.collection.children.link(coll)
+    rig.arachnid.surface = coll
+    cancelled(capfd, ["no mesh objects"], frame_start=1, frame_end=10)
+    rig.arachnid.surface = None
+    bpy.ops.mesh.primitive_plane_add(size=4)
+    plane = bpy.context.active_object
+    select_only(rig)
+    cancelled(capfd, ["empty frame range"], frame_start=10, frame_end=5)
+    select_only(rig, plane)
+    cancelled(capfd, ["not an arachnid spider", plane.name.lower()], frame_start=1, frame_end=10)
+    select_only(plane)
+    cancelled(capfd, ["not an arachnid spider"], frame_start=1, frame_end=10)
+    select_only(rig)
+    rig.location = (0, 0, 3.0)
+    cancelled(capfd, ["from the nearest surface"], frame_start=1, frame_end=10)
+    rig.location = (0, 0, 0)
+    user = bpy.data.actions.new("Hand keyed")
+    rig.animation_data_create().action = user
+    cancelled(capfd, ["hand keyed", "did not create"], frame_start=1, frame_end=10)
+    assert rig.animation_data.action == user
+    rig.animation_data.action = None
+
+
+def test_a_surface_of_only_degenerate_faces_is_refused(addon, capfd):
+    mesh = bpy.data.meshes.new("Flat")
+    mesh.from_pydata([(0, 0, 0), (1, 0, 0), (2, 0, 0)], [], [(0, 1, 2)])
+    obj = bpy.data.objects.new("Flat", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    rig = add_spider(location=(0.5, 0, 0))
+    select_only(rig)
+    cancelled(capfd, ["cannot walk on", "no triangles with area"], frame_start=1, frame_end=10)
+
+
+def test_a_selected_body_mesh_bakes_its_rig(addon):
+    bpy.ops.mesh.primitive_plane_add(size=4)
+    rig = add_spider(location=(0, 0, 0))
+    body = rig.children[0]
+    select_only(body)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=5) == {"FINISHED"}
+    assert rig.animation_data.action is not None
+
+
+def test_handler_is_registered_once_and_removed_on_disable(addon):
+    import addon_utils
+
+    def ours():
+        return [f for f in bpy.app.handlers.frame_change_pre if f.__name__ == "arachnid_frame_change"]
+
+    assert len(ours()) == 1
+    addon_utils.disable(addon, default_set=True)
+    assert len(ours()) == 0
+    addon_utils.enable(addon, default_set=True)
+    addon_utils.enable(addon, default_set=True)
+    assert len(ours()) == 1
+
+
+def test_two_spiders_bake_together_and_a_scaled_rig_walks_at_its_size(addon):
+    bpy.ops.mesh.primitive_plane_add(size=6)
+    a = add_spider(location=(-0.5, 0, 0), seed=1)
+    b = add_spider(location=(0.5, 0, 0), seed=2)
+    b.scale = (2.0, 2.0, 2.0)
+    select_only(a, b)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=48) == {"FINISHED"}
+    from arachnid_addon.operators.readback import read_walk
+
+    ra = read_walk(bpy.context.scene, a, range(1, 49))
+    rb = read_walk(bpy.context.scene, b, range(1, 49))
+    assert rb.span == pytest.approx(2 * ra.span)
+    feet_b = rb.leg_joints[:, :, -1]
+    assert np.abs(feet_b[..., 2][rb.contact]).max() < 0.03 * rb.span, "the scaled spider's feet are off the plane"
+    assert np.ptp(feet_b[0, :, 0]) == pytest.approx(2 * np.ptp(ra.leg_joints[0, :, -1, 0]), rel=0.05)
