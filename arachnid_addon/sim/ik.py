@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .skeleton import _rot_z, hip_rotation, planar_chain
+from .skeleton import hip_rotation, planar_chain
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,16 @@ class IKSettings:
     damping_share: float = 0.03
     comfort_gain: float = 0.25
     max_step_rad: float = 0.35
-    tolerance_share: float = 1e-4
+    tolerance_share: float = 2e-4
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of (N, 3) arrays (np.cross is several times slower for small N)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 class IKSolver:
@@ -99,36 +108,44 @@ class IKSolver:
         if theta.shape != self.joint_min.shape or targets.shape != self.hips.shape:
             raise ValueError(f"angles {theta.shape} / targets {targets.shape} do not match {self.hips.shape[0]} legs")
         n = theta.shape[0]
-        eye3 = np.eye(3)
         gain = self.settings.comfort_gain
         max_step = self.settings.max_step_rad
+        mx, my, mz = self.mounts[:, :, 0], self.mounts[:, :, 1], self.mounts[:, :, 2]
+        lam2 = self._lambda2[:, None, None] * np.eye(3)
+        lengths = self.lengths
+        J = np.empty((n, 3, 7))
+        cum = np.zeros((n, 5))
         residual = None
-        for _ in range(iterations + 1):
-            Rz = self.mounts @ _rot_z(theta[:, 0])
-            R1 = hip_rotation(self.mounts, theta)
-            chain = planar_chain(self.lengths, theta)
-            tip = chain[:, -1]
-            ey, ez = R1[:, :, 1], R1[:, :, 2]
-            foot = self.hips + tip[:, 0, None] * ey + tip[:, 1, None] * ez
-            err = targets - foot
-            residual = np.linalg.norm(err, axis=1)
+        for it in range(iterations + 1):
+            c, s = np.cos(theta[:, :3]), np.sin(theta[:, :3])
+            ca, sa, cb, sb, cc, sc = c[:, 0:1], s[:, 0:1], c[:, 1:2], s[:, 1:2], c[:, 2:3], s[:, 2:3]
+            # Columns of mount @ Rz(yaw) @ Rx(pitch) @ Ry(roll), in closed form (see skeleton.hip_rotation).
+            pitch_axis = mx * ca + my * sa
+            ey = (my * ca - mx * sa) * cb + mz * sb
+            ez = pitch_axis * sc + ((mx * sa - my * ca) * sb + mz * cb) * cc
+            cum[:, 1:] = np.cumsum(theta[:, 3:7], axis=1)  # cum[:, 0] = 0: the coxa lies along the plane's Y
+            seg_y, seg_z = lengths * np.cos(cum), lengths * np.sin(cum)
+            chain_y, chain_z = np.cumsum(seg_y, axis=1), np.cumsum(seg_z, axis=1)  # joint 1..5 in the plane
+            tip_y, tip_z = chain_y[:, 4:5], chain_z[:, 4:5]
+            rel = tip_y * ey + tip_z * ez
+            err = targets - self.hips - rel
+            residual = np.sqrt(np.einsum("ij,ij->i", err, err))
             active = residual >= self._tol  # converged legs stay put: a leg's result never depends on its batch
-            if _ == iterations or not active.any():
+            if it == iterations or not active.any():
                 break
-            rel = foot - self.hips
-            J = np.empty((n, 3, 7))
-            J[:, :, 0] = np.cross(self.mounts[:, :, 2], rel)
-            J[:, :, 1] = np.cross(Rz[:, :, 0], rel)
-            J[:, :, 2] = np.cross(ey, rel)
-            d = tip[:, None, :] - chain[:, 1:5, :]  # (N, 4, 2) from each hinge to the tip
-            J[:, :, 3:7] = np.transpose(-d[..., 1, None] * ey[:, None, :] + d[..., 0, None] * ez[:, None, :],
-                                        (0, 2, 1))
-            A = J @ np.transpose(J, (0, 2, 1)) + self._lambda2[:, None, None] * eye3
-            spring = gain * (np.clip(theta, self.comfort_min, self.comfort_max) - theta)
-            rhs = np.stack([err, np.einsum("nij,nj->ni", J, spring)], -1)  # (N, 3, 2)
-            sol = np.linalg.solve(A, rhs)
+            J[:, :, 0] = _cross(mz, rel)
+            J[:, :, 1] = _cross(pitch_axis, rel)
+            J[:, :, 2] = _cross(ey, rel)
+            dy, dz = tip_y - chain_y[:, 0:4], tip_z - chain_z[:, 0:4]  # (N, 4) from each hinge to the tip
+            J[:, :, 3:7] = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
             Jt = np.transpose(J, (0, 2, 1))
-            step = np.einsum("nij,nj->ni", Jt, sol[..., 0]) + spring - np.einsum("nij,nj->ni", Jt, sol[..., 1])
+            A = J @ Jt + lam2
+            spring = gain * (np.clip(theta, self.comfort_min, self.comfort_max) - theta)
+            rhs = np.empty((n, 3, 2))
+            rhs[:, :, 0] = err
+            rhs[:, :, 1] = np.einsum("nij,nj->ni", J, spring)
+            sol = np.linalg.solve(A, rhs)
+            step = np.einsum("nij,nj->ni", Jt, sol[..., 0] - sol[..., 1]) + spring
             biggest = np.abs(step).max(axis=1, keepdims=True)
             step *= np.minimum(1.0, max_step / np.maximum(biggest, 1e-12)) * active[:, None]
             theta = np.clip(theta + step, self.joint_min, self.joint_max)

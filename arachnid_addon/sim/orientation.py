@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .surface import Hit, Surface, _rotate_axis
+from .surface import Hit, Surface, _rotate_axis, cross3, norm3
 
 
 class PolygonTracker:
@@ -91,9 +91,9 @@ def slerp_unit(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
         return b.copy()
     if angle > np.pi - 1e-4:
         # Opposite vectors: turn about any perpendicular axis.
-        axis = np.cross(a, [1.0, 0.0, 0.0])
+        axis = cross3(a, [1.0, 0.0, 0.0])
         if np.linalg.norm(axis) < 1e-6:
-            axis = np.cross(a, [0.0, 1.0, 0.0])
+            axis = cross3(a, [0.0, 1.0, 0.0])
         return _rotate_axis(a, axis / np.linalg.norm(axis), angle * t)
     s = np.sin(angle)
     return (np.sin((1 - t) * angle) * a + np.sin(t * angle) * b) / s
@@ -149,7 +149,7 @@ class UpInterpolator:
         angle = np.arccos(np.clip(np.dot(want, self.current), -1, 1))
         if angle > max_turn:
             want = slerp_unit(self.current, want, max_turn / angle)
-        self.current = want / np.linalg.norm(want)
+        self.current = want / norm3(want)
         return self.current
 
 
@@ -172,12 +172,12 @@ def body_frame(up: np.ndarray, forward_hint: np.ndarray, previous_forward: np.nd
     heading along ``up``), the previous forward is projected instead.
     """
     f = forward_hint - np.dot(forward_hint, up) * up
-    if np.linalg.norm(f) < 1e-6:
+    if norm3(f) < 1e-6:
         f = previous_forward - np.dot(previous_forward, up) * up
-    if np.linalg.norm(f) < 1e-6:
-        f = np.cross(up, [1.0, 0.0, 0.0])
-        if np.linalg.norm(f) < 1e-6:
-            f = np.cross(up, [0.0, 1.0, 0.0])
-    f = f / np.linalg.norm(f)
-    r = np.cross(f, up)
+    if norm3(f) < 1e-6:
+        f = cross3(up, [1.0, 0.0, 0.0])
+        if norm3(f) < 1e-6:
+            f = cross3(up, [0.0, 1.0, 0.0])
+    f = f / norm3(f)
+    r = cross3(f, up)
     return np.stack([r, f, up], axis=1)

@@ -20,7 +20,7 @@ from .orientation import PolygonTracker, UpInterpolator, body_frame, slerp_unit,
 from .skeleton import BACK_LEGS, FRONT_LEGS, LEG_NAMES, N_LEGS, Skeleton, build_skeleton, leg_fk
 from .steering import SteeringSettings, arrive_velocity, integrate, tangent, wander_turn, wander_velocity
 from .stepping import find_foothold, swing_control, swing_point
-from .surface import Surface, Walker, _rotate_axis, _rotate_between
+from .surface import Surface, Walker, _rotate_axis, _rotate_between, cross3, norm3
 
 
 @dataclass(frozen=True)
@@ -162,7 +162,7 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
     walker = Walker.drop(surface, position, spider.ball, up_hint)
     up = walker.normal.copy()
     fwd = np.array(forward if forward is not None else (0.0, 1.0, 0.0), float)
-    frame = body_frame(up, fwd, np.cross(up, [1.0, 0.0, 0.0]) + np.cross(up, [0.0, 1.0, 0.0]))
+    frame = body_frame(up, fwd, cross3(up, [1.0, 0.0, 0.0]) + cross3(up, [0.0, 1.0, 0.0]))
     center = walker.center - (spider.ball - spider.h) * up
     origin = center - spider.h * up
     skel = spider.skeleton
@@ -222,9 +222,9 @@ def _desired_velocity(world: World, spider: Spider, state: SpiderState, dt: floa
     state.wander_omega, turn = wander_turn(state.wander_omega, state.rng, dt, p.wander_size, p.wander_rate,
                                            p.wander_bias)
     desired = wander_velocity(state.wander_heading, n, turn, p.speed)
-    if np.linalg.norm(desired) < 1e-12:
+    if norm3(desired) < 1e-12:
         desired = wander_velocity(state.frame[:, 1], n, turn, p.speed)
-    state.wander_heading = desired / max(np.linalg.norm(desired), 1e-12)
+    state.wander_heading = desired / max(norm3(desired), 1e-12)
     return desired
 
 
@@ -244,7 +244,7 @@ def _leg_strain(spider: Spider, state: SpiderState) -> float:
 def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
     """Behaviour, steering, locomotion and orientation of the body for one step of ``dt`` seconds."""
     p = spider.params
-    walking = np.linalg.norm(state.velocity) > 0.2 * p.speed
+    walking = norm3(state.velocity) > 0.2 * p.speed
     paused = pause_step(state.pause, p.pause, state.rng, dt, walking)
     desired = _desired_velocity(world, spider, state, dt, paused)
     # The body waits for its legs: when a planted foot is near the end of its reach, slow down and turn less.
@@ -252,7 +252,7 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
     desired = desired * (1.0 - 0.6 * strain)
     state.velocity = integrate(state.velocity, desired, state.walker.normal, dt, p.speed, p.steering,
                                turn_scale=1.0 - 0.85 * strain)
-    speed = float(np.linalg.norm(state.velocity))
+    speed = float(norm3(state.velocity))
     old_normal = state.walker.normal
     if speed > 1e-9:
         direction = state.walker.advance(world.surface, state.velocity / speed, speed * dt)
@@ -281,13 +281,13 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
     # bound the heading change per step (believable turning, no flips)
     f_new = frame[:, 1]
     f_old = tangent(previous_forward, new_up)
-    if np.linalg.norm(f_old) > 1e-6:
-        f_old /= np.linalg.norm(f_old)
+    if norm3(f_old) > 1e-6:
+        f_old /= norm3(f_old)
         ang = np.arccos(np.clip(np.dot(f_old, f_new), -1, 1))
         limit = np.deg2rad(6.0)
         if ang > limit:
             frame = body_frame(new_up, slerp_unit(f_old, f_new, limit / ang), previous_forward)
-    turn = np.cross(previous_forward, frame[:, 1])
+    turn = cross3(previous_forward, frame[:, 1])
     state.yaw_rate = float(np.arcsin(np.clip(np.dot(turn, new_up), -1.0, 1.0))) / dt if dt > 0 else 0.0
     state.frame = frame
     body_center = state.walker.center - (spider.ball - spider.h) * new_up
@@ -300,7 +300,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     p = spider.params
     gs = spider.gait_settings
     skel = spider.skeleton
-    speed = float(np.linalg.norm(state.velocity))
+    speed = float(norm3(state.velocity))
     # Feet must keep up with turning as well as travel: a turn on the spot moves them too.
     foot_speed = speed + abs(state.yaw_rate) * 0.45 * spider.S
     speed_share = foot_speed / spider.S
@@ -351,7 +351,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
                             0.84 * reach[leg], spider.probe_radius)
         if hit is None:
             continue
-        if np.linalg.norm(hit.point - state.feet[leg]) < 0.01 * spider.S:
+        if norm3(hit.point - state.feet[leg]) < 0.01 * spider.S:
             continue  # already there: no step needed
         g.swinging[leg] = True
         g.swing_t[leg] = 0.0
@@ -419,7 +419,7 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
         a = state.origin + state.frame @ joints[row, 4]
         b = state.origin + state.frame @ joints[row, 5]
         seg = b - a
-        length = float(np.linalg.norm(seg))
+        length = float(norm3(seg))
         if length < 1e-12:
             continue
         hit = world.surface.ray(a, seg / length, length)
@@ -441,38 +441,54 @@ def step(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
     step_spiders(world, [spider], [state], dt)
 
 
-@dataclass
 class FrameRecord:
-    """What one frame of a spider looks like, world space: enough to pose a rig or measure a walk."""
+    """What one frame of a spider looks like, world space: enough to pose a rig or measure a walk.
 
-    origin: np.ndarray  # (3,)
-    frame: np.ndarray  # (3, 3)
-    body_center: np.ndarray  # (3,)
-    body_points: np.ndarray  # (P, 3)
-    leg_joints: np.ndarray  # (8, 6, 3)
-    contact: np.ndarray  # (8,)
-    angles: np.ndarray  # (8, 7)
-    abdomen_pitch: float
-    palps: np.ndarray  # (2, 2)
+    origin (3,), frame (3, 3), angles (8, 7) radians, abdomen_pitch radians, palps (2, 2) radians and
+    contact (8,) bool are stored; the world-space body centre, body points (P, 3) and leg joints
+    (8, 6, 3) are computed on first use (the bake does not need them, the measurements do).
+    """
+
+    __slots__ = ("skeleton", "origin", "frame", "angles", "abdomen_pitch", "palps", "contact", "_joints",
+                 "_points")
+
+    def __init__(self, skeleton: Skeleton, origin, frame, angles, abdomen_pitch, palps, contact):
+        self.skeleton = skeleton
+        self.origin, self.frame, self.angles = origin, frame, angles
+        self.abdomen_pitch, self.palps, self.contact = abdomen_pitch, palps, contact
+        self._joints = self._points = None
+
+    @property
+    def body_center(self) -> np.ndarray:
+        return self.origin + self.frame[:, 2] * self.skeleton.body_height
+
+    @property
+    def leg_joints(self) -> np.ndarray:
+        if self._joints is None:
+            skel = self.skeleton
+            joints, _ = leg_fk(skel.hips, skel.mounts, skel.lengths, self.angles)
+            self._joints = self.origin + joints @ self.frame.T
+        return self._joints
+
+    @property
+    def body_points(self) -> np.ndarray:
+        if self._points is None:
+            skel = self.skeleton
+            pts = skel.body_points()
+            # abdomen points follow the abdomen bend about the pedicel
+            ab = pts[:, 1] < skel.pedicel_y
+            c, s = np.cos(self.abdomen_pitch), np.sin(self.abdomen_pitch)
+            pivot = np.array([0.0, skel.pedicel_y, skel.body_height])
+            rot = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+            pts[ab] = (pts[ab] - pivot) @ rot.T + pivot
+            self._points = self.origin + pts @ self.frame.T
+        return self._points
 
 
 def record(spider: Spider, state: SpiderState) -> FrameRecord:
-    """The world-space pose of ``state``."""
-    skel = spider.skeleton
-    joints, _ = leg_fk(skel.hips, skel.mounts, skel.lengths, state.angles)
-    R = state.frame
-    world_joints = state.origin + joints @ R.T
-    pts = skel.body_points()
-    # abdomen points follow the abdomen bend about the pedicel
-    ab = pts[:, 1] < skel.pedicel_y
-    c, s = np.cos(state.abdomen_pitch), np.sin(state.abdomen_pitch)
-    rel = pts[ab] - np.array([0.0, skel.pedicel_y, skel.body_height])
-    rot = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-    pts = pts.copy()
-    pts[ab] = rel @ rot.T + np.array([0.0, skel.pedicel_y, skel.body_height])
-    center = state.origin + R[:, 2] * skel.body_height
-    return FrameRecord(state.origin.copy(), R.copy(), center, state.origin + pts @ R.T, world_joints,
-                       state.contact.copy(), state.angles.copy(), state.abdomen_pitch, state.pause.palps.copy())
+    """The pose of ``state`` (copied, so later steps do not change it)."""
+    return FrameRecord(spider.skeleton, state.origin.copy(), state.frame.copy(), state.angles.copy(),
+                       state.abdomen_pitch, state.pause.palps.copy(), state.contact.copy())
 
 
 __all__ = [

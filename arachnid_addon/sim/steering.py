@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .surface import _rotate_axis
+from .surface import _rotate_axis, cross3, norm3
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ def wander_velocity(heading: np.ndarray, normal: np.ndarray, turn: float, speed:
     its bounded steering force, so a sudden displacement becomes a quick turn, not a jump.
     """
     h = tangent(heading, normal)
-    norm = np.linalg.norm(h)
+    norm = norm3(h)
     if norm < 1e-9:
         return np.zeros(3)
     return _rotate_axis(h / norm, normal, turn) * speed
@@ -71,7 +71,7 @@ def arrive_velocity(direction: np.ndarray, remaining: float, speed: float, span:
     if remaining <= settings.arrive_tolerance_share * span:
         return np.zeros(3)
     slow = min(1.0, remaining / (settings.arrive_radius_share * span))
-    norm = np.linalg.norm(direction)
+    norm = norm3(direction)
     if norm < 1e-12:
         return np.zeros(3)
     return direction / norm * speed * max(slow, 0.15)
@@ -87,18 +87,18 @@ def integrate(velocity: np.ndarray, desired: np.ndarray, normal: np.ndarray, dt:
     desired = tangent(desired, normal)
     force = desired - v
     max_force = settings.accel_share * max(speed, 1e-9)
-    fn = np.linalg.norm(force)
+    fn = norm3(force)
     if fn > max_force * dt:
         force *= max_force * dt / fn
     new_v = v + force
     # bound the heading change for a believable turn rate
-    old_s, new_s = np.linalg.norm(v), np.linalg.norm(new_v)
+    old_s, new_s = norm3(v), norm3(new_v)
     if old_s > 1e-9 and new_s > 1e-9:
         c = np.clip(np.dot(v, new_v) / (old_s * new_s), -1.0, 1.0)
         angle = np.arccos(c)
         max_turn = settings.turn_rate_rad * turn_scale * dt
         if angle > max_turn:
-            axis = np.cross(v, new_v)
+            axis = cross3(v, new_v)
             an = np.linalg.norm(axis)
             axis = axis / an if an > 1e-12 else normal
             new_v = _rotate_axis(v / old_s, axis, max_turn) * new_s

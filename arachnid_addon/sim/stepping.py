@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .surface import Hit, Surface, Walker
+from .surface import Hit, Surface, Walker, norm3
 
 
 def find_foothold(surface: Surface, ground: np.ndarray, normal: np.ndarray, offset: np.ndarray, hip: np.ndarray,
@@ -26,7 +26,7 @@ def find_foothold(surface: Surface, ground: np.ndarray, normal: np.ndarray, offs
     stride would land out of reach it is shortened; a foothold hidden from the hip by geometry is
     replaced by the surface point in the way.
     """
-    length = float(np.linalg.norm(offset))
+    length = float(norm3(offset))
     for scale in (1.0, 0.75, 0.5, 0.25):
         walker = Walker(ground + normal * probe_radius, normal.copy(), probe_radius)
         if length > 1e-9:
@@ -38,7 +38,7 @@ def find_foothold(surface: Surface, ground: np.ndarray, normal: np.ndarray, offs
         if hit is None:
             continue
         to_foot = hit.point - hip
-        dist = float(np.linalg.norm(to_foot))
+        dist = float(norm3(to_foot))
         if dist < 1e-9:
             continue
         blocker = surface.ray(hip, to_foot / dist, dist)
@@ -61,18 +61,18 @@ def swing_control(surface: Surface, start: np.ndarray, end: np.ndarray, n_start:
     """
     mid = 0.5 * (start + end)
     n = n_start + n_end
-    norm = np.linalg.norm(n)
+    norm = norm3(n)
     n = n / norm if norm > 1e-9 else n_start
     apex = mid + n * height
     to_apex = apex - hip
-    dist = float(np.linalg.norm(to_apex))
+    dist = float(norm3(to_apex))
     if dist > 1e-9:
         hit = surface.ray(hip, to_apex / dist, dist + height)
         if hit is not None:
             apex = hip + to_apex / dist * max(hit.distance - height, 0.0)
     ctrl = 2.0 * apex - mid
     lift = hip - mid
-    lift_len = np.linalg.norm(lift)
+    lift_len = norm3(lift)
     lift = lift / lift_len if lift_len > 1e-9 else n
     ts = np.linspace(0.0, 1.0, 7)
     eps = 1e-3 * height

@@ -8,11 +8,25 @@ returned normals are always turned to face the query point.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from mathutils import Vector
 from mathutils.bvhtree import BVHTree
+
+
+def norm3(v) -> float:
+    """Length of a 3-vector (numpy's per-call overhead dominates on 3-vectors in the per-frame path)."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    return math.sqrt(x * x + y * y + z * z)
+
+
+def cross3(a, b) -> np.ndarray:
+    """Cross product of two 3-vectors, as a (3,) array."""
+    ax, ay, az = float(a[0]), float(a[1]), float(a[2])
+    bx, by, bz = float(b[0]), float(b[1]), float(b[2])
+    return np.array((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx))
 
 
 @dataclass(frozen=True)
@@ -99,14 +113,27 @@ class Surface:
 
 
 def _rotate_between(v: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotate vector(s) ``v`` (..., 3) by the smallest rotation taking unit ``a`` (3,) to unit ``b`` (3,)."""
-    axis = np.cross(a, b)
-    s = np.linalg.norm(axis)
-    c = float(np.dot(a, b))
+    """Rotate vector ``v`` (3,) by the smallest rotation taking unit ``a`` (3,) to unit ``b`` (3,).
+
+    Written on Python floats: this runs several times per spider and frame, where numpy's per-call
+    overhead on 3-vectors dominates.
+    """
+    ax, ay, az = float(a[0]), float(a[1]), float(a[2])
+    bx, by, bz = float(b[0]), float(b[1]), float(b[2])
+    vx, vy, vz = float(v[0]), float(v[1]), float(v[2])
+    kx, ky, kz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    s = math.sqrt(kx * kx + ky * ky + kz * kz)
+    c = ax * bx + ay * by + az * bz
     if s < 1e-12:
-        return v if c > 0 else v - 2.0 * np.multiply.outer(v @ a, a) if np.ndim(v) > 1 else v - 2.0 * np.dot(v, a) * a
-    k = axis / s
-    return v * c + np.cross(k, v) * s + np.multiply.outer(v @ k, k).reshape(np.shape(v)) * (1.0 - c)
+        if c > 0:
+            return np.array((vx, vy, vz))
+        d = vx * ax + vy * ay + vz * az
+        return np.array((vx - 2 * d * ax, vy - 2 * d * ay, vz - 2 * d * az))
+    kx, ky, kz = kx / s, ky / s, kz / s
+    d = (vx * kx + vy * ky + vz * kz) * (1.0 - c)
+    return np.array((vx * c + (ky * vz - kz * vy) * s + kx * d,
+                     vy * c + (kz * vx - kx * vz) * s + ky * d,
+                     vz * c + (kx * vy - ky * vx) * s + kz * d))
 
 
 @dataclass
@@ -133,7 +160,7 @@ class Walker:
         hit = surface.nearest(point)
         n = hit.normal
         offset = point - hit.point
-        dist = np.linalg.norm(offset)
+        dist = norm3(offset)
         if dist > 0.05 * radius:  # clearly off the surface (the BVH works in single precision)
             n = offset / dist
         elif up_hint is not None and np.dot(n, up_hint) < 0:
@@ -154,7 +181,7 @@ class Walker:
             if hit is None:
                 return
             offset = self.center - hit.point
-            dist = np.linalg.norm(offset)
+            dist = norm3(offset)
             n = offset / dist if dist > 1e-12 else hit.normal
             if np.dot(n, self.normal) < -0.5 and dist < 0.5 * self.radius:
                 n = hit.normal if np.dot(hit.normal, self.normal) > 0 else -hit.normal
@@ -173,7 +200,7 @@ class Walker:
         Returns the direction of travel at the end (unit, in the tangent plane), carried over edges.
         """
         d = direction - np.dot(direction, self.normal) * self.normal
-        norm = np.linalg.norm(d)
+        norm = norm3(d)
         if norm < 1e-12 or distance <= 0:
             return d / norm if norm > 1e-12 else d
         d = d / norm
@@ -195,7 +222,7 @@ class Walker:
             if hit is None:
                 hit = surface.nearest(target)
             offset = target - hit.point
-            dist = np.linalg.norm(offset)
+            dist = norm3(offset)
             n = offset / dist if dist > 1e-9 * self.radius else hit.normal
             if np.dot(n, old_n) < -0.2:
                 n = hit.normal if np.dot(hit.normal, old_n) > 0 else -hit.normal
@@ -206,7 +233,7 @@ class Walker:
             self.normal = n
             d = _rotate_between(d, old_n, n)
             d = d - np.dot(d, n) * n
-            dn = np.linalg.norm(d)
+            dn = norm3(d)
             if dn < 1e-9:
                 break
             d /= dn
