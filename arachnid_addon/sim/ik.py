@@ -40,6 +40,20 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def _solve3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Solve the (N, 3, 3) systems ``A X = B`` for (N, 3, K) ``B`` by the adjugate (A is SPD and damped,
+    so never singular); several times faster than np.linalg.solve for many tiny systems."""
+    a, b, c = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
+    d, e, f = A[:, 1, 0], A[:, 1, 1], A[:, 1, 2]
+    g, h, i = A[:, 2, 0], A[:, 2, 1], A[:, 2, 2]
+    inv = np.empty_like(A)
+    inv[:, 0, 0], inv[:, 0, 1], inv[:, 0, 2] = e * i - f * h, c * h - b * i, b * f - c * e
+    inv[:, 1, 0], inv[:, 1, 1], inv[:, 1, 2] = f * g - d * i, a * i - c * g, c * d - a * f
+    inv[:, 2, 0], inv[:, 2, 1], inv[:, 2, 2] = d * h - e * g, b * g - a * h, a * e - b * d
+    det = a * inv[:, 0, 0] + b * inv[:, 1, 0] + c * inv[:, 2, 0]
+    return (inv @ B) / det[:, None, None]
+
+
 class IKSolver:
     """Solver for a batch of N legs with fixed hips (body frame of each spider).
 
@@ -144,7 +158,7 @@ class IKSolver:
             rhs = np.empty((n, 3, 2))
             rhs[:, :, 0] = err
             rhs[:, :, 1] = np.einsum("nij,nj->ni", J, spring)
-            sol = np.linalg.solve(A, rhs)
+            sol = _solve3(A, rhs)
             step = np.einsum("nij,nj->ni", Jt, sol[..., 0] - sol[..., 1]) + spring
             biggest = np.abs(step).max(axis=1, keepdims=True)
             step *= np.minimum(1.0, max_step / np.maximum(biggest, 1e-12)) * active[:, None]

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .ik import _cross
 from .surface import Hit, Surface, _rotate_axis, cross3, norm3
 
 
@@ -29,25 +30,38 @@ class PolygonTracker:
         self._offsets, self._tri_ids = vertex_triangles(self._tris, len(welded))
         self._surface = surface
         self.rings = rings
+        self._rings: dict[tuple[int, int], np.ndarray] = {}
         self._a = surface.vertices[surface.triangles[:, 0]]
         self._e1 = surface.vertices[surface.triangles[:, 1]] - self._a
         self._e2 = surface.vertices[surface.triangles[:, 2]] - self._a
 
     def _neighbourhood(self, tri: int, rings: int) -> np.ndarray:
-        from .topology import triangle_rings
+        """Triangles within ``rings`` vertex rings of ``tri`` (cached: the map is static)."""
+        key = (tri, rings)
+        found = self._rings.get(key)
+        if found is None:
+            if rings == 1:  # the common case, kept cheap: triangles sharing a vertex (duplicates are harmless)
+                off, ids = self._offsets, self._tri_ids
+                found = np.concatenate([ids[off[v]:off[v + 1]] for v in self._tris[tri].tolist()])
+            else:
+                from .topology import triangle_rings
 
-        return triangle_rings(tri, self._offsets, self._tri_ids, self._tris, rings)
+                found = triangle_rings(tri, self._offsets, self._tri_ids, self._tris, rings)
+            if len(self._rings) > 200_000:
+                self._rings.clear()
+            self._rings[key] = found
+        return found
 
     def _ray_local(self, cand: np.ndarray, origin: np.ndarray, direction: np.ndarray, max_dist: float):
         """Möller–Trumbore against candidate triangles ``cand`` (K,); returns (index, distance) or None."""
         e1, e2 = self._e1[cand], self._e2[cand]
-        p = np.cross(direction, e2)
+        p = _cross(np.broadcast_to(direction, e2.shape), e2)
         det = np.einsum("ij,ij->i", e1, p)
         ok = np.abs(det) > 1e-15
         inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
         t_vec = origin - self._a[cand]
         u = np.einsum("ij,ij->i", t_vec, p) * inv
-        q = np.cross(t_vec, e1)
+        q = _cross(t_vec, e1)
         v = (q @ direction) * inv
         t = np.einsum("ij,ij->i", e2, q) * inv
         good = ok & (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9) & (t > 0) & (t <= max_dist)
