@@ -18,17 +18,17 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 def build_scene(bpy):
     """A room (walls and ceiling, normals inward) with a box and a ball on the floor; a target on the ceiling."""
     scene = bpy.context.scene
-    bpy.ops.mesh.primitive_cube_add(size=4.0, location=(0, 0, 2.0))
+    bpy.ops.mesh.primitive_cube_add(size=2.0, location=(0, 0, 1.0))
     room = bpy.context.active_object
     room.name = "Room"
     bpy.ops.object.mode_set(mode="EDIT")
     bpy.ops.mesh.select_all(action="SELECT")
     bpy.ops.mesh.flip_normals()
     bpy.ops.object.mode_set(mode="OBJECT")
-    bpy.ops.mesh.primitive_cube_add(size=0.6, location=(0.5, 0.4, 0.3))
+    bpy.ops.mesh.primitive_cube_add(size=0.5, location=(0.3, 0.35, 0.25))
     box = bpy.context.active_object
     box.name = "Box"
-    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.35, location=(-0.7, 0.6, 0.35))
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.3, location=(-0.5, 0.45, 0.3))
     ball = bpy.context.active_object
     ball.name = "Ball"
     bpy.ops.object.shade_smooth()
@@ -39,38 +39,41 @@ def build_scene(bpy):
             coll.objects.unlink(obj)
         surface.objects.link(obj)
     mat = bpy.data.materials.new("Plaster")
-    mat.use_nodes = True
+    if hasattr(mat, "use_nodes") and not mat.use_nodes:
+        mat.use_nodes = True
     bsdf = mat.node_tree.nodes.get("Principled BSDF")
-    bsdf.inputs["Base Color"].default_value = (0.75, 0.72, 0.66, 1.0)
+    bsdf.inputs["Base Color"].default_value = (0.42, 0.40, 0.36, 1.0)
     bsdf.inputs["Roughness"].default_value = 0.8
     for obj in (room, box, ball):
         obj.data.materials.append(mat)
     target = bpy.data.objects.new("Ceiling Target", None)
-    target.location = (-0.6, -0.5, 4.0)
+    target.location = (-0.3, 0.5, 2.0)
     scene.collection.objects.link(target)
     return surface, target, box
 
 
 def add_camera_and_light(bpy, scene):
     cam_data = bpy.data.cameras.new("Camera")
-    cam_data.lens = 22
+    cam_data.lens = 20
     cam = bpy.data.objects.new("Camera", cam_data)
-    cam.location = (1.7, -1.8, 1.3)
+    cam.location = (0.85, -0.9, 0.75)
     scene.collection.objects.link(cam)
     scene.camera = cam
-    direction = (0.3 - 1.7, 0.3 + 1.8, 0.45 - 1.3)
+    look_at = (-0.05, 0.3, 0.55)
+    direction = tuple(a - b for a, b in zip(look_at, cam.location, strict=True))
     rot = math.atan2(direction[1], direction[0]) - math.pi / 2
     pitch = math.atan2(direction[2], math.hypot(direction[0], direction[1]))
     cam.rotation_euler = (math.pi / 2 + pitch, 0.0, rot)
     light_data = bpy.data.lights.new("Lamp", type="POINT")
-    light_data.energy = 300
-    light_data.shadow_soft_size = 0.3
+    light_data.energy = 45
+    light_data.shadow_soft_size = 0.15
     light = bpy.data.objects.new("Lamp", light_data)
-    light.location = (0.5, -0.8, 3.2)
+    light.location = (0.3, -0.5, 1.7)
     scene.collection.objects.link(light)
     world = bpy.data.worlds.new("World")
-    world.use_nodes = True
-    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.6
+    if not world.use_nodes:
+        world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.15
     scene.world = world
 
 
@@ -79,7 +82,7 @@ def main() -> int:
     parser.add_argument("--out", default="out")
     parser.add_argument("--frames", type=int, default=240)
     parser.add_argument("--render", default="1,60,120,180,240", help="frames to render (comma separated)")
-    parser.add_argument("--samples", type=int, default=24)
+    parser.add_argument("--samples", type=int, default=16)
     args = parser.parse_args()
     out = (ROOT / args.out / "demo").resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -98,8 +101,8 @@ def main() -> int:
 
     spiders = []
     for location, heading, settings in (
-        ((0.2, -0.3, 0.0), 0.6, {"target": target, "seed": 1}),
-        ((0.5, 0.4, 0.6), 2.2, {"target": None, "seed": 7, "speed": 0.18}),
+        ((-0.1, -0.35, 0.0), 0.3, {"target": target, "seed": 1}),
+        ((0.3, 0.35, 0.5), 2.2, {"target": None, "seed": 7, "speed": 0.15}),
     ):
         scene.cursor.location = location
         bpy.ops.arachnid.spider_add(span=0.25)
@@ -122,8 +125,8 @@ def main() -> int:
 
     scene.render.engine = "CYCLES"
     scene.cycles.samples = args.samples
-    scene.cycles.use_denoising = False
-    scene.render.resolution_x, scene.render.resolution_y = 800, 600
+    scene.cycles.use_denoising = True  # OpenImageDenoise runs on the CPU
+    scene.render.resolution_x, scene.render.resolution_y = 640, 480
     scene.render.image_settings.file_format = "PNG"
     for frame in [int(f) for f in args.render.split(",") if f.strip()]:
         scene.frame_set(frame)
