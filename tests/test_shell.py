@@ -87,7 +87,9 @@ def test_room_bake_meets_the_core_figures_after_reload_without_the_addon(room_sc
     assert not result["failures"], result["failures"]
     np.testing.assert_allclose(result["channels"], before, atol=1e-5)
     assert result["figures"]["reached"]
-    print("baked room figures", {k: result["figures"][k] for k in ("target_error_S", "contact4_share", "slip_ratio", "max_foot_depth_S", "joint_inside_share", "tilt_share_30", "max_turn_deg")})
+    keys = ("target_error_S", "contact4_share", "slip_ratio", "max_foot_depth_S", "joint_inside_share",
+            "tilt_share_30", "max_turn_deg")
+    print("baked room figures", {k: result["figures"][k] for k in keys})
 
 
 def test_preview_and_bake_agree_frame_by_frame(room_scene):
@@ -140,7 +142,7 @@ def test_contact_properties_follow_the_feet(room_scene):
 
 def snapshot_scene():
     return (sorted(o.name for o in bpy.data.objects), sorted(a.name for a in bpy.data.actions),
-            {o.name: sorted(k for k in o.keys()) for o in bpy.data.objects})
+            {o.name: sorted(o.keys()) for o in bpy.data.objects})
 
 
 def cancelled(capfd, words, **kwargs):

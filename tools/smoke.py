@@ -5,7 +5,6 @@ Usage: python tools/smoke.py --zip out/arachnid.zip. Exits non-zero, with the re
 
 import argparse
 import os
-import sys
 import tempfile
 
 

@@ -134,8 +134,9 @@ class ARACHNID_OT_bake(bpy.types.Operator):
                 sim.advance()
             self._frame += 1
         wm.progress_update(self._frame)
-        context.workspace.status_text_set(f"Arachnid: baking frame {self._start + self._frame} of {self._end} "
-                                          "(Esc to cancel)")
+        if context.workspace is not None:
+            context.workspace.status_text_set(f"Arachnid: baking frame {self._start + self._frame} of "
+                                              f"{self._end} (Esc to cancel)")
         if self._frame < total:
             return {"RUNNING_MODAL"}
         self._stop(context)
@@ -147,7 +148,8 @@ class ARACHNID_OT_bake(bpy.types.Operator):
             wm.event_timer_remove(self._timer)
             self._timer = None
         wm.progress_end()
-        context.workspace.status_text_set(None)
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
 
 
 class ARACHNID_OT_bake_clear(bpy.types.Operator):

@@ -30,7 +30,7 @@ def find_foothold(surface: Surface, ground: np.ndarray, normal: np.ndarray, offs
     for scale in (1.0, 0.75, 0.5, 0.25):
         walker = Walker(ground + normal * probe_radius, normal.copy(), probe_radius)
         if length > 1e-9:
-            walker.advance(surface, offset / length, length * scale, max_step=1.5 * probe_radius,
+            walker.advance(surface, offset / length, length * scale, max_step=3.0 * probe_radius,
                            max_roll=np.deg2rad(50.0))
         hit = surface.foothold(walker.ground, walker.normal, 2.0 * probe_radius)
         if hit is None:
