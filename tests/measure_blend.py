@@ -28,7 +28,7 @@ def main() -> int:
     bpy.ops.wm.open_mainfile(filepath=path)
     scene = bpy.context.scene
     rig = scene.objects[rig_name]
-    loaded = any("arachnid" in key for key in bpy.context.preferences.addons)
+    loaded = any("arachnid" in key for key in bpy.context.preferences.addons.keys())  # noqa: SIM118
     objects = bpy.data.collections[coll_name].all_objects
     depsgraph = bpy.context.evaluated_depsgraph_get()
     verts, tris = [], []
