@@ -6,12 +6,13 @@ Vectors are world-space (3,) numpy arrays; angles radians; times seconds.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .ik import _cross
-from .surface import Hit, Surface, _rotate_axis, cross3, norm3
+from .surface import Hit, Surface, _rotate_axis, clamp, cross3, norm3
 
 
 class PolygonTracker:
@@ -99,7 +100,7 @@ class PolygonTracker:
 
 def slerp_unit(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
     """Spherical interpolation between unit vectors ``a`` and ``b`` (3,), ``t`` in [0, 1]."""
-    c = float(np.clip(np.dot(a, b), -1.0, 1.0))
+    c = clamp(float(np.dot(a, b)), -1.0, 1.0)
     angle = np.arccos(c)
     if angle < 1e-6:
         return b.copy()
@@ -147,9 +148,9 @@ class UpInterpolator:
 
     def set_target(self, target: np.ndarray) -> None:
         """Aim at ``target`` (3,) unit; restarts the interpolation when it differs from the current target."""
-        if np.arccos(np.clip(np.dot(target, self.target), -1, 1)) < self.retarget_rad:
+        if math.acos(clamp(float(np.dot(target, self.target)), -1.0, 1.0)) < self.retarget_rad:
             return
-        angle = np.arccos(np.clip(np.dot(target, self.current), -1, 1))
+        angle = math.acos(clamp(float(np.dot(target, self.current)), -1.0, 1.0))
         self.start = self.current.copy()
         self.target = target.copy()
         self.elapsed = 0.0
@@ -160,7 +161,7 @@ class UpInterpolator:
         self.elapsed += dt
         t = 1.0 if self.duration <= 0 else min(1.0, self.elapsed / self.duration)
         want = slerp_unit(self.start, self.target, float(EASINGS[self.mode](t)))
-        angle = np.arccos(np.clip(np.dot(want, self.current), -1, 1))
+        angle = math.acos(clamp(float(np.dot(want, self.current)), -1.0, 1.0))
         if angle > max_turn:
             want = slerp_unit(self.current, want, max_turn / angle)
         self.current = want / norm3(want)

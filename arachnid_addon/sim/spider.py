@@ -9,6 +9,7 @@ seconds, solving all their legs in one IK batch.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,7 +21,9 @@ from .orientation import PolygonTracker, UpInterpolator, body_frame, slerp_unit,
 from .skeleton import BACK_LEGS, FRONT_LEGS, LEG_NAMES, N_LEGS, Skeleton, build_skeleton, leg_fk
 from .steering import SteeringSettings, arrive_velocity, integrate, tangent, wander_turn, wander_velocity
 from .stepping import find_foothold, swing_control, swing_point
-from .surface import Surface, Walker, _rotate_axis, _rotate_between, cross3, norm3
+from .surface import Surface, Walker, _rotate_axis, _rotate_between, clamp, cross3, norm3
+
+_COS_40 = math.cos(math.radians(40.0))
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,7 @@ class SpiderState:
     frame: np.ndarray  # (3, 3) body rotation, columns right / forward / up
     origin: np.ndarray  # (3,) the point under the body on the surface: the rig's root bone
     tracker_tri: int
+    tracker_normal: np.ndarray  # (3,) normal of the polygon under the body, from the last sensing
     wander_heading: np.ndarray  # (3,) unit, where wandering heads; carried over edges with the body
     wander_omega: float  # rad/s, the wander heading's current turn rate
     gait: gait_mod.GaitState
@@ -78,6 +82,7 @@ class SpiderState:
     abdomen_pitch: float
     pause: PauseState
     rng: np.random.Generator
+    steps: int = 0
     yaw_rate: float = 0.0  # rad/s about the body up, signed (counter-clockwise seen from above)
     arrived: bool = False
     follower: object | None = None
@@ -181,8 +186,8 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
     state = SpiderState(
         time=0.0, walker=walker, velocity=np.zeros(3), up=UpInterpolator.at(up, spider.params.orient_interp,
                                                                              spider.params.orient_time),
-        frame=frame, origin=origin, tracker_tri=-1, wander_heading=frame[:, 1].copy(), wander_omega=0.0,
-        gait=gait_mod.GaitState(),
+        frame=frame, origin=origin, tracker_tri=-1, tracker_normal=up.copy(), wander_heading=frame[:, 1].copy(),
+        wander_omega=0.0, gait=gait_mod.GaitState(),
         feet=feet, foot_normals=normals, swing_start=feet.copy(), swing_ctrl=feet.copy(), swing_end=feet.copy(),
         swing_end_normal=normals.copy(), angles=skel.rest_angles.copy(), residual=np.zeros(N_LEGS),
         abdomen_pitch=0.0, pause=PauseState(), rng=rng,
@@ -263,16 +268,20 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
     # Orientation: polygon under the body (paper), a wall sensed ahead (forward probe), interpolation.
     up = state.up.current
     center = state.walker.center
-    hit, _scanned = world.tracker.sense(center, up, state.frame[:, 0], state.tracker_tri, 3.0 * spider.ball)
-    target = state.walker.normal if hit is None else hit.normal
-    if hit is not None:
-        state.tracker_tri = hit.index
-        if np.dot(target, state.walker.normal) < np.cos(np.deg2rad(40.0)):
-            target = state.walker.normal
+    # The polygon test runs every other step, as in the paper ("every set number of simulation steps").
+    state.steps += 1
+    if state.steps % 2 == 1 or state.tracker_tri < 0:
+        hit, _scanned = world.tracker.sense(center, up, state.frame[:, 0], state.tracker_tri, 3.0 * spider.ball)
+        state.tracker_normal = state.walker.normal if hit is None else hit.normal
+        if hit is not None:
+            state.tracker_tri = hit.index
+    target = state.tracker_normal
+    if np.dot(target, state.walker.normal) < _COS_40:
+        target = state.walker.normal
     heading = state.velocity / speed if speed > 1e-9 else state.frame[:, 1]
     wall = wall_ahead(world.surface, center, tangent(heading, up), up, 1.6 * spider.ball)
     if wall is not None:
-        closeness = float(np.clip((1.6 * spider.ball - wall.distance) / (0.9 * spider.ball), 0.0, 1.0))
+        closeness = clamp((1.6 * spider.ball - wall.distance) / (0.9 * spider.ball), 0.0, 1.0)
         target = slerp_unit(target, wall.normal, 0.5 * closeness)
     state.up.set_target(target)
     new_up = state.up.step(dt, np.deg2rad(12.0))
@@ -283,12 +292,12 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
     f_old = tangent(previous_forward, new_up)
     if norm3(f_old) > 1e-6:
         f_old /= norm3(f_old)
-        ang = np.arccos(np.clip(np.dot(f_old, f_new), -1, 1))
+        ang = math.acos(clamp(float(np.dot(f_old, f_new)), -1.0, 1.0))
         limit = np.deg2rad(6.0)
         if ang > limit:
             frame = body_frame(new_up, slerp_unit(f_old, f_new, limit / ang), previous_forward)
     turn = cross3(previous_forward, frame[:, 1])
-    state.yaw_rate = float(np.arcsin(np.clip(np.dot(turn, new_up), -1.0, 1.0))) / dt if dt > 0 else 0.0
+    state.yaw_rate = math.asin(clamp(float(np.dot(turn, new_up)), -1.0, 1.0)) / dt if dt > 0 else 0.0
     state.frame = frame
     body_center = state.walker.center - (spider.ball - spider.h) * new_up
     state.origin = body_center - spider.h * new_up
@@ -336,13 +345,13 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     lift = gait_mod.legs_to_lift(g, offsets, duty, moving, reflex)
     if not lift.any():
         return
-    swing_time = float(np.clip((1.0 - duty) / freq, gs.min_swing_s, gs.max_swing_s)) if moving else gs.max_swing_s
+    swing_time = clamp((1.0 - duty) / freq, gs.min_swing_s, gs.max_swing_s) if moving else gs.max_swing_s
     stance_time = duty / freq if moving else 0.0
     lead = state.velocity * (swing_time + 0.5 * stance_time)
     future_origin = state.origin + lead
     up = state.frame[:, 2]
     # Turning: aim where the neutral foot will be once the body has turned on.
-    yaw = float(np.clip(state.yaw_rate * (swing_time + 0.5 * stance_time), -0.6, 0.6))
+    yaw = clamp(state.yaw_rate * (swing_time + 0.5 * stance_time), -0.6, 0.6)
     future_frame = body_frame(up, _rotate_axis(state.frame[:, 1], up, yaw), state.frame[:, 1])
     for leg in np.flatnonzero(lift):
         offset = future_frame @ skel.neutral_feet[leg] + lead
@@ -374,7 +383,7 @@ def finish_pose(spider: Spider, state: SpiderState) -> None:
     elevation = np.arctan2(front[2] - back[2], max(front[1] - back[1], 1e-6))
     # Positive pitch bends the abdomen ventrally. Following the back feet over a crest bends it up (up to
     # about 30 degrees); in a concave corner it may only droop a little, or it would touch the floor.
-    target = float(np.clip(0.8 * elevation, -0.5, 0.12))
+    target = clamp(0.8 * float(elevation), -0.5, 0.12)
     state.abdomen_pitch += (target - state.abdomen_pitch) * 0.35
 
 

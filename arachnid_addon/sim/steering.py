@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .surface import _rotate_axis, cross3, norm3
+from .surface import _rotate_axis, clamp, cross3, norm3
 
 
 @dataclass(frozen=True)
@@ -94,7 +94,7 @@ def integrate(velocity: np.ndarray, desired: np.ndarray, normal: np.ndarray, dt:
     # bound the heading change for a believable turn rate
     old_s, new_s = norm3(v), norm3(new_v)
     if old_s > 1e-9 and new_s > 1e-9:
-        c = np.clip(np.dot(v, new_v) / (old_s * new_s), -1.0, 1.0)
+        c = clamp(float(np.dot(v, new_v)) / (old_s * new_s), -1.0, 1.0)
         angle = np.arccos(c)
         max_turn = settings.turn_rate_rad * turn_scale * dt
         if angle > max_turn:

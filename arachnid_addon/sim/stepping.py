@@ -74,14 +74,13 @@ def swing_control(surface: Surface, start: np.ndarray, end: np.ndarray, n_start:
     lift = hip - mid
     lift_len = norm3(lift)
     lift = lift / lift_len if lift_len > 1e-9 else n
-    ts = np.linspace(0.0, 1.0, 7)
     eps = 1e-3 * height
     for _ in range(4):
-        pts = swing_point(np.tile(start, (7, 1)), np.tile(ctrl, (7, 1)), np.tile(end, (7, 1)), ts)
-        seg = np.diff(pts, axis=0)
-        lens = np.linalg.norm(seg, axis=1)
+        pts = swing_point(start[None, :], ctrl[None, :], end[None, :], _ARC_SAMPLES)
+        seg = pts[1:] - pts[:-1]
+        lens = np.sqrt(np.einsum("ij,ij->i", seg, seg))
         clear = True
-        for k in range(6):  # skip a sliver at the ends, which touch the surface by design
+        for k in range(len(seg)):  # skip a sliver at the ends, which touch the surface by design
             if lens[k] > 4 * eps:
                 d = seg[k] / lens[k]
                 if surface.ray(pts[k] + d * eps, d, lens[k] - 2 * eps) is not None:
@@ -93,10 +92,13 @@ def swing_control(surface: Surface, start: np.ndarray, end: np.ndarray, n_start:
     return ctrl
 
 
+_ARC_SAMPLES = np.linspace(0.0, 1.0, 6)
+
+
 def swing_point(start: np.ndarray, ctrl: np.ndarray, end: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Points on the swing arcs at progress ``t`` (N,) in [0, 1], eased to start and land softly.
 
-    start, ctrl, end : (N, 3). Returns (N, 3).
+    start, ctrl, end : (N, 3), or (1, 3) to sample one arc at every ``t``. Returns (N, 3).
     """
     u = (0.5 - 0.5 * np.cos(np.pi * np.clip(t, 0.0, 1.0)))[:, None]
     return (1 - u) ** 2 * start + 2 * u * (1 - u) * ctrl + u ** 2 * end

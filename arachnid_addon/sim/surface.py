@@ -16,6 +16,11 @@ from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
 
+def clamp(x: float, lo: float, hi: float) -> float:
+    """``x`` limited to [lo, hi], on Python floats (np.clip costs microseconds per scalar call)."""
+    return lo if x < lo else hi if x > hi else float(x)
+
+
 def norm3(v) -> float:
     """Length of a 3-vector (numpy's per-call overhead dominates on 3-vectors in the per-frame path)."""
     x, y, z = float(v[0]), float(v[1]), float(v[2])
