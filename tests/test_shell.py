@@ -231,3 +231,35 @@ def test_two_spiders_bake_together_and_a_scaled_rig_walks_at_its_size(addon):
     feet_b = rb.leg_joints[:, :, -1]
     assert np.abs(feet_b[..., 2][rb.contact]).max() < 0.03 * rb.span, "the scaled spider's feet are off the plane"
     assert np.ptp(feet_b[0, :, 0]) == pytest.approx(2 * np.ptp(ra.leg_joints[0, :, -1, 0]), rel=0.05)
+
+
+def test_rendering_an_unbaked_spider_renders_the_previewed_pose(room_scene, tmp_path):
+    """The frame-change handler is safe during a render and poses the rig as the preview does."""
+    _coll, rig, _target = room_scene
+    scene = bpy.context.scene
+    scene.frame_set(30)
+    expected = pose_snapshot(rig)
+    scene.frame_set(1)
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    camera.location = (0.0, -0.35, 0.4)
+    scene.collection.objects.link(camera)
+    scene.camera = camera
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = 1
+    scene.render.resolution_x = scene.render.resolution_y = 32
+    scene.frame_start, scene.frame_end, scene.frame_step = 1, 30, 29  # renders frames 1 and 30
+    scene.render.filepath = str(tmp_path / "frame_")
+    seen = []
+
+    def during_render(_scene, *_args):
+        seen.append(pose_snapshot(rig))
+
+    # render_pre fires before the frame is set; render_post after it was rendered, with the pose it used
+    bpy.app.handlers.render_post.append(during_render)
+    try:
+        assert bpy.ops.render.render(animation=True) == {"FINISHED"}
+    finally:
+        bpy.app.handlers.render_post.remove(during_render)
+    assert (tmp_path / "frame_0030.png").exists()
+    assert len(seen) == 2
+    np.testing.assert_allclose(seen[1], expected, atol=1e-9)
