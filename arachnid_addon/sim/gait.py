@@ -21,6 +21,7 @@ WAVE_RANK = np.array([3, 2, 1, 0, 3, 2, 1, 0], dtype=float)
 NEIGHBOURS = np.zeros((N_LEGS, N_LEGS), dtype=bool)
 for _a, _b in NEIGHBOUR_PAIRS:
     NEIGHBOURS[_a, _b] = NEIGHBOURS[_b, _a] = True
+NEIGHBOUR_LISTS: tuple[tuple[int, ...], ...] = tuple(tuple(np.flatnonzero(row).tolist()) for row in NEIGHBOURS)
 
 
 @dataclass(frozen=True)
@@ -123,15 +124,21 @@ def legs_to_lift(state: GaitState, offsets: np.ndarray, duty: float, moving: boo
     missed = moving & ~window & (cycle > state.done_cycle) & ~state.swinging
     state.done_cycle[missed] = cycle[missed]
     lift = np.zeros(N_LEGS, dtype=bool)
-    airborne = state.swinging.copy()
+    if not want.any():
+        return lift
+    airborne = state.swinging.tolist()
+    waiting = (reflex & ~state.swinging).tolist()
+    reflex_l, want_l = reflex.tolist(), want.tolist()
     # Reflex first (urgent), then by how far into the window a leg is; ties: back legs first.
     urgency = np.where(reflex, 10.0, 0.0) + frac + 0.001 * (3 - WAVE_RANK)
-    waiting = reflex & ~state.swinging
-    for leg in np.argsort(-urgency):
+    for leg in np.argsort(-urgency).tolist():
+        if not want_l[leg]:
+            continue
         # A leg that must step soon has priority: its neighbours do not start a routine swing meanwhile.
-        blocked = (NEIGHBOURS[leg] & airborne).any() or (not reflex[leg] and (NEIGHBOURS[leg] & waiting).any())
-        if want[leg] and not blocked:
-            lift[leg] = True
-            airborne[leg] = True
+        near = NEIGHBOUR_LISTS[leg]
+        if any(airborne[k] for k in near) or (not reflex_l[leg] and any(waiting[k] for k in near)):
+            continue
+        lift[leg] = True
+        airborne[leg] = True
     state.done_cycle[lift & due] = cycle[lift & due]
     return lift
