@@ -263,3 +263,28 @@ def test_rendering_an_unbaked_spider_renders_the_previewed_pose(room_scene, tmp_
     assert (tmp_path / "frame_0030.png").exists()
     assert len(seen) == 2
     np.testing.assert_allclose(seen[1], expected, atol=1e-9)
+
+
+def test_baked_rig_matches_the_simulation_bone_for_bone(addon):
+    """Every baked bone, the abdomen bend included, is where the core simulation put it."""
+    from arachnid_addon.operators import readback, session
+    from arachnid_addon.sim.simulate import simulate
+
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0, 0, 0.5))
+    rig = add_spider(location=(0.0, -0.1, 1.0))
+    rig.rotation_euler = (0.0, 0.0, -1.5708)  # head for the +X edge: the abdomen bends going over it
+    target = bpy.data.objects.new("Side", None)
+    target.location = (0.5, 0.0, 0.45)
+    bpy.context.scene.collection.objects.link(target)
+    rig.arachnid.target = target
+    rig.arachnid.pause = False
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=96) == {"FINISHED"}
+    baked = readback.read_walk(bpy.context.scene, rig, range(1, 97))
+    scene = bpy.context.scene
+    prepared = session.prepare(scene, bpy.context.view_layer, bpy.context.evaluated_depsgraph_get(), rig)
+    records = simulate(prepared.world, [prepared.spider], [prepared.start], 96, 24.0)[0]
+    bends = np.array([r.abdomen_pitch for r in records])
+    assert np.abs(bends).max() > 0.1, "the walk never bent the abdomen: the test would prove nothing"
+    np.testing.assert_allclose(baked.body_points, np.array([r.body_points for r in records]), atol=1e-4)
+    np.testing.assert_allclose(baked.leg_joints, np.array([r.leg_joints for r in records]), atol=1e-4)

@@ -83,7 +83,8 @@ class PoseMapper:
         loc = self.rotation.T @ (rec.origin - self.translation) / self.scale
         quats = np.empty((len(POSED_BONES), 4))
         quats[0] = matrix_to_quaternion(self.rotation.T @ rec.frame)
-        quats[1] = _axis_quat(0, rec.abdomen_pitch)
+        # The abdomen bone points backward, so its local X is the body's -X: the sign flips.
+        quats[1] = _axis_quat(0, -rec.abdomen_pitch)
         palp = rec.palps
         quats[2:4] = _quat_mul(_axis_quat(0, palp[:, 0]), _axis_quat(2, palp[:, 1]))
         quats[4:6] = _axis_quat(0, -0.5 * palp[:, 0])
@@ -95,13 +96,31 @@ class PoseMapper:
         return loc, quats
 
     def bake(self, records: list[FrameRecord]) -> tuple[np.ndarray, np.ndarray]:
-        """Root locations (F, 3) and quaternions (F, B, 4) for a run of frames, sign-continuous in time."""
-        locs = np.empty((len(records), 3))
-        quats = np.empty((len(records), len(POSED_BONES), 4))
-        for f, rec in enumerate(records):
-            locs[f], quats[f] = self.channels(rec)
+        """Root locations (F, 3) and quaternions (F, B, 4) for a run of frames, sign-continuous in time.
+
+        The same channels as :meth:`channels`, computed for all frames at once.
+        """
+        n = len(records)
+        origins = np.array([r.origin for r in records])
+        frames = np.array([r.frame for r in records])
+        angles = np.array([r.angles for r in records])  # (F, 8, 7)
+        pitch = np.array([r.abdomen_pitch for r in records])
+        palps = np.array([r.palps for r in records])  # (F, 2, 2)
+        locs = (origins - self.translation) @ self.rotation / self.scale
+        quats = np.empty((n, len(POSED_BONES), 4))
+        quats[:, 0] = matrix_to_quaternion(np.einsum("ji,fjk->fik", self.rotation, frames))
+        quats[:, 1] = _axis_quat(0, -pitch)
+        quats[:, 2:4] = _quat_mul(_axis_quat(0, palps[..., 0]), _axis_quat(2, palps[..., 1]))
+        quats[:, 4:6] = _axis_quat(0, -0.5 * palps[..., 0])
+        skel = self.skeleton
+        flat = angles.reshape(-1, 7)
+        mounts = np.tile(skel.mounts, (n, 1, 1))
+        rest_t = np.tile(np.transpose(self.coxa_rest, (0, 2, 1)), (n, 1, 1))
+        coxa = matrix_to_quaternion(rest_t @ hip_rotation(mounts, flat)).reshape(n, 8, 1, 4)
+        hinges = _axis_quat(0, angles[..., 3:7] - skel.rest_angles[None, :, 3:7])  # (F, 8, 4, 4)
+        quats[:, 6:] = np.concatenate([coxa, hinges], axis=2).reshape(n, -1, 4)
         # q and -q are the same rotation; keep neighbours on the same side so keys interpolate the short way.
-        for f in range(1, len(records)):
+        for f in range(1, n):
             flip = np.einsum("bi,bi->b", quats[f], quats[f - 1]) < 0
             quats[f, flip] *= -1
         return locs, quats
