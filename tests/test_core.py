@@ -32,12 +32,21 @@ def walk(scene, frames=FRAMES, target=True, **params):
     return world, spider, records, walk_figures(rec, world.surface.bvh)
 
 
+@pytest.mark.parametrize("span", [1.0, 0.25])
 @pytest.mark.parametrize("name", list(SCENES))
-def test_walk_meets_every_target_of_the_issue(name):
-    """On each scene the spider reaches its target with planted feet, upright, never inside the geometry."""
-    _world, _spider, _records, fig = walk(SCENES[name])
+def test_walk_meets_every_target_of_the_issue(name, span):
+    """On each scene the spider reaches its target with planted feet, upright, never inside the geometry.
+
+    Scenes are in units of the leg span S; they are walked at S = 1 m and at a real huntsman's 0.25 m
+    (1 S/s), and must pass at both sizes.
+    """
+    scene = next(s for s in scenes.all_scenes(span) if s.name == name)
+    world = World.build(scene.vertices, scene.triangles)
+    spider = Spider(SpiderParams(span=span, speed=span, seed=1, target=tuple(scene.target)))
+    records = simulate(world, [spider], [scene.start], FRAMES, FPS)[0]
+    fig = walk_figures(to_recording(records, span, FPS, scene.target), world.surface.bvh)
     failures = check_issue_targets(fig)
-    assert not failures, f"{name}: " + "; ".join(failures)
+    assert not failures, f"{name} at S={span} m: " + "; ".join(failures)
 
 
 def test_the_room_walk_goes_up_the_wall_and_across_the_ceiling():

@@ -83,6 +83,7 @@ class SpiderState:
     pause: PauseState
     rng: np.random.Generator
     steps: int = 0
+    leg_blocked: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS, dtype=bool))  # bones through a surface
     yaw_rate: float = 0.0  # rad/s about the body up, signed (counter-clockwise seen from above)
     arrived: bool = False
     follower: object | None = None
@@ -338,7 +339,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     neutral_world = state.origin + skel.neutral_feet @ state.frame.T
     drift = np.linalg.norm(state.feet - neutral_world, axis=1)
     stride_len = foot_speed / freq if moving else 0.0
-    reflex = ~g.swinging & ((dist > 0.88 * reach) | (state.residual > 0.01 * spider.S)
+    reflex = ~g.swinging & (state.leg_blocked | (dist > 0.88 * reach) | (state.residual > 0.01 * spider.S)
                             | (drift > max(0.75 * stride_len, 0.12 * spider.S) + 0.08 * spider.S))
     if not moving:
         reflex &= drift > 0.16 * spider.S
@@ -409,6 +410,7 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
     targets[far] = solver.hips[far] + rel[far] * (reach[far] / dist[far])[:, None]
     angles, residual = solver.solve(angles, targets, iterations=iterations)
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual)
+    _flag_legs_through_edges(world, spiders, states, solver, angles, residual)
     for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
         state.angles = angles[k * N_LEGS:(k + 1) * N_LEGS]
         state.residual = residual[k * N_LEGS:(k + 1) * N_LEGS]
@@ -443,6 +445,33 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
         sub = solver.subset(mask)
         angles[mask], residual[mask] = sub.solve(angles[mask], targets[mask], iterations=6, restart=False)
     return angles, residual
+
+
+def _flag_legs_through_edges(world: World, spiders, states, solver: IKSolver, angles, residual) -> None:
+    """Mark planted legs whose bones pass through the surface, so the gait steps them next (a reflex).
+
+    Only legs at risk are tested (a foot on a surface turned away from the body, or a missed target):
+    on open ground this costs nothing; at an edge it is up to four rays per leg.
+    """
+    for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
+        up = state.frame[:, 2]
+        risky = (state.foot_normals @ up < 0.9) | (residual[k * N_LEGS:(k + 1) * N_LEGS] > 0.004 * spider.S)
+        risky &= ~state.gait.swinging
+        state.leg_blocked[:] = False
+        if not risky.any():
+            continue
+        legs = np.flatnonzero(risky)
+        rows = k * N_LEGS + legs
+        joints, _ = leg_fk(solver.hips[rows], solver.mounts[rows], solver.lengths[rows], angles[rows])
+        world_joints = state.origin + joints @ state.frame.T
+        for row, leg in enumerate(legs.tolist()):
+            for j in range(4):
+                a, b = world_joints[row, j], world_joints[row, j + 1]
+                seg = b - a
+                length = norm3(seg)
+                if length > 1e-12 and world.surface.ray(a, seg / length, length) is not None:
+                    state.leg_blocked[leg] = True
+                    break
 
 
 def step(world: World, spider: Spider, state: SpiderState, dt: float) -> None:

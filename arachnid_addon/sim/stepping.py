@@ -45,6 +45,13 @@ def find_foothold(surface: Surface, ground: np.ndarray, normal: np.ndarray, offs
         if blocker is not None and blocker.distance < dist - 0.5 * probe_radius:
             hit = blocker
             dist = blocker.distance
+        elif scale > 0.25:
+            # A foot just around an edge the leg would have to wrap: the raised knee needs some room
+            # above the foothold as seen from the hip. Otherwise try a shorter stride.
+            above = hit.point + hit.normal * (2.0 * probe_radius) - hip
+            room = float(norm3(above))
+            if surface.ray(hip, above / room, room) is not None:
+                continue
         if dist <= reach:
             return hit
     return None
