@@ -76,7 +76,8 @@ def phase_offsets(pattern: str, duty: float) -> np.ndarray:
     """
     swing = 1.0 - duty
     if pattern == "TETRAPOD":
-        lag = float(np.clip(0.5 - swing - 0.03, 0.0, 0.08))
+        # Small enough that a set's four swings fit in its half cycle: the two tetrapods do not overlap.
+        lag = float(np.clip((0.5 - swing - 0.02) / 3.0, 0.0, 0.05))
         return (0.5 * TETRAPOD_SET_B + lag * WAVE_RANK) % 1.0
     if pattern == "WAVE":
         side = np.array([0, 0, 0, 0, 1, 1, 1, 1], dtype=float)

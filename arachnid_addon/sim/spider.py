@@ -318,6 +318,11 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     duty = gait_mod.duty_factor(gs, speed_share)
     freq = gait_mod.stride_frequency(gs, max(speed_share, 1e-3), p.stride)
     freq = min(freq, (1.0 - duty) / gs.min_swing_s)  # a swing must fit in its window of the cycle
+    # Feet land on frames: a swing lasts a whole number of steps, and the cycle is fitted to it so the
+    # duty factor stays what the gait asks for.
+    swing_steps = max(2, round(clamp((1.0 - duty) / freq, gs.min_swing_s, gs.max_swing_s) / dt))
+    if moving:
+        freq = (1.0 - duty) / (swing_steps * dt)
     offsets = gait_mod.phase_offsets(gs.pattern, duty)
     g = state.gait
     if moving:
@@ -328,7 +333,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
         idx = np.flatnonzero(g.swinging)
         state.feet[idx] = swing_point(state.swing_start[idx], state.swing_ctrl[idx], state.swing_end[idx],
                                       g.swing_t[idx])
-        landed = idx[g.swing_t[idx] >= 1.0]
+        landed = idx[g.swing_t[idx] >= 1.0 - 1e-9]
         state.feet[landed] = state.swing_end[landed]
         state.foot_normals[landed] = state.swing_end_normal[landed]
         g.swinging[landed] = False
@@ -346,7 +351,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     lift = gait_mod.legs_to_lift(g, offsets, duty, moving, reflex)
     if not lift.any():
         return
-    swing_time = clamp((1.0 - duty) / freq, gs.min_swing_s, gs.max_swing_s) if moving else gs.max_swing_s
+    swing_time = swing_steps * dt
     stance_time = duty / freq if moving else 0.0
     lead = state.velocity * (swing_time + 0.5 * stance_time)
     future_origin = state.origin + lead

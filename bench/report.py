@@ -1,0 +1,393 @@
+"""The benchmark's outputs: ``results.md`` (tables), ``results.json`` (everything) and PNG plots."""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+from typing import Any
+
+import numpy as np
+
+from arachnid_addon.sim.metrics import IssueTargets
+
+from . import plot
+from .gait import BIOLOGY, LEGS
+
+#: The issue's speed targets, in ray-cast equivalents per spider-frame and milliseconds.
+ONE_SPIDER_100K_RAYS = 800.0
+SIXTEEN_SPIDERS_RAYS = 250.0
+PREVIEW_MS = 5.0
+
+
+def _num(v: Any, spec: str = ".3f") -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float) and math.isnan(v):
+        return "nan"
+    if isinstance(v, float) and math.isinf(v):
+        return "inf"
+    return format(v, spec)
+
+
+def _pct(v: Any, digits: int = 1) -> str:
+    return "–" if v is None else f"{100 * v:.{digits}f} %"
+
+
+def _mark(text: str, ok: bool) -> str:
+    return text if ok else f"**{text} ✗**"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(" --- " for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines
+
+
+def _ok(value, limit, at_most=True) -> bool:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return False
+    return value <= limit if at_most else value >= limit
+
+
+def walk_table(scenes: dict) -> list[str]:
+    t = IssueTargets()
+    header = ["scene", "triangles", "spiders", "frames", "reached (frame)", "≥4 feet", "≥3 feet", "slip ratio",
+              "foot depth S", "body inside fr", "joints inside", "tilt ≤30°", "turn °/fr", "jump S", "result",
+              "core sim"]
+    rows = []
+    for name, r in scenes.items():
+        f = r["figures"]
+        if f.get("target_error_S") is None:
+            reached = "wander"
+        else:
+            ok = _ok(f["target_error_S"], t.reach_spans)
+            reached = _mark(f"yes ({f['frames_to_reach']})" if ok else f"no ({f['target_error_S']:.2f} S)", ok)
+        rows.append([
+            name, str(r["triangles"]), str(r["spiders"]), str(r["frames"]), reached,
+            _mark(_pct(f["contact4_share"]), _ok(f["contact4_share"], t.contact4_share, False)),
+            _mark(_pct(f["contact3_share"]), _ok(f["contact3_share"], t.contact3_share, False)),
+            _mark(_num(f["slip_ratio"]), _ok(f["slip_ratio"], t.slip_ratio)),
+            _mark(_num(f["max_foot_depth_S"], ".4f"), _ok(f["max_foot_depth_S"], t.foot_depth_spans)),
+            _mark(str(f["body_inside_frames"]), _ok(f["body_inside_frames"], t.body_inside_frames)),
+            _mark(_pct(f["joint_inside_share"]), f["joint_inside_share"] < t.joint_inside_share),
+            _mark(_pct(f["tilt_share_30"]), _ok(f["tilt_share_30"], t.tilt_share_30, False)),
+            _mark(_num(f["max_turn_deg"], ".1f"), _ok(f["max_turn_deg"], t.turn_deg)),
+            _mark(_num(f["max_jump_S"], ".3f"), _ok(f["max_jump_S"], t.jump_spans)),
+            "pass" if not r["failures"] else f"**FAIL ({len(r['failures'])})**",
+            "pass" if not r["core_failures"] else f"FAIL ({len(r['core_failures'])})",
+        ])
+    legend = (f"Targets (`check_issue_targets`): reach within {t.reach_spans:g} S, ≥4 feet within 0.03 S in "
+              f"≥{t.contact4_share:.0%} of frames, ≥3 in ≥{t.contact3_share:.0%}, slip ratio ≤ {t.slip_ratio:g}, "
+              f"foot depth ≤ {t.foot_depth_spans:g} S, no body point inside, joints inside in < "
+              f"{t.joint_inside_share:.0%} of frames, tilt ≤ 30° in ≥ {t.tilt_share_30:.0%}, turn ≤ {t.turn_deg:g}°"
+              f"/frame, jump ≤ {t.jump_spans:g} S/frame. Crowd rows show the worst spider. Core sim: the same "
+              "check on the simulation's own frame records (`to_recording`), as the core tests measure.")
+    return _table(header, rows) + ["", legend]
+
+
+def failure_list(scenes: dict) -> list[str]:
+    lines = []
+    for name, r in scenes.items():
+        for failure in r["failures"]:
+            lines.append(f"- **{name}**: {failure}")
+        for failure in r.get("core_failures", []):
+            lines.append(f"- **{name}** (core sim records): {failure}")
+        edges = [(k + 1, n) for k, n in enumerate(r.get("edge_frames") or []) if n]
+        if edges:
+            who = ", ".join(f"spider {k}: {n}" if len(r["edge_frames"]) > 1 else f"{n}" for k, n in edges)
+            lines.append(f"- **{name}**: frames within 1 S of the terrain's open border, where the walk wraps onto "
+                         f"its underside ({who})")
+    return lines or ["- none: every scene meets every target"]
+
+
+def gait_table(scenes: dict) -> list[str]:
+    header = ["scene", "steps", "stride s", "duty mean", "duty range", "set purity", "tetrapod phase err",
+              "set order hind/together/fore", "wave order", "max swing", "mean swing", "neighbour fr",
+              "IK residual mean / max S", "joint-limit violations"]
+    rows = [["biology", "", "", f"≈{BIOLOGY['duty']:.2f}", "", "100 %", "0 cycles", "mostly hind first",
+             "0.25 (tetrapod) / 1 (wave)", "4", f"{BIOLOGY['mean_swinging']:.2f}", "0", "", "0"]]
+    for name, r in scenes.items():
+        g, f, c = r["gait"], r["figures"], r["core"]
+        order = g.get("set_order")
+        order_s = "–" if not order else "/".join(f"{100 * order[k]:.0f}" for k in ("hind_first", "together",
+                                                                                      "fore_first")) + " %"
+        duty_range = "–" if g["duty_min"] is None else f"{g['duty_min']:.2f}–{g['duty_max']:.2f}"
+        rows.append([
+            name, str(int(g["steps"])), _num(g["stride_period_s"], ".2f"), _num(g["duty_mean"], ".2f"), duty_range,
+            _pct(g["set_purity"], 0), _num(g["tetrapod_phase_error"], ".3f"), order_s,
+            _num(g["wave_order_share"], ".2f"),
+            str(f["max_swinging"]), _num(f["mean_swinging"], ".2f"), str(f["neighbour_swing_frames"]),
+            f"{c['residual_mean_S']:.4f} / {c['residual_max_S']:.4f}",
+            _mark(f"{c['joint_limit_violations']} of {c['joint_values']}", c["joint_limit_violations"] == 0),
+        ])
+    notes = [
+        "",
+        "Duty factor: share of each stride (lift-off to lift-off, pauses left out) the foot is planted; range over "
+        "the 8 legs. Set purity: frames with a leg in the air in which all swinging legs are of one Barth tetrapod "
+        "set (L1 R2 L3 R4 / R1 L2 R3 L4). Tetrapod phase error: mean circular distance (cycles) of each leg's "
+        "lift-off phase within L1's stride from the ideal 0 / 0.5. Set order: of the two legs of a set on one side "
+        "(L3+L1, L4+L2), which lifts first (biology: the hind one, a back-to-front wave). Wave order: share of "
+        "consecutive lift-offs on a side that go L4→L3→L2→L1 (→L4); a wave gait scores 1, an ideal hind-first "
+        "tetrapod 0.25, random about 0.33. Neighbour fr: frames where two neighbouring legs swing together. IK "
+        "residual and joint limits come from the core simulation of the same spiders (`SpiderState.residual`, "
+        "angles against `skeleton.joint_min/max`).",
+    ]
+    return _table(header, rows) + notes
+
+
+def phase_table(scenes: dict) -> list[str]:
+    header = ["scene", *LEGS]
+    rows = [["ideal tetrapod", *("0.00" if s == 0 else "0.50" for s in (0, 1, 0, 1, 1, 0, 1, 0))]]
+    for name, r in scenes.items():
+        g = r["gait"]
+        cells = []
+        for p, s in zip(g["phase_re_L1"], g["phase_strength"], strict=True):
+            cells.append("–" if p is None else f"{p:.2f} ({s:.2f})")
+        rows.append([name, *cells])
+    return _table(header, rows) + ["", "Mean lift-off phase within L1's stride (cycles), with its consistency R "
+                                       "(1: same phase every stride)."]
+
+
+def consistency_table(scenes: dict) -> list[str]:
+    header = ["scene", "add-on absent when measured", "keyed action", "bake vs core: body centre S", "leg joints S",
+              "body points S", "… abdomen bend mirrored S", "contact flags equal"]
+    rows = []
+    for name, r in scenes.items():
+        d = r["bake_vs_core"]
+        rows.append([name, _mark(_num(r["addon_absent"]), r["addon_absent"]), _mark(_num(r["keyed"]), r["keyed"]),
+                     f"{d['centre_S']:.1e}", f"{d['joints_S']:.1e}",
+                     _mark(f"{d['body_points_S']:.1e}", d["body_points_S"] < 1e-3),
+                     f"{d['body_points_mirrored_S']:.1e}", _pct(d["contact_agreement"], 2)])
+    notes = ["", "The baked .blend is measured by `bench/measure_blend.py` in a separate Blender with no add-on "
+                 "installed; the deviations compare the animation as it plays there with the core simulation of the "
+                 "same spiders (largest over all frames). The mirrored column compares the baked body points with "
+                 "the simulation's record bent the other way about the pedicel."]
+    if any(r["bake_vs_core"]["body_points_S"] >= 1e-3 > r["bake_vs_core"]["body_points_mirrored_S"]
+           for r in scenes.values()):
+        notes.append("**The baked rig bends the abdomen the opposite way to `spider.record`** (the walk figures "
+                     "measure the baked rig, so body-inside counts can differ from the core tests).")
+    return _table(header, rows) + notes
+
+
+def bake_table(scenes: dict) -> list[str]:
+    header = ["scene", "spiders", "triangles", "frames", "ray µs", "surface build s", "bake s", "ms / spider-frame",
+              "ray-eq / spider-frame (bake)", "ray-eq (core step)", "BVH queries / spider-frame"]
+    rows = []
+    for name, r in scenes.items():
+        b, c = r["bake"], r["core"]
+        rows.append([name, str(r["spiders"]), str(r["triangles"]), str(r["frames"]), f"{r['ray_us']:.2f}",
+                     f"{r['surface_build_s']:.2f}", f"{b['seconds']:.2f}", f"{b['per_spider_frame_ms']:.2f}",
+                     f"{b['ray_equivalents']:.0f}", f"{c['ray_equivalents']:.0f}",
+                     f"{c['queries_per_spider_frame']:.1f}"])
+    return _table(header, rows) + ["", "Bake: the whole `bpy.ops.arachnid.bake` call (reading the surface, BVH and "
+                                       "route graph, simulating, writing keys) over spiders × frames. Core step: "
+                                       "the same spiders stepped by `Simulation.advance` alone. Ray µs: one downward "
+                                       "`BVHTree.ray_cast` on the same surface, this process."]
+
+
+def speed_section(speed: dict) -> list[str]:
+    lines: list[str] = []
+    prev = speed.get("preview")
+    if prev:
+        lines += ["### Live preview", ""]
+        lines += _table(["scene", "frames", "first frame ms", "mean ms", "median ms", "p95 ms", "max ms",
+                         "ray-eq (mean)", f"target < {PREVIEW_MS:g} ms"],
+                        [[prev["scene"], str(prev["frames"]), f"{prev['first_frame_ms']:.0f}", f"{prev['mean_ms']:.2f}",
+                          f"{prev['median_ms']:.2f}", f"{prev['p95_ms']:.2f}", f"{prev['max_ms']:.2f}",
+                          f"{prev['ray_equivalents']:.0f}",
+                          "pass" if prev["mean_ms"] < PREVIEW_MS else "**FAIL**"]])
+        lines += ["", "`scene.frame_set(f)` one frame forward at a time with an unbaked rig (the add-on's "
+                      "frame-change handler simulates and poses it, then Blender evaluates rig and skinned body); "
+                      "the first frame, which builds the caches, is shown apart. The rig moved "
+                      f"{prev['rig_moved_S']:.2f} S.",
+                  ""]
+    prof = speed.get("profile")
+    if prof:
+        lines += ["### Where the time goes (cProfile of a core run)", ""]
+        rows = [[m, _pct(e["share"]), f"{1e3 * e['seconds'] / prof['spider_frames']:.3f}",
+                 f"{e['ray_equivalents']:.0f}"] for m, e in prof["modules"].items()]
+        lines += _table(["sim module", "share", "ms / spider-frame (profiled)", "ray-eq"], rows)
+        bvh = prof["bvh_calls"]
+        lines += ["", f"One spider wandering {prof['spider_frames']} frames on {prof['triangles']} triangles. Each "
+                      "module's own time plus the library calls it makes (numpy, BVH, builtins), so shares add to "
+                      f"100 %. The BVH calls themselves take {_pct(bvh['share'])} ({bvh['per_spider_frame']:.1f} calls "
+                      "per spider-frame). cProfile adds overhead, so compare shares rather than times.", ""]
+        lines += _table(["hottest functions (own time)", "share", "calls"],
+                        [[h["function"], _pct(h["share"]), str(h["calls"])] for h in prof["hot_functions"][:10]])
+        lines += [""] + _table(["sim functions by cumulative time (nested: does not add up)", "share", "calls"],
+                               [[h["function"], _pct(h["share"]), str(h["calls"])] for h in prof["cumulative"]])
+        lines.append("")
+    tri = speed.get("triangles")
+    if tri:
+        lines += ["Core step costs: the fastest of 3 identical runs, over the fastest ray cast measured between "
+                  "them (other work on the machine only adds time).", ""]
+        lines += ["### Cost against triangle count (core, one wandering spider)", ""]
+        rows = [[str(r["triangles"]), f"{r['surface_build_s']:.2f}", f"{r['ray_us']:.2f}",
+                 f"{r['per_spider_frame_ms']:.2f}", f"{r['ray_equivalents']:.0f}",
+                 f"{r['queries_per_spider_frame']:.1f}"] for r in tri]
+        lines += _table(["triangles", "surface build s (`World.build`)", "ray µs", "ms / spider-frame", "ray-eq",
+                         "BVH queries / spider-frame"], rows)
+        lines.append("")
+    spi = speed.get("spiders")
+    if spi:
+        lines += ["### Cost against spider count (core, 100k-triangle terrain)", ""]
+        rows = [[str(r["spiders"]), f"{r['per_spider_frame_ms']:.2f}", f"{r['ray_us']:.2f}",
+                 f"{r['ray_equivalents']:.0f}", f"{r['queries_per_spider_frame']:.1f}"] for r in spi]
+        lines += _table(["spiders", "ms / spider-frame", "ray µs", "ray-eq / spider-frame",
+                         "BVH queries / spider-frame"], rows)
+        lines.append("")
+    return lines
+
+
+def targets_table(results: dict) -> list[str]:
+    speed, scenes = results["speed"], results["scenes"]
+    rows = []
+    one = next((r for r in speed.get("spiders", []) if r["spiders"] == 1), None)
+    if one:
+        rows.append(["1 spider, 100k triangles (core step)", f"≤ {ONE_SPIDER_100K_RAYS:g} ray-eq",
+                     f"{one['ray_equivalents']:.0f}", _pass(one["ray_equivalents"] <= ONE_SPIDER_100K_RAYS)])
+    sixteen = next((r for r in speed.get("spiders", []) if r["spiders"] == 16), None)
+    if sixteen:
+        rows.append(["16 spiders together (core step)", f"≤ {SIXTEEN_SPIDERS_RAYS:g} ray-eq each",
+                     f"{sixteen['ray_equivalents']:.0f}", _pass(sixteen["ray_equivalents"] <= SIXTEEN_SPIDERS_RAYS)])
+    crowd = next(((n, r) for n, r in scenes.items() if r["kind"] == "crowd" and r["spiders"] == 16), None)
+    if crowd:
+        b = crowd[1]["bake"]["ray_equivalents"]
+        rows.append([f"16 spiders, whole bake ({crowd[0]})", f"≤ {SIXTEEN_SPIDERS_RAYS:g} ray-eq each", f"{b:.0f}",
+                     _pass(b <= SIXTEEN_SPIDERS_RAYS)])
+    prev = speed.get("preview")
+    if prev:
+        rows.append(["preview frame (mean)", f"< {PREVIEW_MS:g} ms", f"{prev['mean_ms']:.2f} ms",
+                     _pass(prev["mean_ms"] < PREVIEW_MS)])
+    walks = [n for n, r in scenes.items()]
+    ok = [n for n in walks if not scenes[n]["failures"]]
+    if walks:
+        rows.append(["walk figures (`check_issue_targets`)", "every scene", f"{len(ok)} of {len(walks)} scenes",
+                     _pass(len(ok) == len(walks))])
+    return _table(["issue target", "limit", "measured", "result"], rows)
+
+
+def _pass(ok: bool) -> str:
+    return "pass" if ok else "**FAIL**"
+
+
+def gallery(results: dict) -> list[str]:
+    lines = []
+    for name, r in results["scenes"].items():
+        cells = []
+        if r.get("render"):
+            cells.append(f"![{name} at frame {r['render_frame']}]({r['render']})")
+        cells.append(f"![{name} contact and slip](plots/{name}.png)")
+        lines += [f"**{name}** — {r['notes']}", "", " ".join(cells), ""]
+    speed = results["speed"]
+    for key, plot_name in (("triangles", "cost_vs_triangles"), ("spiders", "cost_vs_spiders"), ("preview", "preview")):
+        if speed.get(key):
+            lines.append(f"![{plot_name}](plots/{plot_name}.png)")
+    return lines
+
+
+def markdown(results: dict) -> str:
+    meta = results["meta"]
+    scenes = results["scenes"]
+    lines = ["# Arachnid benchmark", "",
+             f"{meta['date']} · Blender {meta['blender']} · Python {meta['python']} · {meta['cpus']} CPUs · "
+             f"commit {meta['commit']} · {'quick run' if meta['quick'] else 'full run'} · total "
+             f"{meta['total_s']:.0f} s wall time", ""]
+    lines += [f"> WARNING: {w}" for w in meta.get("warnings", [])]
+    for name, error in results.get("errors", {}).items():
+        lines += [f"> ERROR in {name}: `{error.strip().splitlines()[-1]}` (traceback in results.json)", ""]
+    lines += ["## Issue targets", ""] + targets_table(results) + [""]
+    if scenes:
+        lines += ["## Walk figures (baked animation, measured without the add-on)", ""] + walk_table(scenes) + [""]
+        lines += ["### Misses", ""] + failure_list(scenes) + [""]
+        lines += ["## Gait realism", ""] + gait_table(scenes) + [""]
+        lines += ["### Leg phases", ""] + phase_table(scenes) + [""]
+        lines += ["## Bake survives without the add-on", ""] + consistency_table(scenes) + [""]
+        lines += ["## Speed", "", "### Bake", ""] + bake_table(scenes) + [""]
+    else:
+        lines += ["## Speed", ""]
+    lines += speed_section(results["speed"])
+    lines += ["## Pictures", ""] + gallery(results)
+    return "\n".join(lines) + "\n"
+
+
+def _clean(value: Any) -> Any:
+    """JSON-safe copy: NaN becomes null and infinities the strings "inf" / "-inf"."""
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    if isinstance(value, float | np.floating):
+        v = float(value)
+        return None if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else v
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def plots(results: dict, out: pathlib.Path) -> None:
+    folder = out / "plots"
+    folder.mkdir(exist_ok=True)
+    for name, r in results["scenes"].items():
+        s = r["series"]
+        frames = np.arange(1, len(s["feet_on_surface"]) + 1)
+        crowd = r["spiders"] > 1
+        lines = [plot.Series("feet", frames, np.array(s["feet_on_surface"], float)),
+                 plot.Series("4", frames, np.full(len(frames), 4.0), plot.PALETTE[1], dash=6),
+                 plot.Series("3", frames, np.full(len(frames), 3.0), plot.PALETTE[3], dash=6)]
+        feet = plot.Panel(f"{name}: feet within 0.03 S of the surface" + (" (fewest of any spider)" if crowd else ""),
+                          "frame", "feet", lines, y_range=(0.0, 8.5))
+        speeds = plot.Panel(f"{name}: planted-foot slip and body speed" + (" (mean of spiders)" if crowd else ""),
+                            "frame", "S per second",
+                            [plot.Series("body", frames, np.array(s["body_speed_S_per_s"])),
+                             plot.Series("planted feet", frames, np.array(s["slip_S_per_s"]), plot.PALETTE[1])])
+        plot.save_figure(folder / f"{name}.png", [feet, speeds])
+    speed = results["speed"]
+    if speed.get("triangles"):
+        rows = speed["triangles"]
+        x = np.array([r["triangles"] for r in rows], float)
+        plot.save_figure(folder / "cost_vs_triangles.png", [
+            plot.Panel("cost per spider-frame against triangles (one spider)", "triangles", "ray-cast equivalents",
+                       [plot.Series("core step", x, np.array([r["ray_equivalents"] for r in rows]), markers=True),
+                        plot.Series("target 800", x, np.full(len(x), ONE_SPIDER_100K_RAYS), plot.PALETTE[1], dash=6)],
+                       log_x=True),
+            plot.Panel("the same in milliseconds, and one ray cast in microseconds", "triangles", "ms  /  us",
+                       [plot.Series("ms per spider-frame", x, np.array([r["per_spider_frame_ms"] for r in rows]),
+                                    markers=True),
+                        plot.Series("us per ray cast", x, np.array([r["ray_us"] for r in rows]), plot.PALETTE[2],
+                                    markers=True)], log_x=True),
+            plot.Panel("surface build time", "triangles", "seconds",
+                       [plot.Series("world.build", x, np.array([r["surface_build_s"] for r in rows]), markers=True)],
+                       log_x=True, log_y=True)])
+    if speed.get("spiders"):
+        rows = speed["spiders"]
+        x = np.array([r["spiders"] for r in rows], float)
+        plot.save_figure(folder / "cost_vs_spiders.png", [
+            plot.Panel("cost per spider-frame against spiders (100k triangles)", "spiders", "ray-cast equivalents",
+                       [plot.Series("core step", x, np.array([r["ray_equivalents"] for r in rows]), markers=True),
+                        plot.Series("target 1 spider", x, np.full(len(x), ONE_SPIDER_100K_RAYS), plot.PALETTE[1],
+                                    dash=6),
+                        plot.Series("target 16 spiders", x, np.full(len(x), SIXTEEN_SPIDERS_RAYS), plot.PALETTE[3],
+                                    dash=6)], log_x=True)])
+    prev = speed.get("preview")
+    if prev:
+        x = np.arange(2, len(prev["frame_ms"]) + 2, dtype=float)
+        plot.save_figure(folder / "preview.png", [
+            plot.Panel(f"live preview: frame_set cost per frame ({prev['scene']})", "frame", "milliseconds",
+                       [plot.Series("frame_set", x, np.array(prev["frame_ms"])),
+                        plot.Series("target 5 ms", x, np.full(len(x), PREVIEW_MS), plot.PALETTE[1], dash=6)],
+                       y_range=(0.0, 1.15 * max(PREVIEW_MS, max(prev["frame_ms"]))))])
+
+
+def write(results: dict, out: pathlib.Path) -> str:
+    """Write results.json, results.md and the plots; returns the Markdown."""
+    (out / "results.json").write_text(json.dumps(_clean(results), indent=1))
+    plots(results, out)
+    text = markdown(results)
+    (out / "results.md").write_text(text)
+    return text

@@ -1,0 +1,148 @@
+"""Arachnid's benchmark: bake spiders through the installed extension on every test scene, measure the baked
+animation in a Blender without the add-on, and time the bake, the live preview and the simulation core.
+
+Usage: ``python bench/run.py --out out/bench`` (after ``tools/build_zip.py``; ``make bench`` does both).
+``--quick`` is a short development run. Writes ``results.md``, ``results.json``, plots and one Cycles still
+per scene into the out folder and prints the Markdown at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from dataclasses import dataclass
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+ADDON_MODULE = "bl_ext.user_default.arachnid"
+SPAN = 0.25  # metres; the speed is one span per second
+FPS = 24
+AFTER_REACH_S = 2.0
+
+
+@dataclass
+class Config:
+    """How long each part runs (the full run, or ``--quick`` for development)."""
+
+    walk_frames: int = 300
+    wander_frames: int = 240
+    dense_triangles: int = 1_000_000
+    crowd: int = 16
+    crowd_triangles: int = 100_000  # on a terrain twice as wide as dense_terrain's
+    scaling_frames: int = 240
+    scaling_triangles: tuple[int, ...] = (10_000, 100_000, 1_000_000)
+    scaling_spiders: tuple[int, ...] = (1, 4, 16, 64)
+    scaling_spider_frames: int = 120
+    profile_frames: int = 240
+    preview_frames: int = 96
+    samples: int = 16
+
+    @classmethod
+    def quick(cls) -> Config:
+        return cls(walk_frames=72, wander_frames=48, dense_triangles=100_000, crowd=4, scaling_frames=24,
+                   scaling_triangles=(10_000, 100_000), scaling_spiders=(1, 4, 16), scaling_spider_frames=24,
+                   profile_frames=24, preview_frames=24, samples=4)
+
+
+def parse_args() -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default="out/bench", help="output folder (created if missing)")
+    parser.add_argument("--zip", default=None, help="the extension zip (default: <out>/../arachnid.zip)")
+    parser.add_argument("--quick", action="store_true", help="short development run (fewer frames and scenes)")
+    parser.add_argument("--scenes", default="", help="comma-separated scene names to run (default: all)")
+    parser.add_argument("--no-render", action="store_true", help="skip the Cycles stills")
+    parser.add_argument("--no-speed", action="store_true", help="skip preview, profile and scaling runs")
+    return parser.parse_args()
+
+
+def install_addon(zip_path: pathlib.Path):
+    """Import bpy with an isolated user folder and install + enable the zip as a user would."""
+    os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="arachnid-bench-user-")
+    import bpy
+
+    result = bpy.ops.extensions.package_install_files(filepath=str(zip_path), repo="user_default",
+                                                      enable_on_install=True)
+    if result != {"FINISHED"} or ADDON_MODULE not in bpy.context.preferences.addons:
+        sys.exit(f"could not install and enable {zip_path}: {result}")
+    return bpy
+
+
+def stale_zip_warning(zip_path: pathlib.Path) -> str | None:
+    newest = max(p.stat().st_mtime for p in (ROOT / "arachnid_addon").rglob("*.py"))
+    if zip_path.stat().st_mtime < newest:
+        return f"{zip_path.name} is older than the add-on sources: rebuild it (make zip) to bench the current code"
+    return None
+
+
+def main() -> int:
+    args = parse_args()
+    t_start = time.perf_counter()
+    out = pathlib.Path(args.out)
+    out = out if out.is_absolute() else (pathlib.Path.cwd() / out)
+    out.mkdir(parents=True, exist_ok=True)
+    zip_path = pathlib.Path(args.zip) if args.zip else out.parent / "arachnid.zip"
+    if not zip_path.exists():
+        sys.exit(f"{zip_path} is missing: build it first (python tools/build_zip.py --out {out.parent})")
+    warning = stale_zip_warning(zip_path)
+    if warning:
+        print("WARNING:", warning)
+    bpy = install_addon(zip_path)
+    sys.path.insert(0, str(ROOT))
+    from bench import cases, report  # imports that need bpy (mathutils) loaded first
+
+    cfg = Config.quick() if args.quick else Config()
+    wanted = {s for s in args.scenes.split(",") if s}
+    meta = {"quick": args.quick, "blender": bpy.app.version_string, "python": platform.python_version(),
+            "machine": platform.machine(), "cpus": os.cpu_count(), "zip": str(zip_path), "commit": _git_commit(),
+            "date": time.strftime("%Y-%m-%d %H:%M:%S"), "warnings": [warning] if warning else []}
+    results: dict = {"meta": meta, "scenes": {}, "speed": {}, "errors": {}}
+    for case in cases.bench_cases(cfg, SPAN):
+        if wanted and case.name not in wanted:
+            continue
+        t0 = time.perf_counter()
+        print(f"[{time.perf_counter() - t_start:6.1f} s] {case.name}: {case.spiders} spider(s), "
+              f"{len(case.scene.triangles)} triangles", flush=True)
+        try:
+            results["scenes"][case.name] = cases.run_case(case, cfg, out, render=not args.no_render, fps=FPS,
+                                                          after_reach_s=AFTER_REACH_S)
+        except Exception:  # one broken scene must not hide the others' results
+            results["errors"][case.name] = traceback.format_exc()
+            print(results["errors"][case.name], file=sys.stderr)
+        print(f"           done in {time.perf_counter() - t0:.1f} s", flush=True)
+    speed_runs = (("preview", cases.run_preview), ("profile", cases.run_profile),
+                  ("triangles", cases.scale_triangles), ("spiders", cases.scale_spiders))
+    for key, run in () if args.no_speed else speed_runs:
+        print(f"[{time.perf_counter() - t_start:6.1f} s] speed: {key}", flush=True)
+        try:
+            results["speed"][key] = run(cfg, SPAN, FPS)
+        except Exception:
+            results["errors"][f"speed {key}"] = traceback.format_exc()
+            print(results["errors"][f"speed {key}"], file=sys.stderr)
+    results["meta"]["total_s"] = time.perf_counter() - t_start
+    text = report.write(results, out)
+    print(text)
+    print(f"\nwrote {out / 'results.md'} and {out / 'results.json'} in {results['meta']['total_s']:.0f} s")
+    return 1 if results["errors"] else 0
+
+
+def _git_commit() -> str | None:
+    try:
+        done = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=10)
+    except OSError:
+        return None
+    commit = done.stdout.strip() or None
+    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--", "arachnid_addon"],
+                           capture_output=True, text=True, timeout=10).stdout.strip()
+    return f"{commit} + local changes to arachnid_addon" if commit and dirty else commit
+
+
+if __name__ == "__main__":
+    sys.stdout.reconfigure(line_buffering=True)
+    raise SystemExit(main())
