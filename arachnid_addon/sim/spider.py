@@ -285,7 +285,8 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
         closeness = clamp((1.6 * spider.ball - wall.distance) / (0.9 * spider.ball), 0.0, 1.0)
         target = slerp_unit(target, wall.normal, 0.5 * closeness)
     state.up.set_target(target)
-    new_up = state.up.step(dt, np.deg2rad(12.0))
+    # Re-orientation waits for strained legs too (turning the body is what strains them at corners).
+    new_up = state.up.step(dt * (1.0 - 0.7 * strain), np.deg2rad(12.0) * (1.0 - 0.7 * strain))
     previous_forward = state.frame[:, 1]
     frame = body_frame(new_up, heading if speed > 0.05 * p.speed else previous_forward, previous_forward)
     # bound the heading change per step (believable turning, no flips)
@@ -423,32 +424,39 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
 
 
 def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, targets, residual):
-    """Legs that missed their target may have pushed the foot through the surface: re-aim those at the
-    point where their last bone meets the surface and solve them again (one ray per missing leg)."""
-    missing = np.flatnonzero(residual > 0.004 * np.repeat([sp.S for sp in spiders], N_LEGS))
-    if missing.size == 0:
-        return angles, residual
-    joints, _ = leg_fk(solver.hips[missing], solver.mounts[missing], solver.lengths[missing], angles[missing])
-    redo = []
-    for row, leg in enumerate(missing):
-        state = states[leg // N_LEGS]
-        a = state.origin + state.frame @ joints[row, 4]
-        b = state.origin + state.frame @ joints[row, 5]
-        seg = b - a
-        length = float(norm3(seg))
-        if length < 1e-12:
-            continue
-        hit = world.surface.ray(a, seg / length, length)
-        if hit is not None:
-            # Pull the foot back along its last bone to just outside the surface: reachable from here.
-            inside = a + seg / length * max(hit.distance - 2e-3 * spiders[leg // N_LEGS].S, 0.0)
-            targets[leg] = (inside - state.origin) @ state.frame
-            redo.append(leg)
-    if redo:
+    """Legs that missed their target may have pushed the foot through the surface: re-aim those just
+    outside the point where the distal leg meets the surface and solve them again (up to three rays per
+    missing leg and round; a second round catches a foot the first re-aim left just short)."""
+    scale = np.repeat([sp.S for sp in spiders], N_LEGS)
+    candidates = np.flatnonzero(residual > 0.004 * scale)
+    for _round in range(2):
+        if candidates.size == 0:
+            break
+        joints, _ = leg_fk(solver.hips[candidates], solver.mounts[candidates], solver.lengths[candidates],
+                           angles[candidates])
+        redo = []
+        for row, leg in enumerate(candidates.tolist()):
+            state = states[leg // N_LEGS]
+            chain = state.origin + joints[row, 2:] @ state.frame.T  # knee, two inner joints, foot
+            for k in range(3):
+                seg = chain[k + 1] - chain[k]
+                length = float(norm3(seg))
+                if length < 1e-12:
+                    continue
+                hit = world.surface.ray(chain[k], seg / length, length)
+                if hit is not None:
+                    # The distal leg passes through the surface: aim the foot just outside where it does.
+                    outside = hit.point + hit.normal * (0.01 * scale[leg])
+                    targets[leg] = (outside - state.origin) @ state.frame
+                    redo.append(leg)
+                    break
+        if not redo:
+            break
         mask = np.zeros(len(angles), dtype=bool)
         mask[redo] = True
         sub = solver.subset(mask)
         angles[mask], residual[mask] = sub.solve(angles[mask], targets[mask], iterations=6, restart=False)
+        candidates = np.asarray(redo)
     return angles, residual
 
 
