@@ -270,3 +270,31 @@ def test_surface_refuses_bad_input_and_drops_degenerate_triangles():
 def test_neighbour_pairs_cover_both_sides():
     assert len(NEIGHBOUR_PAIRS) == 10
     assert (0, 4) in NEIGHBOUR_PAIRS and (2, 3) in NEIGHBOUR_PAIRS
+
+
+def test_ik_lifts_a_knee_without_moving_the_foot():
+    """The edge fix: an inner joint is moved toward a target through the redundancy, the foot stays put."""
+    from arachnid_addon.sim.skeleton import leg_fk
+
+    skel = build_skeleton(1.0)
+    solver = IKSolver(skel)
+    feet = skel.neutral_feet.copy()
+    joints, _ = leg_fk(skel.hips, skel.mounts, skel.lengths, skel.rest_angles)
+    wanted = joints[:, 3] + np.array([0.0, 0.0, 0.03])  # lift the patella tip 3 cm
+    angles, residual = solver.clear_joint(skel.rest_angles, feet, np.full(8, 3), wanted, iterations=20)
+    moved, _ = leg_fk(skel.hips, skel.mounts, skel.lengths, angles)
+    assert residual.max() < 2e-3, "the foot moved"
+    assert np.all(moved[:, 3, 2] > joints[:, 3, 2] + 0.008), "the joint did not lift"
+
+
+def test_a_wandering_spider_turns_back_at_the_rim_of_a_terrain():
+    """On a small open plane it stays on top instead of crawling over the rim onto the underside."""
+    v = np.array([[-3, -3, 0], [3, -3, 0], [3, 3, 0], [-3, 3, 0]], float)
+    world = World.build(v, np.array([[0, 1, 2], [0, 2, 3]]))
+    spider = Spider(SpiderParams(span=1.0, speed=1.0, seed=3, pause=PauseSettings(enabled=False)))
+    records = simulate(world, [spider], [np.array([0.0, 0.0, 0.01])], 480, FPS)[0]
+    ups = np.array([r.frame[:, 2] for r in records])
+    centres = np.array([r.body_center for r in records])
+    assert ups[:, 2].min() > 0.9, "the spider went over the rim"
+    assert np.abs(centres[:, :2]).max() < 3.0
+    assert np.linalg.norm(np.diff(centres, axis=0), axis=1).sum() > 12.0, "it stopped instead of exploring"

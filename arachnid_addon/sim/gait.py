@@ -101,13 +101,16 @@ class GaitState:
     done_cycle: np.ndarray = field(default_factory=lambda: np.full(N_LEGS, -1, dtype=np.int64))
 
 
-def legs_to_lift(state: GaitState, offsets: np.ndarray, duty: float, moving: bool, reflex: np.ndarray) -> np.ndarray:
+def legs_to_lift(state: GaitState, offsets: np.ndarray, duty: float, moving: bool, reflex: np.ndarray,
+                 urgent: np.ndarray | None = None) -> np.ndarray:
     """Which planted legs start a swing now.
 
     Parameters
     ----------
     offsets : (8,) phase offsets.  duty : duty factor.  moving : the body travels (the cycle runs).
     reflex : (8,) bool, legs whose foot must be moved now (about to leave reach), even off-cycle.
+    urgent : (8,) bool or None, reflex legs that lift even while a neighbour is in the air (a leg whose
+        bones pass through the surface: a visible fault worse than two neighbours swinging together).
 
     Returns
     -------
@@ -137,7 +140,8 @@ def legs_to_lift(state: GaitState, offsets: np.ndarray, duty: float, moving: boo
             continue
         # A leg that must step soon has priority: its neighbours do not start a routine swing meanwhile.
         near = NEIGHBOUR_LISTS[leg]
-        if any(airborne[k] for k in near) or (not reflex_l[leg] and any(waiting[k] for k in near)):
+        held = any(airborne[k] for k in near) or (not reflex_l[leg] and any(waiting[k] for k in near))
+        if held and not (urgent is not None and urgent[leg]):
             continue
         lift[leg] = True
         airborne[leg] = True

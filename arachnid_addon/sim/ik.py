@@ -175,6 +175,76 @@ class IKSolver:
                 residual[idx] = again_res[better]
         return theta, residual
 
+    def clear_joint(self, angles: np.ndarray, foot_targets: np.ndarray, joint: np.ndarray,
+                    joint_targets: np.ndarray, iterations: int = 6, weight: float = 0.7):
+        """Move one inner joint per leg toward a target while keeping the foot on its target.
+
+        Used to lift a knee out of the surface at an edge without moving a planted foot: damped least
+        squares with task priority, the foot task first and the joint task (scaled by ``weight``) in its
+        null space.
+
+        Parameters
+        ----------
+        angles : (N, 7) radians.  foot_targets : (N, 3) metres, body frame.
+        joint : (N,) int, which chain point to move: 2 (knee: femur tip), 3 or 4 (the joints below it).
+        joint_targets : (N, 3) where that joint should go, metres, body frame.
+
+        Returns
+        -------
+        angles : (N, 7) inside the hard limits.  residual : (N,) foot distance to its target, metres.
+        """
+        theta = np.clip(np.array(angles, float), self.joint_min, self.joint_max)
+        n = theta.shape[0]
+        rows = np.arange(n)
+        mx, my, mz = self.mounts[:, :, 0], self.mounts[:, :, 1], self.mounts[:, :, 2]
+        lam2 = (self._lambda2[:, None, None] * np.eye(6))
+        cum = np.zeros((n, 5))
+        J = np.zeros((n, 6, 7))
+        for _ in range(iterations):
+            c, s = np.cos(theta[:, :3]), np.sin(theta[:, :3])
+            ca, sa, cb, sb, cc, sc = c[:, 0:1], s[:, 0:1], c[:, 1:2], s[:, 1:2], c[:, 2:3], s[:, 2:3]
+            pitch_axis = mx * ca + my * sa
+            ey = (my * ca - mx * sa) * cb + mz * sb
+            ez = pitch_axis * sc + ((mx * sa - my * ca) * sb + mz * cb) * cc
+            cum[:, 1:] = np.cumsum(theta[:, 3:7], axis=1)
+            py = np.cumsum(self.lengths * np.cos(cum), axis=1)  # chain points 1..5 in the leg plane
+            pz = np.cumsum(self.lengths * np.sin(cum), axis=1)
+            for task, (ty, tz, target, w) in enumerate((
+                    (py[:, 4:5], pz[:, 4:5], foot_targets, 1.0),
+                    (py[rows, joint - 1][:, None], pz[rows, joint - 1][:, None], joint_targets, weight))):
+                rel = ty * ey + tz * ez
+                J[:, 3 * task:3 * task + 3, 0] = _cross(mz, rel) * w
+                J[:, 3 * task:3 * task + 3, 1] = _cross(pitch_axis, rel) * w
+                J[:, 3 * task:3 * task + 3, 2] = _cross(ey, rel) * w
+                dy, dz = ty - py[:, 0:4], tz - pz[:, 0:4]
+                # hinges distal to the moved point do not move it
+                distal = np.arange(4)[None, :] >= (4 if task == 0 else joint[:, None] - 1)
+                dy, dz = np.where(distal, 0.0, dy), np.where(distal, 0.0, dz)
+                hinge = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
+                J[:, 3 * task:3 * task + 3, 3:7] = hinge * w
+                err = (target - self.hips - rel) * w
+                if task == 0:
+                    foot_err = err
+                else:
+                    joint_err = err
+            # Task priority: the foot first; the joint only through the foot task's null space.
+            J1, J2 = J[:, :3], J[:, 3:]
+            J1t = np.transpose(J1, (0, 2, 1))
+            pinv1 = J1t @ np.linalg.inv(J1 @ J1t + lam2[:, :3, :3])  # (N, 7, 3)
+            step1 = np.einsum("nij,nj->ni", pinv1, foot_err)
+            null = np.eye(7) - pinv1 @ J1
+            J2n = J2 @ null
+            J2nt = np.transpose(J2n, (0, 2, 1))
+            rest = joint_err - np.einsum("nij,nj->ni", J2, step1)
+            gram = J2n @ J2nt + lam2[:, 3:, 3:]
+            step2 = np.einsum("nij,nj->ni", J2nt, np.linalg.solve(gram, rest[:, :, None])[..., 0])
+            step = step1 + np.einsum("nij,nj->ni", null, step2)
+            biggest = np.abs(step).max(axis=1, keepdims=True)
+            step *= np.minimum(1.0, self.settings.max_step_rad / np.maximum(biggest, 1e-12))
+            theta = np.clip(theta + step, self.joint_min, self.joint_max)
+        # The damped null space is not exact: settle the foot back onto its target.
+        return self.solve(theta, foot_targets, iterations=4, restart=False)
+
     def subset(self, mask: np.ndarray) -> IKSolver:
         """A solver for the legs selected by ``mask`` (N,) bool."""
         return IKSolver(hips=self.hips[mask], mounts=self.mounts[mask], lengths=self.lengths[mask],

@@ -141,14 +141,23 @@ class UpInterpolator:
     mode: str = "SMOOTH"
     base_time: float = 0.2
     retarget_rad: float = np.deg2rad(1.0)
+    drift_rad: float = np.deg2rad(8.0)
 
     @classmethod
     def at(cls, up: np.ndarray, mode: str = "SMOOTH", base_time: float = 0.2) -> UpInterpolator:
         return cls(up.copy(), up.copy(), up.copy(), 0.0, 0.0, mode, base_time)
 
     def set_target(self, target: np.ndarray) -> None:
-        """Aim at ``target`` (3,) unit; restarts the interpolation when it differs from the current target."""
-        if math.acos(clamp(float(np.dot(target, self.target)), -1.0, 1.0)) < self.retarget_rad:
+        """Aim at ``target`` (3,) unit; restarts the interpolation when it differs from the current target.
+
+        A target that only drifts (less than ``drift_rad`` from the last, as when rolling over a rounded
+        edge) is followed without restarting, so the ease-in does not make a moving target lag.
+        """
+        moved = math.acos(clamp(float(np.dot(target, self.target)), -1.0, 1.0))
+        if moved < self.retarget_rad:
+            return
+        if moved < self.drift_rad:
+            self.target = target.copy()
             return
         angle = math.acos(clamp(float(np.dot(target, self.current)), -1.0, 1.0))
         self.start = self.current.copy()

@@ -130,6 +130,35 @@ class World:
         surface = Surface(vertices, triangles)
         return cls(surface, PolygonTracker(surface))
 
+    def rim_points(self, spacing: float):
+        """A KD-tree of points spaced ``spacing`` metres along the surface's open borders, or None.
+
+        Built on first use (wandering spiders avoid walking off a terrain's edge onto its underside).
+        """
+        key = round(spacing, 9)
+        cache = self.__dict__.setdefault("_rims", {})
+        if key not in cache:
+            from mathutils.kdtree import KDTree
+
+            from .topology import boundary_edges, weld_vertices
+
+            surface = self.surface
+            remap, welded = weld_vertices(surface.vertices, 1e-6 * max(surface.extent, 1e-6))
+            rim = boundary_edges(remap[surface.triangles])
+            tree = None
+            if len(rim):
+                a, b = welded[rim[:, 0]], welded[rim[:, 1]]
+                counts = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / spacing)).astype(int)
+                t = np.concatenate([np.arange(c) / c for c in counts])
+                edge = np.repeat(np.arange(len(rim)), counts)
+                pts = a[edge] + (b[edge] - a[edge]) * t[:, None]
+                tree = KDTree(len(pts))
+                for i, p in enumerate(pts.tolist()):
+                    tree.insert(p, i)
+                tree.balance()
+            cache[key] = tree
+        return cache[key]
+
     def route(self, start: np.ndarray, goal: np.ndarray, reach: float):
         """A polyline over the surface from ``start`` to ``goal`` (both (3,)), or None if unreachable."""
         from .route import RouteGraph
@@ -230,8 +259,52 @@ def _desired_velocity(world: World, spider: Spider, state: SpiderState, dt: floa
     desired = wander_velocity(state.wander_heading, n, turn, p.speed)
     if norm3(desired) < 1e-12:
         desired = wander_velocity(state.frame[:, 1], n, turn, p.speed)
+    desired = _contain(world, spider, state, desired, n)
+    desired = _leave_edge(state, desired, n)
     state.wander_heading = desired / max(norm3(desired), 1e-12)
     return desired
+
+
+def _leave_edge(state: SpiderState, desired: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """A wandering spider does not walk along a sharp edge astride it: heading along an edge it is
+    rolling over, it steps back onto the face its body stands on."""
+    face = state.up.current
+    toward = face - float(face @ n) * n  # tangent direction that rolls the walker back onto that face
+    lean = norm3(toward)
+    speed = norm3(desired)
+    if lean < 0.26 or speed < 1e-12:  # within 15 degrees of the face: not astride an edge
+        return desired
+    toward /= lean
+    heading = desired / speed
+    if abs(float(heading @ toward)) > 0.35:
+        return desired  # crossing the edge, not following it
+    steered = heading + 0.6 * toward
+    return steered / norm3(steered) * speed
+
+
+def _contain(world: World, spider: Spider, state: SpiderState, desired: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Reynolds' containment: a wandering spider turns back from an open border (a terrain's rim)
+    ahead of it instead of crawling over the edge onto the underside."""
+    rims = world.rim_points(0.2 * spider.S)
+    if rims is None:
+        return desired
+    ground = state.walker.ground
+    radius = 1.2 * spider.S
+    co, _index, dist = rims.find(ground)
+    if co is None or dist > radius:
+        return desired
+    away = tangent(ground - np.array(co), n)
+    length = norm3(away)
+    if length < 1e-9:
+        return desired
+    away /= length
+    speed = norm3(desired)
+    heading = desired / max(speed, 1e-12)
+    if float(heading @ away) > 0.3:
+        return desired  # already heading inward
+    weight = clamp((radius - dist) / (0.8 * radius), 0.0, 1.0)
+    steered = heading * (1.0 - weight) + away * weight
+    return steered / max(norm3(steered), 1e-12) * speed
 
 
 def _leg_strain(spider: Spider, state: SpiderState) -> float:
@@ -349,7 +422,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
                             | (drift > max(0.75 * stride_len, 0.12 * spider.S) + 0.08 * spider.S))
     if not moving:
         reflex &= drift > 0.16 * spider.S
-    lift = gait_mod.legs_to_lift(g, offsets, duty, moving, reflex)
+    lift = gait_mod.legs_to_lift(g, offsets, duty, moving, reflex, urgent=state.leg_blocked & ~g.swinging)
     if not lift.any():
         return
     swing_time = swing_steps * dt
@@ -416,7 +489,7 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
     targets[far] = solver.hips[far] + rel[far] * (reach[far] / dist[far])[:, None]
     angles, residual = solver.solve(angles, targets, iterations=iterations)
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual)
-    _flag_legs_through_edges(world, spiders, states, solver, angles, residual)
+    angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual)
     for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
         state.angles = angles[k * N_LEGS:(k + 1) * N_LEGS]
         state.residual = residual[k * N_LEGS:(k + 1) * N_LEGS]
@@ -460,12 +533,14 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
     return angles, residual
 
 
-def _flag_legs_through_edges(world: World, spiders, states, solver: IKSolver, angles, residual) -> None:
-    """Mark planted legs whose bones pass through the surface, so the gait steps them next (a reflex).
+def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, angles, targets, residual):
+    """Planted legs whose bones pass through the surface (a knee dipping into an edge): lift the joint
+    out, keeping the foot where it is, and mark the leg so the gait steps it next (a reflex).
 
-    Only legs at risk are tested (a foot on a surface turned away from the body, or a missed target):
-    on open ground this costs nothing; at an edge it is up to four rays per leg.
+    Only legs at risk are tested (a foot on a surface turned away from the body, or a missed target): on
+    open ground this costs nothing; at an edge it is up to four rays per leg.
     """
+    fix_rows, fix_joint, fix_target = [], [], []
     for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
         up = state.frame[:, 2]
         risky = (state.foot_normals @ up < 0.9) | (residual[k * N_LEGS:(k + 1) * N_LEGS] > 0.004 * spider.S)
@@ -478,13 +553,30 @@ def _flag_legs_through_edges(world: World, spiders, states, solver: IKSolver, an
         joints, _ = leg_fk(solver.hips[rows], solver.mounts[rows], solver.lengths[rows], angles[rows])
         world_joints = state.origin + joints @ state.frame.T
         for row, leg in enumerate(legs.tolist()):
-            for j in range(4):
+            for j in range(1, 4):  # coxa tip to knee, knee on, ... to the tibia tip
                 a, b = world_joints[row, j], world_joints[row, j + 1]
                 seg = b - a
                 length = norm3(seg)
-                if length > 1e-12 and world.surface.ray(a, seg / length, length) is not None:
+                hit = world.surface.ray(a, seg / length, length) if length > 1e-12 else None
+                if hit is not None:
                     state.leg_blocked[leg] = True
+                    if j + 1 <= 4:
+                        lifted = hit.point + hit.normal * (0.03 * spider.S)
+                        fix_rows.append(k * N_LEGS + leg)
+                        fix_joint.append(j + 1)
+                        fix_target.append((lifted - state.origin) @ state.frame)
                     break
+    if fix_rows:
+        mask = np.zeros(len(angles), dtype=bool)
+        mask[fix_rows] = True
+        order = np.argsort(fix_rows)
+        sub = solver.subset(mask)
+        new, res = sub.clear_joint(angles[mask], targets[mask], np.asarray(fix_joint)[order],
+                                   np.asarray(fix_target)[order])
+        keep = res <= residual[mask] + 0.004 * np.repeat([sp.S for sp in spiders], N_LEGS)[mask]
+        idx = np.flatnonzero(mask)[keep]
+        angles[idx], residual[idx] = new[keep], res[keep]
+    return angles, residual
 
 
 def step(world: World, spider: Spider, state: SpiderState, dt: float) -> None:

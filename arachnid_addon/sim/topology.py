@@ -256,3 +256,20 @@ def connected_components(tris: np.ndarray, n_vertices: int) -> tuple[np.ndarray,
     u = np.concatenate([tris[:, 0], tris[:, 1]])
     v = np.concatenate([tris[:, 1], tris[:, 2]])
     return _compact(union_find(n_vertices, u, v))
+
+
+def boundary_edges(tris: np.ndarray) -> np.ndarray:
+    """(B, 2) vertex pairs of the open borders: edges used by exactly one triangle of welded ``tris`` (T, 3).
+
+    A closed mesh has none; a terrain or a plane has its rim; two objects that merely touch keep theirs.
+    """
+    tris = np.asarray(tris, dtype=np.int64)
+    if tris.ndim != 2 or tris.shape[1] != 3:
+        raise ValueError(f"tris must have shape (T, 3), got {tris.shape}")
+    pairs = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    pairs = np.sort(pairs, axis=1)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    if len(pairs) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    unique, counts = np.unique(pairs, axis=0, return_counts=True)
+    return unique[counts == 1]
