@@ -203,46 +203,58 @@ class Walker:
         convex edge (its normal tipped toward the travel direction): a foot should not be placed around
         a corner the leg cannot reach around.
         Returns the direction of travel at the end (unit, in the tangent plane), carried over edges.
+
+        The loop works on mathutils vectors (the BVH's own type), which are much cheaper than numpy
+        for single 3-vectors; this runs for the body every step and for every foothold probe.
         """
-        d = direction - np.dot(direction, self.normal) * self.normal
-        norm = norm3(d)
+        n = Vector(self.normal)
+        d = Vector(direction)
+        d -= d.dot(n) * n
+        norm = d.length
         if norm < 1e-12 or distance <= 0:
-            return d / norm if norm > 1e-12 else d
-        d = d / norm
-        step_len = max_step or 0.5 * self.radius
+            return np.array(d / norm if norm > 1e-12 else d)
+        d /= norm
+        radius = self.radius
+        step_len = max_step or 0.5 * radius
         remaining = float(distance)
-        n0, d0 = self.normal.copy(), d.copy()
+        n0, d0 = n.copy(), d.copy()
+        sin_roll = math.sin(max_roll) if max_roll is not None else 2.0
+        cos_roll = math.cos(max_roll) if max_roll is not None else -2.0
+        center = Vector(self.center)
+        ray_cast, find_nearest = surface.bvh.ray_cast, surface.bvh.find_nearest
+        normals = surface.normals
         while remaining > 1e-12:
             step = min(step_len, remaining)
             remaining -= step
-            wall = surface.ray(self.center, d, step + 1e-3 * self.radius)
+            surface.ray_count += 2
+            wall = ray_cast(center, d, step + 1e-3 * radius)[0]
             if wall is not None:
                 # Something is in the way: stop just short of it; the re-projection turns us onto it.
-                target = self.center + d * max(wall.distance - 0.02 * self.radius, 0.0)
+                target = center + d * max((wall - center).length - 0.02 * radius, 0.0)
             else:
-                target = self.center + d * step
-            old_n = self.normal
-            old_center = self.center
-            hit = surface.nearest(target, 2.0 * self.radius + step)
-            if hit is None:
-                hit = surface.nearest(target)
-            offset = target - hit.point
-            dist = norm3(offset)
-            n = offset / dist if dist > 1e-9 * self.radius else hit.normal
-            if np.dot(n, old_n) < -0.2:
-                n = hit.normal if np.dot(hit.normal, old_n) > 0 else -hit.normal
-            if max_roll is not None and np.dot(n, d0) > np.sin(max_roll) and np.dot(n, n0) < np.cos(max_roll):
-                self.center = old_center
+                target = center + d * step
+            loc, _normal, index, dist = find_nearest(target, 2.0 * radius + step)
+            if loc is None:
+                loc, _normal, index, dist = find_nearest(target)
+            offset = target - loc
+            new_n = offset / dist if dist > 1e-9 * radius else Vector(normals[index])
+            if new_n.dot(n) < -0.2:
+                face = Vector(normals[index])
+                new_n = face if face.dot(n) > 0 else -face
+            if new_n.dot(d0) > sin_roll and new_n.dot(n0) < cos_roll:
                 break
-            self.center = hit.point + n * self.radius
-            self.normal = n
-            d = _rotate_between(d, old_n, n)
-            d = d - np.dot(d, n) * n
-            dn = norm3(d)
+            center = loc + new_n * radius
+            if new_n.dot(n) < 1.0 - 1e-12:
+                d = n.rotation_difference(new_n) @ d
+            n = new_n
+            d -= d.dot(n) * n
+            dn = d.length
             if dn < 1e-9:
                 break
             d /= dn
-        return d
+        self.center = np.array(center)
+        self.normal = np.array(n)
+        return np.array(d)
 
 
 def _rotate_axis(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
