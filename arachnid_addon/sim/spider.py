@@ -422,7 +422,8 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
                             | (drift > max(0.75 * stride_len, 0.12 * spider.S) + 0.08 * spider.S))
     if not moving:
         reflex &= drift > 0.16 * spider.S
-    lift = gait_mod.legs_to_lift(g, offsets, duty, moving, reflex, urgent=state.leg_blocked & ~g.swinging)
+    urgent = (state.leg_blocked | (state.residual > 0.04 * spider.S)) & ~g.swinging
+    lift = gait_mod.legs_to_lift(g, offsets, duty, moving, reflex, urgent=urgent)
     if not lift.any():
         return
     swing_time = swing_steps * dt
@@ -436,6 +437,12 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     for leg in np.flatnonzero(lift):
         offset = future_frame @ skel.neutral_feet[leg] + lead
         hip_future = future_origin + future_frame @ skel.hips[leg]
+        # The prediction is a straight line: at a wall it can end inside the geometry. Then judge the
+        # foothold from the hip as it is now (it is always on the spider's side).
+        ahead = hip_future - hips_world[leg]
+        ahead_len = norm3(ahead)
+        if ahead_len > 1e-9 and world.surface.ray(hips_world[leg], ahead / ahead_len, ahead_len) is not None:
+            hip_future = hips_world[leg]
         hit = find_foothold(world.surface, state.walker.ground, state.walker.normal, offset, hip_future,
                             0.84 * reach[leg], spider.probe_radius)
         if hit is None:
@@ -480,6 +487,7 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
         solver = spiders[0].solver if len(spiders) == 1 else IKSolver.concat([s.solver for s in spiders])
     angles = np.concatenate([s.angles for s in states])
     targets = np.concatenate([_to_body(s, s.feet) for s in states])
+    wanted = targets.copy()
     # A foot left out of reach is drawn toward its hip (so the leg lifts clear instead of diving through
     # the surface) until the gait's reflex steps it.
     reach = 0.985 * solver.lengths.sum(axis=1)
@@ -490,6 +498,9 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
     angles, residual = solver.solve(angles, targets, iterations=iterations)
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual)
     angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual)
+    # The residual the gait and the strain see: how far each foot is from where it should be, not from
+    # the eased target the solver was given.
+    residual = np.linalg.norm(solver.foot(angles) - wanted, axis=1)
     for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
         state.angles = angles[k * N_LEGS:(k + 1) * N_LEGS]
         state.residual = residual[k * N_LEGS:(k + 1) * N_LEGS]
@@ -543,8 +554,11 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
     fix_rows, fix_joint, fix_target = [], [], []
     for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
         up = state.frame[:, 2]
-        risky = (state.foot_normals @ up < 0.9) | (residual[k * N_LEGS:(k + 1) * N_LEGS] > 0.004 * spider.S)
-        risky &= ~state.gait.swinging
+        swinging = state.gait.swinging
+        # Planted legs on a face turned away from the body, or that missed their target; swinging legs
+        # bound for such a face (their knee can dip into the corner on the way).
+        risky = np.where(swinging, state.swing_end_normal @ up < 0.9, state.foot_normals @ up < 0.9)
+        risky |= residual[k * N_LEGS:(k + 1) * N_LEGS] > 0.004 * spider.S
         state.leg_blocked[:] = False
         if not risky.any():
             continue
@@ -559,7 +573,7 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
                 length = norm3(seg)
                 hit = world.surface.ray(a, seg / length, length) if length > 1e-12 else None
                 if hit is not None:
-                    state.leg_blocked[leg] = True
+                    state.leg_blocked[leg] = not swinging[leg]
                     if j + 1 <= 4:
                         lifted = hit.point + hit.normal * (0.03 * spider.S)
                         fix_rows.append(k * N_LEGS + leg)
