@@ -28,6 +28,7 @@ class PolygonTracker:
 
         remap, welded = weld_vertices(surface.vertices, 1e-6 * max(surface.extent, 1e-6))
         self._tris = remap[surface.triangles]
+        self.welded = (self._tris, welded)  # (T, 3) welded triangles and (W, 3) positions, for other users
         self._offsets, self._tri_ids = vertex_triangles(self._tris, len(welded))
         self._surface = surface
         self.rings = rings

@@ -140,11 +140,10 @@ class World:
         if key not in cache:
             from mathutils.kdtree import KDTree
 
-            from .topology import boundary_edges, weld_vertices
+            from .topology import boundary_edges
 
-            surface = self.surface
-            remap, welded = weld_vertices(surface.vertices, 1e-6 * max(surface.extent, 1e-6))
-            rim = boundary_edges(remap[surface.triangles])
+            tris, welded = self.tracker.welded  # the connectivity map the tracker already built
+            rim = boundary_edges(tris)
             tree = None
             if len(rim):
                 a, b = welded[rim[:, 0]], welded[rim[:, 1]]

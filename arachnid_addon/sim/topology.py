@@ -266,10 +266,13 @@ def boundary_edges(tris: np.ndarray) -> np.ndarray:
     tris = np.asarray(tris, dtype=np.int64)
     if tris.ndim != 2 or tris.shape[1] != 3:
         raise ValueError(f"tris must have shape (T, 3), got {tris.shape}")
-    pairs = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
-    pairs = np.sort(pairs, axis=1)
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    if len(pairs) == 0:
+    a = np.concatenate([tris[:, 0], tris[:, 1], tris[:, 2]])
+    b = np.concatenate([tris[:, 1], tris[:, 2], tris[:, 0]])
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    keep = lo != hi
+    if not keep.any():
         return np.zeros((0, 2), dtype=np.int64)
-    unique, counts = np.unique(pairs, axis=0, return_counts=True)
-    return unique[counts == 1]
+    base = int(hi.max()) + 1
+    keys, counts = np.unique(lo[keep] * base + hi[keep], return_counts=True)  # 1-D keys: fast to sort
+    single = keys[counts == 1]
+    return np.stack([single // base, single % base], axis=1)
