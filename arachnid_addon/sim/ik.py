@@ -94,6 +94,27 @@ class IKSolver:
                    joint_max=cat("joint_max"), comfort_min=cat("comfort_min"), comfort_max=cat("comfort_max"),
                    settings=solvers[0].settings)
 
+    def joints(self, rows: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        """(K, 6, 3) hip, four inner joints and foot of legs ``rows`` (K,) at ``angles`` (K, 7), body frame.
+
+        The same as ``skeleton.leg_fk`` in closed form (cheaper: it runs at edges every step).
+        """
+        m = self.mounts[rows]
+        mx, my, mz = m[:, :, 0], m[:, :, 1], m[:, :, 2]
+        c, s = np.cos(angles[:, :3]), np.sin(angles[:, :3])
+        ca, sa, cb, sb, cc, sc = c[:, 0:1], s[:, 0:1], c[:, 1:2], s[:, 1:2], c[:, 2:3], s[:, 2:3]
+        ey = (my * ca - mx * sa) * cb + mz * sb
+        ez = (mx * ca + my * sa) * sc + ((mx * sa - my * ca) * sb + mz * cb) * cc
+        cum = np.zeros((len(rows), 5))
+        cum[:, 1:] = np.cumsum(angles[:, 3:7], axis=1)
+        lengths = self.lengths[rows]
+        out = np.empty((len(rows), 6, 3))
+        out[:, 0] = self.hips[rows]
+        along = np.cumsum(lengths * np.cos(cum), axis=1)[:, :, None]
+        up = np.cumsum(lengths * np.sin(cum), axis=1)[:, :, None]
+        out[:, 1:] = self.hips[rows][:, None, :] + along * ey[:, None, :] + up * ez[:, None, :]
+        return out
+
     def foot(self, angles: np.ndarray) -> np.ndarray:
         """(N, 3) foot tips for joint angles (N, 7), body frame, metres."""
         R1 = hip_rotation(self.mounts, angles)

@@ -515,8 +515,7 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
     for _round in range(2):
         if candidates.size == 0:
             break
-        joints, _ = leg_fk(solver.hips[candidates], solver.mounts[candidates], solver.lengths[candidates],
-                           angles[candidates])
+        joints = solver.joints(candidates, angles[candidates])
         redo = []
         for row, leg in enumerate(candidates.tolist()):
             state = states[leg // N_LEGS]
@@ -563,8 +562,7 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
             continue
         legs = np.flatnonzero(risky)
         rows = k * N_LEGS + legs
-        joints, _ = leg_fk(solver.hips[rows], solver.mounts[rows], solver.lengths[rows], angles[rows])
-        world_joints = state.origin + joints @ state.frame.T
+        world_joints = state.origin + solver.joints(rows, angles[rows]) @ state.frame.T
         for row, leg in enumerate(legs.tolist()):
             for j in range(1, 4):  # coxa tip to knee, knee on, ... to the tibia tip
                 a, b = world_joints[row, j], world_joints[row, j + 1]
