@@ -12,8 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .skeleton import hip_rotation, planar_chain
-
 
 @dataclass(frozen=True)
 class IKSettings:
@@ -38,6 +36,13 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
     out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
     return out
+
+
+def _cross3n(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products of broadcast (..., 3) arrays, one numpy pass per component."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _solve3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -117,9 +122,7 @@ class IKSolver:
 
     def foot(self, angles: np.ndarray) -> np.ndarray:
         """(N, 3) foot tips for joint angles (N, 7), body frame, metres."""
-        R1 = hip_rotation(self.mounts, angles)
-        tip = planar_chain(self.lengths, angles)[:, -1]
-        return self.hips + tip[:, 0, None] * R1[:, :, 1] + tip[:, 1, None] * R1[:, :, 2]
+        return self.joints(np.arange(len(angles)), angles)[:, -1]
 
     def solve(self, angles: np.ndarray, targets: np.ndarray, iterations: int = 8, restart: bool = True):
         """Move the feet toward ``targets``.
@@ -150,6 +153,8 @@ class IKSolver:
         lengths = self.lengths
         J = np.empty((n, 3, 7))
         cum = np.zeros((n, 5))
+        axes = np.empty((n, 3, 3))  # rows: the three hip axes in the body frame
+        axes[:, 0] = mz
         residual = None
         for it in range(iterations + 1):
             c, s = np.cos(theta[:, :3]), np.sin(theta[:, :3])
@@ -168,9 +173,8 @@ class IKSolver:
             active = residual >= self._tol  # converged legs stay put: a leg's result never depends on its batch
             if it == iterations or not active.any():
                 break
-            J[:, :, 0] = _cross(mz, rel)
-            J[:, :, 1] = _cross(pitch_axis, rel)
-            J[:, :, 2] = _cross(ey, rel)
+            axes[:, 1], axes[:, 2] = pitch_axis, ey  # axes[:, 0] is the mount's Z: the yaw axis
+            J[:, :, 0:3] = np.transpose(_cross3n(axes, rel[:, None, :]), (0, 2, 1))
             dy, dz = tip_y - chain_y[:, 0:4], tip_z - chain_z[:, 0:4]  # (N, 4) from each hinge to the tip
             J[:, :, 3:7] = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
             Jt = np.transpose(J, (0, 2, 1))
