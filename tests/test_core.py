@@ -111,7 +111,7 @@ def test_gait_is_an_alternating_tetrapod_with_a_walking_duty_factor():
     _world, _spider, records, fig = walk(SCENES["plane"], frames=120, target=False, wander_rate=0.0)
     contact = np.array([r.contact for r in records])[24:]  # after the start-up
     duty = contact.mean(axis=0)
-    assert np.all((duty > 0.58) & (duty < 0.78)), f"duty factors {duty.round(2)}"
+    assert np.all((duty > 0.63) & (duty < 0.73)), f"duty factors {duty.round(2)} (a walk: about 0.68)"
     assert fig["neighbour_swing_frames"] == 0, "neighbouring legs swung together"
     swing = ~contact
     set_a = [LEG_NAMES.index(n) for n in ("L1", "R2", "L3", "R4")]
@@ -119,7 +119,8 @@ def test_gait_is_an_alternating_tetrapod_with_a_walking_duty_factor():
     # Legs of one set swing in the same half cycle; the two sets never overlap.
     assert not (swing[:, set_a].any(axis=1) & swing[:, set_b].any(axis=1)).all()
     overlap = (swing[:, set_a].any(axis=1) & swing[:, set_b].any(axis=1)).mean()
-    assert overlap < 0.35, f"the two tetrapods are in the air together in {overlap:.0%} of frames"
+    assert overlap < 0.05, f"the two tetrapods are in the air together in {overlap:.0%} of frames"
+    assert 2.2 < swing.sum(axis=1).mean() < 2.9, "legs in the air on average (biology: about 2.56)"
     # Back-to-front wave within a set: the back leg lifts before the front one.
     lift = np.flatnonzero(swing[1:, LEG_NAMES.index("R4")] & ~swing[:-1, LEG_NAMES.index("R4")])[0]
     front = np.flatnonzero(swing[lift:, LEG_NAMES.index("L1")])[0] + lift
