@@ -73,11 +73,15 @@ def swing_control(surface: Surface, start: np.ndarray, end: np.ndarray, n_start:
     apex = mid + n * height
     to_apex = apex - hip
     dist = float(norm3(to_apex))
+    blocked = False
     if dist > 1e-9:
         hit = surface.ray(hip, to_apex / dist, dist + height)
         if hit is not None:
             apex = hip + to_apex / dist * max(hit.distance - height, 0.0)
+            blocked = True
     ctrl = 2.0 * apex - mid
+    if not blocked and float(n_start @ n_end) > 0.98:
+        return ctrl  # a step across open, nearly flat ground: the lifted arc is clear
     lift = hip - mid
     lift_len = norm3(lift)
     lift = lift / lift_len if lift_len > 1e-9 else n
