@@ -7,6 +7,7 @@ it early when its foot is about to leave its reach. Legs are ordered L1..L4, R1.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,7 +56,7 @@ def duty_factor(settings: GaitSettings, speed_share: float) -> float:
     else:
         lo, hi = settings.duty_run, settings.duty_walk
     span = max(settings.run_speed_share - settings.walk_speed_share, 1e-6)
-    t = np.clip((speed_share - settings.walk_speed_share) / span, 0.0, 1.0)
+    t = min(max((speed_share - settings.walk_speed_share) / span, 0.0), 1.0)
     return float(hi + (lo - hi) * t)
 
 
@@ -64,10 +65,25 @@ def stride_frequency(settings: GaitSettings, speed_share: float, stride_scale: f
     stride = settings.stride_share * stride_scale
     if speed_share > settings.walk_speed_share:  # running spiders lengthen their stride too
         stride *= 1.0 + 0.25 * min((speed_share - settings.walk_speed_share) / settings.walk_speed_share, 2.0)
-    return float(np.clip(speed_share / stride, settings.min_frequency_hz, settings.max_frequency_hz))
+    return float(min(max(speed_share / stride, settings.min_frequency_hz), settings.max_frequency_hz))
+
+
+@functools.lru_cache(maxsize=256)
+def _offsets_cached(pattern: str, duty_key: float) -> np.ndarray:
+    return _phase_offsets(pattern, duty_key)
 
 
 def phase_offsets(pattern: str, duty: float) -> np.ndarray:
+    """(8,) phase offsets of the legs' swing windows for a pattern, in cycles (see ``_phase_offsets``).
+
+    Cached on the duty factor rounded to 1e-4 (it changes slowly, and this runs every step). Read-only.
+    """
+    out = _offsets_cached(pattern, round(float(duty), 4))
+    out.flags.writeable = False
+    return out
+
+
+def _phase_offsets(pattern: str, duty: float) -> np.ndarray:
     """(8,) phase offsets of the legs' swing windows for a pattern, in cycles.
 
     TETRAPOD: the two sets half a cycle apart, each a back-to-front wave with a lag that keeps

@@ -115,6 +115,7 @@ class Spider:
         self.gait_settings = params.gait_settings or gait_mod.GaitSettings(pattern=params.gait)
         self.step_height = 0.09 * S * params.step_height
         self.probe_radius = 0.05 * S
+        self.reach = self.skeleton.reach  # (8,) metres
 
 
 @dataclass
@@ -313,7 +314,8 @@ def _leg_strain(spider: Spider, state: SpiderState) -> float:
     if not planted.any():
         return 0.0
     hips = state.origin + skel.hips @ state.frame.T
-    stretch = np.linalg.norm(state.feet - hips, axis=1) / skel.reach
+    to_hip = state.feet - hips
+    stretch = np.sqrt(np.einsum("ij,ij->i", to_hip, to_hip)) / spider.reach
     strain = np.clip((stretch - 0.82) / 0.12, 0.0, 1.0)
     miss = np.clip(state.residual / (0.02 * spider.S), 0.0, 1.0)
     return float(np.max(np.maximum(strain, miss)[planted]))
@@ -412,10 +414,11 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
         g.swinging[landed] = False
     # Reflex: planted feet near the end of their reach, or far behind where they should be.
     hips_world = state.origin + skel.hips @ state.frame.T
-    reach = skel.reach
-    dist = np.linalg.norm(state.feet - hips_world, axis=1)
-    neutral_world = state.origin + skel.neutral_feet @ state.frame.T
-    drift = np.linalg.norm(state.feet - neutral_world, axis=1)
+    reach = spider.reach
+    to_hip = state.feet - hips_world
+    dist = np.sqrt(np.einsum("ij,ij->i", to_hip, to_hip))
+    to_neutral = state.feet - (state.origin + skel.neutral_feet @ state.frame.T)
+    drift = np.sqrt(np.einsum("ij,ij->i", to_neutral, to_neutral))
     stride_len = foot_speed / freq if moving else 0.0
     reflex = ~g.swinging & (state.leg_blocked | (dist > 0.88 * reach) | (state.residual > 0.01 * spider.S)
                             | (drift > max(0.75 * stride_len, 0.12 * spider.S) + 0.08 * spider.S))
