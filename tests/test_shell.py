@@ -288,3 +288,11 @@ def test_baked_rig_matches_the_simulation_bone_for_bone(addon):
     assert np.abs(bends).max() > 0.1, "the walk never bent the abdomen: the test would prove nothing"
     np.testing.assert_allclose(baked.body_points, np.array([r.body_points for r in records]), atol=1e-4)
     np.testing.assert_allclose(baked.leg_joints, np.array([r.leg_joints for r in records]), atol=1e-4)
+
+
+def test_invoking_the_bake_without_a_window_bakes_in_one_go(addon):
+    bpy.ops.mesh.primitive_plane_add(size=4)
+    rig = add_spider(location=(0, 0, 0))
+    select_only(rig)
+    assert bpy.ops.arachnid.bake("INVOKE_DEFAULT", frame_start=1, frame_end=12) == {"FINISHED"}
+    assert rig.animation_data.action.get("arachnid_bake") is not None

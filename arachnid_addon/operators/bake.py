@@ -106,6 +106,8 @@ class ARACHNID_OT_bake(bpy.types.Operator):
         return {"FINISHED"}
 
     def invoke(self, context, event):
+        if context.window is None:  # no window (background, scripts): bake in one go
+            return self.execute(context)
         try:
             _rigs, self._start, self._end, self._sims = _prepare_all(self, context)
         except InputError as exc:
