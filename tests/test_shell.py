@@ -296,3 +296,28 @@ def test_invoking_the_bake_without_a_window_bakes_in_one_go(addon):
     select_only(rig)
     assert bpy.ops.arachnid.bake("INVOKE_DEFAULT", frame_start=1, frame_end=12) == {"FINISHED"}
     assert rig.animation_data.action.get("arachnid_bake") is not None
+
+
+def test_walks_over_a_subdivided_monkey_to_the_back_of_its_head(addon):
+    """Any geometry: a closed, curved, modifier-evaluated mesh (Suzanne with subdivision), top to back."""
+    from mathutils import Vector
+    from mathutils.bvhtree import BVHTree
+
+    from arachnid_addon.operators.readback import read_walk
+    from arachnid_addon.sim.metrics import check_issue_targets, walk_figures
+
+    bpy.ops.mesh.primitive_monkey_add(size=2.0, location=(0, 0, 1.0))
+    monkey = bpy.context.active_object
+    monkey.modifiers.new("Subdivision", "SUBSURF").levels = 2
+    mesh = monkey.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
+    verts = [monkey.matrix_world @ v.co for v in mesh.vertices]
+    surface = BVHTree.FromPolygons(verts, [tuple(p.vertices) for p in mesh.polygons])
+    back, *_ = surface.find_nearest(Vector((0.0, 0.9, 0.4)))  # a point on the back of the head
+    target = bpy.data.objects.new("Back", None)
+    target.location = back
+    bpy.context.scene.collection.objects.link(target)
+    rig = add_spider(location=(0.0, -0.3, 2.2), target=target, pause=False)
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=300) == {"FINISHED"}
+    fig = walk_figures(read_walk(bpy.context.scene, rig, range(1, 301), target.location), surface)
+    assert not check_issue_targets(fig), check_issue_targets(fig)
