@@ -23,7 +23,66 @@ from .steering import SteeringSettings, arrive_velocity, integrate, tangent, wan
 from .stepping import find_foothold, swing_control, swing_point
 from .surface import Surface, Walker, _rotate_axis, _rotate_between, clamp, cross3, norm3
 
-_COS_40 = math.cos(math.radians(40.0))
+
+@dataclass(frozen=True)
+class SpiderTuning:
+    """The numbers behind the walk's judgement calls. Lengths are shares of the leg span S.
+
+    ball_share : radius of the ball the body rides on (its concave-corner look-ahead), S.
+    step_height_share : swing lift at step height 1, S.  probe_share : foothold probe radius, S.
+    route_reach_share : gap the route may bridge between separate objects, S.
+    rim_spacing_share : spacing of the sampled open borders wandering avoids, S.
+    reach_land / reach_reflex : a foothold must lie within this share of the leg's reach; a planted foot
+        beyond ``reach_reflex`` steps at once.
+    miss_reflex_share / miss_urgent_share : a foot this far from where it should be steps at once /
+        steps even beside a swinging neighbour, S.
+    drift_stride / drift_min_share / drift_slack_share / drift_still_share : a planted foot that lags its
+        neutral place by more than max(drift_stride * stride, drift_min) + drift_slack steps; when
+        standing still, beyond drift_still.
+    strain_start / strain_span : legs stretched past ``strain_start`` of their reach start to strain
+        the body (fully at start + span); miss_strain_share : a miss of this many S strains fully.
+    strain_speed / strain_turn / strain_orient : how much full strain slows travel, turning and
+        re-orientation (shares).
+    turn_rate_foot_share : lever arm (S) that turns the body's yaw rate into foot speed.
+    up_turn_deg / heading_turn_deg : most the body's up / heading turns per step, degrees.
+    sense_every : steps between polygon-sensor rays (the paper's "every set number of steps").
+    sensor_trust_deg : the polygon normal is used while within this angle of the walker's normal.
+    wall_probe_ball / wall_ramp_ball : the forward probe's length, and the distance over which a wall
+        ahead takes over the up target, in ball radii.
+    edge_check_dot : feet on faces whose normal is this far (cosine) from the body's up are checked
+        for legs passing through an edge.  edge_miss_share : or feet missing their target by this, S.
+    knee_clearance_share : how far outside the surface a lifted joint is aimed, S.
+    """
+
+    ball_share: float = 0.28
+    step_height_share: float = 0.09
+    probe_share: float = 0.05
+    route_reach_share: float = 0.3
+    rim_spacing_share: float = 0.2
+    reach_land: float = 0.84
+    reach_reflex: float = 0.88
+    miss_reflex_share: float = 0.01
+    miss_urgent_share: float = 0.04
+    drift_stride: float = 0.75
+    drift_min_share: float = 0.12
+    drift_slack_share: float = 0.08
+    drift_still_share: float = 0.16
+    strain_start: float = 0.82
+    strain_span: float = 0.12
+    miss_strain_share: float = 0.02
+    strain_speed: float = 0.6
+    strain_turn: float = 0.85
+    strain_orient: float = 0.7
+    turn_rate_foot_share: float = 0.45
+    up_turn_deg: float = 12.0
+    heading_turn_deg: float = 6.0
+    sense_every: int = 2
+    sensor_trust_deg: float = 40.0
+    wall_probe_ball: float = 1.6
+    wall_ramp_ball: float = 0.9
+    edge_check_dot: float = 0.9
+    edge_miss_share: float = 0.004
+    knee_clearance_share: float = 0.03
 
 
 @dataclass(frozen=True)
@@ -54,6 +113,7 @@ class SpiderParams:
     orient_time: float = 0.2
     steering: SteeringSettings = field(default_factory=SteeringSettings)
     gait_settings: gait_mod.GaitSettings | None = None
+    tuning: SpiderTuning = field(default_factory=SpiderTuning)
 
 
 @dataclass
@@ -111,10 +171,11 @@ class Spider:
         self.h = self.skeleton.body_height
         # The body rides on a ball of this radius rolling over the surface: concave corners are sensed
         # early enough for the whole body to turn without touching the wall.
-        self.ball = max(0.28 * S, 1.2 * self.h)
+        t = self.tuning = params.tuning
+        self.ball = max(t.ball_share * S, 1.2 * self.h)
         self.gait_settings = params.gait_settings or gait_mod.GaitSettings(pattern=params.gait)
-        self.step_height = 0.09 * S * params.step_height
-        self.probe_radius = 0.05 * S
+        self.step_height = t.step_height_share * S * params.step_height
+        self.probe_radius = t.probe_share * S
         self.reach = self.skeleton.reach  # (8,) metres
 
 
@@ -225,7 +286,8 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
     if spider.params.target is not None:
         from .route import PathFollower
 
-        path = world.route(walker.ground, np.asarray(spider.params.target, float), 0.3 * spider.S)
+        path = world.route(walker.ground, np.asarray(spider.params.target, float),
+                           spider.tuning.route_reach_share * spider.S)
         state.route_found = path is not None
         if path is not None:
             state.follower = PathFollower(path)
@@ -285,7 +347,7 @@ def _leave_edge(state: SpiderState, desired: np.ndarray, n: np.ndarray) -> np.nd
 def _contain(world: World, spider: Spider, state: SpiderState, desired: np.ndarray, n: np.ndarray) -> np.ndarray:
     """Reynolds' containment: a wandering spider turns back from an open border (a terrain's rim)
     ahead of it instead of crawling over the edge onto the underside."""
-    rims = world.rim_points(0.2 * spider.S)
+    rims = world.rim_points(spider.tuning.rim_spacing_share * spider.S)
     if rims is None:
         return desired
     ground = state.walker.ground
@@ -316,8 +378,9 @@ def _leg_strain(spider: Spider, state: SpiderState) -> float:
     hips = state.origin + skel.hips @ state.frame.T
     to_hip = state.feet - hips
     stretch = np.sqrt(np.einsum("ij,ij->i", to_hip, to_hip)) / spider.reach
-    strain = np.clip((stretch - 0.82) / 0.12, 0.0, 1.0)
-    miss = np.clip(state.residual / (0.02 * spider.S), 0.0, 1.0)
+    t = spider.tuning
+    strain = np.clip((stretch - t.strain_start) / t.strain_span, 0.0, 1.0)
+    miss = np.clip(state.residual / (t.miss_strain_share * spider.S), 0.0, 1.0)
     return float(np.max(np.maximum(strain, miss)[planted]))
 
 
@@ -329,9 +392,10 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
     desired = _desired_velocity(world, spider, state, dt, paused)
     # The body waits for its legs: when a planted foot is near the end of its reach, slow down and turn less.
     strain = _leg_strain(spider, state)
-    desired = desired * (1.0 - 0.6 * strain)
+    t = spider.tuning
+    desired = desired * (1.0 - t.strain_speed * strain)
     state.velocity = integrate(state.velocity, desired, state.walker.normal, dt, p.speed, p.steering,
-                               turn_scale=1.0 - 0.85 * strain)
+                               turn_scale=1.0 - t.strain_turn * strain)
     speed = float(norm3(state.velocity))
     old_normal = state.walker.normal
     if speed > 1e-9:
@@ -345,22 +409,24 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
     center = state.walker.center
     # The polygon test runs every other step, as in the paper ("every set number of simulation steps").
     state.steps += 1
-    if state.steps % 2 == 1 or state.tracker_tri < 0:
+    if state.steps % t.sense_every == 1 % t.sense_every or state.tracker_tri < 0:
         hit, _scanned = world.tracker.sense(center, up, state.frame[:, 0], state.tracker_tri, 3.0 * spider.ball)
         state.tracker_normal = state.walker.normal if hit is None else hit.normal
         if hit is not None:
             state.tracker_tri = hit.index
     target = state.tracker_normal
-    if np.dot(target, state.walker.normal) < _COS_40:
+    if np.dot(target, state.walker.normal) < math.cos(math.radians(t.sensor_trust_deg)):
         target = state.walker.normal
     heading = state.velocity / speed if speed > 1e-9 else state.frame[:, 1]
-    wall = wall_ahead(world.surface, center, tangent(heading, up), up, 1.6 * spider.ball)
+    wall = wall_ahead(world.surface, center, tangent(heading, up), up, t.wall_probe_ball * spider.ball)
     if wall is not None:
-        closeness = clamp((1.6 * spider.ball - wall.distance) / (0.9 * spider.ball), 0.0, 1.0)
+        closeness = clamp((t.wall_probe_ball * spider.ball - wall.distance) / (t.wall_ramp_ball * spider.ball),
+                          0.0, 1.0)
         target = slerp_unit(target, wall.normal, 0.5 * closeness)
     state.up.set_target(target)
     # Re-orientation waits for strained legs too (turning the body is what strains them at corners).
-    new_up = state.up.step(dt * (1.0 - 0.7 * strain), np.deg2rad(12.0) * (1.0 - 0.7 * strain))
+    slow = 1.0 - t.strain_orient * strain
+    new_up = state.up.step(dt * slow, math.radians(t.up_turn_deg) * slow)
     previous_forward = state.frame[:, 1]
     frame = body_frame(new_up, heading if speed > 0.05 * p.speed else previous_forward, previous_forward)
     # bound the heading change per step (believable turning, no flips)
@@ -369,7 +435,7 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
     if norm3(f_old) > 1e-6:
         f_old /= norm3(f_old)
         ang = math.acos(clamp(float(np.dot(f_old, f_new)), -1.0, 1.0))
-        limit = np.deg2rad(6.0)
+        limit = math.radians(t.heading_turn_deg)
         if ang > limit:
             frame = body_frame(new_up, slerp_unit(f_old, f_new, limit / ang), previous_forward)
     turn = cross3(previous_forward, frame[:, 1])
@@ -387,7 +453,8 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     skel = spider.skeleton
     speed = float(norm3(state.velocity))
     # Feet must keep up with turning as well as travel: a turn on the spot moves them too.
-    foot_speed = speed + abs(state.yaw_rate) * 0.45 * spider.S
+    t = spider.tuning
+    foot_speed = speed + abs(state.yaw_rate) * t.turn_rate_foot_share * spider.S
     speed_share = foot_speed / spider.S
     moving = foot_speed > 0.05 * max(p.speed, 1e-6) and foot_speed > 1e-6
     duty = gait_mod.duty_factor(gs, speed_share)
@@ -420,11 +487,13 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     to_neutral = state.feet - (state.origin + skel.neutral_feet @ state.frame.T)
     drift = np.sqrt(np.einsum("ij,ij->i", to_neutral, to_neutral))
     stride_len = foot_speed / freq if moving else 0.0
-    reflex = ~g.swinging & (state.leg_blocked | (dist > 0.88 * reach) | (state.residual > 0.01 * spider.S)
-                            | (drift > max(0.75 * stride_len, 0.12 * spider.S) + 0.08 * spider.S))
+    S = spider.S
+    lag = max(t.drift_stride * stride_len, t.drift_min_share * S) + t.drift_slack_share * S
+    reflex = ~g.swinging & (state.leg_blocked | (dist > t.reach_reflex * reach)
+                            | (state.residual > t.miss_reflex_share * S) | (drift > lag))
     if not moving:
-        reflex &= drift > 0.16 * spider.S
-    urgent = (state.leg_blocked | (state.residual > 0.04 * spider.S)) & ~g.swinging
+        reflex &= drift > t.drift_still_share * S
+    urgent = (state.leg_blocked | (state.residual > t.miss_urgent_share * S)) & ~g.swinging
     lift = gait_mod.legs_to_lift(g, offsets, duty, moving, reflex, urgent=urgent)
     if not lift.any():
         return
@@ -446,7 +515,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
         if ahead_len > 1e-9 and world.surface.ray(hips_world[leg], ahead / ahead_len, ahead_len) is not None:
             hip_future = hips_world[leg]
         hit = find_foothold(world.surface, state.walker.ground, state.walker.normal, offset, hip_future,
-                            0.84 * reach[leg], spider.probe_radius)
+                            t.reach_land * reach[leg], spider.probe_radius)
         if hit is None:
             continue
         if norm3(hit.point - state.feet[leg]) < 0.01 * spider.S:
@@ -558,8 +627,10 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         swinging = state.gait.swinging
         # Planted legs on a face turned away from the body, or that missed their target; swinging legs
         # bound for such a face (their knee can dip into the corner on the way).
-        risky = np.where(swinging, state.swing_end_normal @ up < 0.9, state.foot_normals @ up < 0.9)
-        risky |= residual[k * N_LEGS:(k + 1) * N_LEGS] > 0.004 * spider.S
+        t = spider.tuning
+        risky = np.where(swinging, state.swing_end_normal @ up < t.edge_check_dot,
+                         state.foot_normals @ up < t.edge_check_dot)
+        risky |= residual[k * N_LEGS:(k + 1) * N_LEGS] > t.edge_miss_share * spider.S
         state.leg_blocked[:] = False
         if not risky.any():
             continue
@@ -575,7 +646,7 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
                 if hit is not None:
                     state.leg_blocked[leg] = not swinging[leg]
                     if j + 1 <= 4:
-                        lifted = hit.point + hit.normal * (0.03 * spider.S)
+                        lifted = hit.point + hit.normal * (t.knee_clearance_share * spider.S)
                         fix_rows.append(k * N_LEGS + leg)
                         fix_joint.append(j + 1)
                         fix_target.append((lifted - state.origin) @ state.frame)
