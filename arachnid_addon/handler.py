@@ -12,36 +12,41 @@ from bpy.app.handlers import persistent
 
 from .operators import keys, posing, scene_io, session
 from .operators.scene_io import InputError
-from .sim.spider import record, step
+from .sim.ik import IKSolver
+from .sim.spider import record, step_spiders
 
 _MAX_CACHED_FRAMES = 20000
 
 
-class PreviewCache:
-    """One rig's simulation, cached per frame (offset from the scene's start frame)."""
+class PreviewGroup:
+    """Spiders on one surface, simulated together (they keep their distance from each other) and cached
+    per frame (offset from the scene's start frame)."""
 
-    def __init__(self, prepared: session.Prepared):
+    def __init__(self, prepared: list[session.Prepared]):
         self.prepared = prepared
-        self.states = {0: prepared.start.copy()}
-        self.records = {0: record(prepared.spider, prepared.start)}
+        self.keys = tuple(p.key for p in prepared)
+        self.spiders = [p.spider for p in prepared]
+        self.world = prepared[0].world
+        self.dt = 1.0 / prepared[0].key[3]
+        self.solver = IKSolver.concat([sp.solver for sp in self.spiders]) if len(prepared) > 1 else None
+        self.states = {0: [p.start.copy() for p in prepared]}
+        self.records = {0: [record(p.spider, p.start) for p in prepared]}
 
-    def record_at(self, offset: int):
-        """The frame record ``offset`` frames after the start (negative offsets: the start pose)."""
+    def records_at(self, offset: int):
+        """The frame records of every spider ``offset`` frames after the start (negative: the start)."""
         offset = max(0, min(offset, _MAX_CACHED_FRAMES))
         if offset in self.records:
             return self.records[offset]
         known = max(k for k in self.states if k <= offset)
-        state = self.states[known].copy()
-        p = self.prepared
-        dt = 1.0 / p.key[3]
+        states = [st.copy() for st in self.states[known]]
         for k in range(known + 1, offset + 1):
-            step(p.world, p.spider, state, dt)
-            self.states[k] = state.copy()
-            self.records[k] = record(p.spider, state)
+            step_spiders(self.world, self.spiders, states, self.dt, solver=self.solver)
+            self.states[k] = [st.copy() for st in states]
+            self.records[k] = [record(sp, st) for sp, st in zip(self.spiders, states, strict=True)]
         return self.records[offset]
 
 
-_caches: dict[str, PreviewCache] = {}
+_groups: dict[tuple, PreviewGroup] = {}
 #: The last problem per rig (shown in the panel instead of failing silently).
 errors: dict[str, str] = {}
 
@@ -50,21 +55,56 @@ def _cache_id(rig) -> str:
     return rig.arachnid.rig_uid or rig.name
 
 
-def preview_record(scene, view_layer, depsgraph, rig, frame: int):
-    """The simulated frame record of ``rig`` at ``frame``, from the cache (built or rebuilt as needed)."""
-    cid = _cache_id(rig)
-    key = session.prepare_key(scene, view_layer, rig)
-    cache = _caches.get(cid)
-    if cache is None or cache.prepared.key != key:
-        cache = PreviewCache(session.prepare(scene, view_layer, depsgraph, rig))
-        _caches[cid] = cache
-    return cache.prepared, cache.record_at(frame - scene.frame_start)
+def live_groups(scene, view_layer, rigs) -> list[list[tuple]]:
+    """The previewed rigs grouped by the surface they walk on: [[(rig, key), ...], ...], each group sorted
+    by rig id. A rig whose settings or surface are bad is left out and its problem recorded."""
+    groups: dict[tuple, list] = {}
+    for rig in rigs:
+        try:
+            key = session.prepare_key(scene, view_layer, rig)
+        except InputError as exc:
+            errors[_cache_id(rig)] = str(exc)
+            continue
+        groups.setdefault(key[0], []).append((rig, key))
+    return [sorted(members, key=lambda m: _cache_id(m[0])) for members in groups.values()]
+
+
+def group_records(scene, view_layer, depsgraph, members, frame: int):
+    """Frame records at ``frame`` for a group of (rig, key), from the cache (built or rebuilt as needed).
+
+    Returns [(rig, prepared, record)], without the rigs that could not be prepared.
+    """
+    gid = tuple(_cache_id(rig) for rig, _key in members)
+    group = _groups.get(gid)
+    if group is None or group.keys != tuple(key for _rig, key in members):
+        prepared, kept = [], []
+        for rig, _key in members:
+            try:
+                prepared.append(session.prepare(scene, view_layer, depsgraph, rig))
+                kept.append(rig)
+            except InputError as exc:
+                errors[_cache_id(rig)] = str(exc)
+        if not prepared:
+            return []
+        if len(kept) != len(members):  # some failed: cache under the rigs that remain
+            gid = tuple(_cache_id(rig) for rig in kept)
+        group = PreviewGroup(prepared)
+        _groups[gid] = group
+        members = [(rig, p.key) for rig, p in zip(kept, prepared, strict=True)]
+    records = group.records_at(frame - scene.frame_start)
+    return [(rig, p, rec) for (rig, _k), p, rec in zip(members, group.prepared, records, strict=True)]
 
 
 def clear_caches() -> None:
-    _caches.clear()
+    _groups.clear()
     errors.clear()
     session.clear_worlds()
+
+
+def previewed_rigs(scene) -> list:
+    """Spider rigs of ``scene`` that the live preview drives: preview on and not baked."""
+    return [obj for obj in scene.objects
+            if scene_io.is_spider(obj) and obj.arachnid.preview and not keys.is_baked(obj)]
 
 
 def pose_spiders(scene, depsgraph=None) -> None:
@@ -72,16 +112,10 @@ def pose_spiders(scene, depsgraph=None) -> None:
     view_layer = bpy.context.view_layer if bpy.context.view_layer is not None else scene.view_layers[0]
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
-    for obj in scene.objects:
-        if not scene_io.is_spider(obj) or not obj.arachnid.preview or keys.is_baked(obj):
-            continue
-        try:
-            prepared, rec = preview_record(scene, view_layer, depsgraph, obj, scene.frame_current)
-        except InputError as exc:
-            errors[_cache_id(obj)] = str(exc)
-            continue
-        errors.pop(_cache_id(obj), None)
-        posing.apply_pose(obj, prepared.mapper, rec)
+    for members in live_groups(scene, view_layer, previewed_rigs(scene)):
+        for rig, prepared, rec in group_records(scene, view_layer, depsgraph, members, scene.frame_current):
+            errors.pop(_cache_id(rig), None)
+            posing.apply_pose(rig, prepared.mapper, rec)
 
 
 @persistent

@@ -321,3 +321,28 @@ def test_walks_over_a_subdivided_monkey_to_the_back_of_its_head(addon):
     assert bpy.ops.arachnid.bake(frame_start=1, frame_end=300) == {"FINISHED"}
     fig = walk_figures(read_walk(bpy.context.scene, rig, range(1, 301), target.location), surface)
     assert not check_issue_targets(fig), check_issue_targets(fig)
+
+
+def test_spiders_keep_their_distance_and_a_partial_bake_matches_the_preview(addon):
+    """Two spiders heading at each other steer apart; baking one of them sees the other, as the preview did."""
+    bpy.ops.mesh.primitive_plane_add(size=6)
+    a = add_spider(location=(-0.12, 0.0, 0.0), seed=1, pause=False, wander_rate=0.0)
+    b = add_spider(location=(0.12, 0.0, 0.0), seed=2, pause=False, wander_rate=0.0)
+    a.rotation_euler = (0.0, 0.0, -1.5708)  # facing +X, toward b
+    b.rotation_euler = (0.0, 0.0, 1.5708)  # facing -X, toward a
+    scene = bpy.context.scene
+    preview = {}
+    for frame in range(1, 73):
+        scene.frame_set(frame)
+        preview[frame] = pose_snapshot(a)
+    from arachnid_addon.operators.readback import read_walk
+
+    ra, rb = read_walk(scene, a, range(1, 73)), read_walk(scene, b, range(1, 73))
+    gap = np.linalg.norm(ra.body_center - rb.body_center, axis=1) / SPAN
+    assert gap[0] < 1.0 and gap.min() > 0.5, f"closest approach {gap.min():.2f} S: they walked into each other"
+    select_only(a)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=72) == {"FINISHED"}
+    assert b.animation_data is None, "the other spider must not be keyed"
+    for frame in (1, 24, 48, 72):
+        scene.frame_set(frame)
+        np.testing.assert_allclose(pose_snapshot(a), preview[frame], atol=2e-5, err_msg=f"frame {frame}")

@@ -71,7 +71,6 @@ def _add_armature(context, collection: bpy.types.Collection, skeleton: Skeleton)
     arm = bpy.data.armatures.new("Spider")
     arm.display_type = 'STICK'
     rig = bpy.data.objects.new("Spider", arm)
-    rig.rotation_mode = 'QUATERNION'
     # Edit Mode needs the rig visible in the view layer, which the scene's own collection always is; the
     # active collection may be hidden or excluded, so the rig moves there once its bones are made.
     scene_collection = context.scene.collection

@@ -33,13 +33,27 @@ def _prepare_all(op, context):
         conflict = keys.bake_conflict(rig)
         if conflict:
             raise InputError(conflict)
+    scene, view_layer = context.scene, context.view_layer
     depsgraph = context.evaluated_depsgraph_get()
-    prepared = [session.prepare(context.scene, context.view_layer, depsgraph, rig) for rig in rigs]
-    fps = scene_io.scene_fps(context.scene)
+    prepared = [session.prepare(scene, view_layer, depsgraph, rig) for rig in rigs]
+    # Spiders the live preview walks on the same surfaces take part too (not written): spiders keep their
+    # distance from each other, so the bake must see the same crowd as the preview did.
+    surfaces = {p.key[0] for p in prepared}
+    for other in scene.objects:
+        if other in rigs or not scene_io.is_spider(other) or not other.arachnid.preview or keys.is_baked(other):
+            continue
+        try:
+            if session.prepare_key(scene, view_layer, other)[0] in surfaces:
+                ghost = session.prepare(scene, view_layer, depsgraph, other)
+                ghost.write = False
+                prepared.append(ghost)
+        except InputError:
+            continue  # a spider that cannot walk there is not part of the crowd
+    fps = scene_io.scene_fps(scene)
     # Spiders on the same surface are simulated together (one IK batch for all their legs).
-    groups: dict[int, list] = {}
+    groups: dict[tuple, list] = {}
     for p in prepared:
-        groups.setdefault(id(p.world), []).append(p)
+        groups.setdefault(p.key[0], []).append(p)
     sims = [(group, Simulation(group[0].world, [p.spider for p in group], [p.start for p in group], fps))
             for group in groups.values()]
     return rigs, start, end, sims
@@ -51,6 +65,8 @@ def _write(context, start: int, sims) -> int:
     count = 0
     for group, sim in sims:
         for p, records in zip(group, sim.records, strict=True):
+            if not p.write:
+                continue
             rig = scene.objects[p.rig_name]
             for prop in posing.CONTACT_PROPS:
                 if prop not in rig:

@@ -56,6 +56,7 @@ class Prepared:
     start: SpiderState
     mapper: PoseMapper
     key: tuple
+    write: bool = True  # False for spiders that only take part in a bake (others keep their distance)
 
 
 def prepare_key(scene, view_layer, rig) -> tuple:

@@ -52,6 +52,8 @@ class SpiderTuning:
     edge_check_dot : feet on faces whose normal is this far (cosine) from the body's up are checked
         for legs passing through an edge.  edge_miss_share : or feet missing their target by this, S.
     knee_clearance_share : how far outside the surface a lifted joint is aimed, S.
+    personal_space_share / crowd_push_gain : spiders keep this far apart (S, between their centres) and
+        steer away from a neighbour inside it with up to this many cruising speeds.
     """
 
     ball_share: float = 0.28
@@ -83,6 +85,8 @@ class SpiderTuning:
     edge_check_dot: float = 0.9
     edge_miss_share: float = 0.004
     knee_clearance_share: float = 0.03
+    personal_space_share: float = 1.0
+    crowd_push_gain: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -144,6 +148,7 @@ class SpiderState:
     rng: np.random.Generator
     steps: int = 0
     leg_blocked: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS, dtype=bool))  # bones through a surface
+    crowd_push: np.ndarray = field(default_factory=lambda: np.zeros(3))  # separation from other spiders
     yaw_rate: float = 0.0  # rad/s about the body up, signed (counter-clockwise seen from above)
     arrived: bool = False
     follower: object | None = None
@@ -390,6 +395,9 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
     walking = norm3(state.velocity) > 0.2 * p.speed
     paused = pause_step(state.pause, p.pause, state.rng, dt, walking)
     desired = _desired_velocity(world, spider, state, dt, paused)
+    if not (paused or state.arrived) and state.crowd_push.any():
+        push = tangent(state.crowd_push, state.walker.normal)
+        desired = desired + push * (p.tuning.crowd_push_gain * p.speed)
     # The body waits for its legs: when a planted foot is near the end of its reach, slow down and turn less.
     strain = _leg_strain(spider, state)
     t = spider.tuning
@@ -551,6 +559,8 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
 
     ``solver`` may be a precomputed ``IKSolver.concat`` of the spiders' solvers (saves rebuilding it).
     """
+    if len(spiders) > 1:
+        _crowd_push(spiders, states)
     for spider, state in zip(spiders, states, strict=True):
         advance_body(world, spider, state, dt)
         advance_legs(world, spider, state, dt)
@@ -662,6 +672,27 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         idx = np.flatnonzero(mask)[keep]
         angles[idx], residual[idx] = new[keep], res[keep]
     return angles, residual
+
+
+def _crowd_push(spiders: list[Spider], states: list[SpiderState]) -> None:
+    """Reynolds' separation: each spider is pushed away from the others within its personal space.
+
+    Computed from everyone's position before anybody moves, so the order of the spiders does not matter.
+    ``crowd_push`` (3,) is a direction scaled 0..1 per neighbour by closeness; steering adds it.
+    """
+    origins = np.array([st.origin for st in states])
+    spans = np.array([sp.S for sp in spiders])
+    for i, state in enumerate(states):
+        d = origins[i] - origins
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        space = spiders[i].tuning.personal_space_share * 0.5 * (spans[i] + spans)
+        near = (dist < space) & (dist > 1e-9)
+        near[i] = False
+        if near.any():
+            push = (d[near] / dist[near, None]) * (1.0 - dist[near] / space[near])[:, None]
+            state.crowd_push = push.sum(axis=0)
+        else:
+            state.crowd_push = np.zeros(3)
 
 
 def step(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
