@@ -46,7 +46,7 @@ class PreviewGroup:
         return self.records[offset]
 
 
-_groups: dict[tuple, PreviewGroup] = {}
+_groups: dict[tuple, tuple] = {}  # rig ids -> (their keys, PreviewGroup or None, ids of rigs in it)
 #: The last problem per rig (shown in the panel instead of failing silently).
 errors: dict[str, str] = {}
 
@@ -72,27 +72,28 @@ def live_groups(scene, view_layer, rigs) -> list[list[tuple]]:
 def group_records(scene, view_layer, depsgraph, members, frame: int):
     """Frame records at ``frame`` for a group of (rig, key), from the cache (built or rebuilt as needed).
 
-    Returns [(rig, prepared, record)], without the rigs that could not be prepared.
+    Returns [(rig, prepared, record)], without the rigs that could not be prepared (their problem is in
+    ``errors``; the group stays cached as it is until some member's settings change).
     """
     gid = tuple(_cache_id(rig) for rig, _key in members)
-    group = _groups.get(gid)
-    if group is None or group.keys != tuple(key for _rig, key in members):
+    keys_now = tuple(key for _rig, key in members)
+    cached = _groups.get(gid)
+    if cached is None or cached[0] != keys_now:
         prepared, kept = [], []
         for rig, _key in members:
             try:
                 prepared.append(session.prepare(scene, view_layer, depsgraph, rig))
-                kept.append(rig)
+                kept.append(_cache_id(rig))
             except InputError as exc:
                 errors[_cache_id(rig)] = str(exc)
-        if not prepared:
-            return []
-        if len(kept) != len(members):  # some failed: cache under the rigs that remain
-            gid = tuple(_cache_id(rig) for rig in kept)
-        group = PreviewGroup(prepared)
-        _groups[gid] = group
-        members = [(rig, p.key) for rig, p in zip(kept, prepared, strict=True)]
+        cached = (keys_now, PreviewGroup(prepared) if prepared else None, tuple(kept))
+        _groups[gid] = cached
+    _keys, group, kept = cached
+    if group is None:
+        return []
+    rigs = {_cache_id(rig): rig for rig, _key in members}
     records = group.records_at(frame - scene.frame_start)
-    return [(rig, p, rec) for (rig, _k), p, rec in zip(members, group.prepared, records, strict=True)]
+    return [(rigs[cid], p, rec) for cid, p, rec in zip(kept, group.prepared, records, strict=True)]
 
 
 def clear_caches() -> None:

@@ -346,3 +346,17 @@ def test_spiders_keep_their_distance_and_a_partial_bake_matches_the_preview(addo
     for frame in (1, 24, 48, 72):
         scene.frame_set(frame)
         np.testing.assert_allclose(pose_snapshot(a), preview[frame], atol=2e-5, err_msg=f"frame {frame}")
+
+
+def test_preview_goes_on_for_the_other_spiders_when_one_cannot_walk(addon):
+    import sys
+
+    bpy.ops.mesh.primitive_plane_add(size=4)
+    good = add_spider(location=(0.0, 0.0, 0.0), pause=False)
+    stray = add_spider(location=(0.0, 0.0, 5.0))  # far above the plane: nothing to stand on
+    scene = bpy.context.scene
+    scene.frame_set(1)
+    scene.frame_set(30)
+    assert np.abs(np.array(good.pose.bones["root"].location)).max() > 0.02, "the good spider did not walk"
+    handler = sys.modules[addon + ".arachnid_addon.handler"]
+    assert "from the nearest surface" in handler.errors[stray.arachnid.rig_uid]
