@@ -42,13 +42,12 @@ class PolygonTracker:
         key = (tri, rings)
         found = self._rings.get(key)
         if found is None:
-            if rings == 1:  # the common case, kept cheap: triangles sharing a vertex (duplicates are harmless)
-                off, ids = self._offsets, self._tri_ids
-                found = np.concatenate([ids[off[v]:off[v + 1]] for v in self._tris[tri].tolist()])
-            else:
-                from .topology import triangle_rings
-
-                found = triangle_rings(tri, self._offsets, self._tri_ids, self._tris, rings)
+            # Triangles sharing a vertex with the last ring, ring by ring (duplicates are harmless).
+            off, ids = self._offsets, self._tri_ids
+            found = np.array([tri])
+            for _ in range(rings):
+                verts = np.unique(self._tris[found].ravel()).tolist()
+                found = np.concatenate([ids[off[v]:off[v + 1]] for v in verts])
             if len(self._rings) > 200_000:
                 self._rings.clear()
             self._rings[key] = found
