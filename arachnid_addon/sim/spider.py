@@ -149,6 +149,7 @@ class SpiderState:
     steps: int = 0
     leg_blocked: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS, dtype=bool))  # bones through a surface
     crowd_push: np.ndarray = field(default_factory=lambda: np.zeros(3))  # separation from other spiders
+    stretch: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS))  # foot-hip distance / reach
     yaw_rate: float = 0.0  # rad/s about the body up, signed (counter-clockwise seen from above)
     arrived: bool = False
     follower: object | None = None
@@ -375,16 +376,15 @@ def _contain(world: World, spider: Spider, state: SpiderState, desired: np.ndarr
 
 
 def _leg_strain(spider: Spider, state: SpiderState) -> float:
-    """0..1: how close the worst planted foot is to leaving its reach (or how far the IK missed it)."""
-    skel = spider.skeleton
+    """0..1: how close the worst planted foot is to leaving its reach (or how far the IK missed it).
+
+    Uses the stretch the legs' bookkeeping measured at the end of the last step (same body, same feet).
+    """
     planted = ~state.gait.swinging
     if not planted.any():
         return 0.0
-    hips = state.origin + skel.hips @ state.frame.T
-    to_hip = state.feet - hips
-    stretch = np.sqrt(np.einsum("ij,ij->i", to_hip, to_hip)) / spider.reach
     t = spider.tuning
-    strain = np.clip((stretch - t.strain_start) / t.strain_span, 0.0, 1.0)
+    strain = np.clip((state.stretch - t.strain_start) / t.strain_span, 0.0, 1.0)
     miss = np.clip(state.residual / (t.miss_strain_share * spider.S), 0.0, 1.0)
     return float(np.max(np.maximum(strain, miss)[planted]))
 
@@ -492,6 +492,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     reach = spider.reach
     to_hip = state.feet - hips_world
     dist = np.sqrt(np.einsum("ij,ij->i", to_hip, to_hip))
+    state.stretch = dist / reach
     to_neutral = state.feet - (state.origin + skel.neutral_feet @ state.frame.T)
     drift = np.sqrt(np.einsum("ij,ij->i", to_neutral, to_neutral))
     stride_len = foot_speed / freq if moving else 0.0
@@ -542,11 +543,11 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
 
 def finish_pose(spider: Spider, state: SpiderState) -> None:
     """Body details after the IK: the abdomen bend from the front/back feet elevation difference."""
-    local = _to_body(state, state.feet)
-    front = local[FRONT_LEGS].mean(axis=0)
-    back = local[BACK_LEGS].mean(axis=0)
+    # Mean of the front feet minus mean of the back feet, in the body frame (y forward, z up).
+    rel = (state.feet[FRONT_LEGS].sum(axis=0) - state.feet[BACK_LEGS].sum(axis=0)) * 0.25
+    dy, dz = float(rel @ state.frame[:, 1]), float(rel @ state.frame[:, 2])
     # Pitch of the line from the back feet to the front feet, in the body's sagittal plane.
-    elevation = np.arctan2(front[2] - back[2], max(front[1] - back[1], 1e-6))
+    elevation = math.atan2(dz, max(dy, 1e-6))
     # Positive pitch bends the abdomen ventrally. Following the back feet over a crest bends it up (up to
     # about 30 degrees); in a concave corner it may only droop a little, or it would touch the floor.
     target = clamp(0.8 * float(elevation), -0.5, 0.12)
