@@ -78,7 +78,7 @@ class SpiderTuning:
     turn_rate_foot_share: float = 0.45
     up_turn_deg: float = 12.0
     heading_turn_deg: float = 6.0
-    sense_every: int = 3
+    sense_every: int = 2
     sensor_trust_deg: float = 40.0
     wall_probe_ball: float = 1.6
     wall_ramp_ball: float = 0.9
