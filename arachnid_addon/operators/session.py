@@ -64,17 +64,21 @@ def prepare_key(scene, view_layer, rig) -> tuple:
 
     Cheap to compute (nothing is read from the meshes), so the preview can tell when its cache is stale.
     """
+    return _key_and_surface(scene, view_layer, rig)[0]
+
+
+def _key_and_surface(scene, view_layer, rig) -> tuple[tuple, list]:
     params = scene_io.spider_params(rig, scene)
     objects = scene_io.surface_objects(scene, view_layer, rig)
-    return (surface_key(objects), params, tuple(round(v, 7) for row in rig.matrix_world for v in row),
-            scene_io.scene_fps(scene), scene.frame_start)
+    key = (surface_key(objects), params, tuple(round(v, 7) for row in rig.matrix_world for v in row),
+           scene_io.scene_fps(scene), scene.frame_start)
+    return key, objects
 
 
 def prepare(scene, view_layer, depsgraph, rig) -> Prepared:
     """Validate ``rig``'s settings and surface and build its start state; raises InputError on bad input."""
-    key = prepare_key(scene, view_layer, rig)
+    key, objects = _key_and_surface(scene, view_layer, rig)
     params = key[1]
-    objects = scene_io.surface_objects(scene, view_layer, rig)
     world, _skey = world_for(depsgraph, objects)
     origin, forward, up = scene_io.rig_start(rig)
     near = world.surface.nearest(origin)

@@ -30,16 +30,8 @@ class IKSettings:
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross products of (N, 3) arrays (np.cross is several times slower for small N)."""
-    out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
-
-
-def _cross3n(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross products of broadcast (..., 3) arrays, one numpy pass per component."""
+    """Cross products of broadcast (..., 3) arrays, one numpy pass per component (np.cross is several
+    times slower on many small rows)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
@@ -174,7 +166,7 @@ class IKSolver:
             if it == iterations or not active.any():
                 break
             axes[:, 1], axes[:, 2] = pitch_axis, ey  # axes[:, 0] is the mount's Z: the yaw axis
-            J[:, :, 0:3] = np.transpose(_cross3n(axes, rel[:, None, :]), (0, 2, 1))
+            J[:, :, 0:3] = np.transpose(_cross(axes, rel[:, None, :]), (0, 2, 1))
             dy, dz = tip_y - chain_y[:, 0:4], tip_z - chain_z[:, 0:4]  # (N, 4) from each hinge to the tip
             J[:, :, 3:7] = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
             Jt = np.transpose(J, (0, 2, 1))

@@ -56,7 +56,7 @@ class PolygonTracker:
     def _ray_local(self, cand: np.ndarray, origin: np.ndarray, direction: np.ndarray, max_dist: float):
         """Möller–Trumbore against candidate triangles ``cand`` (K,); returns (index, distance) or None."""
         e1, e2 = self._e1[cand], self._e2[cand]
-        p = _cross(np.broadcast_to(direction, e2.shape), e2)
+        p = _cross(direction, e2)
         det = np.einsum("ij,ij->i", e1, p)
         ok = np.abs(det) > 1e-15
         inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)

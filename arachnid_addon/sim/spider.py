@@ -192,6 +192,7 @@ class World:
     surface: Surface
     tracker: PolygonTracker
     route_graph: object | None = None
+    rims: dict = field(default_factory=dict)  # rim KD-trees by sample spacing (see rim_points)
 
     @classmethod
     def build(cls, vertices: np.ndarray, triangles: np.ndarray) -> World:
@@ -204,7 +205,7 @@ class World:
         Built on first use (wandering spiders avoid walking off a terrain's edge onto its underside).
         """
         key = round(spacing, 9)
-        cache = self.__dict__.setdefault("_rims", {})
+        cache = self.rims
         if key not in cache:
             from mathutils.kdtree import KDTree
 
@@ -589,12 +590,26 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
         finish_pose(spider, state)
 
 
+def _first_crossing(surface: Surface, chain: np.ndarray, first: int, last: int):
+    """The first bone of a leg chain (K, 3) world, between points ``first`` and ``last``, that passes
+    through the surface: (index of the bone's end point, Hit), or None."""
+    for j in range(first, last):
+        seg = chain[j + 1] - chain[j]
+        length = norm3(seg)
+        if length > 1e-12:
+            hit = surface.ray(chain[j], seg / length, length)
+            if hit is not None:
+                return j + 1, hit
+    return None
+
+
 def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, targets, residual):
     """Legs that missed their target may have pushed the foot through the surface: re-aim those just
     outside the point where the distal leg meets the surface and solve them again (up to three rays per
     missing leg and round; a second round catches a foot the first re-aim left just short)."""
     scale = np.repeat([sp.S for sp in spiders], N_LEGS)
-    candidates = np.flatnonzero(residual > 0.004 * scale)
+    miss = np.repeat([sp.tuning.edge_miss_share for sp in spiders], N_LEGS)
+    candidates = np.flatnonzero(residual > miss * scale)
     for _round in range(2):
         if candidates.size == 0:
             break
@@ -602,19 +617,13 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
         redo = []
         for row, leg in enumerate(candidates.tolist()):
             state = states[leg // N_LEGS]
-            chain = state.origin + joints[row, 2:] @ state.frame.T  # knee, two inner joints, foot
-            for k in range(3):
-                seg = chain[k + 1] - chain[k]
-                length = float(norm3(seg))
-                if length < 1e-12:
-                    continue
-                hit = world.surface.ray(chain[k], seg / length, length)
-                if hit is not None:
-                    # The distal leg passes through the surface: aim the foot just outside where it does.
-                    outside = hit.point + hit.normal * (0.01 * scale[leg])
-                    targets[leg] = (outside - state.origin) @ state.frame
-                    redo.append(leg)
-                    break
+            crossing = _first_crossing(world.surface, state.origin + joints[row] @ state.frame.T, 2, 5)
+            if crossing is not None:
+                # The distal leg passes through the surface: aim the foot just outside where it does.
+                hit = crossing[1]
+                outside = hit.point + hit.normal * (0.01 * scale[leg])
+                targets[leg] = (outside - state.origin) @ state.frame
+                redo.append(leg)
         if not redo:
             break
         mask = np.zeros(len(angles), dtype=bool)
@@ -649,19 +658,14 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         rows = k * N_LEGS + legs
         world_joints = state.origin + solver.joints(rows, angles[rows]) @ state.frame.T
         for row, leg in enumerate(legs.tolist()):
-            for j in range(1, 4):  # coxa tip to knee, knee on, ... to the tibia tip
-                a, b = world_joints[row, j], world_joints[row, j + 1]
-                seg = b - a
-                length = norm3(seg)
-                hit = world.surface.ray(a, seg / length, length) if length > 1e-12 else None
-                if hit is not None:
-                    state.leg_blocked[leg] = not swinging[leg]
-                    if j + 1 <= 4:
-                        lifted = hit.point + hit.normal * (t.knee_clearance_share * spider.S)
-                        fix_rows.append(k * N_LEGS + leg)
-                        fix_joint.append(j + 1)
-                        fix_target.append((lifted - state.origin) @ state.frame)
-                    break
+            crossing = _first_crossing(world.surface, world_joints[row], 1, 4)  # coxa tip to tibia tip
+            if crossing is not None:
+                joint, hit = crossing
+                state.leg_blocked[leg] = not swinging[leg]
+                lifted = hit.point + hit.normal * (t.knee_clearance_share * spider.S)
+                fix_rows.append(k * N_LEGS + leg)
+                fix_joint.append(joint)
+                fix_target.append((lifted - state.origin) @ state.frame)
     if fix_rows:
         mask = np.zeros(len(angles), dtype=bool)
         mask[fix_rows] = True
@@ -669,7 +673,8 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         sub = solver.subset(mask)
         new, res = sub.clear_joint(angles[mask], targets[mask], np.asarray(fix_joint)[order],
                                    np.asarray(fix_target)[order])
-        keep = res <= residual[mask] + 0.004 * np.repeat([sp.S for sp in spiders], N_LEGS)[mask]
+        slack = np.repeat([sp.tuning.edge_miss_share * sp.S for sp in spiders], N_LEGS)
+        keep = res <= residual[mask] + slack[mask]
         idx = np.flatnonzero(mask)[keep]
         angles[idx], residual[idx] = new[keep], res[keep]
     return angles, residual
