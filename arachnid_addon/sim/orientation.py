@@ -37,65 +37,121 @@ class PolygonTracker:
         self._e1 = surface.vertices[surface.triangles[:, 1]] - self._a
         self._e2 = surface.vertices[surface.triangles[:, 2]] - self._a
 
-    def _neighbourhood(self, tri: int, rings: int) -> np.ndarray:
-        """Triangles within ``rings`` vertex rings of ``tri`` (cached: the map is static)."""
-        key = (tri, rings)
+    def _shell(self, tri: int, ring: int) -> np.ndarray:
+        """Triangles exactly ``ring`` vertex rings from ``tri`` (ring 1 includes ``tri`` itself), each once,
+        in the order the rings reach them (cached: the map is static)."""
+        key = (tri, ring)
         found = self._rings.get(key)
         if found is None:
-            # Triangles sharing a vertex with the last ring, ring by ring (duplicates are harmless).
+            # Triangles sharing a vertex with the last ring, ring by ring.
             off, ids = self._offsets, self._tri_ids
-            found = np.array([tri])
-            for _ in range(rings):
-                verts = np.unique(self._tris[found].ravel()).tolist()
-                found = np.concatenate([ids[off[v]:off[v + 1]] for v in verts])
+            previous = np.array([tri])
+            for r in range(ring):
+                verts = np.unique(self._tris[previous].ravel()).tolist()
+                reached = np.concatenate([ids[off[v]:off[v + 1]] for v in verts])
+                _, first = np.unique(reached, return_index=True)
+                reached = reached[np.sort(first)]  # each once, in first-reached order
+                # Rings are nested (a triangle shares its vertices with itself): the shell is what is new.
+                found = reached if r == 0 else reached[~np.isin(reached, previous)]
+                previous = reached
             if len(self._rings) > 200_000:
                 self._rings.clear()
             self._rings[key] = found
         return found
 
-    def _ray_local(self, cand: np.ndarray, origin: np.ndarray, direction: np.ndarray, max_dist: float):
-        """Möller–Trumbore against candidate triangles ``cand`` (K,); returns (index, distance) or None."""
+    def _rays_local(self, cand: np.ndarray, owner: np.ndarray, origins: np.ndarray, directions: np.ndarray,
+                    max_dist: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """Möller–Trumbore of many rays against their own candidate triangles, in one pass.
+
+        cand : (K,) triangle indices; owner : (K,) which ray (0..count-1) each candidate belongs to, in
+        ascending order; origins, directions : (count, 3); max_dist : (count,) metres.
+        Returns (index (count,) int, -1 for a miss; distance (count,) metres).
+        """
         e1, e2 = self._e1[cand], self._e2[cand]
-        p = _cross(direction, e2)
+        d = directions[owner]
+        p = _cross(d, e2)
         det = np.einsum("ij,ij->i", e1, p)
         ok = np.abs(det) > 1e-15
         inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        t_vec = origin - self._a[cand]
+        t_vec = origins[owner] - self._a[cand]
         u = np.einsum("ij,ij->i", t_vec, p) * inv
         q = _cross(t_vec, e1)
-        v = (q @ direction) * inv
+        v = np.einsum("ij,ij->i", q, d) * inv
         t = np.einsum("ij,ij->i", e2, q) * inv
-        good = ok & (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9) & (t > 0) & (t <= max_dist)
+        good = ok & (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9) & (t > 0) & (t <= max_dist[owner])
+        index = np.full(count, -1, dtype=np.int64)
+        dist = np.full(count, np.inf)
         if not good.any():
-            return None
-        k = np.argmin(np.where(good, t, np.inf))
-        return int(cand[k]), float(t[k])
+            return index, dist
+        t = np.where(good, t, np.inf)
+        starts = np.searchsorted(owner, np.arange(count))
+        present = starts < len(owner)
+        present[present] = owner[starts[present]] == np.arange(count)[present]
+        best = np.full(count, np.inf)
+        best[present] = np.minimum.reduceat(t, starts[present])
+        # The first candidate reaching its ray's nearest distance (ties: the ring's order).
+        at_best = np.flatnonzero(good & (t == best[owner]))
+        rays, first = np.unique(owner[at_best], return_index=True)
+        index[rays] = cand[at_best[first]]
+        dist[rays] = t[at_best[first]]
+        return index, dist
 
     def sense(self, origin: np.ndarray, up: np.ndarray, right: np.ndarray, tri: int, max_dist: float):
         """Find the polygon under ``origin`` (3,) along −``up`` (3,).
 
         Returns (Hit, scanned) where ``scanned`` says the scanning ray was needed, or (None, True).
         """
-        down = -up
-        if tri >= 0:
-            for rings in range(1, self.rings + 1):
-                found = self._ray_local(self._neighbourhood(tri, rings), origin, down, max_dist)
-                if found is not None:
-                    index, dist = found
-                    n = self._surface.normals[index]
-                    if np.dot(n, up) < 0:
-                        n = -n
-                    return Hit(origin + down * dist, n, index, dist), False
+        return self.sense_many(origin[None, :], up[None, :], right[None, :], [tri], [max_dist])[0]
+
+    def sense_many(self, origins: np.ndarray, ups: np.ndarray, rights: np.ndarray, tris, max_dists) -> list:
+        """:meth:`sense` for several bodies at once (the ring tests of all of them in one numpy pass).
+
+        origins, ups, rights : (N, 3); tris : N last-known triangle indices (-1: unknown); max_dists : N
+        metres. Returns N (Hit or None, scanned) pairs.
+        """
+        origins = np.asarray(origins, float)
+        downs = -np.asarray(ups, float)
+        max_dists = np.asarray(max_dists, float)
+        count = len(origins)
+        out: list = [None] * count
+        todo = [k for k in range(count) if tris[k] >= 0]
+        for ring in range(1, self.rings + 1):
+            if not todo:
+                break
+            shells = [self._shell(int(tris[k]), ring) for k in todo]
+            cand = np.concatenate(shells)
+            owner = np.repeat(np.arange(len(todo)), [len(s) for s in shells])
+            index, dist = self._rays_local(cand, owner, origins[todo], downs[todo], max_dists[todo], len(todo))
+            left = []
+            for row, k in enumerate(todo):
+                if index[row] < 0:
+                    left.append(k)
+                    continue
+                n = self._surface.normals[index[row]]
+                if n @ ups[k] < 0:
+                    n = -n
+                out[k] = (Hit(origins[k] + downs[k] * dist[row], n, int(index[row]), float(dist[row])), False)
+            todo = left
+        for k in range(count):
+            if out[k] is None:
+                out[k] = self._sense_bvh(origins[k], downs[k], rights[k], float(max_dists[k]))
+        return out
+
+    def _sense_bvh(self, origin: np.ndarray, down: np.ndarray, right: np.ndarray, max_dist: float):
+        """The whole surface's BVH straight down, then the scanning rays about ``right``."""
         hit = self._surface.ray(origin, down, max_dist)
         if hit is not None:
             return hit, False
-        for angle in np.deg2rad([15, 30, 45, 60, 75, 90, 110, 130, 150]):
+        for angle in _SCAN_ANGLES:
             for sign in (1.0, -1.0):
                 d = _rotate_axis(down, right, sign * angle)
                 hit = self._surface.ray(origin, d, max_dist * 1.5)
                 if hit is not None:
                     return hit, True
         return None, True
+
+
+_SCAN_ANGLES = np.deg2rad([15, 30, 45, 60, 75, 90, 110, 130, 150]).tolist()
 
 
 def slerp_unit(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:

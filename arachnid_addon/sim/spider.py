@@ -392,6 +392,36 @@ def _leg_strain(spider: Spider, state: SpiderState) -> float:
 
 def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
     """Behaviour, steering, locomotion and orientation of the body for one step of ``dt`` seconds."""
+    advance_bodies(world, [spider], [state], dt)
+
+
+def advance_bodies(world: World, spiders: list[Spider], states: list[SpiderState], dt: float) -> None:
+    """:func:`advance_body` for several spiders; the polygon sensor's ray tests run for all of them at once."""
+    moved = [_move_body(world, sp, st, dt) for sp, st in zip(spiders, states, strict=True)]
+    # The polygon test runs every other step, as in the paper ("every set number of simulation steps").
+    sensing = []
+    for k, (sp, st) in enumerate(zip(spiders, states, strict=True)):
+        st.steps += 1
+        every = sp.tuning.sense_every
+        if st.steps % every == 1 % every or st.tracker_tri < 0:
+            sensing.append(k)
+    if sensing:
+        found = world.tracker.sense_many(
+            [states[k].walker.center for k in sensing], [states[k].up.current for k in sensing],
+            [states[k].frame[:, 0] for k in sensing], [states[k].tracker_tri for k in sensing],
+            [3.0 * spiders[k].ball for k in sensing])
+        for k, (hit, _scanned) in zip(sensing, found, strict=True):
+            st = states[k]
+            st.tracker_normal = st.walker.normal if hit is None else hit.normal
+            if hit is not None:
+                st.tracker_tri = hit.index
+    for sp, st, (strain, speed) in zip(spiders, states, moved, strict=True):
+        _orient_body(world, sp, st, dt, strain, speed)
+
+
+def _move_body(world: World, spider: Spider, state: SpiderState, dt: float) -> tuple[float, float]:
+    """Behaviour, steering and the body's travel over the surface; returns the legs' strain (0..1) and
+    the speed (m/s)."""
     p = spider.params
     walking = norm3(state.velocity) > 0.2 * p.speed
     paused = pause_step(state.pause, p.pause, state.rng, dt, walking)
@@ -413,16 +443,16 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
     else:
         state.walker.settle(world.surface, 1)
     state.wander_heading = _rotate_between(state.wander_heading, old_normal, state.walker.normal)
-    # Orientation: polygon under the body (paper), a wall sensed ahead (forward probe), interpolation.
+    return strain, speed
+
+
+def _orient_body(world: World, spider: Spider, state: SpiderState, dt: float, strain: float,
+                 speed: float) -> None:
+    """Orientation after the body moved: the sensed polygon, a wall ahead, interpolation, the body frame."""
+    p = spider.params
+    t = spider.tuning
     up = state.up.current
     center = state.walker.center
-    # The polygon test runs every other step, as in the paper ("every set number of simulation steps").
-    state.steps += 1
-    if state.steps % t.sense_every == 1 % t.sense_every or state.tracker_tri < 0:
-        hit, _scanned = world.tracker.sense(center, up, state.frame[:, 0], state.tracker_tri, 3.0 * spider.ball)
-        state.tracker_normal = state.walker.normal if hit is None else hit.normal
-        if hit is not None:
-            state.tracker_tri = hit.index
     target = state.tracker_normal
     if np.dot(target, state.walker.normal) < math.cos(math.radians(t.sensor_trust_deg)):
         target = state.walker.normal
@@ -563,8 +593,8 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
     """
     if len(spiders) > 1:
         _crowd_push(spiders, states)
+    advance_bodies(world, spiders, states, dt)
     for spider, state in zip(spiders, states, strict=True):
-        advance_body(world, spider, state, dt)
         advance_legs(world, spider, state, dt)
     if solver is None:
         solver = spiders[0].solver if len(spiders) == 1 else IKSolver.concat([s.solver for s in spiders])
