@@ -163,3 +163,48 @@ def legs_to_lift(state: GaitState, offsets: np.ndarray, duty: float, moving: boo
         airborne[leg] = True
     state.done_cycle[lift & due] = cycle[lift & due]
     return lift
+
+
+def legs_to_lift_many(phase: np.ndarray, done_cycle: np.ndarray, swinging: np.ndarray, offsets: np.ndarray,
+                      duty: np.ndarray, moving: np.ndarray, reflex: np.ndarray, urgent: np.ndarray) -> np.ndarray:
+    """:func:`legs_to_lift` for N spiders at once (same rules, same result per spider).
+
+    phase, duty : (N,) cycles and shares; moving : (N,) bool; offsets : (N, 8) cycles;
+    done_cycle : (N, 8) int, updated in place; swinging, reflex, urgent : (N, 8) bool.
+    Returns (N, 8) bool, the legs that start a swing now.
+    """
+    leg_phase = phase[:, None] - offsets
+    cycle = np.floor(leg_phase).astype(np.int64)
+    frac = leg_phase - cycle
+    window = frac < np.minimum(1.0 - duty + 0.15, 0.6)[:, None]
+    fresh = cycle > done_cycle
+    due = moving[:, None] & window & fresh
+    want = (due | reflex) & ~swinging
+    missed = moving[:, None] & ~window & fresh & ~swinging
+    done_cycle[missed] = cycle[missed]
+    lift = np.zeros(swinging.shape, dtype=bool)
+    rows = np.flatnonzero(want.any(axis=1))
+    if rows.size == 0:
+        return lift
+    want, reflex_r, urgent_r = want[rows], reflex[rows], urgent[rows]
+    airborne = swinging[rows].copy()
+    waiting = reflex_r & ~swinging[rows]
+    # Reflex first, then by how far into the window a leg is; ties: back legs first. The legs are visited
+    # in that order, one rank at a time for all spiders.
+    urgency = np.where(reflex_r, 10.0, 0.0) + frac[rows] + 0.001 * (3 - WAVE_RANK)
+    # Legs that do not want to lift change nothing: only the wanted ones are visited (sorted last here).
+    order = np.argsort(np.where(want, -urgency, np.inf), axis=1)
+    picked = np.zeros_like(want)
+    at = np.arange(len(rows))
+    for rank in range(int(want.sum(axis=1).max())):
+        leg = order[:, rank]
+        near = NEIGHBOURS[leg]  # (M, 8)
+        # A leg that must step soon has priority: its neighbours do not start a routine swing meanwhile.
+        held = (airborne & near).any(axis=1) | (~reflex_r[at, leg] & (waiting & near).any(axis=1))
+        go = want[at, leg] & (~held | urgent_r[at, leg])
+        picked[at[go], leg[go]] = True
+        airborne[at[go], leg[go]] = True
+    lift[rows] = picked
+    done = lift & due
+    done_cycle[done] = cycle[done]
+    return lift

@@ -487,56 +487,127 @@ def _orient_body(world: World, spider: Spider, state: SpiderState, dt: float, st
 
 def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
     """Gait timing, stride targets and swing paths for one step (the IK comes after, batched)."""
-    p = spider.params
-    gs = spider.gait_settings
-    skel = spider.skeleton
-    speed = float(norm3(state.velocity))
-    # Feet must keep up with turning as well as travel: a turn on the spot moves them too.
-    t = spider.tuning
-    foot_speed = speed + abs(state.yaw_rate) * t.turn_rate_foot_share * spider.S
-    speed_share = foot_speed / spider.S
-    moving = foot_speed > 0.05 * max(p.speed, 1e-6) and foot_speed > 1e-6
-    duty = gait_mod.duty_factor(gs, speed_share)
-    freq = gait_mod.stride_frequency(gs, max(speed_share, 1e-3), p.stride)
-    freq = min(freq, (1.0 - duty) / gs.min_swing_s)  # a swing must fit in its window of the cycle
-    # Feet land on frames: a swing lasts a whole number of steps, and the cycle is fitted to it so the
-    # duty factor stays what the gait asks for.
-    swing_steps = max(2, round(clamp((1.0 - duty) / freq, gs.min_swing_s, gs.max_swing_s) / dt))
-    if moving:
-        freq = (1.0 - duty) / (swing_steps * dt)
-    offsets = gait_mod.phase_offsets(gs.pattern, duty)
-    g = state.gait
-    if moving:
-        g.phase += freq * dt
+    advance_legs_many(world, [spider], [state], dt)
+
+
+@dataclass
+class _LegConstants:
+    """The spiders' unchanging per-leg numbers, stacked: hips and neutral feet (N, 8, 3) body frame, metres;
+    reach (N, 8) metres; and the tuning thresholds (N, 1) in metres, for array-wide tests."""
+
+    spiders: list
+    hips: np.ndarray
+    neutral: np.ndarray
+    reach: np.ndarray
+    reflex_reach: np.ndarray
+    miss_reflex: np.ndarray
+    miss_urgent: np.ndarray
+    drift_still: np.ndarray
+
+
+_leg_constants_cache: list[_LegConstants] = []
+
+
+def _leg_constants(spiders: list[Spider]) -> _LegConstants:
+    cached = _leg_constants_cache[0] if _leg_constants_cache else None
+    if cached is not None and len(cached.spiders) == len(spiders) and all(
+            a is b for a, b in zip(cached.spiders, spiders, strict=True)):
+        return cached
+
+    def col(f):
+        return np.array([[f(sp)] for sp in spiders])
+
+    consts = _LegConstants(
+        list(spiders), np.array([sp.skeleton.hips for sp in spiders]),
+        np.array([sp.skeleton.neutral_feet for sp in spiders]), np.array([sp.reach for sp in spiders]),
+        np.array([sp.tuning.reach_reflex * sp.reach for sp in spiders]),
+        col(lambda sp: sp.tuning.miss_reflex_share * sp.S), col(lambda sp: sp.tuning.miss_urgent_share * sp.S),
+        col(lambda sp: sp.tuning.drift_still_share * sp.S))
+    _leg_constants_cache[:] = [consts]
+    return consts
+
+
+def advance_legs_many(world: World, spiders: list[Spider], states: list[SpiderState], dt: float) -> None:
+    """:func:`advance_legs` for N spiders: the swing and reflex bookkeeping runs on (N, 8) arrays, the
+    foothold search only for the legs that lift."""
+    n = len(states)
+    moving = np.zeros(n, dtype=bool)
+    duty, freq, swing_steps, foot_speed = np.empty(n), np.empty(n), np.empty(n, dtype=np.int64), np.empty(n)
+    offsets = np.empty((n, N_LEGS))
+    lag = np.empty((n, 1))
+    for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
+        p, gs, t = spider.params, spider.gait_settings, spider.tuning
+        speed = float(norm3(state.velocity))
+        # Feet must keep up with turning as well as travel: a turn on the spot moves them too.
+        fs = speed + abs(state.yaw_rate) * t.turn_rate_foot_share * spider.S
+        speed_share = fs / spider.S
+        mv = fs > 0.05 * max(p.speed, 1e-6) and fs > 1e-6
+        du = gait_mod.duty_factor(gs, speed_share)
+        fr = gait_mod.stride_frequency(gs, max(speed_share, 1e-3), p.stride)
+        fr = min(fr, (1.0 - du) / gs.min_swing_s)  # a swing must fit in its window of the cycle
+        # Feet land on frames: a swing lasts a whole number of steps, and the cycle is fitted to it so the
+        # duty factor stays what the gait asks for.
+        steps = max(2, round(clamp((1.0 - du) / fr, gs.min_swing_s, gs.max_swing_s) / dt))
+        if mv:
+            fr = (1.0 - du) / (steps * dt)
+            state.gait.phase += fr * dt
+        moving[k], duty[k], freq[k], swing_steps[k], foot_speed[k] = mv, du, fr, steps, fs
+        offsets[k] = gait_mod.phase_offsets(gs.pattern, du)
+        stride_len = fs / fr if mv else 0.0
+        S = spider.S
+        lag[k, 0] = max(t.drift_stride * stride_len, t.drift_min_share * S) + t.drift_slack_share * S
+    c = _leg_constants(spiders)
+    gaits = [st.gait for st in states]
+    swinging = np.array([g.swinging for g in gaits])
+    feet = np.array([st.feet for st in states])
     # Swinging feet move along their arcs; landed feet plant.
-    if g.swinging.any():
-        g.swing_t[g.swinging] += dt / g.swing_time[g.swinging]
-        idx = np.flatnonzero(g.swinging)
-        state.feet[idx] = swing_point(state.swing_start[idx], state.swing_ctrl[idx], state.swing_end[idx],
-                                      g.swing_t[idx])
-        landed = idx[g.swing_t[idx] >= 1.0 - 1e-9]
-        state.feet[landed] = state.swing_end[landed]
-        state.foot_normals[landed] = state.swing_end_normal[landed]
-        g.swinging[landed] = False
+    if swinging.any():
+        swing_t = np.array([g.swing_t for g in gaits])
+        swing_time = np.array([g.swing_time for g in gaits])
+        swing_end = np.array([st.swing_end for st in states])
+        swing_t[swinging] += dt / swing_time[swinging]
+        feet[swinging] = swing_point(np.array([st.swing_start for st in states])[swinging],
+                                     np.array([st.swing_ctrl for st in states])[swinging], swing_end[swinging],
+                                     swing_t[swinging])
+        landed = swinging & (swing_t >= 1.0 - 1e-9)
+        feet[landed] = swing_end[landed]
+        swinging &= ~landed
+        for k, (state, g) in enumerate(zip(states, gaits, strict=True)):
+            g.swing_t[:] = swing_t[k]
+            g.swinging[:] = swinging[k]
+            state.feet[:] = feet[k]
+            if landed[k].any():
+                state.foot_normals[landed[k]] = state.swing_end_normal[landed[k]]
     # Reflex: planted feet near the end of their reach, or far behind where they should be.
-    hips_world = state.origin + skel.hips @ state.frame.T
+    origins = np.array([st.origin for st in states])[:, None, :]
+    frames_t = np.array([st.frame for st in states]).transpose(0, 2, 1)
+    hips_world = origins + np.matmul(c.hips, frames_t)
+    to_hip = feet - hips_world
+    dist = np.sqrt(np.einsum("nij,nij->ni", to_hip, to_hip))
+    stretch = dist / c.reach
+    to_neutral = feet - (origins + np.matmul(c.neutral, frames_t))
+    drift = np.sqrt(np.einsum("nij,nij->ni", to_neutral, to_neutral))
+    blocked = np.array([st.leg_blocked for st in states])
+    residual = np.array([st.residual for st in states])
+    reflex = ~swinging & (blocked | (dist > c.reflex_reach) | (residual > c.miss_reflex) | (drift > lag))
+    reflex &= moving[:, None] | (drift > c.drift_still)
+    urgent = (blocked | (residual > c.miss_urgent)) & ~swinging
+    done_cycle = np.array([g.done_cycle for g in gaits])
+    lift = gait_mod.legs_to_lift_many(np.array([g.phase for g in gaits]), done_cycle, swinging, offsets, duty,
+                                      moving, reflex, urgent)
+    for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
+        state.stretch = stretch[k]
+        state.gait.done_cycle[:] = done_cycle[k]
+        if lift[k].any():
+            _lift_legs(world, spider, state, np.flatnonzero(lift[k]), hips_world[k], dt, bool(moving[k]),
+                       float(duty[k]), float(freq[k]), int(swing_steps[k]))
+
+
+def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarray, hips_world: np.ndarray,
+               dt: float, moving: bool, duty: float, freq: float, swing_steps: int) -> None:
+    """Start the swings of ``legs``: a foothold ahead for each, and the arc to it (hips_world (8, 3))."""
+    skel, t, g = spider.skeleton, spider.tuning, state.gait
     reach = spider.reach
-    to_hip = state.feet - hips_world
-    dist = np.sqrt(np.einsum("ij,ij->i", to_hip, to_hip))
-    state.stretch = dist / reach
-    to_neutral = state.feet - (state.origin + skel.neutral_feet @ state.frame.T)
-    drift = np.sqrt(np.einsum("ij,ij->i", to_neutral, to_neutral))
-    stride_len = foot_speed / freq if moving else 0.0
-    S = spider.S
-    lag = max(t.drift_stride * stride_len, t.drift_min_share * S) + t.drift_slack_share * S
-    reflex = ~g.swinging & (state.leg_blocked | (dist > t.reach_reflex * reach)
-                            | (state.residual > t.miss_reflex_share * S) | (drift > lag))
-    if not moving:
-        reflex &= drift > t.drift_still_share * S
-    urgent = (state.leg_blocked | (state.residual > t.miss_urgent_share * S)) & ~g.swinging
-    lift = gait_mod.legs_to_lift(g, offsets, duty, moving, reflex, urgent=urgent)
-    if not lift.any():
-        return
     swing_time = swing_steps * dt
     stance_time = duty / freq if moving else 0.0
     lead = state.velocity * (swing_time + 0.5 * stance_time)
@@ -545,7 +616,7 @@ def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) ->
     # Turning: aim where the neutral foot will be once the body has turned on.
     yaw = clamp(state.yaw_rate * (swing_time + 0.5 * stance_time), -0.6, 0.6)
     future_frame = body_frame(up, _rotate_axis(state.frame[:, 1], up, yaw), state.frame[:, 1])
-    for leg in np.flatnonzero(lift):
+    for leg in legs.tolist():
         offset = future_frame @ skel.neutral_feet[leg] + lead
         hip_future = future_origin + future_frame @ skel.hips[leg]
         # The prediction is a straight line: at a wall it can end inside the geometry. Then judge the
@@ -594,8 +665,7 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
     if len(spiders) > 1:
         _crowd_push(spiders, states)
     advance_bodies(world, spiders, states, dt)
-    for spider, state in zip(spiders, states, strict=True):
-        advance_legs(world, spider, state, dt)
+    advance_legs_many(world, spiders, states, dt)
     if solver is None:
         solver = spiders[0].solver if len(spiders) == 1 else IKSolver.concat([s.solver for s in spiders])
     angles = np.concatenate([s.angles for s in states])
