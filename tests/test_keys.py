@@ -74,7 +74,11 @@ def _channels(seed=0):
         for i in range(4):
             out[(f"{base}.rotation_quaternion", i)] = quat[:, i]
     out[('["contact_L1"]', 0)] = (rng.uniform(size=n) > 0.5).astype(float)
+    out[('pose.bones["B"].location', 2)] = np.full(n, 0.3)  # held still, like a hinge's other axes
     return out
+
+
+CONSTANT = {('pose.bones["B"].location', 2)}
 
 
 def _as_list(channels):
@@ -153,7 +157,9 @@ def test_fcurves_grouped_and_linear(clean_scene):
     assert groups[("location", 2)] == "Object"
     assert groups[('["contact_L1"]', 0)] == "Arachnid"
     for fc in fcurves:
-        assert len(fc.keyframe_points) == FRAMES.size
+        # A channel held still is one key (it evaluates the same on every frame, tested above).
+        expected = 1 if (fc.data_path, fc.array_index) in CONSTANT else FRAMES.size
+        assert len(fc.keyframe_points) == expected
         assert {kp.interpolation for kp in fc.keyframe_points} == {'LINEAR'}
 
 

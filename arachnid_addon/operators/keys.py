@@ -119,13 +119,21 @@ def _new_fcurve_factory(action: bpy.types.Action, obj: bpy.types.Object):
 
 
 def _fill_fcurve(fcurve: bpy.types.FCurve, frames: np.ndarray, values: np.ndarray, linear: int) -> None:
-    """Write all keys of one fcurve in bulk, with linear interpolation."""
+    """Write all keys of one fcurve in bulk, with linear interpolation.
+
+    A channel that holds one value throughout (as stored: float32) gets a single key at the first frame:
+    it evaluates the same on every frame (an fcurve extrapolates its end keys flat), and about 40 % of a
+    spider's channels are such (hinge axes, the chelicerae, the palps outside pauses).
+    """
+    stored = values.astype(np.float32)
+    if np.all(stored == stored[0]):
+        frames, stored = frames[:1], stored[:1]
     count = frames.size
     points = fcurve.keyframe_points
     points.add(count)
     co = np.empty(2 * count, dtype=np.float32)
     co[0::2] = frames
-    co[1::2] = values
+    co[1::2] = stored
     points.foreach_set("co", co)
     try:
         points.foreach_set("interpolation", np.full(count, linear, dtype=np.int32))
