@@ -251,7 +251,7 @@ def test_reorientation_restarts_toward_a_new_target_and_respects_the_turn_limit(
     assert up.elapsed == 0.0
     for _ in range(48):
         up.step(1 / 24, np.deg2rad(12.0))
-    np.testing.assert_allclose(up.current, [0.0, 1.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(up.current, [0.0, 1.0, 0.0], atol=1e-6)  # single-precision Vectors
 
 
 def test_surface_refuses_bad_input_and_drops_degenerate_triangles():

@@ -1,7 +1,8 @@
 """Keeping the body parallel to the surface: the paper's polygon sensor, a forward wall probe, and the
 interpolated re-orientation that restarts toward each new target.
 
-Vectors are world-space (3,) numpy arrays; angles radians; times seconds.
+The polygon sensor works on numpy arrays (many triangles at once); the per-body vectors (up, headings)
+are mathutils Vectors. World space; angles radians; times seconds.
 """
 
 from __future__ import annotations
@@ -10,9 +11,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from mathutils import Quaternion, Vector
 
 from .ik import _cross
-from .surface import Hit, Surface, _rotate_axis, clamp, cross3, norm3
+from .surface import Hit, Surface, _rotate_axis, clamp
 
 
 class PolygonTracker:
@@ -154,25 +156,26 @@ class PolygonTracker:
 _SCAN_ANGLES = np.deg2rad([15, 30, 45, 60, 75, 90, 110, 130, 150]).tolist()
 
 
-def slerp_unit(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
+def slerp_unit(a: Vector, b: Vector, t: float) -> Vector:
     """Spherical interpolation between unit vectors ``a`` and ``b`` (3,), ``t`` in [0, 1]."""
-    c = clamp(float(np.dot(a, b)), -1.0, 1.0)
-    angle = np.arccos(c)
+    angle = math.acos(clamp(a.dot(b), -1.0, 1.0))
     if angle < 1e-6:
         return b.copy()
-    if angle > np.pi - 1e-4:
+    if angle > math.pi - 1e-4:
         # Opposite vectors: turn about any perpendicular axis.
-        axis = cross3(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(axis) < 1e-6:
-            axis = cross3(a, [0.0, 1.0, 0.0])
-        return _rotate_axis(a, axis / np.linalg.norm(axis), angle * t)
-    s = np.sin(angle)
-    return (np.sin((1 - t) * angle) * a + np.sin(t * angle) * b) / s
+        axis = a.cross(_X)
+        if axis.length < 1e-6:
+            axis = a.cross(_Y)
+        return Quaternion(axis.normalized(), angle * t) @ a
+    s = math.sin(angle)
+    return (math.sin((1 - t) * angle) * a + math.sin(t * angle) * b) / s
 
+
+_X, _Y = Vector((1.0, 0.0, 0.0)), Vector((0.0, 1.0, 0.0))
 
 EASINGS = {
     "LINEAR": lambda t: t,
-    "COSINE": lambda t: 0.5 - 0.5 * np.cos(np.pi * t),
+    "COSINE": lambda t: 0.5 - 0.5 * math.cos(math.pi * t),
     "SMOOTH": lambda t: t * t * (3.0 - 2.0 * t),
 }
 
@@ -186,78 +189,93 @@ class UpInterpolator:
 
     Attributes
     ----------
-    current, start, target : (3,) unit vectors.  elapsed, duration : seconds.
+    current, start, target : unit mathutils Vectors (3,).  elapsed, duration : seconds.
     """
 
-    current: np.ndarray
-    start: np.ndarray
-    target: np.ndarray
+    current: Vector
+    start: Vector
+    target: Vector
     elapsed: float = 0.0
     duration: float = 0.0
     mode: str = "SMOOTH"
     base_time: float = 0.2
-    retarget_rad: float = np.deg2rad(1.0)
-    drift_rad: float = np.deg2rad(8.0)
+    retarget_rad: float = math.radians(1.0)
+    drift_rad: float = math.radians(8.0)
 
     @classmethod
-    def at(cls, up: np.ndarray, mode: str = "SMOOTH", base_time: float = 0.2) -> UpInterpolator:
+    def at(cls, up, mode: str = "SMOOTH", base_time: float = 0.2) -> UpInterpolator:
+        """Resting at ``up`` (3,), any sequence."""
+        up = Vector(up)
         return cls(up.copy(), up.copy(), up.copy(), 0.0, 0.0, mode, base_time)
 
-    def set_target(self, target: np.ndarray) -> None:
+    def set_target(self, target) -> None:
         """Aim at ``target`` (3,) unit; restarts the interpolation when it differs from the current target.
 
         A target that only drifts (less than ``drift_rad`` from the last, as when rolling over a rounded
         edge) is followed without restarting, so the ease-in does not make a moving target lag.
         """
-        moved = math.acos(clamp(float(np.dot(target, self.target)), -1.0, 1.0))
+        target = Vector(target)
+        moved = math.acos(clamp(target.dot(self.target), -1.0, 1.0))
         if moved < self.retarget_rad:
             return
         if moved < self.drift_rad:
-            self.target = target.copy()
+            self.target = target
             return
-        angle = math.acos(clamp(float(np.dot(target, self.current)), -1.0, 1.0))
+        angle = math.acos(clamp(target.dot(self.current), -1.0, 1.0))
         self.start = self.current.copy()
-        self.target = target.copy()
+        self.target = target
         self.elapsed = 0.0
-        self.duration = self.base_time * max(1.0, angle / np.deg2rad(45.0))
+        self.duration = self.base_time * max(1.0, angle / math.radians(45.0))
 
-    def step(self, dt: float, max_turn: float) -> np.ndarray:
+    def step(self, dt: float, max_turn: float) -> Vector:
         """Advance ``dt`` seconds, turning at most ``max_turn`` radians; returns the new current up."""
         self.elapsed += dt
         t = 1.0 if self.duration <= 0 else min(1.0, self.elapsed / self.duration)
         want = slerp_unit(self.start, self.target, float(EASINGS[self.mode](t)))
-        angle = math.acos(clamp(float(np.dot(want, self.current)), -1.0, 1.0))
+        angle = math.acos(clamp(want.dot(self.current), -1.0, 1.0))
         if angle > max_turn:
             want = slerp_unit(self.current, want, max_turn / angle)
-        self.current = want / norm3(want)
+        self.current = want.normalized()
         return self.current
 
 
-def wall_ahead(surface: Surface, origin: np.ndarray, forward: np.ndarray, up: np.ndarray,
-               distance: float) -> Hit | None:
+_COS_WALL = math.cos(math.radians(25.0))
+
+
+def wall_ahead(surface: Surface, origin: Vector, forward: Vector, up: Vector, distance: float) -> Hit | None:
     """The forward probe: a surface ahead within ``distance`` metres that is steeper than 25° to ``up``.
 
     Senses walls before the body reaches them, so it turns up concave corners (the inside of a cube).
     """
     hit = surface.ray(origin, forward, distance)
-    if hit is None or np.dot(hit.normal, up) > np.cos(np.deg2rad(25.0)):
+    if hit is None:
+        return None
+    n = hit.normal
+    if float(n[0]) * up[0] + float(n[1]) * up[1] + float(n[2]) * up[2] > _COS_WALL:
         return None
     return hit
 
 
-def body_frame(up: np.ndarray, forward_hint: np.ndarray, previous_forward: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation with columns right, forward, up: the body frame in world space.
+def frame_axes(up: Vector, forward_hint: Vector, previous_forward: Vector) -> tuple[Vector, Vector, Vector]:
+    """The body frame's right, forward and up axes (unit Vectors) for a unit ``up``.
 
     ``forward_hint`` is projected onto the plane of ``up``; when it is too short (standing still, or
     heading along ``up``), the previous forward is projected instead.
     """
-    f = forward_hint - np.dot(forward_hint, up) * up
-    if norm3(f) < 1e-6:
-        f = previous_forward - np.dot(previous_forward, up) * up
-    if norm3(f) < 1e-6:
-        f = cross3(up, [1.0, 0.0, 0.0])
-        if norm3(f) < 1e-6:
-            f = cross3(up, [0.0, 1.0, 0.0])
-    f = f / norm3(f)
-    r = cross3(f, up)
-    return np.stack([r, f, up], axis=1)
+    f = forward_hint - forward_hint.dot(up) * up
+    if f.length < 1e-6:
+        f = previous_forward - previous_forward.dot(up) * up
+    if f.length < 1e-6:
+        f = up.cross(_X)
+        if f.length < 1e-6:
+            f = up.cross(_Y)
+    f = f.normalized()
+    return f.cross(up), f, up
+
+
+def body_frame(up, forward_hint, previous_forward) -> np.ndarray:
+    """(3, 3) rotation with columns right, forward, up: the body frame in world space (see :func:`frame_axes`).
+
+    Takes (3,) numpy arrays or Vectors.
+    """
+    return np.array(frame_axes(Vector(up), Vector(forward_hint), Vector(previous_forward))).T

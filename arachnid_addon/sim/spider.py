@@ -13,15 +13,16 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from mathutils import Vector
 
 from . import gait as gait_mod
 from .behaviour import PauseSettings, PauseState, pause_step
 from .ik import IKSolver
-from .orientation import PolygonTracker, UpInterpolator, body_frame, slerp_unit, wall_ahead
+from .orientation import PolygonTracker, UpInterpolator, body_frame, frame_axes, slerp_unit, wall_ahead
 from .skeleton import BACK_LEGS, FRONT_LEGS, LEG_NAMES, N_LEGS, Skeleton, build_skeleton, leg_fk
 from .steering import SteeringSettings, arrive_velocity, integrate, tangent, wander_turn, wander_velocity
 from .stepping import find_foothold, swing_control, swing_point
-from .surface import Surface, Walker, _rotate_axis, _rotate_between, clamp, cross3, norm3
+from .surface import Surface, Walker, _rotate_axis, clamp, norm3
 
 
 @dataclass(frozen=True)
@@ -122,17 +123,21 @@ class SpiderParams:
 
 @dataclass
 class SpiderState:
-    """Everything about one spider that changes from frame to frame (world space, metres, seconds)."""
+    """Everything about one spider that changes from frame to frame (world space, metres, seconds).
+
+    The body's single vectors (velocity, headings, normals) are mathutils Vectors; per-leg data, the
+    frame and the origin are numpy arrays.
+    """
 
     time: float
     walker: Walker
-    velocity: np.ndarray
+    velocity: Vector  # (3,) m/s
     up: UpInterpolator
     frame: np.ndarray  # (3, 3) body rotation, columns right / forward / up
     origin: np.ndarray  # (3,) the point under the body on the surface: the rig's root bone
     tracker_tri: int
-    tracker_normal: np.ndarray  # (3,) normal of the polygon under the body, from the last sensing
-    wander_heading: np.ndarray  # (3,) unit, where wandering heads; carried over edges with the body
+    tracker_normal: Vector  # (3,) normal of the polygon under the body, from the last sensing
+    wander_heading: Vector  # (3,) unit, where wandering heads; carried over edges with the body
     wander_omega: float  # rad/s, the wander heading's current turn rate
     gait: gait_mod.GaitState
     feet: np.ndarray  # (8, 3) foot targets (planted: where they landed)
@@ -148,7 +153,7 @@ class SpiderState:
     rng: np.random.Generator
     steps: int = 0
     leg_blocked: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS, dtype=bool))  # bones through a surface
-    crowd_push: np.ndarray = field(default_factory=lambda: np.zeros(3))  # separation from other spiders
+    crowd_push: Vector = field(default_factory=lambda: Vector((0.0, 0.0, 0.0)))  # separation from others
     stretch: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS))  # foot-hip distance / reach
     yaw_rate: float = 0.0  # rad/s about the body up, signed (counter-clockwise seen from above)
     arrived: bool = False
@@ -264,10 +269,9 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
     position = np.asarray(position, float)
     walker = Walker.drop(surface, position, spider.ball, up_hint)
     up = walker.normal.copy()
-    fwd = np.array(forward if forward is not None else (0.0, 1.0, 0.0), float)
-    frame = body_frame(up, fwd, cross3(up, [1.0, 0.0, 0.0]) + cross3(up, [0.0, 1.0, 0.0]))
-    center = walker.center - (spider.ball - spider.h) * up
-    origin = center - spider.h * up
+    fwd = Vector(forward if forward is not None else (0.0, 1.0, 0.0))
+    frame = body_frame(up, fwd, up.cross(_X) + up.cross(_Y))
+    origin = np.array(walker.center - spider.ball * up)  # the body centre is h above this
     skel = spider.skeleton
     feet = np.empty((N_LEGS, 3))
     normals = np.empty((N_LEGS, 3))
@@ -282,9 +286,9 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
         normals[leg] = hit.normal
     rng = np.random.default_rng(spider.params.seed)
     state = SpiderState(
-        time=0.0, walker=walker, velocity=np.zeros(3), up=UpInterpolator.at(up, spider.params.orient_interp,
-                                                                             spider.params.orient_time),
-        frame=frame, origin=origin, tracker_tri=-1, tracker_normal=up.copy(), wander_heading=frame[:, 1].copy(),
+        time=0.0, walker=walker, velocity=Vector((0.0, 0.0, 0.0)),
+        up=UpInterpolator.at(up, spider.params.orient_interp, spider.params.orient_time),
+        frame=frame, origin=origin, tracker_tri=-1, tracker_normal=up.copy(), wander_heading=Vector(frame[:, 1]),
         wander_omega=0.0, gait=gait_mod.GaitState(),
         feet=feet, foot_normals=normals, swing_start=feet.copy(), swing_ctrl=feet.copy(), swing_end=feet.copy(),
         swing_end_normal=normals.copy(), angles=skel.rest_angles.copy(), residual=np.zeros(N_LEGS),
@@ -293,7 +297,7 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
     if spider.params.target is not None:
         from .route import PathFollower
 
-        path = world.route(walker.ground, np.asarray(spider.params.target, float),
+        path = world.route(np.array(walker.ground), np.asarray(spider.params.target, float),
                            spider.tuning.route_reach_share * spider.S)
         state.route_found = path is not None
         if path is not None:
@@ -303,55 +307,60 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
     return state
 
 
+_X, _Y = Vector((1.0, 0.0, 0.0)), Vector((0.0, 1.0, 0.0))
+_ZERO = Vector((0.0, 0.0, 0.0))
+
+
 def _to_body(state: SpiderState, points: np.ndarray) -> np.ndarray:
     """World points (N, 3) into the body frame of ``state``."""
     return (points - state.origin) @ state.frame
 
 
-def _desired_velocity(world: World, spider: Spider, state: SpiderState, dt: float, paused: bool) -> np.ndarray:
+def _desired_velocity(world: World, spider: Spider, state: SpiderState, dt: float, paused: bool) -> Vector:
     p = spider.params
     n = state.walker.normal
     if paused or state.arrived:
-        return np.zeros(3)
+        return _ZERO.copy()
     if p.target is not None:
         if state.follower is None:
-            return np.zeros(3)  # no route over the surface: stay put rather than walk through things
+            return _ZERO.copy()  # no route over the surface: stay put rather than walk through things
         ground = state.walker.ground
-        ahead = state.follower.lookahead(ground, p.steering.lookahead_share * spider.S)
-        remaining = state.follower.remaining(ground)
+        here = np.array(ground)
+        ahead = state.follower.lookahead(here, p.steering.lookahead_share * spider.S)
+        remaining = state.follower.remaining(here)
         if remaining <= p.steering.arrive_tolerance_share * spider.S:
             state.arrived = True
-            return np.zeros(3)
-        return arrive_velocity(tangent(ahead - ground, n), remaining, p.speed, spider.S, p.steering)
+            return _ZERO.copy()
+        return arrive_velocity(tangent(Vector(ahead) - ground, n), remaining, p.speed, spider.S, p.steering)
     state.wander_omega, turn = wander_turn(state.wander_omega, state.rng, dt, p.wander_size, p.wander_rate,
                                            p.wander_bias)
     desired = wander_velocity(state.wander_heading, n, turn, p.speed)
-    if norm3(desired) < 1e-12:
-        desired = wander_velocity(state.frame[:, 1], n, turn, p.speed)
+    if desired.length < 1e-12:
+        desired = wander_velocity(Vector(state.frame[:, 1]), n, turn, p.speed)
     desired = _contain(world, spider, state, desired, n)
     desired = _leave_edge(state, desired, n)
-    state.wander_heading = desired / max(norm3(desired), 1e-12)
+    state.wander_heading = desired / max(desired.length, 1e-12)
     return desired
 
 
-def _leave_edge(state: SpiderState, desired: np.ndarray, n: np.ndarray) -> np.ndarray:
+def _leave_edge(state: SpiderState, desired: Vector, n: Vector) -> Vector:
     """A wandering spider does not walk along a sharp edge astride it: heading along an edge it is
     rolling over, it steps back onto the face its body stands on."""
     face = state.up.current
-    toward = face - float(face @ n) * n  # tangent direction that rolls the walker back onto that face
-    lean = norm3(toward)
-    speed = norm3(desired)
+    toward = face - face.dot(n) * n  # tangent direction that rolls the walker back onto that face
+    lean = toward.length
+    speed = desired.length
     if lean < 0.26 or speed < 1e-12:  # within 15 degrees of the face: not astride an edge
         return desired
     toward /= lean
     heading = desired / speed
-    if abs(float(heading @ toward)) > 0.35:
+    if abs(heading.dot(toward)) > 0.35:
         return desired  # crossing the edge, not following it
     steered = heading + 0.6 * toward
-    return steered / norm3(steered) * speed
+    return steered / steered.length * speed
 
 
-def _contain(world: World, spider: Spider, state: SpiderState, desired: np.ndarray, n: np.ndarray) -> np.ndarray:
+def _contain(world: World, spider: Spider, state: SpiderState, desired: Vector, n: Vector) -> Vector:
     """Reynolds' containment: a wandering spider turns back from an open border (a terrain's rim)
     ahead of it instead of crawling over the edge onto the underside."""
     rims = world.rim_points(spider.tuning.rim_spacing_share * spider.S)
@@ -362,32 +371,31 @@ def _contain(world: World, spider: Spider, state: SpiderState, desired: np.ndarr
     co, _index, dist = rims.find(ground)
     if co is None or dist > radius:
         return desired
-    away = tangent(ground - np.array(co), n)
-    length = norm3(away)
+    away = tangent(ground - co, n)
+    length = away.length
     if length < 1e-9:
         return desired
     away /= length
-    speed = norm3(desired)
+    speed = desired.length
     heading = desired / max(speed, 1e-12)
-    if float(heading @ away) > 0.3:
+    if heading.dot(away) > 0.3:
         return desired  # already heading inward
     weight = clamp((radius - dist) / (0.8 * radius), 0.0, 1.0)
     steered = heading * (1.0 - weight) + away * weight
-    return steered / max(norm3(steered), 1e-12) * speed
+    return steered / max(steered.length, 1e-12) * speed
 
 
-def _leg_strain(spider: Spider, state: SpiderState) -> float:
-    """0..1: how close the worst planted foot is to leaving its reach (or how far the IK missed it).
-
-    Uses the stretch the legs' bookkeeping measured at the end of the last step (same body, same feet).
-    """
-    planted = ~state.gait.swinging
-    if not planted.any():
-        return 0.0
-    t = spider.tuning
-    strain = np.clip((state.stretch - t.strain_start) / t.strain_span, 0.0, 1.0)
-    miss = np.clip(state.residual / (t.miss_strain_share * spider.S), 0.0, 1.0)
-    return float(np.max(np.maximum(strain, miss)[planted]))
+def _leg_strains(spiders: list[Spider], states: list[SpiderState]) -> np.ndarray:
+    """(N,) 0..1 per spider: how close its worst planted foot is to leaving its reach (or how far the IK
+    missed it). Uses the stretch the legs' bookkeeping measured at the end of the last step (same body,
+    same feet)."""
+    c = _leg_constants(spiders)
+    planted = ~np.array([st.gait.swinging for st in states])
+    stretch = np.array([st.stretch for st in states])
+    residual = np.array([st.residual for st in states])
+    strain = np.clip((stretch - c.strain_start) / c.strain_span, 0.0, 1.0)
+    miss = np.clip(residual / c.miss_strain, 0.0, 1.0)
+    return np.where(planted, np.maximum(strain, miss), 0.0).max(axis=1)
 
 
 def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
@@ -397,7 +405,8 @@ def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) ->
 
 def advance_bodies(world: World, spiders: list[Spider], states: list[SpiderState], dt: float) -> None:
     """:func:`advance_body` for several spiders; the polygon sensor's ray tests run for all of them at once."""
-    moved = [_move_body(world, sp, st, dt) for sp, st in zip(spiders, states, strict=True)]
+    strains = _leg_strains(spiders, states).tolist()
+    speeds = [_move_body(world, sp, st, dt, strain) for sp, st, strain in zip(spiders, states, strains, strict=True)]
     # The polygon test runs every other step, as in the paper ("every set number of simulation steps").
     sensing = []
     for k, (sp, st) in enumerate(zip(spiders, states, strict=True)):
@@ -412,38 +421,40 @@ def advance_bodies(world: World, spiders: list[Spider], states: list[SpiderState
             [3.0 * spiders[k].ball for k in sensing])
         for k, (hit, _scanned) in zip(sensing, found, strict=True):
             st = states[k]
-            st.tracker_normal = st.walker.normal if hit is None else hit.normal
+            st.tracker_normal = st.walker.normal if hit is None else Vector(hit.normal)
             if hit is not None:
                 st.tracker_tri = hit.index
-    for sp, st, (strain, speed) in zip(spiders, states, moved, strict=True):
+    for sp, st, strain, speed in zip(spiders, states, strains, speeds, strict=True):
         _orient_body(world, sp, st, dt, strain, speed)
 
 
-def _move_body(world: World, spider: Spider, state: SpiderState, dt: float) -> tuple[float, float]:
-    """Behaviour, steering and the body's travel over the surface; returns the legs' strain (0..1) and
-    the speed (m/s)."""
+def _move_body(world: World, spider: Spider, state: SpiderState, dt: float, strain: float) -> float:
+    """Behaviour, steering and the body's travel over the surface; returns the speed (m/s).
+
+    ``strain`` (0..1) is how close the legs are to leaving their reach: the body waits for them.
+    """
     p = spider.params
-    walking = norm3(state.velocity) > 0.2 * p.speed
+    walking = state.velocity.length > 0.2 * p.speed
     paused = pause_step(state.pause, p.pause, state.rng, dt, walking)
     desired = _desired_velocity(world, spider, state, dt, paused)
-    if not (paused or state.arrived) and state.crowd_push.any():
-        push = tangent(state.crowd_push, state.walker.normal)
-        desired = desired + push * (p.tuning.crowd_push_gain * p.speed)
+    walker = state.walker
+    if not (paused or state.arrived) and state.crowd_push.length_squared > 0.0:
+        desired = desired + tangent(state.crowd_push, walker.normal) * (p.tuning.crowd_push_gain * p.speed)
     # The body waits for its legs: when a planted foot is near the end of its reach, slow down and turn less.
-    strain = _leg_strain(spider, state)
     t = spider.tuning
     desired = desired * (1.0 - t.strain_speed * strain)
-    state.velocity = integrate(state.velocity, desired, state.walker.normal, dt, p.speed, p.steering,
+    state.velocity = integrate(state.velocity, desired, walker.normal, dt, p.speed, p.steering,
                                turn_scale=1.0 - t.strain_turn * strain)
-    speed = float(norm3(state.velocity))
-    old_normal = state.walker.normal
+    speed = state.velocity.length
+    old_normal = walker.normal
     if speed > 1e-9:
-        direction = state.walker.advance(world.surface, state.velocity / speed, speed * dt)
+        direction = walker.advance(world.surface, state.velocity / speed, speed * dt)
         state.velocity = direction * speed
     else:
-        state.walker.settle(world.surface, 1)
-    state.wander_heading = _rotate_between(state.wander_heading, old_normal, state.walker.normal)
-    return strain, speed
+        walker.settle(world.surface, 1)
+    if old_normal.dot(walker.normal) < 1.0 - 1e-12:
+        state.wander_heading = old_normal.rotation_difference(walker.normal) @ state.wander_heading
+    return speed
 
 
 def _orient_body(world: World, spider: Spider, state: SpiderState, dt: float, strain: float,
@@ -451,37 +462,38 @@ def _orient_body(world: World, spider: Spider, state: SpiderState, dt: float, st
     """Orientation after the body moved: the sensed polygon, a wall ahead, interpolation, the body frame."""
     p = spider.params
     t = spider.tuning
+    walker = state.walker
     up = state.up.current
-    center = state.walker.center
+    center = walker.center
     target = state.tracker_normal
-    if np.dot(target, state.walker.normal) < math.cos(math.radians(t.sensor_trust_deg)):
-        target = state.walker.normal
-    heading = state.velocity / speed if speed > 1e-9 else state.frame[:, 1]
+    if target.dot(walker.normal) < math.cos(math.radians(t.sensor_trust_deg)):
+        target = walker.normal
+    previous_forward = Vector(state.frame[:, 1])
+    heading = state.velocity / speed if speed > 1e-9 else previous_forward
     wall = wall_ahead(world.surface, center, tangent(heading, up), up, t.wall_probe_ball * spider.ball)
     if wall is not None:
         closeness = clamp((t.wall_probe_ball * spider.ball - wall.distance) / (t.wall_ramp_ball * spider.ball),
                           0.0, 1.0)
-        target = slerp_unit(target, wall.normal, 0.5 * closeness)
+        target = slerp_unit(target, Vector(wall.normal), 0.5 * closeness)
     state.up.set_target(target)
     # Re-orientation waits for strained legs too (turning the body is what strains them at corners).
     slow = 1.0 - t.strain_orient * strain
     new_up = state.up.step(dt * slow, math.radians(t.up_turn_deg) * slow)
-    previous_forward = state.frame[:, 1]
-    frame = body_frame(new_up, heading if speed > 0.05 * p.speed else previous_forward, previous_forward)
+    right, forward, _ = frame_axes(new_up, heading if speed > 0.05 * p.speed else previous_forward,
+                                   previous_forward)
     # bound the heading change per step (believable turning, no flips)
-    f_new = frame[:, 1]
     f_old = tangent(previous_forward, new_up)
-    if norm3(f_old) > 1e-6:
-        f_old /= norm3(f_old)
-        ang = math.acos(clamp(float(np.dot(f_old, f_new)), -1.0, 1.0))
+    if f_old.length > 1e-6:
+        f_old.normalize()
+        ang = math.acos(clamp(f_old.dot(forward), -1.0, 1.0))
         limit = math.radians(t.heading_turn_deg)
         if ang > limit:
-            frame = body_frame(new_up, slerp_unit(f_old, f_new, limit / ang), previous_forward)
-    turn = cross3(previous_forward, frame[:, 1])
-    state.yaw_rate = math.asin(clamp(float(np.dot(turn, new_up)), -1.0, 1.0)) / dt if dt > 0 else 0.0
-    state.frame = frame
-    body_center = state.walker.center - (spider.ball - spider.h) * new_up
-    state.origin = body_center - spider.h * new_up
+            right, forward, _ = frame_axes(new_up, slerp_unit(f_old, forward, limit / ang), previous_forward)
+    turn = previous_forward.cross(forward)
+    state.yaw_rate = math.asin(clamp(turn.dot(new_up), -1.0, 1.0)) / dt if dt > 0 else 0.0
+    state.frame = np.array((right, forward, new_up)).T
+    # The body centre sits h above the ground under the walker's ball, along the body's up.
+    state.origin = np.array(center - spider.ball * new_up)
     state.time += dt
 
 
@@ -503,6 +515,9 @@ class _LegConstants:
     miss_reflex: np.ndarray
     miss_urgent: np.ndarray
     drift_still: np.ndarray
+    strain_start: np.ndarray
+    strain_span: np.ndarray
+    miss_strain: np.ndarray
 
 
 _leg_constants_cache: list[_LegConstants] = []
@@ -522,7 +537,8 @@ def _leg_constants(spiders: list[Spider]) -> _LegConstants:
         np.array([sp.skeleton.neutral_feet for sp in spiders]), np.array([sp.reach for sp in spiders]),
         np.array([sp.tuning.reach_reflex * sp.reach for sp in spiders]),
         col(lambda sp: sp.tuning.miss_reflex_share * sp.S), col(lambda sp: sp.tuning.miss_urgent_share * sp.S),
-        col(lambda sp: sp.tuning.drift_still_share * sp.S))
+        col(lambda sp: sp.tuning.drift_still_share * sp.S), col(lambda sp: sp.tuning.strain_start),
+        col(lambda sp: sp.tuning.strain_span), col(lambda sp: sp.tuning.miss_strain_share * sp.S))
     _leg_constants_cache[:] = [consts]
     return consts
 
@@ -610,7 +626,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
     reach = spider.reach
     swing_time = swing_steps * dt
     stance_time = duty / freq if moving else 0.0
-    lead = state.velocity * (swing_time + 0.5 * stance_time)
+    lead = np.array(state.velocity) * (swing_time + 0.5 * stance_time)
     future_origin = state.origin + lead
     up = state.frame[:, 2]
     # Turning: aim where the neutral foot will be once the body has turned on.
@@ -784,7 +800,7 @@ def _crowd_push(spiders: list[Spider], states: list[SpiderState]) -> None:
     """Reynolds' separation: each spider is pushed away from the others within its personal space.
 
     Computed from everyone's position before anybody moves, so the order of the spiders does not matter.
-    ``crowd_push`` (3,) is a direction scaled 0..1 per neighbour by closeness; steering adds it.
+    ``crowd_push`` (3,) Vector is a direction scaled 0..1 per neighbour by closeness; steering adds it.
     """
     origins = np.array([st.origin for st in states])
     spans = np.array([sp.S for sp in spiders])
@@ -796,9 +812,9 @@ def _crowd_push(spiders: list[Spider], states: list[SpiderState]) -> None:
         near[i] = False
         if near.any():
             push = (d[near] / dist[near, None]) * (1.0 - dist[near] / space[near])[:, None]
-            state.crowd_push = push.sum(axis=0)
+            state.crowd_push = Vector(push.sum(axis=0))
         else:
-            state.crowd_push = np.zeros(3)
+            state.crowd_push = _ZERO.copy()
 
 
 def step(world: World, spider: Spider, state: SpiderState, dt: float) -> None:

@@ -1,16 +1,19 @@
 """Reynolds steering on a point mass in the surface's tangent plane, integrated with forward Euler.
 
 Behaviours return a desired velocity (3,) m/s; the vehicle turns it into a bounded steering force, and
-the force into a new velocity. Everything is projected onto the plane of the surface normal.
+the force into a new velocity. Everything is projected onto the plane of the surface normal. Vectors are
+mathutils ``Vector``s (single 3-vectors: numpy's per-call overhead would dominate).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from mathutils import Quaternion, Vector
 
-from .surface import _rotate_axis, clamp, cross3, norm3
+from .surface import clamp
 
 
 @dataclass(frozen=True)
@@ -31,9 +34,9 @@ class SteeringSettings:
     lookahead_share: float = 0.45
 
 
-def tangent(v: np.ndarray, normal: np.ndarray) -> np.ndarray:
+def tangent(v: Vector, normal: Vector) -> Vector:
     """``v`` (3,) with its component along unit ``normal`` (3,) removed."""
-    return v - np.dot(v, normal) * normal
+    return v - v.dot(normal) * normal
 
 
 def wander_turn(omega: float, rng: np.random.Generator, dt: float, size: float, rate: float, bias: float,
@@ -49,36 +52,36 @@ def wander_turn(omega: float, rng: np.random.Generator, dt: float, size: float, 
     if n:
         omega += float(rng.normal(0.0, size, n).sum()) / settle_s
     turn = omega * dt + bias * dt
-    return omega * float(np.exp(-dt / settle_s)), turn
+    return omega * math.exp(-dt / settle_s), turn
 
 
-def wander_velocity(heading: np.ndarray, normal: np.ndarray, turn: float, speed: float) -> np.ndarray:
+def wander_velocity(heading: Vector, normal: Vector, turn: float, speed: float) -> Vector:
     """The wander heading (3,) turned by ``turn`` radians about ``normal``, as a desired velocity (3,).
 
     The heading is kept on the surface (projected onto the tangent plane); the body steers toward it with
     its bounded steering force, so a sudden displacement becomes a quick turn, not a jump.
     """
     h = tangent(heading, normal)
-    norm = norm3(h)
+    norm = h.length
     if norm < 1e-9:
-        return np.zeros(3)
-    return _rotate_axis(h / norm, normal, turn) * speed
+        return Vector((0.0, 0.0, 0.0))
+    return (Quaternion(normal, turn) @ (h / norm)) * speed
 
 
-def arrive_velocity(direction: np.ndarray, remaining: float, speed: float, span: float,
-                    settings: SteeringSettings) -> np.ndarray:
+def arrive_velocity(direction: Vector, remaining: float, speed: float, span: float,
+                    settings: SteeringSettings) -> Vector:
     """Desired velocity along ``direction`` (3,) slowing within the arrive radius; zero at the target."""
     if remaining <= settings.arrive_tolerance_share * span:
-        return np.zeros(3)
+        return Vector((0.0, 0.0, 0.0))
     slow = min(1.0, remaining / (settings.arrive_radius_share * span))
-    norm = norm3(direction)
+    norm = direction.length
     if norm < 1e-12:
-        return np.zeros(3)
-    return direction / norm * speed * max(slow, 0.15)
+        return Vector((0.0, 0.0, 0.0))
+    return direction / norm * (speed * max(slow, 0.15))
 
 
-def integrate(velocity: np.ndarray, desired: np.ndarray, normal: np.ndarray, dt: float, speed: float,
-              settings: SteeringSettings, turn_scale: float = 1.0) -> np.ndarray:
+def integrate(velocity: Vector, desired: Vector, normal: Vector, dt: float, speed: float,
+              settings: SteeringSettings, turn_scale: float = 1.0) -> Vector:
     """One forward-Euler step of the point mass: bounded force toward ``desired``, bounded turning.
 
     Returns the new velocity (3,), in the tangent plane of ``normal``, no faster than ``speed``.
@@ -87,21 +90,20 @@ def integrate(velocity: np.ndarray, desired: np.ndarray, normal: np.ndarray, dt:
     desired = tangent(desired, normal)
     force = desired - v
     max_force = settings.accel_share * max(speed, 1e-9)
-    fn = norm3(force)
+    fn = force.length
     if fn > max_force * dt:
         force *= max_force * dt / fn
     new_v = v + force
     # bound the heading change for a believable turn rate
-    old_s, new_s = norm3(v), norm3(new_v)
+    old_s, new_s = v.length, new_v.length
     if old_s > 1e-9 and new_s > 1e-9:
-        c = clamp(float(np.dot(v, new_v)) / (old_s * new_s), -1.0, 1.0)
-        angle = np.arccos(c)
+        angle = math.acos(clamp(v.dot(new_v) / (old_s * new_s), -1.0, 1.0))
         max_turn = settings.turn_rate_rad * turn_scale * dt
         if angle > max_turn:
-            axis = cross3(v, new_v)
-            an = np.linalg.norm(axis)
+            axis = v.cross(new_v)
+            an = axis.length
             axis = axis / an if an > 1e-12 else normal
-            new_v = _rotate_axis(v / old_s, axis, max_turn) * new_s
+            new_v = (Quaternion(axis, max_turn) @ (v / old_s)) * new_s
     if new_s > speed:
         new_v *= speed / new_s
     return tangent(new_v, normal)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from mathutils import Vector
@@ -27,15 +28,7 @@ def norm3(v) -> float:
     return math.sqrt(x * x + y * y + z * z)
 
 
-def cross3(a, b) -> np.ndarray:
-    """Cross product of two 3-vectors, as a (3,) array."""
-    ax, ay, az = float(a[0]), float(a[1]), float(a[2])
-    bx, by, bz = float(b[0]), float(b[1]), float(b[2])
-    return np.array((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx))
-
-
-@dataclass(frozen=True)
-class Hit:
+class Hit(NamedTuple):
     """A point on the surface: position (3,), unit normal (3,) facing the query, triangle index, distance."""
 
     point: np.ndarray
@@ -83,26 +76,29 @@ class Surface:
     def n_triangles(self) -> int:
         return len(self.triangles)
 
-    def _hit(self, found, origin: np.ndarray) -> Hit | None:
-        loc, normal, index, dist = found
+    def _hit(self, found, origin: Vector) -> Hit | None:
+        loc, face, index, dist = found
         if loc is None:
             return None
-        p = np.array(loc)
         n = self.normals[index]
-        if np.dot(n, origin - p) < 0.0:
+        if (origin - loc).dot(face) < 0.0:  # the BVH's face normal: the same plane as ``n``
             n = -n
-        return Hit(p, n, index, dist)
+        return Hit(np.array(loc), n, index, dist)
 
-    def ray(self, origin: np.ndarray, direction: np.ndarray, distance: float) -> Hit | None:
-        """First hit of the ray from ``origin`` (3,) along unit ``direction`` (3,) within ``distance`` metres."""
+    def ray(self, origin, direction, distance: float) -> Hit | None:
+        """First hit of the ray from ``origin`` (3,) along unit ``direction`` (3,) within ``distance`` metres.
+
+        ``origin`` and ``direction`` may be numpy arrays or mathutils Vectors.
+        """
         self.ray_count += 1
-        return self._hit(self.bvh.ray_cast(Vector(origin), Vector(direction), distance), origin)
+        origin = Vector(origin)
+        return self._hit(self.bvh.ray_cast(origin, Vector(direction), distance), origin)
 
-    def nearest(self, point: np.ndarray, distance: float | None = None) -> Hit | None:
+    def nearest(self, point, distance: float | None = None) -> Hit | None:
         """Nearest surface point to ``point`` (3,), within ``distance`` metres if given."""
         self.ray_count += 1
-        found = self.bvh.find_nearest(Vector(point)) if distance is None else \
-            self.bvh.find_nearest(Vector(point), distance)
+        point = Vector(point)
+        found = self.bvh.find_nearest(point) if distance is None else self.bvh.find_nearest(point, distance)
         return self._hit(found, point)
 
     def foothold(self, point: np.ndarray, up: np.ndarray, reach: float) -> Hit | None:
@@ -117,30 +113,6 @@ class Surface:
         return self.ray(point, up, reach)
 
 
-def _rotate_between(v: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotate vector ``v`` (3,) by the smallest rotation taking unit ``a`` (3,) to unit ``b`` (3,).
-
-    Written on Python floats: this runs several times per spider and frame, where numpy's per-call
-    overhead on 3-vectors dominates.
-    """
-    ax, ay, az = float(a[0]), float(a[1]), float(a[2])
-    bx, by, bz = float(b[0]), float(b[1]), float(b[2])
-    vx, vy, vz = float(v[0]), float(v[1]), float(v[2])
-    kx, ky, kz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-    s = math.sqrt(kx * kx + ky * ky + kz * kz)
-    c = ax * bx + ay * by + az * bz
-    if s < 1e-12:
-        if c > 0:
-            return np.array((vx, vy, vz))
-        d = vx * ax + vy * ay + vz * az
-        return np.array((vx - 2 * d * ax, vy - 2 * d * ay, vz - 2 * d * az))
-    kx, ky, kz = kx / s, ky / s, kz / s
-    d = (vx * kx + vy * ky + vz * kz) * (1.0 - c)
-    return np.array((vx * c + (ky * vz - kz * vy) * s + kx * d,
-                     vy * c + (kz * vx - kx * vz) * s + ky * d,
-                     vz * c + (kx * vy - ky * vx) * s + kz * d))
-
-
 @dataclass
 class Walker:
     """A point kept at ``radius`` from the surface while it travels over it (the surface-following probe).
@@ -150,77 +122,82 @@ class Walker:
 
     Attributes
     ----------
-    center : (3,) position at ``radius`` from the surface, metres.
-    normal : (3,) unit direction from the nearest surface point to ``center``.
+    center : mathutils.Vector (3,), position at ``radius`` from the surface, metres.
+    normal : mathutils.Vector (3,), unit direction from the nearest surface point to ``center``.
     radius : metres.
+
+    Vectors are mathutils', the BVH's own type (single precision): much cheaper than numpy for single
+    3-vectors, and this runs for the body every step and for every foothold probe.
     """
 
-    center: np.ndarray
-    normal: np.ndarray
+    center: Vector
+    normal: Vector
     radius: float
 
     @classmethod
-    def drop(cls, surface: Surface, point: np.ndarray, radius: float, up_hint: np.ndarray | None = None) -> Walker:
-        """Place a walker on the surface point nearest ``point``, on the side ``point`` is on."""
+    def drop(cls, surface: Surface, point, radius: float, up_hint=None) -> Walker:
+        """Place a walker on the surface point nearest ``point`` (3,), on the side ``point`` is on."""
+        point = Vector(point)
         hit = surface.nearest(point)
-        n = hit.normal
-        offset = point - hit.point
-        dist = norm3(offset)
+        n = Vector(hit.normal)
+        offset = point - Vector(hit.point)
+        dist = offset.length
         if dist > 0.05 * radius:  # clearly off the surface (the BVH works in single precision)
             n = offset / dist
-        elif up_hint is not None and np.dot(n, up_hint) < 0:
+        elif up_hint is not None and n.dot(Vector(up_hint)) < 0:
             n = -n
-        w = cls(hit.point + n * radius, n, radius)
+        w = cls(Vector(hit.point) + n * radius, n, radius)
         w.settle(surface)
         return w
 
     @property
-    def ground(self) -> np.ndarray:
+    def ground(self) -> Vector:
         """(3,) the surface point under the walker."""
         return self.center - self.normal * self.radius
 
     def settle(self, surface: Surface, iterations: int = 4) -> None:
         """Re-project to exactly ``radius`` from the surface (a concave corner may need a few rounds)."""
+        radius = self.radius
         for _ in range(iterations):
-            hit = surface.nearest(self.center, 2.0 * self.radius)
-            if hit is None:
+            surface.ray_count += 1
+            loc, face, index, dist = surface.bvh.find_nearest(self.center, 2.0 * radius)
+            if loc is None:
                 return
-            offset = self.center - hit.point
-            dist = norm3(offset)
-            n = offset / dist if dist > 1e-12 else hit.normal
-            if np.dot(n, self.normal) < -0.5 and dist < 0.5 * self.radius:
-                n = hit.normal if np.dot(hit.normal, self.normal) > 0 else -hit.normal
+            offset = self.center - loc
+            face = Vector(surface.normals[index])
+            if offset.dot(face) < 0.0:
+                face = -face  # facing the walker
+            n = offset / dist if dist > 1e-12 else face
+            if n.dot(self.normal) < -0.5 and dist < 0.5 * radius:
+                n = face if face.dot(self.normal) > 0 else -face
             self.normal = n
-            self.center = hit.point + n * self.radius
-            if abs(dist - self.radius) < 1e-6 * self.radius:
+            self.center = loc + n * radius
+            if abs(dist - radius) < 1e-6 * radius:
                 return
 
-    def advance(self, surface: Surface, direction: np.ndarray, distance: float,
-                max_step: float | None = None, max_roll: float | None = None) -> np.ndarray:
+    def advance(self, surface: Surface, direction, distance: float,
+                max_step: float | None = None, max_roll: float | None = None) -> Vector:
         """Travel ``distance`` metres along the surface, starting along ``direction`` (3,).
 
         ``max_roll`` (radians), if given, stops the walker where it has rolled that far forward over a
         convex edge (its normal tipped toward the travel direction): a foot should not be placed around
         a corner the leg cannot reach around.
-        Returns the direction of travel at the end (unit, in the tangent plane), carried over edges.
-
-        The loop works on mathutils vectors (the BVH's own type), which are much cheaper than numpy
-        for single 3-vectors; this runs for the body every step and for every foothold probe.
+        Returns the direction of travel at the end (unit Vector, in the tangent plane), carried over edges.
         """
-        n = Vector(self.normal)
+        n = self.normal
         d = Vector(direction)
         d -= d.dot(n) * n
         norm = d.length
         if norm < 1e-12 or distance <= 0:
-            return np.array(d / norm if norm > 1e-12 else d)
+            return d / norm if norm > 1e-12 else d
         d /= norm
         radius = self.radius
         step_len = max_step or 0.5 * radius
         remaining = float(distance)
-        n0, d0 = n.copy(), d.copy()
+        n0, d0 = n, d.copy()
         sin_roll = math.sin(max_roll) if max_roll is not None else 2.0
         cos_roll = math.cos(max_roll) if max_roll is not None else -2.0
-        center = Vector(self.center)
+        center = self.center
         ray_cast, find_nearest = surface.bvh.ray_cast, surface.bvh.find_nearest
         normals = surface.normals
         while remaining > 1e-12:
@@ -252,9 +229,9 @@ class Walker:
             if dn < 1e-9:
                 break
             d /= dn
-        self.center = np.array(center)
-        self.normal = np.array(n)
-        return np.array(d)
+        self.center = center
+        self.normal = n
+        return d
 
 
 def _rotate_axis(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
