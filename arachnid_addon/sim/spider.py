@@ -209,7 +209,7 @@ class World:
 
         Built on first use (wandering spiders avoid walking off a terrain's edge onto its underside).
         """
-        key = round(spacing, 9)
+        key = float(f"{spacing:.4g}")  # spans read from Blender's single-precision settings differ in the 8th digit
         cache = self.rims
         if key not in cache:
             from mathutils.kdtree import KDTree
@@ -659,17 +659,22 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
                                               hips_world[leg])
 
 
-def finish_pose(spider: Spider, state: SpiderState) -> None:
-    """Body details after the IK: the abdomen bend from the front/back feet elevation difference."""
+def _finish_poses(states: list[SpiderState], feet: np.ndarray, frames: np.ndarray) -> None:
+    """Body details after the IK: the abdomen bend from the front/back feet elevation difference.
+
+    feet : (N, 8, 3) world, metres; frames : (N, 3, 3) body frames of the N ``states``.
+    """
     # Mean of the front feet minus mean of the back feet, in the body frame (y forward, z up).
-    rel = (state.feet[FRONT_LEGS].sum(axis=0) - state.feet[BACK_LEGS].sum(axis=0)) * 0.25
-    dy, dz = float(rel @ state.frame[:, 1]), float(rel @ state.frame[:, 2])
+    rel = (feet[:, FRONT_LEGS].sum(axis=1) - feet[:, BACK_LEGS].sum(axis=1)) * 0.25
+    dy = np.einsum("ni,ni->n", rel, frames[:, :, 1])
+    dz = np.einsum("ni,ni->n", rel, frames[:, :, 2])
     # Pitch of the line from the back feet to the front feet, in the body's sagittal plane.
-    elevation = math.atan2(dz, max(dy, 1e-6))
+    elevation = np.arctan2(dz, np.maximum(dy, 1e-6))
     # Positive pitch bends the abdomen ventrally. Following the back feet over a crest bends it up (up to
     # about 30 degrees); in a concave corner it may only droop a little, or it would touch the floor.
-    target = clamp(0.8 * float(elevation), -0.5, 0.12)
-    state.abdomen_pitch += (target - state.abdomen_pitch) * 0.35
+    target = np.clip(0.8 * elevation, -0.5, 0.12).tolist()
+    for state, goal in zip(states, target, strict=True):
+        state.abdomen_pitch += (goal - state.abdomen_pitch) * 0.35
 
 
 def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState], dt: float,
@@ -685,7 +690,10 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
     if solver is None:
         solver = spiders[0].solver if len(spiders) == 1 else IKSolver.concat([s.solver for s in spiders])
     angles = np.concatenate([s.angles for s in states])
-    targets = np.concatenate([_to_body(s, s.feet) for s in states])
+    feet = np.array([s.feet for s in states])
+    frames = np.array([s.frame for s in states])
+    origins = np.array([s.origin for s in states])
+    targets = np.matmul(feet - origins[:, None, :], frames).reshape(-1, 3)  # feet in each body frame
     wanted = targets.copy()
     # A foot left out of reach is drawn toward its hip (so the leg lifts clear instead of diving through
     # the surface) until the gait's reflex steps it.
@@ -700,10 +708,10 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
     # The residual the gait and the strain see: how far each foot is from where it should be, not from
     # the eased target the solver was given.
     residual = np.linalg.norm(solver.foot(angles) - wanted, axis=1)
-    for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
+    for k, state in enumerate(states):
         state.angles = angles[k * N_LEGS:(k + 1) * N_LEGS]
         state.residual = residual[k * N_LEGS:(k + 1) * N_LEGS]
-        finish_pose(spider, state)
+    _finish_poses(states, feet, frames)
 
 
 def _first_crossing(surface: Surface, chain: np.ndarray, first: int, last: int):
@@ -802,19 +810,18 @@ def _crowd_push(spiders: list[Spider], states: list[SpiderState]) -> None:
     Computed from everyone's position before anybody moves, so the order of the spiders does not matter.
     ``crowd_push`` (3,) Vector is a direction scaled 0..1 per neighbour by closeness; steering adds it.
     """
-    origins = np.array([st.origin for st in states])
+    origins = np.array([st.origin for st in states])  # (N, 3)
     spans = np.array([sp.S for sp in spiders])
-    for i, state in enumerate(states):
-        d = origins[i] - origins
-        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-        space = spiders[i].tuning.personal_space_share * 0.5 * (spans[i] + spans)
-        near = (dist < space) & (dist > 1e-9)
-        near[i] = False
-        if near.any():
-            push = (d[near] / dist[near, None]) * (1.0 - dist[near] / space[near])[:, None]
-            state.crowd_push = Vector(push.sum(axis=0))
-        else:
-            state.crowd_push = _ZERO.copy()
+    share = np.array([sp.tuning.personal_space_share for sp in spiders])
+    d = origins[:, None, :] - origins[None, :, :]  # (N, N, 3): from each other spider to this one
+    dist = np.sqrt(np.einsum("ijk,ijk->ij", d, d))
+    space = share[:, None] * 0.5 * (spans[:, None] + spans[None, :])
+    near = (dist < space) & (dist > 1e-9)
+    np.fill_diagonal(near, False)
+    weight = np.where(near, (1.0 - dist / space) / np.where(near, dist, 1.0), 0.0)
+    push = np.einsum("ij,ijk->ik", weight, d)
+    for state, p in zip(states, push.tolist(), strict=True):
+        state.crowd_push = Vector(p)
 
 
 def step(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
