@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from mathutils import Vector
+from mathutils import Quaternion, Vector
 
 from . import gait as gait_mod
 from .behaviour import PauseSettings, PauseState, pause_step
@@ -22,7 +22,7 @@ from .orientation import PolygonTracker, UpInterpolator, body_frame, frame_axes,
 from .skeleton import BACK_LEGS, FRONT_LEGS, LEG_NAMES, N_LEGS, Skeleton, build_skeleton, leg_fk
 from .steering import SteeringSettings, arrive_velocity, integrate, tangent, wander_turn, wander_velocity
 from .stepping import find_foothold, swing_control, swing_point
-from .surface import Surface, Walker, _rotate_axis, clamp, norm3
+from .surface import Surface, Walker, clamp, norm3
 
 
 @dataclass(frozen=True)
@@ -188,6 +188,9 @@ class Spider:
         self.step_height = t.step_height_share * S * params.step_height
         self.probe_radius = t.probe_share * S
         self.reach = self.skeleton.reach  # (8,) metres
+        # Per-leg body-frame rows as Python floats, for the per-leg foothold search.
+        self.neutral_rows = self.skeleton.neutral_feet.tolist()
+        self.hip_rows = self.skeleton.hips.tolist()
 
 
 @dataclass
@@ -553,7 +556,7 @@ def advance_legs_many(world: World, spiders: list[Spider], states: list[SpiderSt
     lag = np.empty((n, 1))
     for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
         p, gs, t = spider.params, spider.gait_settings, spider.tuning
-        speed = float(norm3(state.velocity))
+        speed = state.velocity.length
         # Feet must keep up with turning as well as travel: a turn on the spot moves them too.
         fs = speed + abs(state.yaw_rate) * t.turn_rate_foot_share * spider.S
         speed_share = fs / spider.S
@@ -622,41 +625,45 @@ def advance_legs_many(world: World, spiders: list[Spider], states: list[SpiderSt
 def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarray, hips_world: np.ndarray,
                dt: float, moving: bool, duty: float, freq: float, swing_steps: int) -> None:
     """Start the swings of ``legs``: a foothold ahead for each, and the arc to it (hips_world (8, 3))."""
-    skel, t, g = spider.skeleton, spider.tuning, state.gait
+    t, g = spider.tuning, state.gait
     reach = spider.reach
     swing_time = swing_steps * dt
     stance_time = duty / freq if moving else 0.0
-    lead = np.array(state.velocity) * (swing_time + 0.5 * stance_time)
-    future_origin = state.origin + lead
-    up = state.frame[:, 2]
+    lead = state.velocity * (swing_time + 0.5 * stance_time)
+    future_origin = Vector(state.origin) + lead
+    up, forward = Vector(state.frame[:, 2]), Vector(state.frame[:, 1])
     # Turning: aim where the neutral foot will be once the body has turned on.
     yaw = clamp(state.yaw_rate * (swing_time + 0.5 * stance_time), -0.6, 0.6)
-    future_frame = body_frame(up, _rotate_axis(state.frame[:, 1], up, yaw), state.frame[:, 1])
+    right_f, forward_f, up_f = frame_axes(up, Quaternion(up, yaw) @ forward, forward)
+    surface, walker = world.surface, state.walker
     for leg in legs.tolist():
-        offset = future_frame @ skel.neutral_feet[leg] + lead
-        hip_future = future_origin + future_frame @ skel.hips[leg]
+        nx, ny, nz = spider.neutral_rows[leg]
+        hx, hy, hz = spider.hip_rows[leg]
+        offset = right_f * nx + forward_f * ny + up_f * nz + lead
+        hip_now = Vector(hips_world[leg])
+        hip_future = future_origin + right_f * hx + forward_f * hy + up_f * hz
         # The prediction is a straight line: at a wall it can end inside the geometry. Then judge the
         # foothold from the hip as it is now (it is always on the spider's side).
-        ahead = hip_future - hips_world[leg]
-        ahead_len = norm3(ahead)
-        if ahead_len > 1e-9 and world.surface.ray(hips_world[leg], ahead / ahead_len, ahead_len) is not None:
-            hip_future = hips_world[leg]
-        hit = find_foothold(world.surface, state.walker.ground, state.walker.normal, offset, hip_future,
-                            t.reach_land * reach[leg], spider.probe_radius)
+        ahead = hip_future - hip_now
+        ahead_len = ahead.length
+        if ahead_len > 1e-9 and surface.ray(hip_now, ahead / ahead_len, ahead_len) is not None:
+            hip_future = hip_now
+        hit = find_foothold(surface, walker.ground, walker.normal, offset, hip_future, t.reach_land * reach[leg],
+                            spider.probe_radius)
         if hit is None:
             continue
-        if norm3(hit.point - state.feet[leg]) < 0.01 * spider.S:
+        foot = state.feet[leg]
+        if (Vector(hit.point) - Vector(foot)).length < 0.01 * spider.S:
             continue  # already there: no step needed
         g.swinging[leg] = True
         g.swing_t[leg] = 0.0
         g.swing_time[leg] = swing_time
-        state.swing_start[leg] = state.feet[leg]
+        state.swing_start[leg] = foot
         state.swing_end[leg] = hit.point
         state.swing_end_normal[leg] = hit.normal
         height = spider.step_height * (1.0 if moving else 0.6)
-        n_start = state.foot_normals[leg] if np.dot(state.foot_normals[leg], up) > -0.5 else up
-        state.swing_ctrl[leg] = swing_control(world.surface, state.feet[leg], hit.point, n_start, hit.normal, height,
-                                              hips_world[leg])
+        n_start = state.foot_normals[leg] if Vector(state.foot_normals[leg]).dot(up) > -0.5 else up
+        state.swing_ctrl[leg] = swing_control(surface, foot, hit.point, n_start, hit.normal, height, hip_now)
 
 
 def _finish_poses(states: list[SpiderState], feet: np.ndarray, frames: np.ndarray) -> None:

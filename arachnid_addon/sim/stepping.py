@@ -1,17 +1,23 @@
 """Where a foot lands and how it gets there: stride targets on the real topography, and swing arcs.
 
-World-space (3,) numpy vectors in metres throughout.
+World space, metres. Single points are mathutils Vectors inside (cheap for 3-vectors); inputs may be numpy.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from mathutils import Vector
 
-from .surface import Hit, Surface, Walker, norm3
+from .surface import Hit, Surface, Walker
+
+_MAX_ROLL = math.radians(50.0)  # the foothold probe stops rolling over a convex edge past this
+#: Eased parameters of the six arc samples checked for clearance (progress 0, 0.2, ... 1).
+_ARC_EASED = (0.5 - 0.5 * np.cos(np.pi * np.linspace(0.0, 1.0, 6))).tolist()
 
 
-def find_foothold(surface: Surface, ground: np.ndarray, normal: np.ndarray, offset: np.ndarray, hip: np.ndarray,
-                  reach: float, probe_radius: float) -> Hit | None:
+def find_foothold(surface: Surface, ground, normal, offset, hip, reach: float, probe_radius: float) -> Hit | None:
     """The end of a stride: walk ``offset`` (3,) over the surface from ``ground``, then ray along ±up.
 
     Parameters
@@ -20,25 +26,29 @@ def find_foothold(surface: Surface, ground: np.ndarray, normal: np.ndarray, offs
     offset : (3,) where the foot should go relative to ``ground``, in the body's tangent plane.
     hip : (3,) the hip's world position when the foot lands.  reach : longest usable hip-to-foot distance.
     probe_radius : how far above the surface the probe travels, metres.
+    Vectors may be numpy arrays or mathutils Vectors.
 
     The probe follows the surface (it climbs a wall in the way and wraps over an edge) instead of
     projecting in a straight line, so the foothold is never in mid-air or inside geometry. When the
     stride would land out of reach it is shortened; a foothold hidden from the hip by geometry is
     replaced by the surface point in the way.
     """
-    length = float(norm3(offset))
+    normal, offset, hip = Vector(normal), Vector(offset), Vector(hip)
+    start = Vector(ground) + normal * probe_radius
+    length = offset.length
+    direction = offset / length if length > 1e-9 else None
     for scale in (1.0, 0.75, 0.5, 0.25):
-        walker = Walker(ground + normal * probe_radius, normal.copy(), probe_radius)
-        if length > 1e-9:
-            walker.advance(surface, offset / length, length * scale, max_step=3.0 * probe_radius,
-                           max_roll=np.deg2rad(50.0))
+        walker = Walker(start, normal, probe_radius)  # the walker replaces, never mutates, its vectors
+        if direction is not None:
+            walker.advance(surface, direction, length * scale, max_step=3.0 * probe_radius, max_roll=_MAX_ROLL)
         hit = surface.foothold(walker.ground, walker.normal, 2.0 * probe_radius)
         if hit is None:
             hit = surface.nearest(walker.center)
         if hit is None:
             continue
-        to_foot = hit.point - hip
-        dist = float(norm3(to_foot))
+        point = Vector(hit.point)
+        to_foot = point - hip
+        dist = to_foot.length
         if dist < 1e-9:
             continue
         blocker = surface.ray(hip, to_foot / dist, dist)
@@ -48,8 +58,8 @@ def find_foothold(surface: Surface, ground: np.ndarray, normal: np.ndarray, offs
         elif scale > 0.25:
             # A foot just around an edge the leg would have to wrap: the raised knee needs some room
             # above the foothold as seen from the hip. Otherwise try a shorter stride.
-            above = hit.point + hit.normal * (2.0 * probe_radius) - hip
-            room = float(norm3(above))
+            above = point + Vector(hit.normal) * (2.0 * probe_radius) - hip
+            room = above.length
             if surface.ray(hip, above / room, room) is not None:
                 continue
         if dist <= reach:
@@ -57,22 +67,23 @@ def find_foothold(surface: Surface, ground: np.ndarray, normal: np.ndarray, offs
     return None
 
 
-def swing_control(surface: Surface, start: np.ndarray, end: np.ndarray, n_start: np.ndarray, n_end: np.ndarray,
-                  height: float, hip: np.ndarray) -> np.ndarray:
+def swing_control(surface: Surface, start, end, n_start, n_end, height: float, hip) -> np.ndarray:
     """(3,) control point of the quadratic swing arc from ``start`` to ``end``, lifted ``height`` metres.
 
     The arc lies in the plane of the start and end points and their mean normal, its apex ``height``
     above the chord. When the chord cuts through geometry (a foot stepping around an edge), the apex is
     pulled back toward the ``hip`` (which sees both footholds) until it is ``height`` clear of the surface.
     The arc is then checked and raised further until no part of it passes through the surface.
+    Inputs are (3,) numpy arrays or Vectors.
     """
+    start, end, n_start, n_end, hip = Vector(start), Vector(end), Vector(n_start), Vector(n_end), Vector(hip)
     mid = 0.5 * (start + end)
     n = n_start + n_end
-    norm = norm3(n)
+    norm = n.length
     n = n / norm if norm > 1e-9 else n_start
     apex = mid + n * height
     to_apex = apex - hip
-    dist = float(norm3(to_apex))
+    dist = to_apex.length
     blocked = False
     if dist > 1e-9:
         hit = surface.ray(hip, to_apex / dist, dist + height)
@@ -80,30 +91,32 @@ def swing_control(surface: Surface, start: np.ndarray, end: np.ndarray, n_start:
             apex = hip + to_apex / dist * max(hit.distance - height, 0.0)
             blocked = True
     ctrl = 2.0 * apex - mid
-    if not blocked and float(n_start @ n_end) > 0.98:
-        return ctrl  # a step across open, nearly flat ground: the lifted arc is clear
+    if not blocked and n_start.dot(n_end) > 0.98:
+        return np.array(ctrl)  # a step across open, nearly flat ground: the lifted arc is clear
     lift = hip - mid
-    lift_len = norm3(lift)
+    lift_len = lift.length
     lift = lift / lift_len if lift_len > 1e-9 else n
     eps = 1e-3 * height
     for _ in range(4):
-        pts = swing_point(start[None, :], ctrl[None, :], end[None, :], _ARC_SAMPLES)
-        seg = pts[1:] - pts[:-1]
-        lens = np.sqrt(np.einsum("ij,ij->i", seg, seg))
+        pts = [_arc_point(start, ctrl, end, u) for u in _ARC_EASED]
         clear = True
-        for k in range(len(seg)):  # skip a sliver at the ends, which touch the surface by design
-            if lens[k] > 4 * eps:
-                d = seg[k] / lens[k]
-                if surface.ray(pts[k] + d * eps, d, lens[k] - 2 * eps) is not None:
+        for a, b in zip(pts[:-1], pts[1:], strict=True):  # skip a sliver at the ends, which touch the surface by design
+            seg = b - a
+            seg_len = seg.length
+            if seg_len > 4 * eps:
+                d = seg / seg_len
+                if surface.ray(a + d * eps, d, seg_len - 2 * eps) is not None:
                     clear = False
                     break
         if clear:
             break
         ctrl = ctrl + lift * height
-    return ctrl
+    return np.array(ctrl)
 
 
-_ARC_SAMPLES = np.linspace(0.0, 1.0, 6)
+def _arc_point(start: Vector, ctrl: Vector, end: Vector, u: float) -> Vector:
+    """The quadratic arc's point at eased parameter ``u`` (see :func:`swing_point`)."""
+    return (1 - u) ** 2 * start + (2 * u * (1 - u)) * ctrl + u ** 2 * end
 
 
 def swing_point(start: np.ndarray, ctrl: np.ndarray, end: np.ndarray, t: np.ndarray) -> np.ndarray:
