@@ -5,6 +5,7 @@ The paper's test audience (arachnophobes among them) found this unpredictability
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,11 +46,15 @@ def pause_step(state: PauseState, settings: PauseSettings, rng: np.random.Genera
     elif settings.enabled and walking and settings.rate_hz > 0 and rng.random() < settings.rate_hz * dt:
         state.remaining_s = float(rng.uniform(settings.min_s, max(settings.min_s, settings.max_s)))
     paused = state.remaining_s > 0.0
-    if paused and rng.random() < settings.twitch_hz * dt:
-        state.palp_goal = rng.uniform(-1.0, 1.0, (2, 2)) * settings.twitch_rad
-    elif not paused:
+    if not paused:
+        if not state.palps.any():
+            return False  # walking with the palps at rest: nothing to settle
         state.palp_goal = np.zeros((2, 2))
+    elif rng.random() < settings.twitch_hz * dt:
+        state.palp_goal = rng.uniform(-1.0, 1.0, (2, 2)) * settings.twitch_rad
     # Twitches are fast: close most of the gap in a couple of frames.
-    follow = 1.0 - np.exp(-dt / 0.04)
+    follow = 1.0 - math.exp(-dt / 0.04)
     state.palps = state.palps + (state.palp_goal - state.palps) * follow
+    if not paused and np.abs(state.palps).max() < 1e-6:
+        state.palps = np.zeros((2, 2))  # settled
     return paused

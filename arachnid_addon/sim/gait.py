@@ -7,7 +7,6 @@ it early when its foot is about to leave its reach. Legs are ordered L1..L4, R1.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -68,9 +67,7 @@ def stride_frequency(settings: GaitSettings, speed_share: float, stride_scale: f
     return float(min(max(speed_share / stride, settings.min_frequency_hz), settings.max_frequency_hz))
 
 
-@functools.lru_cache(maxsize=256)
-def _offsets_cached(pattern: str, duty_key: float) -> np.ndarray:
-    return _phase_offsets(pattern, duty_key)
+_OFFSETS: dict[tuple[str, float], np.ndarray] = {}
 
 
 def phase_offsets(pattern: str, duty: float) -> np.ndarray:
@@ -78,8 +75,13 @@ def phase_offsets(pattern: str, duty: float) -> np.ndarray:
 
     Cached on the duty factor rounded to 1e-4 (it changes slowly, and this runs every step). Read-only.
     """
-    out = _offsets_cached(pattern, round(float(duty), 4))
-    out.flags.writeable = False
+    key = (pattern, round(duty, 4))
+    out = _OFFSETS.get(key)
+    if out is None:
+        if len(_OFFSETS) > 4096:
+            _OFFSETS.clear()
+        out = _OFFSETS[key] = _phase_offsets(*key)
+        out.flags.writeable = False
     return out
 
 

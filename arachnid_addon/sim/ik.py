@@ -21,12 +21,15 @@ class IKSettings:
     comfort_gain : strength of the comfort springs, 1 / iteration.
     max_step_rad : largest change of any joint in one iteration, radians.
     tolerance_share : residual (share of the leg length) under which a leg counts as solved.
+    stall_ratio : a leg whose residual fell by less than this factor in an iteration stops (it is stuck
+        against a limit or out of reach; more iterations would not move it).
     """
 
     damping_share: float = 0.03
     comfort_gain: float = 0.25
     max_step_rad: float = 0.35
     tolerance_share: float = 2e-4
+    stall_ratio: float = 0.98
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -37,18 +40,23 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
-def _solve3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Solve the (N, 3, 3) systems ``A X = B`` for (N, 3, K) ``B`` by the adjugate (A is SPD and damped,
-    so never singular); several times faster than np.linalg.solve for many tiny systems."""
-    a, b, c = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
-    d, e, f = A[:, 1, 0], A[:, 1, 1], A[:, 1, 2]
-    g, h, i = A[:, 2, 0], A[:, 2, 1], A[:, 2, 2]
-    inv = np.empty_like(A)
-    inv[:, 0, 0], inv[:, 0, 1], inv[:, 0, 2] = e * i - f * h, c * h - b * i, b * f - c * e
-    inv[:, 1, 0], inv[:, 1, 1], inv[:, 1, 2] = f * g - d * i, a * i - c * g, c * d - a * f
-    inv[:, 2, 0], inv[:, 2, 1], inv[:, 2, 2] = d * h - e * g, b * g - a * h, a * e - b * d
-    det = a * inv[:, 0, 0] + b * inv[:, 1, 0] + c * inv[:, 2, 0]
-    return (inv @ B) / det[:, None, None]
+# Cofactors of a 3x3 matrix flattened row-major (a0..a8): entries 00 01 02 11 12 22 of its adjugate, each
+# a[P] * a[Q] - a[R] * a[T]; for a symmetric matrix these six fill the whole (symmetric) adjugate.
+_COF_P, _COF_Q = [4, 2, 1, 0, 2, 0], [8, 7, 5, 8, 3, 4]
+_COF_R, _COF_T = [5, 1, 2, 2, 0, 1], [7, 8, 4, 6, 5, 3]
+_SYM = [0, 1, 2, 1, 3, 4, 2, 4, 5]  # the six unique entries back to a full 3x3, row-major
+
+
+def _solve_sym3(A: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Solve the symmetric positive definite (N, 3, 3) systems ``A x = r`` for (N, 3) ``r`` by the adjugate.
+
+    A is damped, so never singular; a few whole-array operations, several times faster than
+    np.linalg.solve on many tiny systems.
+    """
+    a = A.reshape(-1, 9)
+    cof = a[:, _COF_P] * a[:, _COF_Q] - a[:, _COF_R] * a[:, _COF_T]  # (N, 6)
+    det = np.einsum("ni,ni->n", a[:, :3], cof[:, :3])
+    return np.einsum("nij,nj->ni", cof[:, _SYM].reshape(-1, 3, 3), r) / det[:, None]
 
 
 class IKSolver:
@@ -140,13 +148,16 @@ class IKSolver:
         n = theta.shape[0]
         gain = self.settings.comfort_gain
         max_step = self.settings.max_step_rad
+        stall = self.settings.stall_ratio
         mx, my, mz = self.mounts[:, :, 0], self.mounts[:, :, 1], self.mounts[:, :, 2]
         lam2 = self._lambda2[:, None, None] * np.eye(3)
         lengths = self.lengths
+        goal = targets - self.hips
         J = np.empty((n, 3, 7))
         cum = np.zeros((n, 5))
         axes = np.empty((n, 3, 3))  # rows: the three hip axes in the body frame
         axes[:, 0] = mz
+        active = np.ones(n, dtype=bool)
         residual = None
         for it in range(iterations + 1):
             c, s = np.cos(theta[:, :3]), np.sin(theta[:, :3])
@@ -156,13 +167,17 @@ class IKSolver:
             ey = (my * ca - mx * sa) * cb + mz * sb
             ez = pitch_axis * sc + ((mx * sa - my * ca) * sb + mz * cb) * cc
             cum[:, 1:] = np.cumsum(theta[:, 3:7], axis=1)  # cum[:, 0] = 0: the coxa lies along the plane's Y
-            seg_y, seg_z = lengths * np.cos(cum), lengths * np.sin(cum)
-            chain_y, chain_z = np.cumsum(seg_y, axis=1), np.cumsum(seg_z, axis=1)  # joint 1..5 in the plane
+            chain_y = np.cumsum(lengths * np.cos(cum), axis=1)  # joints 1..5 in the leg plane
+            chain_z = np.cumsum(lengths * np.sin(cum), axis=1)
             tip_y, tip_z = chain_y[:, 4:5], chain_z[:, 4:5]
             rel = tip_y * ey + tip_z * ez
-            err = targets - self.hips - rel
-            residual = np.sqrt(np.einsum("ij,ij->i", err, err))
-            active = residual >= self._tol  # converged legs stay put: a leg's result never depends on its batch
+            err = goal - rel
+            previous, residual = residual, np.sqrt(np.einsum("ij,ij->i", err, err))
+            # Converged legs stay put, and so do legs that stopped improving (stuck against a limit or out
+            # of reach): a leg's result never depends on its batch.
+            active &= residual >= self._tol
+            if previous is not None:
+                active &= residual < stall * previous
             if it == iterations or not active.any():
                 break
             axes[:, 1], axes[:, 2] = pitch_axis, ey  # axes[:, 0] is the mount's Z: the yaw axis
@@ -170,13 +185,11 @@ class IKSolver:
             dy, dz = tip_y - chain_y[:, 0:4], tip_z - chain_z[:, 0:4]  # (N, 4) from each hinge to the tip
             J[:, :, 3:7] = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
             Jt = np.transpose(J, (0, 2, 1))
-            A = J @ Jt + lam2
+            # Damped least squares toward the target, with the comfort spring in the task's null space:
+            # step = J^T (J J^T + l^2)^-1 (err - J spring) + spring.
             spring = gain * (np.clip(theta, self.comfort_min, self.comfort_max) - theta)
-            rhs = np.empty((n, 3, 2))
-            rhs[:, :, 0] = err
-            rhs[:, :, 1] = np.einsum("nij,nj->ni", J, spring)
-            sol = _solve3(A, rhs)
-            step = np.einsum("nij,nj->ni", Jt, sol[..., 0] - sol[..., 1]) + spring
+            x = _solve_sym3(J @ Jt + lam2, err - np.einsum("nij,nj->ni", J, spring))
+            step = np.einsum("nij,nj->ni", Jt, x) + spring
             biggest = np.abs(step).max(axis=1, keepdims=True)
             step *= np.minimum(1.0, max_step / np.maximum(biggest, 1e-12)) * active[:, None]
             theta = np.clip(theta + step, self.joint_min, self.joint_max)

@@ -15,6 +15,7 @@ from mathutils import Quaternion, Vector
 
 from .ik import _cross
 from .surface import Hit, Surface, _rotate_axis, clamp
+from .topology import csr_gather
 
 
 class PolygonTracker:
@@ -40,22 +41,17 @@ class PolygonTracker:
         self._e2 = surface.vertices[surface.triangles[:, 2]] - self._a
 
     def _shell(self, tri: int, ring: int) -> np.ndarray:
-        """Triangles exactly ``ring`` vertex rings from ``tri`` (ring 1 includes ``tri`` itself), each once,
-        in the order the rings reach them (cached: the map is static)."""
+        """Triangles sharing a vertex with ring ``ring - 1`` of ``tri`` (ring 0 is ``tri`` itself), cached:
+        the map is static. Duplicates are left in (a repeated candidate only repeats the same ray test),
+        and ring 2 repeats ring 1 (a ray that missed ring 1 misses those again): cheaper than removing them.
+        """
         key = (tri, ring)
         found = self._rings.get(key)
         if found is None:
-            # Triangles sharing a vertex with the last ring, ring by ring.
             off, ids = self._offsets, self._tri_ids
-            previous = np.array([tri])
-            for r in range(ring):
-                verts = np.unique(self._tris[previous].ravel()).tolist()
-                reached = np.concatenate([ids[off[v]:off[v + 1]] for v in verts])
-                _, first = np.unique(reached, return_index=True)
-                reached = reached[np.sort(first)]  # each once, in first-reached order
-                # Rings are nested (a triangle shares its vertices with itself): the shell is what is new.
-                found = reached if r == 0 else reached[~np.isin(reached, previous)]
-                previous = reached
+            found = np.array([tri])
+            for _ in range(ring):
+                found = csr_gather(off, ids, np.unique(self._tris[found]))
             if len(self._rings) > 200_000:
                 self._rings.clear()
             self._rings[key] = found

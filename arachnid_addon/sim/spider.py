@@ -212,8 +212,11 @@ class World:
 
         Built on first use (wandering spiders avoid walking off a terrain's edge onto its underside).
         """
-        key = float(f"{spacing:.4g}")  # spans read from Blender's single-precision settings differ in the 8th digit
         cache = self.rims
+        found = cache.get(spacing, cache)
+        if found is not cache:
+            return found
+        key = float(f"{spacing:.4g}")  # spans read from Blender's single-precision settings differ in the 8th digit
         if key not in cache:
             from mathutils.kdtree import KDTree
 
@@ -233,6 +236,7 @@ class World:
                     tree.insert(p, i)
                 tree.balance()
             cache[key] = tree
+        cache[spacing] = cache[key]
         return cache[key]
 
     def route(self, start: np.ndarray, goal: np.ndarray, reach: float):
