@@ -299,3 +299,22 @@ def test_a_wandering_spider_turns_back_at_the_rim_of_a_terrain():
     assert ups[:, 2].min() > 0.9, "the spider went over the rim"
     assert np.abs(centres[:, :2]).max() < 3.0
     assert np.linalg.norm(np.diff(centres, axis=0), axis=1).sum() > 12.0, "it stopped instead of exploring"
+
+
+def test_baked_quaternions_are_the_posed_rotations_and_interpolate_the_short_way():
+    """The bake's quaternion channels equal the per-frame pose (up to sign), and neighbouring keys are
+    on the same side (q and -q are one rotation; opposite signs would make a key interpolate the long way)."""
+    from arachnid_addon.sim.pose import PoseMapper
+
+    _world, spider, records, _fig = walk(SCENES["cube_outside"], frames=120)
+    mapper = PoseMapper(spider.skeleton, np.eye(4))
+    locs, quats = mapper.bake(records)
+    for f in (0, 37, 119):
+        loc, q = mapper.channels(records[f])
+        np.testing.assert_allclose(locs[f], loc, atol=1e-9)
+        np.testing.assert_allclose(np.abs(np.einsum("bi,bi->b", quats[f], q)), 1.0, atol=1e-9)
+    dots = np.einsum("fbi,fbi->fb", quats[1:], quats[:-1])
+    assert dots.min() >= 0.0
+    # The walk does turn the body past half a turn somewhere, so signs had to be chosen.
+    raw = np.array([mapper.channels(r)[1] for r in records])
+    assert (np.einsum("fbi,fbi->fb", raw[1:], raw[:-1]) < 0).any()

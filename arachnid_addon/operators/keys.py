@@ -78,7 +78,7 @@ def _check_inputs(obj: bpy.types.Object, channels, frames) -> tuple[np.ndarray, 
         if values.shape != frames.shape:
             raise ValueError(f"channel {data_path}[{index}]: values have shape {values.shape}, "
                              f"frames have shape {frames.shape}")
-        if not np.all(np.isfinite(values)):
+        if not np.isfinite(values).all():
             raise ValueError(f"channel {data_path}[{index}]: values are not all finite")
         if (data_path, index) in seen:
             raise ValueError(f"channel {data_path}[{index}] is given twice")
@@ -126,7 +126,7 @@ def _fill_fcurve(fcurve: bpy.types.FCurve, frames: np.ndarray, values: np.ndarra
     spider's channels are such (hinge axes, the chelicerae, the palps outside pauses).
     """
     stored = values.astype(np.float32)
-    if np.all(stored == stored[0]):
+    if (stored == stored[0]).all():
         frames, stored = frames[:1], stored[:1]
     count = frames.size
     points = fcurve.keyframe_points

@@ -120,7 +120,8 @@ class PoseMapper:
         hinges = _axis_quat(0, angles[..., 3:7] - skel.rest_angles[None, :, 3:7])  # (F, 8, 4, 4)
         quats[:, 6:] = np.concatenate([coxa, hinges], axis=2).reshape(n, -1, 4)
         # q and -q are the same rotation; keep neighbours on the same side so keys interpolate the short way.
-        for f in range(1, n):
-            flip = np.einsum("bi,bi->b", quats[f], quats[f - 1]) < 0
-            quats[f, flip] *= -1
+        # Frame f is flipped when an odd number of the sign changes up to it flip: a running product.
+        if n > 1:
+            turn = np.where(np.einsum("fbi,fbi->fb", quats[1:], quats[:-1]) < 0, -1.0, 1.0)
+            quats[1:] *= np.cumprod(turn, axis=0)[:, :, None]
         return locs, quats
