@@ -525,6 +525,8 @@ class _LegConstants:
     strain_start: np.ndarray
     strain_span: np.ndarray
     miss_strain: np.ndarray
+    edge_check_dot: np.ndarray
+    edge_miss: np.ndarray
 
 
 _leg_constants_cache: list[_LegConstants] = []
@@ -545,7 +547,8 @@ def _leg_constants(spiders: list[Spider]) -> _LegConstants:
         np.array([sp.tuning.reach_reflex * sp.reach for sp in spiders]),
         col(lambda sp: sp.tuning.miss_reflex_share * sp.S), col(lambda sp: sp.tuning.miss_urgent_share * sp.S),
         col(lambda sp: sp.tuning.drift_still_share * sp.S), col(lambda sp: sp.tuning.strain_start),
-        col(lambda sp: sp.tuning.strain_span), col(lambda sp: sp.tuning.miss_strain_share * sp.S))
+        col(lambda sp: sp.tuning.strain_span), col(lambda sp: sp.tuning.miss_strain_share * sp.S),
+        col(lambda sp: sp.tuning.edge_check_dot), col(lambda sp: sp.tuning.edge_miss_share * sp.S))
     _leg_constants_cache[:] = [consts]
     return consts
 
@@ -777,26 +780,28 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
     open ground this costs nothing; at an edge it is up to four rays per leg.
     """
     fix_rows, fix_joint, fix_target = [], [], []
-    for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
-        up = state.frame[:, 2]
-        swinging = state.gait.swinging
-        # Planted legs on a face turned away from the body, or that missed their target; swinging legs
-        # bound for such a face (their knee can dip into the corner on the way).
-        t = spider.tuning
-        risky = np.where(swinging, state.swing_end_normal @ up < t.edge_check_dot,
-                         state.foot_normals @ up < t.edge_check_dot)
-        risky |= residual[k * N_LEGS:(k + 1) * N_LEGS] > t.edge_miss_share * spider.S
+    # Planted legs on a face turned away from the body, or that missed their target; swinging legs
+    # bound for such a face (their knee can dip into the corner on the way). All spiders at once.
+    ups = np.array([st.frame[:, 2] for st in states])[:, None, :]  # (N, 1, 3)
+    swinging = np.array([st.gait.swinging for st in states])
+    normals = np.where(swinging[:, :, None], np.array([st.swing_end_normal for st in states]),
+                       np.array([st.foot_normals for st in states]))
+    c = _leg_constants(spiders)
+    for state in states:
         state.leg_blocked[:] = False
-        if not risky.any():
-            continue
-        legs = np.flatnonzero(risky)
+    risky = (np.einsum("nlk,nlk->nl", normals, ups) < c.edge_check_dot) \
+        | (residual.reshape(len(states), N_LEGS) > c.edge_miss)
+    for k in np.flatnonzero(risky.any(axis=1)).tolist():
+        spider, state = spiders[k], states[k]
+        t = spider.tuning
+        legs = np.flatnonzero(risky[k])
         rows = k * N_LEGS + legs
         world_joints = state.origin + solver.joints(rows, angles[rows]) @ state.frame.T
         for row, leg in enumerate(legs.tolist()):
             crossing = _first_crossing(world.surface, world_joints[row], 1, 4)  # coxa tip to tibia tip
             if crossing is not None:
                 joint, hit = crossing
-                state.leg_blocked[leg] = not swinging[leg]
+                state.leg_blocked[leg] = not swinging[k, leg]
                 lifted = hit.point + hit.normal * (t.knee_clearance_share * spider.S)
                 fix_rows.append(k * N_LEGS + leg)
                 fix_joint.append(joint)
