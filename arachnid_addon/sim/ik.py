@@ -154,21 +154,24 @@ class IKSolver:
         lengths = self.lengths
         goal = targets - self.hips
         J = np.empty((n, 3, 7))
-        cum = np.zeros((n, 5))
+        # The angles whose cosines and sines the chain needs: the three hip angles, then the leg plane's
+        # cumulative hinge angles (0 for the coxa, which lies along the plane's Y).
+        ang = np.zeros((n, 8))
         axes = np.empty((n, 3, 3))  # rows: the three hip axes in the body frame
         axes[:, 0] = mz
         active = np.ones(n, dtype=bool)
         residual = None
         for it in range(iterations + 1):
-            c, s = np.cos(theta[:, :3]), np.sin(theta[:, :3])
+            ang[:, :3] = theta[:, :3]
+            np.cumsum(theta[:, 3:7], axis=1, out=ang[:, 4:])
+            c, s = np.cos(ang), np.sin(ang)
             ca, sa, cb, sb, cc, sc = c[:, 0:1], s[:, 0:1], c[:, 1:2], s[:, 1:2], c[:, 2:3], s[:, 2:3]
             # Columns of mount @ Rz(yaw) @ Rx(pitch) @ Ry(roll), in closed form (see skeleton.hip_rotation).
             pitch_axis = mx * ca + my * sa
             ey = (my * ca - mx * sa) * cb + mz * sb
             ez = pitch_axis * sc + ((mx * sa - my * ca) * sb + mz * cb) * cc
-            cum[:, 1:] = np.cumsum(theta[:, 3:7], axis=1)  # cum[:, 0] = 0: the coxa lies along the plane's Y
-            chain_y = np.cumsum(lengths * np.cos(cum), axis=1)  # joints 1..5 in the leg plane
-            chain_z = np.cumsum(lengths * np.sin(cum), axis=1)
+            chain_y = np.cumsum(lengths * c[:, 3:], axis=1)  # joints 1..5 in the leg plane
+            chain_z = np.cumsum(lengths * s[:, 3:], axis=1)
             tip_y, tip_z = chain_y[:, 4:5], chain_z[:, 4:5]
             rel = tip_y * ey + tip_z * ez
             err = goal - rel
@@ -184,14 +187,16 @@ class IKSolver:
             J[:, :, 0:3] = np.transpose(_cross(axes, rel[:, None, :]), (0, 2, 1))
             dy, dz = tip_y - chain_y[:, 0:4], tip_z - chain_z[:, 0:4]  # (N, 4) from each hinge to the tip
             J[:, :, 3:7] = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
-            Jt = np.transpose(J, (0, 2, 1))
             # Damped least squares toward the target, with the comfort spring in the task's null space:
-            # step = J^T (J J^T + l^2)^-1 (err - J spring) + spring.
+            # step = J^T (J J^T + l^2)^-1 (err - J spring) + spring. (A contiguous J^T: numpy's batched
+            # matmul is three times slower on a transposed view.)
             spring = gain * (np.clip(theta, self.comfort_min, self.comfort_max) - theta)
-            x = _solve_sym3(J @ Jt + lam2, err - np.einsum("nij,nj->ni", J, spring))
-            step = np.einsum("nij,nj->ni", Jt, x) + spring
-            biggest = np.abs(step).max(axis=1, keepdims=True)
-            step *= np.minimum(1.0, max_step / np.maximum(biggest, 1e-12)) * active[:, None]
+            x = _solve_sym3(J @ np.ascontiguousarray(J.transpose(0, 2, 1)) + lam2,
+                            err - np.einsum("nij,nj->ni", J, spring))
+            step = np.einsum("nji,nj->ni", J, x) + spring
+            # No joint moves more than max_step in one iteration; converged and stalled legs not at all.
+            biggest = np.maximum(np.abs(step).max(axis=1), max_step)
+            step *= (active * (max_step / biggest))[:, None]
             theta = np.clip(theta + step, self.joint_min, self.joint_max)
         if restart:
             stuck = residual > 0.03 * self.lengths.sum(axis=1)

@@ -8,6 +8,7 @@ returned normals are always turned to face the query point.
 
 from __future__ import annotations
 
+import gc
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -35,6 +36,19 @@ class Hit(NamedTuple):
     normal: np.ndarray
     index: int
     distance: float
+
+
+def _bvh_from_arrays(vertices: np.ndarray, triangles: np.ndarray) -> BVHTree:
+    """A BVH of (V, 3) vertices and (T, 3) triangles. FromPolygons takes Python lists; building a few
+    hundred thousand of them triggers the cyclic garbage collector over and over (more than half the
+    time of a 100k-triangle surface), and none of them can be part of a cycle, so it is paused meanwhile."""
+    paused = gc.isenabled()
+    gc.disable()
+    try:
+        return BVHTree.FromPolygons(vertices.tolist(), triangles.tolist(), all_triangles=True)
+    finally:
+        if paused:
+            gc.enable()
 
 
 class Surface:
@@ -69,7 +83,7 @@ class Surface:
             raise ValueError("the surface has no triangles with area")
         self.normals = cross[keep] / area2[keep, None]
         self.extent = extent
-        self.bvh = BVHTree.FromPolygons(vertices.tolist(), self.triangles.tolist(), all_triangles=True)
+        self.bvh = _bvh_from_arrays(vertices, self.triangles)
         self.ray_count = 0
 
     @property
