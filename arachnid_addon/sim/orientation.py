@@ -36,9 +36,10 @@ class PolygonTracker:
         self._surface = surface
         self.rings = rings
         self._rings: dict[tuple[int, int], np.ndarray] = {}
-        self._a = surface.vertices[surface.triangles[:, 0]]
-        self._e1 = surface.vertices[surface.triangles[:, 1]] - self._a
-        self._e2 = surface.vertices[surface.triangles[:, 2]] - self._a
+        a = surface.vertices[surface.triangles[:, 0]]
+        # Per triangle: corner a and edges e1, e2 side by side, so the ray test gathers them at once.
+        self._corner_edges = np.concatenate([a, surface.vertices[surface.triangles[:, 1]] - a,
+                                             surface.vertices[surface.triangles[:, 2]] - a], axis=1)
 
     def _shell(self, tri: int, ring: int) -> np.ndarray:
         """Triangles sharing a vertex with ring ``ring - 1`` of ``tri`` (ring 0 is ``tri`` itself), cached:
@@ -65,13 +66,14 @@ class PolygonTracker:
         ascending order; origins, directions : (count, 3); max_dist : (count,) metres.
         Returns (index (count,) int, -1 for a miss; distance (count,) metres).
         """
-        e1, e2 = self._e1[cand], self._e2[cand]
+        tri = self._corner_edges[cand]
+        a, e1, e2 = tri[:, 0:3], tri[:, 3:6], tri[:, 6:9]
         d = directions[owner]
         p = _cross(d, e2)
         det = np.einsum("ij,ij->i", e1, p)
         ok = np.abs(det) > 1e-15
         inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        t_vec = origins[owner] - self._a[cand]
+        t_vec = origins[owner] - a
         u = np.einsum("ij,ij->i", t_vec, p) * inv
         q = _cross(t_vec, e1)
         v = np.einsum("ij,ij->i", q, d) * inv
@@ -116,20 +118,27 @@ class PolygonTracker:
         for ring in range(1, self.rings + 1):
             if not todo:
                 break
-            shells = [self._shell(int(tris[k]), ring) for k in todo]
-            cand = np.concatenate(shells)
-            owner = np.repeat(np.arange(len(todo)), [len(s) for s in shells])
+            if ring == 1:
+                # The triangles around each body's last triangle: one gather from the vertex->triangle map
+                # for all bodies (they move onto new triangles all the time: a cache would mostly miss).
+                verts = self._tris[np.asarray(tris)[todo]]  # (K, 3)
+                counts = (self._offsets[verts + 1] - self._offsets[verts]).sum(axis=1)
+                cand = csr_gather(self._offsets, self._tri_ids, verts.ravel())
+                owner = np.repeat(np.arange(len(todo)), counts)
+            else:
+                shells = [self._shell(int(tris[k]), ring) for k in todo]
+                cand = np.concatenate(shells)
+                owner = np.repeat(np.arange(len(todo)), [len(s) for s in shells])
             index, dist = self._rays_local(cand, owner, origins[todo], downs[todo], max_dists[todo], len(todo))
-            left = []
-            for row, k in enumerate(todo):
-                if index[row] < 0:
-                    left.append(k)
-                    continue
-                n = self._surface.normals[index[row]]
-                if n @ ups[k] < 0:
-                    n = -n
-                out[k] = (Hit(origins[k] + downs[k] * dist[row], n, int(index[row]), float(dist[row])), False)
-            todo = left
+            found = index >= 0
+            rows = np.flatnonzero(found)
+            at = np.asarray(todo)[rows]
+            normals = self._surface.normals[index[rows]]
+            normals *= np.where(np.einsum("ij,ij->i", normals, downs[at]) > 0, -1.0, 1.0)[:, None]  # face up
+            points = origins[at] + downs[at] * dist[rows, None]
+            for j, (k, i, d) in enumerate(zip(at.tolist(), index[rows].tolist(), dist[rows].tolist(), strict=True)):
+                out[k] = (Hit(points[j], normals[j], i, d), False)
+            todo = [k for k, f in zip(todo, found.tolist(), strict=True) if not f]
         for k in range(count):
             if out[k] is None:
                 out[k] = self._sense_bvh(origins[k], downs[k], rights[k], float(max_dists[k]))
