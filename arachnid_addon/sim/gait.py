@@ -48,59 +48,87 @@ class GaitSettings:
     max_swing_s: float = 0.16
 
 
-def duty_factor(settings: GaitSettings, speed_share: float) -> float:
-    """Duty factor (share of the cycle a foot is planted) at ``speed_share`` S/s: 0.68 at a walk, falling."""
-    if settings.pattern == "WAVE":
-        lo, hi = 0.80, 0.86
+@dataclass(frozen=True)
+class GaitTable:
+    """The gait settings of N spiders stacked, for timing them all at once: each field is (N,), named
+    and in the units of :class:`GaitSettings` (``wave``: the WAVE pattern; ``stride_share`` already
+    scaled by each spider's stride multiplier)."""
+
+    wave: np.ndarray
+    stride_share: np.ndarray
+    walk_speed_share: np.ndarray
+    run_speed_share: np.ndarray
+    duty_walk: np.ndarray
+    duty_run: np.ndarray
+    min_frequency_hz: np.ndarray
+    max_frequency_hz: np.ndarray
+    min_swing_s: np.ndarray
+    max_swing_s: np.ndarray
+
+    @classmethod
+    def of(cls, settings: list[GaitSettings], stride_scales) -> GaitTable:
+        for g in settings:
+            if g.pattern not in PATTERNS:
+                raise ValueError(f"unknown gait pattern {g.pattern!r}; known: {', '.join(PATTERNS)}")
+
+        def col(name):
+            return np.array([getattr(g, name) for g in settings], dtype=float)
+
+        return cls(np.array([g.pattern == "WAVE" for g in settings]), col("stride_share") * np.asarray(stride_scales),
+                   col("walk_speed_share"), col("run_speed_share"), col("duty_walk"), col("duty_run"),
+                   col("min_frequency_hz"), col("max_frequency_hz"), col("min_swing_s"), col("max_swing_s"))
+
+
+PATTERNS = ("TETRAPOD", "WAVE")
+
+
+def duty_factor(settings: GaitSettings | GaitTable, speed_share):
+    """Duty factor (share of the cycle a foot is planted) at ``speed_share`` S/s: 0.68 at a walk, falling.
+
+    For a :class:`GaitTable`, ``speed_share`` and the result are (N,).
+    """
+    if isinstance(settings, GaitSettings):
+        lo, hi = (0.80, 0.86) if settings.pattern == "WAVE" else (settings.duty_run, settings.duty_walk)
     else:
-        lo, hi = settings.duty_run, settings.duty_walk
-    span = max(settings.run_speed_share - settings.walk_speed_share, 1e-6)
-    t = min(max((speed_share - settings.walk_speed_share) / span, 0.0), 1.0)
-    return float(hi + (lo - hi) * t)
+        lo = np.where(settings.wave, 0.80, settings.duty_run)
+        hi = np.where(settings.wave, 0.86, settings.duty_walk)
+    span = np.maximum(settings.run_speed_share - settings.walk_speed_share, 1e-6)
+    t = np.clip((speed_share - settings.walk_speed_share) / span, 0.0, 1.0)
+    return hi + (lo - hi) * t
 
 
-def stride_frequency(settings: GaitSettings, speed_share: float, stride_scale: float = 1.0) -> float:
-    """Cycles per second at ``speed_share`` S/s: speed over stride length, within bounds."""
-    stride = settings.stride_share * stride_scale
-    if speed_share > settings.walk_speed_share:  # running spiders lengthen their stride too
-        stride *= 1.0 + 0.25 * min((speed_share - settings.walk_speed_share) / settings.walk_speed_share, 2.0)
-    return float(min(max(speed_share / stride, settings.min_frequency_hz), settings.max_frequency_hz))
+def stride_frequency(settings: GaitSettings | GaitTable, speed_share, stride_scale: float = 1.0):
+    """Cycles per second at ``speed_share`` S/s: speed over stride length, within bounds (arrays: (N,))."""
+    walk = settings.walk_speed_share
+    # running spiders lengthen their stride too
+    longer = 1.0 + 0.25 * np.clip((speed_share - walk) / walk, 0.0, 2.0)
+    stride = settings.stride_share * stride_scale * longer
+    return np.clip(speed_share / stride, settings.min_frequency_hz, settings.max_frequency_hz)
 
 
-_OFFSETS: dict[tuple[str, float], np.ndarray] = {}
+#: Each leg's offset in the wave gait: on each side L4, L3, L2, L1 a quarter cycle apart, the right side
+#: half a cycle after the left.
+_WAVE_OFFSETS = (0.25 * WAVE_RANK + 0.5 * np.array([0, 0, 0, 0, 1, 1, 1, 1], dtype=float)) % 1.0
 
 
 def phase_offsets(pattern: str, duty: float) -> np.ndarray:
-    """(8,) phase offsets of the legs' swing windows for a pattern, in cycles (see ``_phase_offsets``).
-
-    Cached on the duty factor rounded to 1e-4 (it changes slowly, and this runs every step). Read-only.
-    """
-    key = (pattern, round(duty, 4))
-    out = _OFFSETS.get(key)
-    if out is None:
-        if len(_OFFSETS) > 4096:
-            _OFFSETS.clear()
-        out = _OFFSETS[key] = _phase_offsets(*key)
-        out.flags.writeable = False
-    return out
+    """(8,) phase offsets of the legs' swing windows for a pattern, in cycles (see :func:`phase_offsets_many`)."""
+    if pattern not in PATTERNS:
+        raise ValueError(f"unknown gait pattern {pattern!r}; known: {', '.join(PATTERNS)}")
+    return phase_offsets_many(np.array([pattern == "WAVE"]), np.array([duty], dtype=float))[0]
 
 
-def _phase_offsets(pattern: str, duty: float) -> np.ndarray:
-    """(8,) phase offsets of the legs' swing windows for a pattern, in cycles.
+def phase_offsets_many(wave: np.ndarray, duty: np.ndarray) -> np.ndarray:
+    """(N, 8) phase offsets of the legs' swing windows, in cycles, for N spiders' patterns and duty factors.
 
     TETRAPOD: the two sets half a cycle apart, each a back-to-front wave with a lag that keeps
-    neighbouring legs' swings apart. WAVE: on each side L4, L3, L2, L1 a quarter cycle apart (a
-    metachronal wave); the right side half a cycle after the left.
+    neighbouring legs' swings apart. WAVE (``wave`` True): a metachronal wave, L4 to L1 a quarter cycle
+    apart on each side, the right side half a cycle after the left.
     """
-    swing = 1.0 - duty
-    if pattern == "TETRAPOD":
-        # Small enough that a set's four swings fit in its half cycle: the two tetrapods do not overlap.
-        lag = float(np.clip((0.5 - swing - 0.02) / 3.0, 0.0, 0.05))
-        return (0.5 * TETRAPOD_SET_B + lag * WAVE_RANK) % 1.0
-    if pattern == "WAVE":
-        side = np.array([0, 0, 0, 0, 1, 1, 1, 1], dtype=float)
-        return (0.25 * WAVE_RANK + 0.5 * side) % 1.0
-    raise ValueError(f"unknown gait pattern {pattern!r}; known: TETRAPOD, WAVE")
+    # Small enough that a set's four swings fit in its half cycle: the two tetrapods do not overlap.
+    lag = np.clip((0.5 - (1.0 - duty) - 0.02) / 3.0, 0.0, 0.05)
+    tetrapod = (0.5 * TETRAPOD_SET_B + lag[:, None] * WAVE_RANK) % 1.0
+    return np.where(wave[:, None], _WAVE_OFFSETS, tetrapod)
 
 
 @dataclass

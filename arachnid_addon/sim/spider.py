@@ -527,6 +527,13 @@ class _LegConstants:
     miss_strain: np.ndarray
     edge_check_dot: np.ndarray
     edge_miss: np.ndarray
+    gait: gait_mod.GaitTable
+    span: np.ndarray  # (N,) S, metres
+    cruise: np.ndarray  # (N,) cruising speed, m/s
+    turn_lever: np.ndarray  # (N,) turn_rate_foot_share * S, metres
+    drift_stride: np.ndarray  # (N,) and the other drift allowances (see SpiderTuning), metres
+    drift_min: np.ndarray
+    drift_slack: np.ndarray
 
 
 _leg_constants_cache: list[_LegConstants] = []
@@ -548,7 +555,12 @@ def _leg_constants(spiders: list[Spider]) -> _LegConstants:
         col(lambda sp: sp.tuning.miss_reflex_share * sp.S), col(lambda sp: sp.tuning.miss_urgent_share * sp.S),
         col(lambda sp: sp.tuning.drift_still_share * sp.S), col(lambda sp: sp.tuning.strain_start),
         col(lambda sp: sp.tuning.strain_span), col(lambda sp: sp.tuning.miss_strain_share * sp.S),
-        col(lambda sp: sp.tuning.edge_check_dot), col(lambda sp: sp.tuning.edge_miss_share * sp.S))
+        col(lambda sp: sp.tuning.edge_check_dot), col(lambda sp: sp.tuning.edge_miss_share * sp.S),
+        gait_mod.GaitTable.of([sp.gait_settings for sp in spiders], [sp.params.stride for sp in spiders]),
+        *(np.array([f(sp) for sp in spiders], dtype=float) for f in (
+            lambda sp: sp.S, lambda sp: max(sp.params.speed, 1e-6), lambda sp: sp.tuning.turn_rate_foot_share * sp.S,
+            lambda sp: sp.tuning.drift_stride, lambda sp: sp.tuning.drift_min_share * sp.S,
+            lambda sp: sp.tuning.drift_slack_share * sp.S)))
     _leg_constants_cache[:] = [consts]
     return consts
 
@@ -556,34 +568,28 @@ def _leg_constants(spiders: list[Spider]) -> _LegConstants:
 def advance_legs_many(world: World, spiders: list[Spider], states: list[SpiderState], dt: float) -> None:
     """:func:`advance_legs` for N spiders: the swing and reflex bookkeeping runs on (N, 8) arrays, the
     foothold search only for the legs that lift."""
-    n = len(states)
-    moving = np.zeros(n, dtype=bool)
-    duty, freq, swing_steps, foot_speed = np.empty(n), np.empty(n), np.empty(n, dtype=np.int64), np.empty(n)
-    offsets = np.empty((n, N_LEGS))
-    lag = np.empty((n, 1))
-    for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
-        p, gs, t = spider.params, spider.gait_settings, spider.tuning
-        speed = state.velocity.length
-        # Feet must keep up with turning as well as travel: a turn on the spot moves them too.
-        fs = speed + abs(state.yaw_rate) * t.turn_rate_foot_share * spider.S
-        speed_share = fs / spider.S
-        mv = fs > 0.05 * max(p.speed, 1e-6) and fs > 1e-6
-        du = gait_mod.duty_factor(gs, speed_share)
-        fr = gait_mod.stride_frequency(gs, max(speed_share, 1e-3), p.stride)
-        fr = min(fr, (1.0 - du) / gs.min_swing_s)  # a swing must fit in its window of the cycle
-        # Feet land on frames: a swing lasts a whole number of steps, and the cycle is fitted to it so the
-        # duty factor stays what the gait asks for.
-        steps = max(2, round(clamp((1.0 - du) / fr, gs.min_swing_s, gs.max_swing_s) / dt))
-        if mv:
-            fr = (1.0 - du) / (steps * dt)
-            state.gait.phase += fr * dt
-        moving[k], duty[k], freq[k], swing_steps[k], foot_speed[k] = mv, du, fr, steps, fs
-        offsets[k] = gait_mod.phase_offsets(gs.pattern, du)
-        stride_len = fs / fr if mv else 0.0
-        S = spider.S
-        lag[k, 0] = max(t.drift_stride * stride_len, t.drift_min_share * S) + t.drift_slack_share * S
     c = _leg_constants(spiders)
     gaits = [st.gait for st in states]
+    # Feet must keep up with turning as well as travel: a turn on the spot moves them too.
+    foot_speed = np.array([st.velocity.length for st in states]) \
+        + np.abs([st.yaw_rate for st in states]) * c.turn_lever
+    speed_share = foot_speed / c.span
+    moving = (foot_speed > 0.05 * c.cruise) & (foot_speed > 1e-6)
+    table = c.gait
+    duty = gait_mod.duty_factor(table, speed_share)
+    freq = gait_mod.stride_frequency(table, np.maximum(speed_share, 1e-3))
+    freq = np.minimum(freq, (1.0 - duty) / table.min_swing_s)  # a swing must fit in its window of the cycle
+    # Feet land on frames: a swing lasts a whole number of steps, and the cycle is fitted to it so the
+    # duty factor stays what the gait asks for.
+    swing_s = np.clip((1.0 - duty) / freq, table.min_swing_s, table.max_swing_s)
+    swing_steps = np.maximum(2, np.round(swing_s / dt)).astype(np.int64)
+    freq = np.where(moving, (1.0 - duty) / (swing_steps * dt), freq)
+    phase = np.array([gs.phase for gs in gaits]) + np.where(moving, freq * dt, 0.0)
+    for gs, ph in zip(gaits, phase.tolist(), strict=True):
+        gs.phase = ph
+    offsets = gait_mod.phase_offsets_many(table.wave, duty)
+    stride_len = np.where(moving, foot_speed / freq, 0.0)
+    lag = (np.maximum(c.drift_stride * stride_len, c.drift_min) + c.drift_slack)[:, None]
     swinging = np.array([g.swinging for g in gaits])
     feet = np.array([st.feet for st in states])
     # Swinging feet move along their arcs; landed feet plant.

@@ -13,6 +13,7 @@ from mathutils import Vector
 from .surface import Hit, Surface, Walker
 
 _MAX_ROLL = math.radians(50.0)  # the foothold probe stops rolling over a convex edge past this
+_FLAT_COS = math.cos(math.radians(5.0))  # ground this flat under a whole stride is crossed in one probe step
 #: Eased parameters of the six arc samples checked for clearance (progress 0, 0.2, ... 1).
 _ARC_EASED = (0.5 - 0.5 * np.cos(np.pi * np.linspace(0.0, 1.0, 6))).tolist()
 
@@ -39,7 +40,7 @@ def find_foothold(surface: Surface, ground, normal, offset, hip, reach: float, p
     direction = offset / length if length > 1e-9 else None
     for scale in (1.0, 0.75, 0.5, 0.25):
         walker = Walker(start, normal, probe_radius)  # the walker replaces, never mutates, its vectors
-        if direction is not None:
+        if direction is not None and not walker.glide(surface, direction, length * scale, _FLAT_COS):
             walker.advance(surface, direction, length * scale, max_step=3.0 * probe_radius, max_roll=_MAX_ROLL)
         hit = surface.foothold(walker.ground, walker.normal, 2.0 * probe_radius)
         if hit is None:

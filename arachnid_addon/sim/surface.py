@@ -189,6 +189,35 @@ class Walker:
             if abs(dist - radius) < 1e-6 * radius:
                 return
 
+    def glide(self, surface: Surface, direction, distance: float, flat_cos: float) -> bool:
+        """Travel ``distance`` metres along ``direction`` (3,) in one straight step when the way is open
+        and flat: no surface in the way, and the surface at the end at the walker's radius and within
+        ``acos(flat_cos)`` of the walker's normal. Returns whether it did (otherwise nothing changes).
+
+        On open ground this is what :meth:`advance` would do, for two BVH queries instead of two a step.
+        """
+        n = self.normal
+        d = Vector(direction)
+        d -= d.dot(n) * n
+        norm = d.length
+        if norm < 1e-12 or distance <= 0:
+            return False
+        d /= norm
+        radius = self.radius
+        surface.ray_count += 2
+        if surface.bvh.ray_cast(self.center, d, distance + 1e-3 * radius)[0] is not None:
+            return False
+        target = self.center + d * distance
+        loc, _normal, _index, dist = surface.bvh.find_nearest(target, 2.0 * radius + distance)
+        if loc is None or abs(dist - radius) > 0.2 * radius:
+            return False
+        new_n = (target - loc) / dist
+        if new_n.dot(n) < flat_cos:
+            return False
+        self.center = loc + new_n * radius
+        self.normal = new_n
+        return True
+
     def advance(self, surface: Surface, direction, distance: float,
                 max_step: float | None = None, max_roll: float | None = None) -> Vector:
         """Travel ``distance`` metres along the surface, starting along ``direction`` (3,).
