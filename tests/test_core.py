@@ -318,3 +318,41 @@ def test_baked_quaternions_are_the_posed_rotations_and_interpolate_the_short_way
     # The walk does turn the body past half a turn somewhere, so signs had to be chosen.
     raw = np.array([mapper.channels(r)[1] for r in records])
     assert (np.einsum("fbi,fbi->fb", raw[1:], raw[:-1]) < 0).any()
+
+
+def test_polygon_sensor_answers_from_the_connectivity_map_and_falls_back_to_the_bvh():
+    """The paper's sensor: the polygon under the body is found among the last polygon's neighbours
+    (no BVH query), widening to the second ring; from a stale polygon far away the BVH answers; past a
+    convex edge the scanning ray finds the side."""
+    sc = SCENES["noise_terrain"]
+    world = World.build(sc.vertices, sc.triangles)
+    surface, tracker = world.surface, world.tracker
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        tri = int(rng.integers(surface.n_triangles))
+        w = rng.dirichlet([4.0, 4.0, 4.0])  # well inside the triangle
+        point = w @ surface.vertices[surface.triangles[tri]]
+        up = surface.normals[tri] * (1.0 if surface.normals[tri][2] > 0 else -1.0)
+        right = np.cross(up, [0.0, 1.0, 0.0])
+        right /= np.linalg.norm(right)
+        origin = point + 0.3 * up
+        for ring in (1, 2):
+            start = tracker._shell(tri, ring)[0]  # the body was last over a polygon this many rings away
+            queries = surface.ray_count
+            hit, scanned = tracker.sense(origin, up, right, start, 1.0)
+            assert surface.ray_count == queries, "answered by the BVH, not the connectivity map"
+            assert hit.index == tri and not scanned
+            np.testing.assert_allclose(hit.point, point, atol=1e-5)
+            assert hit.normal @ up > 0.999
+        far = int(np.argmax(np.linalg.norm(surface.vertices[surface.triangles[:, 0]] - point, axis=1)))
+        hit, _ = tracker.sense(origin, up, right, far, 1.0)
+        assert hit.index == tri
+    cube = SCENES["cube_outside"]
+    world = World.build(cube.vertices, cube.triangles)
+    top = float(cube.vertices[:, 2].max())
+    edge_x = float(cube.vertices[:, 0].max())
+    # Just past the top face's edge, tilted outward: straight down misses, a scanning ray finds the cube.
+    up = np.array([-np.sin(0.6), 0.0, np.cos(0.6)])  # leaning back over the cube: down points away
+    hit, scanned = world.tracker.sense(np.array([edge_x + 0.05, 0.0, top + 0.05]), up, np.array([0.0, 1.0, 0.0]),
+                                       -1, 0.3)
+    assert scanned and hit is not None

@@ -1,8 +1,8 @@
 """Keeping the body parallel to the surface: the paper's polygon sensor, a forward wall probe, and the
 interpolated re-orientation that restarts toward each new target.
 
-The polygon sensor works on numpy arrays (many triangles at once); the per-body vectors (up, headings)
-are mathutils Vectors. World space; angles radians; times seconds.
+Single vectors (up, headings, the sensor's rays) are mathutils Vectors; world space; angles radians;
+times seconds.
 """
 
 from __future__ import annotations
@@ -12,19 +12,23 @@ from dataclasses import dataclass
 
 import numpy as np
 from mathutils import Quaternion, Vector
+from mathutils.geometry import intersect_ray_tri
 
-from .ik import _cross
-from .surface import Hit, Surface, _rotate_axis, clamp
-from .topology import csr_gather
+from .surface import Hit, Surface, clamp
 
 
 class PolygonTracker:
     """The paper's orientation sensor: which polygon is under the body, found by a ray along −up.
 
-    The ray is tested against the triangles around the last known one (the connectivity map), widening
-    ring by ring when the body outran them, then against the whole BVH; when it meets nothing (a convex
-    edge), it scans back and forth about the body's right axis at increasing angles.
+    The ray is tested against the last known polygon, then against the polygons immediately around it
+    taken from the connectivity map (triangles sharing a vertex, welded across seams and touching
+    objects), widening ring by ring when the body outran them (the paper's section 3.2); then against the
+    whole BVH; when it meets nothing (a convex edge), it scans back and forth about the body's right axis
+    at increasing angles. Each polygon test is mathutils' C ray-triangle intersection (a fraction of a
+    microsecond), so a test of the neighbourhood costs about what one BVH query does.
     """
+
+    _CACHE = 200_000  # cached rings and triangle corners, beyond which the caches start again
 
     def __init__(self, surface: Surface, rings: int = 2):
         from .topology import vertex_triangles, weld_vertices
@@ -35,124 +39,80 @@ class PolygonTracker:
         self._offsets, self._tri_ids = vertex_triangles(self._tris, len(welded))
         self._surface = surface
         self.rings = rings
-        self._rings: dict[tuple[int, int], np.ndarray] = {}
-        a = surface.vertices[surface.triangles[:, 0]]
-        # Per triangle: corner a and edges e1, e2 side by side, so the ray test gathers them at once.
-        self._corner_edges = np.concatenate([a, surface.vertices[surface.triangles[:, 1]] - a,
-                                             surface.vertices[surface.triangles[:, 2]] - a], axis=1)
+        self._rings: dict[tuple[int, int], list[int]] = {}
+        self._corners: dict[int, tuple] = {}
 
-    def _shell(self, tri: int, ring: int) -> np.ndarray:
-        """Triangles sharing a vertex with ring ``ring - 1`` of ``tri`` (ring 0 is ``tri`` itself), cached:
-        the map is static. Duplicates are left in (a repeated candidate only repeats the same ray test),
-        and ring 2 repeats ring 1 (a ray that missed ring 1 misses those again): cheaper than removing them.
-        """
+    def _shell(self, tri: int, ring: int) -> list[int]:
+        """The triangles exactly ``ring`` vertex rings from ``tri`` (ring 1: those sharing a vertex with it),
+        each once, ``tri`` itself not included (cached: the map is static)."""
         key = (tri, ring)
         found = self._rings.get(key)
         if found is None:
-            off, ids = self._offsets, self._tri_ids
-            found = np.array([tri])
+            # A handful of triangles: Python sets beat numpy's per-call cost here.
+            off, ids, tris = self._offsets, self._tri_ids, self._tris
+            inner, seen = [tri], {tri}
             for _ in range(ring):
-                found = csr_gather(off, ids, np.unique(self._tris[found]))
-            if len(self._rings) > 200_000:
+                reached = set()
+                for v in set(tris[inner].ravel().tolist()):
+                    reached.update(ids[off[v]:off[v + 1]].tolist())
+                inner = sorted(reached - seen)
+                seen |= reached
+            found = inner
+            if len(self._rings) > self._CACHE:
                 self._rings.clear()
             self._rings[key] = found
         return found
 
-    def _rays_local(self, cand: np.ndarray, owner: np.ndarray, origins: np.ndarray, directions: np.ndarray,
-                    max_dist: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
-        """Möller–Trumbore of many rays against their own candidate triangles, in one pass.
+    def _test(self, tri: int, origin: Vector, down: Vector, max_dist: float):
+        """The ray from ``origin`` along ``down`` against triangle ``tri``: (point, distance) or None."""
+        corners = self._corners.get(tri)
+        if corners is None:
+            if len(self._corners) > self._CACHE:
+                self._corners.clear()
+            s = self._surface
+            corners = self._corners[tri] = tuple(s.vertices[s.triangles[tri]].tolist())
+        point = intersect_ray_tri(*corners, down, origin, True)
+        if point is None:
+            return None
+        dist = (point - origin).length
+        return None if dist > max_dist else (point, dist)
 
-        cand : (K,) triangle indices; owner : (K,) which ray (0..count-1) each candidate belongs to, in
-        ascending order; origins, directions : (count, 3); max_dist : (count,) metres.
-        Returns (index (count,) int, -1 for a miss; distance (count,) metres).
-        """
-        tri = self._corner_edges[cand]
-        a, e1, e2 = tri[:, 0:3], tri[:, 3:6], tri[:, 6:9]
-        d = directions[owner]
-        p = _cross(d, e2)
-        det = np.einsum("ij,ij->i", e1, p)
-        ok = np.abs(det) > 1e-15
-        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        t_vec = origins[owner] - a
-        u = np.einsum("ij,ij->i", t_vec, p) * inv
-        q = _cross(t_vec, e1)
-        v = np.einsum("ij,ij->i", q, d) * inv
-        t = np.einsum("ij,ij->i", e2, q) * inv
-        good = ok & (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9) & (t > 0) & (t <= max_dist[owner])
-        index = np.full(count, -1, dtype=np.int64)
-        dist = np.full(count, np.inf)
-        if not good.any():
-            return index, dist
-        t = np.where(good, t, np.inf)
-        starts = np.searchsorted(owner, np.arange(count))
-        present = starts < len(owner)
-        present[present] = owner[starts[present]] == np.arange(count)[present]
-        best = np.full(count, np.inf)
-        best[present] = np.minimum.reduceat(t, starts[present])
-        # The first candidate reaching its ray's nearest distance (ties: the ring's order).
-        at_best = np.flatnonzero(good & (t == best[owner]))
-        rays, first = np.unique(owner[at_best], return_index=True)
-        index[rays] = cand[at_best[first]]
-        dist[rays] = t[at_best[first]]
-        return index, dist
-
-    def sense(self, origin: np.ndarray, up: np.ndarray, right: np.ndarray, tri: int, max_dist: float):
-        """Find the polygon under ``origin`` (3,) along −``up`` (3,).
+    def sense(self, origin, up, right, tri: int, max_dist: float):
+        """Find the polygon under ``origin`` (3,) along −``up`` (3,); ``right`` (3,) is the scanning axis.
 
         Returns (Hit, scanned) where ``scanned`` says the scanning ray was needed, or (None, True).
         """
-        return self.sense_many(origin[None, :], up[None, :], right[None, :], [tri], [max_dist])[0]
+        origin, down = Vector(origin), -Vector(up)
+        if tri >= 0:
+            found = self._test(tri, origin, down, max_dist)
+            best = None if found is None else (found[1], tri, found[0])
+            ring = 0
+            while best is None and ring < self.rings:
+                ring += 1
+                for other in self._shell(tri, ring):  # the nearest polygon of the neighbourhood
+                    found = self._test(other, origin, down, max_dist)
+                    if found is not None and (best is None or found[1] < best[0]):
+                        best = (found[1], other, found[0])
+            if best is not None:
+                dist, index, point = best
+                n = self._surface.normals[index]
+                if n[0] * down[0] + n[1] * down[1] + n[2] * down[2] > 0:
+                    n = -n  # facing the body
+                return Hit(np.array(point), n, index, dist), False
+        return self._sense_bvh(origin, down, Vector(right), max_dist)
 
-    def sense_many(self, origins: np.ndarray, ups: np.ndarray, rights: np.ndarray, tris, max_dists) -> list:
-        """:meth:`sense` for several bodies at once (the ring tests of all of them in one numpy pass).
+    def sense_many(self, origins, ups, rights, tris, max_dists) -> list:
+        """:meth:`sense` for several bodies: N (Hit or None, scanned) pairs."""
+        return [self.sense(*args) for args in zip(origins, ups, rights, tris, max_dists, strict=True)]
 
-        origins, ups, rights : (N, 3); tris : N last-known triangle indices (-1: unknown); max_dists : N
-        metres. Returns N (Hit or None, scanned) pairs.
-        """
-        origins = np.asarray(origins, float)
-        downs = -np.asarray(ups, float)
-        max_dists = np.asarray(max_dists, float)
-        count = len(origins)
-        out: list = [None] * count
-        todo = [k for k in range(count) if tris[k] >= 0]
-        for ring in range(1, self.rings + 1):
-            if not todo:
-                break
-            if ring == 1:
-                # The triangles around each body's last triangle: one gather from the vertex->triangle map
-                # for all bodies (they move onto new triangles all the time: a cache would mostly miss).
-                verts = self._tris[np.asarray(tris)[todo]]  # (K, 3)
-                counts = (self._offsets[verts + 1] - self._offsets[verts]).sum(axis=1)
-                cand = csr_gather(self._offsets, self._tri_ids, verts.ravel())
-                owner = np.repeat(np.arange(len(todo)), counts)
-            else:
-                shells = [self._shell(int(tris[k]), ring) for k in todo]
-                cand = np.concatenate(shells)
-                owner = np.repeat(np.arange(len(todo)), [len(s) for s in shells])
-            index, dist = self._rays_local(cand, owner, origins[todo], downs[todo], max_dists[todo], len(todo))
-            found = index >= 0
-            rows = np.flatnonzero(found)
-            at = np.asarray(todo)[rows]
-            normals = self._surface.normals[index[rows]]
-            normals *= np.where(np.einsum("ij,ij->i", normals, downs[at]) > 0, -1.0, 1.0)[:, None]  # face up
-            points = origins[at] + downs[at] * dist[rows, None]
-            for j, (k, i, d) in enumerate(zip(at.tolist(), index[rows].tolist(), dist[rows].tolist(), strict=True)):
-                out[k] = (Hit(points[j], normals[j], i, d), False)
-            todo = [k for k, f in zip(todo, found.tolist(), strict=True) if not f]
-        for k in range(count):
-            if out[k] is None:
-                out[k] = self._sense_bvh(origins[k], downs[k], rights[k], float(max_dists[k]))
-        return out
-
-    def _sense_bvh(self, origin: np.ndarray, down: np.ndarray, right: np.ndarray, max_dist: float):
+    def _sense_bvh(self, origin: Vector, down: Vector, right: Vector, max_dist: float):
         """The whole surface's BVH straight down, then the scanning rays about ``right``."""
         hit = self._surface.ray(origin, down, max_dist)
         if hit is not None:
             return hit, False
         for angle in _SCAN_ANGLES:
             for sign in (1.0, -1.0):
-                d = _rotate_axis(down, right, sign * angle)
-                hit = self._surface.ray(origin, d, max_dist * 1.5)
+                hit = self._surface.ray(origin, Quaternion(right, sign * angle) @ down, max_dist * 1.5)
                 if hit is not None:
                     return hit, True
         return None, True
