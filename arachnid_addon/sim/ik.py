@@ -42,9 +42,9 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 # Cofactors of a 3x3 matrix flattened row-major (a0..a8): entries 00 01 02 11 12 22 of its adjugate, each
 # a[P] * a[Q] - a[R] * a[T]; for a symmetric matrix these six fill the whole (symmetric) adjugate.
-_COF_P, _COF_Q = [4, 2, 1, 0, 2, 0], [8, 7, 5, 8, 3, 4]
-_COF_R, _COF_T = [5, 1, 2, 2, 0, 1], [7, 8, 4, 6, 5, 3]
-_SYM = [0, 1, 2, 1, 3, 4, 2, 4, 5]  # the six unique entries back to a full 3x3, row-major
+_COF_P, _COF_Q = np.array([4, 2, 1, 0, 2, 0]), np.array([8, 7, 5, 8, 3, 4])
+_COF_R, _COF_T = np.array([5, 1, 2, 2, 0, 1]), np.array([7, 8, 4, 6, 5, 3])
+_SYM = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])  # the six unique entries back to a full 3x3, row-major
 
 
 def _solve_sym3(A: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -157,8 +157,8 @@ class IKSolver:
         # The angles whose cosines and sines the chain needs: the three hip angles, then the leg plane's
         # cumulative hinge angles (0 for the coxa, which lies along the plane's Y).
         ang = np.zeros((n, 8))
-        axes = np.empty((n, 3, 3))  # rows: the three hip axes in the body frame
-        axes[:, 0] = mz
+        axes = np.empty((n, 3, 3))  # columns: the three hip axes in the body frame
+        axes[:, :, 0] = mz
         active = np.ones(n, dtype=bool)
         residual = None
         for it in range(iterations + 1):
@@ -183,8 +183,13 @@ class IKSolver:
                 active &= residual < stall * previous
             if it == iterations or not active.any():
                 break
-            axes[:, 1], axes[:, 2] = pitch_axis, ey  # axes[:, 0] is the mount's Z: the yaw axis
-            J[:, :, 0:3] = np.transpose(_cross(axes, rel[:, None, :]), (0, 2, 1))
+            # The hip columns: each hip axis (yaw about the mount's Z, pitch, roll) crossed with the tip.
+            axes[:, :, 1], axes[:, :, 2] = pitch_axis, ey  # (N, component, axis)
+            a0, a1, a2 = axes[:, 0], axes[:, 1], axes[:, 2]
+            r0, r1, r2 = rel[:, 0:1], rel[:, 1:2], rel[:, 2:3]
+            J[:, 0, 0:3] = a1 * r2 - a2 * r1
+            J[:, 1, 0:3] = a2 * r0 - a0 * r2
+            J[:, 2, 0:3] = a0 * r1 - a1 * r0
             dy, dz = tip_y - chain_y[:, 0:4], tip_z - chain_z[:, 0:4]  # (N, 4) from each hinge to the tip
             J[:, :, 3:7] = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
             # Damped least squares toward the target, with the comfort spring in the task's null space:
