@@ -72,6 +72,9 @@ def live_groups(scene, view_layer, rigs) -> list[list[tuple]]:
 def group_records(scene, view_layer, depsgraph, members, frame: int):
     """Frame records at ``frame`` for a group of (rig, key), from the cache (built or rebuilt as needed).
 
+    ``depsgraph`` may be None (the frame-change handler gets none): it is then fetched only if the
+    cache must be rebuilt.
+
     Returns [(rig, prepared, record)], without the rigs that could not be prepared (their problem is in
     ``errors``; the group stays cached as it is until some member's settings change).
     """
@@ -79,6 +82,8 @@ def group_records(scene, view_layer, depsgraph, members, frame: int):
     keys_now = tuple(key for _rig, key in members)
     cached = _groups.get(gid)
     if cached is None or cached[0] != keys_now:
+        if depsgraph is None:  # evaluating it costs a scene update: only when the meshes must be read
+            depsgraph = bpy.context.evaluated_depsgraph_get()
         prepared, kept = [], []
         for rig, _key in members:
             try:
@@ -110,10 +115,11 @@ def previewed_rigs(scene) -> list:
 
 def pose_spiders(scene, depsgraph=None) -> None:
     """Pose every previewed, unbaked spider of ``scene`` at the current frame."""
+    rigs = previewed_rigs(scene)
+    if not rigs:
+        return
     view_layer = bpy.context.view_layer if bpy.context.view_layer is not None else scene.view_layers[0]
-    if depsgraph is None:
-        depsgraph = bpy.context.evaluated_depsgraph_get()
-    for members in live_groups(scene, view_layer, previewed_rigs(scene)):
+    for members in live_groups(scene, view_layer, rigs):
         for rig, prepared, rec in group_records(scene, view_layer, depsgraph, members, scene.frame_current):
             errors.pop(_cache_id(rig), None)
             posing.apply_pose(rig, prepared.mapper, rec)

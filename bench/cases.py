@@ -150,6 +150,11 @@ def _measure(job: dict, job_path: pathlib.Path) -> dict:
     return json.loads(pathlib.Path(job["out_json"]).read_text())
 
 
+def _addon_module(name: str):
+    """A module of the installed add-on (``name`` relative to ``arachnid_addon``)."""
+    return sys.modules[f"bl_ext.user_default.arachnid.arachnid_addon.{name}"]
+
+
 def run_case(case: Case, cfg, out: pathlib.Path, render: bool, fps: int, after_reach_s: float) -> dict[str, Any]:
     """Build, bake, save and measure one scene; see the module docstring."""
     sc, span = case.scene, case.scene.span
@@ -182,11 +187,22 @@ def run_case(case: Case, cfg, out: pathlib.Path, render: bool, fps: int, after_r
     n_frames = len(core.records[0])
 
     bs.select_only(rigs)
-    t0 = time.perf_counter()
-    baked = bpy.ops.arachnid.bake(frame_start=1, frame_end=n_frames)
-    bake_s = time.perf_counter() - t0
-    if baked != {"FINISHED"}:
-        raise RuntimeError(f"{case.name}: bake returned {baked}")
+    # The crowd's bake is a speed target: like the ray cost and the core runs, the fastest of three bakes
+    # counts (other work on the machine only ever adds time), each from scratch (the add-on's surface
+    # cache emptied, so every bake reads and builds the surface again) and each against a ray cost
+    # measured just before it.
+    bake_times, rays = [], [ray["seconds"]]
+    for repeat in range(3 if case.kind == "crowd" else 1):
+        if repeat:
+            _addon_module("operators.session").clear_worlds()
+            rays.append(timing.ray_cost(world.surface.bvh, verts, repeats=2)["seconds"])
+        t0 = time.perf_counter()
+        baked = bpy.ops.arachnid.bake(frame_start=1, frame_end=n_frames)
+        bake_times.append(time.perf_counter() - t0)
+        if baked != {"FINISHED"}:
+            raise RuntimeError(f"{case.name}: bake returned {baked}")
+    bake_s = min(bake_times)
+    ray["seconds"] = min(rays)
     scene.frame_end = n_frames
 
     walk_end = stop.first if stop is not None and stop.first is not None else n_frames - 1
@@ -249,7 +265,7 @@ def run_case(case: Case, cfg, out: pathlib.Path, render: bool, fps: int, after_r
         "kind": case.kind, "notes": sc.notes, "triangles": int(len(world.surface.triangles)),
         "spiders": len(rigs), "frames": n_frames, "mesh_build_s": mesh_s, "surface_build_s": build_s,
         "ray_us": 1e6 * ray["seconds"], "ray_hit_share": ray["hit_share"],
-        "bake": {"seconds": bake_s, "per_spider_frame_ms": 1e3 * per_spider_frame,
+        "bake": {"seconds": bake_s, "all_seconds": bake_times, "per_spider_frame_ms": 1e3 * per_spider_frame,
                  "ray_equivalents": per_spider_frame / ray["seconds"]},
         "core": _core_figures(core, spiders, span, ray["seconds"]),
         "figures": _worst([r["figures"] for r in per_rig]) if len(per_rig) > 1 else per_rig[0]["figures"],

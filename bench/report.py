@@ -183,9 +183,12 @@ def bake_table(scenes: dict) -> list[str]:
                      f"{b['ray_equivalents']:.0f}", f"{c['ray_equivalents']:.0f}",
                      f"{c['queries_per_spider_frame']:.1f}"])
     return _table(header, rows) + ["", "Bake: the whole `bpy.ops.arachnid.bake` call (reading the surface, BVH and "
-                                       "route graph, simulating, writing keys) over spiders × frames. Core step: "
+                                       "route graph, simulating, writing keys) over spiders × frames; for the crowd (a "
+                                       "speed target) the fastest of three bakes, each from scratch (the add-on's "
+                                       "surface cache emptied first) and each against a ray cost measured just "
+                                       "before it, as the core runs and the ray cost themselves are taken. Core step: "
                                        "the same spiders stepped by `Simulation.advance` alone. Ray µs: one downward "
-                                       "`BVHTree.ray_cast` on the same surface, this process."]
+                                       "`BVHTree.ray_cast` on the same surface, this process (the fastest measured)."]
 
 
 def speed_section(speed: dict) -> list[str]:
