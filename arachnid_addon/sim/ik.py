@@ -87,6 +87,7 @@ class IKSolver:
             if getattr(self, name).shape[0] != n:
                 raise ValueError(f"{name} has shape {getattr(self, name).shape}, expected {n} legs like hips")
         leg = self.lengths.sum(axis=1)
+        self.reach = leg  # (N,) metres: the leg stretched straight
         self._lambda2 = (self.settings.damping_share * leg) ** 2
         self._tol = self.settings.tolerance_share * leg
 

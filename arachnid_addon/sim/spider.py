@@ -717,17 +717,21 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
     wanted = targets.copy()
     # A foot left out of reach is drawn toward its hip (so the leg lifts clear instead of diving through
     # the surface) until the gait's reflex steps it.
-    reach = 0.985 * solver.lengths.sum(axis=1)
+    reach = 0.985 * solver.reach
     rel = targets - solver.hips
-    dist = np.linalg.norm(rel, axis=1)
+    dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
     far = dist > reach
-    targets[far] = solver.hips[far] + rel[far] * (reach[far] / dist[far])[:, None]
+    if far.any():
+        targets[far] = solver.hips[far] + rel[far] * (reach[far] / dist[far])[:, None]
     angles, residual = solver.solve(angles, targets, iterations=iterations)
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual)
     angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual)
     # The residual the gait and the strain see: how far each foot is from where it should be, not from
-    # the eased target the solver was given.
-    residual = np.linalg.norm(solver.foot(angles) - wanted, axis=1)
+    # the eased target the solver was given (the two differ only where the target was moved).
+    moved = np.flatnonzero((targets != wanted).any(axis=1))
+    if moved.size:
+        off = solver.joints(moved, angles[moved])[:, -1] - wanted[moved]
+        residual[moved] = np.sqrt(np.einsum("ij,ij->i", off, off))
     for k, state in enumerate(states):
         state.angles = angles[k * N_LEGS:(k + 1) * N_LEGS]
         state.residual = residual[k * N_LEGS:(k + 1) * N_LEGS]
@@ -751,9 +755,9 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
     """Legs that missed their target may have pushed the foot through the surface: re-aim those just
     outside the point where the distal leg meets the surface and solve them again (up to three rays per
     missing leg and round; a second round catches a foot the first re-aim left just short)."""
-    scale = np.repeat([sp.S for sp in spiders], N_LEGS)
-    miss = np.repeat([sp.tuning.edge_miss_share for sp in spiders], N_LEGS)
-    candidates = np.flatnonzero(residual > miss * scale)
+    c = _leg_constants(spiders)
+    scale = np.repeat(c.span, N_LEGS)
+    candidates = np.flatnonzero(residual.reshape(len(states), N_LEGS) > c.edge_miss)
     for _round in range(2):
         if candidates.size == 0:
             break
