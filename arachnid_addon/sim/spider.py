@@ -666,7 +666,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         if hit is None:
             continue
         foot = state.feet[leg]
-        if (Vector(hit.point) - Vector(foot)).length < 0.01 * spider.S:
+        if (hit.point - Vector(foot)).length < 0.01 * spider.S:
             continue  # already there: no step needed
         g.swinging[leg] = True
         g.swing_t[leg] = 0.0

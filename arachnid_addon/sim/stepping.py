@@ -32,7 +32,7 @@ def find_foothold(surface: Surface, ground, normal, offset, hip, reach: float, p
     The probe follows the surface (it climbs a wall in the way and wraps over an edge) instead of
     projecting in a straight line, so the foothold is never in mid-air or inside geometry. When the
     stride would land out of reach it is shortened; a foothold hidden from the hip by geometry is
-    replaced by the surface point in the way.
+    replaced by the surface point in the way. Returns a Hit of mathutils Vectors (see Surface.cast).
     """
     normal, offset, hip = Vector(normal), Vector(offset), Vector(hip)
     start = Vector(ground) + normal * probe_radius
@@ -44,24 +44,24 @@ def find_foothold(surface: Surface, ground, normal, offset, hip, reach: float, p
             walker.advance(surface, direction, length * scale, max_step=3.0 * probe_radius, max_roll=_MAX_ROLL)
         hit = surface.foothold(walker.ground, walker.normal, 2.0 * probe_radius)
         if hit is None:
-            hit = surface.nearest(walker.center)
-        if hit is None:
-            continue
-        point = Vector(hit.point)
-        to_foot = point - hip
+            near = surface.nearest(walker.center)
+            if near is None:
+                continue
+            hit = Hit(Vector(near.point), Vector(near.normal), near.index, near.distance)
+        to_foot = hit.point - hip
         dist = to_foot.length
         if dist < 1e-9:
             continue
-        blocker = surface.ray(hip, to_foot / dist, dist)
+        blocker = surface.cast(hip, to_foot / dist, dist)
         if blocker is not None and blocker.distance < dist - 0.5 * probe_radius:
             hit = blocker
             dist = blocker.distance
         elif scale > 0.25:
             # A foot just around an edge the leg would have to wrap: the raised knee needs some room
             # above the foothold as seen from the hip. Otherwise try a shorter stride.
-            above = point + Vector(hit.normal) * (2.0 * probe_radius) - hip
+            above = hit.point + hit.normal * (2.0 * probe_radius) - hip
             room = above.length
-            if surface.ray(hip, above / room, room) is not None:
+            if surface.cast(hip, above / room, room) is not None:
                 continue
         if dist <= reach:
             return hit
@@ -87,7 +87,7 @@ def swing_control(surface: Surface, start, end, n_start, n_end, height: float, h
     dist = to_apex.length
     blocked = False
     if dist > 1e-9:
-        hit = surface.ray(hip, to_apex / dist, dist + height)
+        hit = surface.cast(hip, to_apex / dist, dist + height)
         if hit is not None:
             apex = hip + to_apex / dist * max(hit.distance - height, 0.0)
             blocked = True
@@ -106,7 +106,7 @@ def swing_control(surface: Surface, start, end, n_start, n_end, height: float, h
             seg_len = seg.length
             if seg_len > 4 * eps:
                 d = seg / seg_len
-                if surface.ray(a + d * eps, d, seg_len - 2 * eps) is not None:
+                if surface.cast(a + d * eps, d, seg_len - 2 * eps) is not None:
                     clear = False
                     break
         if clear:

@@ -30,7 +30,11 @@ def norm3(v) -> float:
 
 
 class Hit(NamedTuple):
-    """A point on the surface: position (3,), unit normal (3,) facing the query, triangle index, distance."""
+    """A point on the surface: position (3,), unit normal (3,) facing the query, triangle index, distance.
+
+    Numpy arrays from :meth:`Surface.ray` and :meth:`Surface.nearest`; mathutils Vectors from the
+    Vector-native :meth:`Surface.cast` and :meth:`Surface.foothold`.
+    """
 
     point: np.ndarray
     normal: np.ndarray
@@ -115,16 +119,27 @@ class Surface:
         found = self.bvh.find_nearest(point) if distance is None else self.bvh.find_nearest(point, distance)
         return self._hit(found, point)
 
-    def foothold(self, point: np.ndarray, up: np.ndarray, reach: float) -> Hit | None:
+    def cast(self, origin: Vector, direction: Vector, distance: float) -> Hit | None:
+        """:meth:`ray` on mathutils Vectors, for the per-leg hot paths: the Hit's point and normal are
+        Vectors too (the normal is the BVH's single-precision face normal, turned to face ``origin``)."""
+        self.ray_count += 1
+        loc, face, index, dist = self.bvh.ray_cast(origin, direction, distance)
+        if loc is None:
+            return None
+        return Hit(loc, face if (origin - loc).dot(face) >= 0.0 else -face, index, dist)
+
+    def foothold(self, point, up, reach: float) -> Hit | None:
         """The surface point under or over ``point`` along the unit ``up`` (3,), as the paper's ±up ray casts.
 
         Casts from ``point + up * reach`` downward, and from ``point`` upward (for a point that ended up
-        under the terrain), and keeps the hit nearest to ``point``; None when both miss.
+        under the terrain), and keeps the hit nearest to ``point``; None when both miss. Vectors in, and a
+        Hit of Vectors out (see :meth:`cast`).
         """
-        down = self.ray(point + up * reach, -up, 2.0 * reach)
+        point, up = Vector(point), Vector(up)
+        down = self.cast(point + up * reach, -up, 2.0 * reach)
         if down is not None:
             return down
-        return self.ray(point, up, reach)
+        return self.cast(point, up, reach)
 
 
 @dataclass
