@@ -11,7 +11,6 @@ import re
 import bpy
 import numpy as np
 import pytest
-from mathutils import Quaternion
 from numpy.testing import assert_allclose
 
 from arachnid_addon.sim.body_mesh import MATERIAL_EYES, build_body_mesh
@@ -219,7 +218,10 @@ def test_bones_follow_the_interface_and_the_skeleton(scene):
         assert len(chain) == 5
         last = [b for b in chain if not any(c.name.startswith(f"{leg}.") for c in b.children)]
         assert [b.name for b in last] == [f"{leg}.tarsus"]
-    assert all(pb.rotation_mode == "QUATERNION" for pb in rig.pose.bones)
+    # Hinges (one axis) are posed in Euler angles, the root and the 3-DOF coxae in quaternions.
+    modes = {pb.name: pb.rotation_mode for pb in rig.pose.bones}
+    assert modes["L2.tibia"] == "XYZ" and modes["palp.L"] == "ZYX" and modes["abdomen"] == "XYZ"
+    assert modes["root"] == modes["L2.coxa"] == "QUATERNION" and modes["thorax"] == "QUATERNION"
 
     skeleton = build_skeleton(0.4, "huntsman")
     assert len(bones) == len(skeleton.bones)
@@ -264,8 +266,8 @@ def test_mesh_deforms_with_the_rig(scene):
     rest = _evaluated_coords(body)
     assert_allclose(rest, np.array([v.co for v in body.data.vertices]), atol=1e-7)
 
-    rig.pose.bones["L2.femur"].rotation_quaternion = Quaternion((1.0, 0.0, 0.0), math.radians(30))
-    rig.pose.bones["abdomen"].rotation_quaternion = Quaternion((0.0, 0.0, 1.0), math.radians(-15))
+    rig.pose.bones["L2.femur"].rotation_euler = (math.radians(30), 0.0, 0.0)
+    rig.pose.bones["abdomen"].rotation_euler = (0.0, 0.0, math.radians(-15))
     bpy.context.view_layer.update()
     posed = _evaluated_coords(body)
 

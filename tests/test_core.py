@@ -308,10 +308,11 @@ def test_baked_quaternions_are_the_posed_rotations_and_interpolate_the_short_way
 
     _world, spider, records, _fig = walk(SCENES["cube_outside"], frames=120)
     mapper = PoseMapper(spider.skeleton, np.eye(4))
-    locs, quats = mapper.bake(records)
+    locs, quats, eulers = mapper.bake(records)
     for f in (0, 37, 119):
-        loc, q = mapper.channels(records[f])
+        loc, q, e = mapper.channels(records[f])
         np.testing.assert_allclose(locs[f], loc, atol=1e-9)
+        np.testing.assert_allclose(eulers[f], e, atol=1e-12)
         np.testing.assert_allclose(np.abs(np.einsum("bi,bi->b", quats[f], q)), 1.0, atol=1e-9)
     dots = np.einsum("fbi,fbi->fb", quats[1:], quats[:-1])
     assert dots.min() >= 0.0

@@ -15,6 +15,7 @@ from bpy.props import EnumProperty, FloatProperty
 
 from ..properties import SPECIES_ITEMS
 from ..sim.body_mesh import BodyMesh, build_body_mesh
+from ..sim.pose import ROTATION_MODES
 from ..sim.skeleton import Skeleton, build_skeleton
 
 MATERIAL_OWNER_KEY = "arachnid_material"
@@ -96,7 +97,7 @@ def _add_armature(context, collection: bpy.types.Collection, skeleton: Skeleton)
         scene_collection.objects.unlink(rig)
 
     for pose_bone in rig.pose.bones:
-        pose_bone.rotation_mode = 'QUATERNION'
+        pose_bone.rotation_mode = ROTATION_MODES.get(pose_bone.name, 'QUATERNION')
     return rig
 
 

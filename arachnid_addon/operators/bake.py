@@ -73,6 +73,7 @@ def _write(context, start: int, sims) -> int:
                     rig[prop] = 0.0
             frames = np.arange(start, start + len(records), dtype=np.float64)
             keys.write_bake(rig, posing.bake_channels(p.mapper, records), frames)
+            posing.set_rotation_modes(rig)  # a rig from an older version may have other modes
             count += 1
     return count
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..sim.pose import POSED_BONES, PoseMapper
+from ..sim.pose import EULER_BONES, POSED_BONES, QUAT_BONES, ROTATION_MODES, PoseMapper
 from ..sim.skeleton import LEG_NAMES
 from ..sim.spider import FrameRecord
 
@@ -13,19 +13,32 @@ CONTACT_PROPS = tuple(f"contact_{leg}" for leg in LEG_NAMES)
 
 def apply_pose(rig, mapper: PoseMapper, rec: FrameRecord) -> None:
     """Pose ``rig``'s bones (and its contact properties, if present) as in frame ``rec``."""
-    loc, quats = mapper.channels(rec)
+    loc, quats, eulers = mapper.channels(rec)
     bones = rig.pose.bones
     root = bones.get("root")
     if root is not None:
         root.location = loc
-    for name, q in zip(POSED_BONES, quats, strict=True):
+    for name, q in zip(QUAT_BONES, quats, strict=True):
         pb = bones.get(name)
         if pb is not None:
             pb.rotation_mode = "QUATERNION"
             pb.rotation_quaternion = q
+    for name, e in zip(EULER_BONES, eulers, strict=True):
+        pb = bones.get(name)
+        if pb is not None:
+            pb.rotation_mode = ROTATION_MODES[name]
+            pb.rotation_euler = e
     for prop, value in zip(CONTACT_PROPS, rec.contact, strict=True):
         if prop in rig:
             rig[prop] = float(value)
+
+
+def set_rotation_modes(rig) -> None:
+    """Give each driven pose bone the rotation mode its channels are written in."""
+    for name, mode in ROTATION_MODES.items():
+        pb = rig.pose.bones.get(name)
+        if pb is not None and pb.rotation_mode != mode:
+            pb.rotation_mode = mode
 
 
 def reset_pose(rig) -> None:
@@ -34,16 +47,20 @@ def reset_pose(rig) -> None:
         pb = rig.pose.bones.get(name)
         if pb is not None:
             pb.rotation_quaternion = (1.0, 0.0, 0.0, 0.0)
+            pb.rotation_euler = (0.0, 0.0, 0.0)
             pb.location = (0.0, 0.0, 0.0)
 
 
 def bake_channels(mapper: PoseMapper, records: list[FrameRecord]) -> list[tuple[str, int, np.ndarray]]:
     """Keyframe channels ``(data_path, index, values (F,))`` for the bones and contact properties."""
-    locs, quats = mapper.bake(records)
+    locs, quats, eulers = mapper.bake(records)
     channels = [('pose.bones["root"].location', i, locs[:, i]) for i in range(3)]
-    for b, name in enumerate(POSED_BONES):
+    for b, name in enumerate(QUAT_BONES):
         for i in range(4):
             channels.append((f'pose.bones["{name}"].rotation_quaternion', i, quats[:, b, i]))
+    for b, name in enumerate(EULER_BONES):
+        for i in range(3):
+            channels.append((f'pose.bones["{name}"].rotation_euler', i, eulers[:, b, i]))
     contact = np.array([r.contact for r in records], dtype=float)
     for k, prop in enumerate(CONTACT_PROPS):
         channels.append((f'["{prop}"]', 0, contact[:, k]))

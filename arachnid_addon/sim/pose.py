@@ -1,8 +1,10 @@
-"""From a simulated frame to the rig's pose channels: pose-bone quaternions and the root bone's motion.
+"""From a simulated frame to the rig's pose channels: pose-bone rotations and the root bone's motion.
 
-Quaternions are ``(w, x, y, z)`` as in mathutils. A pose-bone rotation is relative to the bone's rest
-frame (Blender's ``matrix_basis``). The root bone carries the body's motion in armature space, so the
-rig object itself stays where the user put it.
+Bones that turn about one or two fixed axes (the leg hinges, abdomen, chelicerae, palps) are posed with
+Euler angles, one changing channel per hinge (exact, and it interpolates evenly between keys); the root
+and the 3-DOF coxae with quaternions ``(w, x, y, z)`` as in mathutils. A pose-bone rotation is relative
+to the bone's rest frame (Blender's ``matrix_basis``). The root bone carries the body's motion in
+armature space, so the rig object itself stays where the user put it.
 """
 
 from __future__ import annotations
@@ -12,11 +14,20 @@ import numpy as np
 from .skeleton import LEG_NAMES, SEGMENT_NAMES, Skeleton, hip_rotation
 from .spider import FrameRecord
 
-#: Bones whose rotation the simulation drives, in channel order.
+#: Bones whose rotation the simulation drives.
 POSED_BONES: tuple[str, ...] = (
     "root", "abdomen", "palp.L", "palp.R", "chelicera.L", "chelicera.R",
     *(f"{leg}.{seg}" for leg in LEG_NAMES for seg in SEGMENT_NAMES),
 )
+_HINGES = tuple(f"{leg}.{seg}" for leg in LEG_NAMES for seg in SEGMENT_NAMES[1:])
+#: Quaternion-posed bones, in channel order.
+QUAT_BONES: tuple[str, ...] = ("root", *(f"{leg}.{SEGMENT_NAMES[0]}" for leg in LEG_NAMES))
+#: Euler-posed bones, in channel order: the abdomen, palps and chelicerae, then each leg's four hinges.
+EULER_BONES: tuple[str, ...] = ("abdomen", "palp.L", "palp.R", "chelicera.L", "chelicera.R", *_HINGES)
+#: Blender's rotation mode of every posed bone. A palp pitches about X after it yaws about Z: in Blender's
+#: 'ZYX' order Z is applied first.
+ROTATION_MODES: dict[str, str] = {**{b: "QUATERNION" for b in QUAT_BONES},
+                                  **{b: "XYZ" for b in EULER_BONES}, "palp.L": "ZYX", "palp.R": "ZYX"}
 
 
 def matrix_to_quaternion(m: np.ndarray) -> np.ndarray:
@@ -45,22 +56,6 @@ def matrix_to_quaternion(m: np.ndarray) -> np.ndarray:
     return np.where(q[..., :1] < 0, -q, q)
 
 
-def _axis_quat(axis: int, angle: np.ndarray) -> np.ndarray:
-    """(..., 4) quaternions of rotations by ``angle`` (...,) radians about the bone's local X, Y or Z."""
-    angle = np.asarray(angle, float)
-    q = np.zeros(angle.shape + (4,))
-    q[..., 0] = np.cos(angle / 2)
-    q[..., 1 + axis] = np.sin(angle / 2)
-    return q
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
-    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], -1)
-
-
 class PoseMapper:
     """Turns frame records of one spider into pose channels of its rig.
 
@@ -78,28 +73,15 @@ class PoseMapper:
         self.translation = m[:3, 3]
         self.coxa_rest = hip_rotation(skeleton.mounts, skeleton.rest_angles)  # (8, 3, 3)
 
-    def channels(self, rec: FrameRecord) -> tuple[np.ndarray, np.ndarray]:
-        """Root location (3,) in armature space and quaternions (len(POSED_BONES), 4) for one frame."""
-        loc = self.rotation.T @ (rec.origin - self.translation) / self.scale
-        quats = np.empty((len(POSED_BONES), 4))
-        quats[0] = matrix_to_quaternion(self.rotation.T @ rec.frame)
-        # The abdomen bone points backward, so its local X is the body's -X: the sign flips.
-        quats[1] = _axis_quat(0, -rec.abdomen_pitch)
-        palp = rec.palps
-        quats[2:4] = _quat_mul(_axis_quat(0, palp[:, 0]), _axis_quat(2, palp[:, 1]))
-        quats[4:6] = _axis_quat(0, -0.5 * palp[:, 0])
-        skel = self.skeleton
-        coxa = matrix_to_quaternion(np.transpose(self.coxa_rest, (0, 2, 1)) @ hip_rotation(skel.mounts, rec.angles))
-        hinges = _axis_quat(0, rec.angles[:, 3:7] - skel.rest_angles[:, 3:7])  # (8, 4, 4)
-        legs = np.concatenate([coxa[:, None, :], hinges], axis=1)  # (8, 5, 4)
-        quats[6:] = legs.reshape(-1, 4)
-        return loc, quats
+    def channels(self, rec: FrameRecord) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One frame: root location (3,) in armature space, quaternions (len(QUAT_BONES), 4) and Euler
+        angles (len(EULER_BONES), 3) radians."""
+        locs, quats, eulers = self.bake([rec], continuous=False)
+        return locs[0], quats[0], eulers[0]
 
-    def bake(self, records: list[FrameRecord]) -> tuple[np.ndarray, np.ndarray]:
-        """Root locations (F, 3) and quaternions (F, B, 4) for a run of frames, sign-continuous in time.
-
-        The same channels as :meth:`channels`, computed for all frames at once.
-        """
+    def bake(self, records: list[FrameRecord], continuous: bool = True):
+        """Root locations (F, 3), quaternions (F, len(QUAT_BONES), 4) and Euler angles (F, len(EULER_BONES),
+        3) radians for a run of frames; ``continuous``: quaternion signs kept continuous in time."""
         n = len(records)
         origins = np.array([r.origin for r in records])
         frames = np.array([r.frame for r in records])
@@ -107,21 +89,21 @@ class PoseMapper:
         pitch = np.array([r.abdomen_pitch for r in records])
         palps = np.array([r.palps for r in records])  # (F, 2, 2)
         locs = (origins - self.translation) @ self.rotation / self.scale
-        quats = np.empty((n, len(POSED_BONES), 4))
+        quats = np.empty((n, len(QUAT_BONES), 4))
         quats[:, 0] = matrix_to_quaternion(np.einsum("ji,fjk->fik", self.rotation, frames))
-        quats[:, 1] = _axis_quat(0, -pitch)
-        quats[:, 2:4] = _quat_mul(_axis_quat(0, palps[..., 0]), _axis_quat(2, palps[..., 1]))
-        quats[:, 4:6] = _axis_quat(0, -0.5 * palps[..., 0])
         skel = self.skeleton
-        flat = angles.reshape(-1, 7)
         mounts = np.tile(skel.mounts, (n, 1, 1))
         rest_t = np.tile(np.transpose(self.coxa_rest, (0, 2, 1)), (n, 1, 1))
-        coxa = matrix_to_quaternion(rest_t @ hip_rotation(mounts, flat)).reshape(n, 8, 1, 4)
-        hinges = _axis_quat(0, angles[..., 3:7] - skel.rest_angles[None, :, 3:7])  # (F, 8, 4, 4)
-        quats[:, 6:] = np.concatenate([coxa, hinges], axis=2).reshape(n, -1, 4)
+        quats[:, 1:] = matrix_to_quaternion(rest_t @ hip_rotation(mounts, angles.reshape(-1, 7))).reshape(n, 8, 4)
+        eulers = np.zeros((n, len(EULER_BONES), 3))
+        # The abdomen bone points backward, so its local X is the body's -X: the sign flips.
+        eulers[:, 0, 0] = -pitch
+        eulers[:, 1:3, 0], eulers[:, 1:3, 2] = palps[..., 0], palps[..., 1]
+        eulers[:, 3:5, 0] = -0.5 * palps[..., 0]
+        eulers[:, 5:, 0] = (angles[..., 3:7] - skel.rest_angles[None, :, 3:7]).reshape(n, -1)
         # q and -q are the same rotation; keep neighbours on the same side so keys interpolate the short way.
         # Frame f is flipped when an odd number of the sign changes up to it flip: a running product.
-        if n > 1:
+        if continuous and n > 1:
             turn = np.where(np.einsum("fbi,fbi->fb", quats[1:], quats[:-1]) < 0, -1.0, 1.0)
             quats[1:] *= np.cumprod(turn, axis=0)[:, :, None]
-        return locs, quats
+        return locs, quats, eulers
