@@ -192,6 +192,18 @@ class UpInterpolator:
         self.elapsed = 0.0
         self.duration = self.base_time * max(1.0, angle / math.radians(45.0))
 
+    def track(self, target, max_turn: float) -> Vector:
+        """Turn straight toward ``target`` (3,) unit, at most ``max_turn`` radians, without easing (for a
+        target that moves continuously, as the normal of an edge being rolled over); returns the new up.
+        The interpolation ends there: a later :meth:`set_target` starts from the new up."""
+        target = Vector(target)
+        angle = math.acos(clamp(target.dot(self.current), -1.0, 1.0))
+        want = target if angle <= max_turn else slerp_unit(self.current, target, max_turn / angle)
+        self.current = want.normalized()
+        self.start, self.target = self.current.copy(), target
+        self.elapsed = self.duration = 0.0
+        return self.current
+
     def step(self, dt: float, max_turn: float) -> Vector:
         """Advance ``dt`` seconds, turning at most ``max_turn`` radians; returns the new current up."""
         self.elapsed += dt

@@ -47,7 +47,8 @@ class SpiderTuning:
     turn_rate_foot_share : lever arm (S) that turns the body's yaw rate into foot speed.
     up_turn_deg / heading_turn_deg : most the body's up / heading turns per step, degrees.
     sense_every : steps between polygon-sensor rays (the paper's "every set number of steps").
-    sensor_trust_deg : the polygon normal is used while within this angle of the walker's normal.
+    sensor_trust_deg : the polygon normal is the target while within this angle of the walker's normal;
+        beyond it the walker is rolling over an edge and the body tracks the walker's normal directly.
     wall_probe_ball / wall_ramp_ball : the forward probe's length, and the distance over which a wall
         ahead takes over the up target, in ball radii.
     edge_check_dot : feet on faces whose normal is this far (cosine) from the body's up are checked
@@ -80,7 +81,7 @@ class SpiderTuning:
     up_turn_deg: float = 12.0
     heading_turn_deg: float = 6.0
     sense_every: int = 2
-    sensor_trust_deg: float = 40.0
+    sensor_trust_deg: float = 15.0
     wall_probe_ball: float = 1.6
     wall_ramp_ball: float = 0.9
     edge_check_dot: float = 0.9
@@ -472,8 +473,11 @@ def _orient_body(world: World, spider: Spider, state: SpiderState, dt: float, st
     walker = state.walker
     up = state.up.current
     center = walker.center
+    # On a face the polygon under the body is the target (the paper); rolling over an edge, where the
+    # polygon the sensor saw and the walker's normal part, the body follows the walker's rolling normal.
     target = state.tracker_normal
-    if target.dot(walker.normal) < math.cos(math.radians(t.sensor_trust_deg)):
+    rolling = target.dot(walker.normal) < math.cos(math.radians(t.sensor_trust_deg))
+    if rolling:
         target = walker.normal
     previous_forward = Vector(state.frame[:, 1])
     heading = state.velocity / speed if speed > 1e-9 else previous_forward
@@ -482,10 +486,13 @@ def _orient_body(world: World, spider: Spider, state: SpiderState, dt: float, st
         closeness = clamp((t.wall_probe_ball * spider.ball - wall.distance) / (t.wall_ramp_ball * spider.ball),
                           0.0, 1.0)
         target = slerp_unit(target, Vector(wall.normal), 0.5 * closeness)
-    state.up.set_target(target)
     # Re-orientation waits for strained legs too (turning the body is what strains them at corners).
     slow = 1.0 - t.strain_orient * strain
-    new_up = state.up.step(dt * slow, math.radians(t.up_turn_deg) * slow)
+    if rolling:
+        new_up = state.up.track(target, math.radians(t.up_turn_deg) * slow)
+    else:
+        state.up.set_target(target)
+        new_up = state.up.step(dt * slow, math.radians(t.up_turn_deg) * slow)
     right, forward, _ = frame_axes(new_up, heading if speed > 0.05 * p.speed else previous_forward,
                                    previous_forward)
     # bound the heading change per step (believable turning, no flips)
