@@ -360,3 +360,53 @@ def test_preview_goes_on_for_the_other_spiders_when_one_cannot_walk(addon):
     assert np.abs(np.array(good.pose.bones["root"].location)).max() > 0.02, "the good spider did not walk"
     handler = sys.modules[addon + ".arachnid_addon.handler"]
     assert "from the nearest surface" in handler.errors[stray.arachnid.rig_uid]
+
+
+def test_modal_bake_runs_in_slices_and_esc_leaves_the_scene_as_it_was(room_scene):
+    """The bake invoked from the UI runs as a modal operator in ~50 ms slices. Headless there is no window to
+    deliver its timer and Esc events, so the operator's own modal method is driven with them here."""
+    import time
+    from types import SimpleNamespace
+
+    _coll, rig, _target = room_scene
+    op_class = bpy.types.ARACHNID_OT_bake
+    bake_module = sys.modules[op_class.__module__]
+
+    class Driven:  # the operator's state and methods, without a window
+        frame_start, frame_end = 1, 240
+        properties = SimpleNamespace(is_property_set=lambda name: True)
+        modal, _stop, _finish = op_class.modal, op_class._stop, op_class._finish
+
+        def __init__(self):
+            self.reports = []
+            _rigs, self._start, self._end, self._sims = bake_module._prepare_all(self, bpy.context)
+            self._frame, self._t0, self._timer = 0, time.perf_counter(), None
+            bpy.context.window_manager.progress_begin(0, self._end - self._start)
+
+        def report(self, kind, message):
+            self.reports.append((kind, message))
+
+    timer, esc = SimpleNamespace(type="TIMER"), SimpleNamespace(type="ESC")
+    actions_before = set(bpy.data.actions.keys())
+    op = Driven()
+    assert op.modal(bpy.context, SimpleNamespace(type="MOUSEMOVE")) == {"PASS_THROUGH"}
+    assert op.modal(bpy.context, timer) == {"RUNNING_MODAL"}
+    assert 0 < op._frame < 239, "one timer event should bake a slice, not everything"
+    assert op.modal(bpy.context, esc) == {"CANCELLED"}
+    assert "cancelled" in op.reports[-1][1]
+    assert rig.animation_data is None or rig.animation_data.action is None
+    assert set(bpy.data.actions.keys()) == actions_before and "contact_L1" not in rig
+
+    op = Driven()
+    slices = 0
+    while (result := op.modal(bpy.context, timer)) == {"RUNNING_MODAL"}:
+        slices += 1
+    assert result == {"FINISHED"} and slices >= 2
+    poses = {}
+    for frame in (1, 120, 240):
+        bpy.context.scene.frame_set(frame)
+        poses[frame] = pose_snapshot(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=240) == {"FINISHED"}  # in one go: the same walk
+    for frame, snap in poses.items():
+        bpy.context.scene.frame_set(frame)
+        np.testing.assert_allclose(pose_snapshot(rig), snap, atol=1e-6, err_msg=f"frame {frame}")
