@@ -49,6 +49,14 @@ def test_walk_meets_every_target_of_the_issue(name, span):
     assert not failures, f"{name} at S={span} m: " + "; ".join(failures)
 
 
+@pytest.mark.parametrize("name", ["cube_inside", "floor_box", "sphere_inside"])
+def test_a_low_slung_wolf_spider_climbs_concave_corners_without_its_abdomen_in_the_floor(name):
+    """The wolf spider's body hangs low: turning up a wall, its abdomen bends up clear of the floor."""
+    _world, _spider, _records, fig = walk(SCENES[name], species="wolf")
+    failures = check_issue_targets(fig)
+    assert fig["body_inside_frames"] == 0 and not failures, "; ".join(failures)
+
+
 def test_the_room_walk_goes_up_the_wall_and_across_the_ceiling():
     """The paper's failure case: from the floor of a room to the ceiling, over the inside corners."""
     _world, _spider, records, fig = walk(SCENES["cube_inside"])

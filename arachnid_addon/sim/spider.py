@@ -56,6 +56,8 @@ class SpiderTuning:
     knee_clearance_share : how far outside the surface a lifted joint is aimed, S.
     personal_space_share / crowd_push_gain : spiders keep this far apart (S, between their centres) and
         steer away from a neighbour inside it with up to this many cruising speeds.
+    abdomen_clearance_share / abdomen_clear_step_rad / abdomen_clear_steps : the abdomen's underside keeps
+        this far (S) from the surface, bending dorsally in steps of this many radians, at most this many.
     """
 
     ball_share: float = 0.28
@@ -89,6 +91,9 @@ class SpiderTuning:
     knee_clearance_share: float = 0.03
     personal_space_share: float = 1.0
     crowd_push_gain: float = 3.0
+    abdomen_clearance_share: float = 0.008
+    abdomen_clear_step_rad: float = 0.06
+    abdomen_clear_steps: int = 10
 
 
 @dataclass(frozen=True)
@@ -192,6 +197,10 @@ class Spider:
         # Per-leg body-frame rows as Python floats, for the per-leg foothold search.
         self.neutral_rows = self.skeleton.neutral_feet.tolist()
         self.hip_rows = self.skeleton.hips.tolist()
+        # The abdomen's two lowest body points (its underside, rear): the first to touch a floor.
+        points = self.skeleton.body_points()
+        abdomen = points[points[:, 1] < self.skeleton.pedicel_y]
+        self.abdomen_underside = abdomen[np.argsort(abdomen[:, 2])[:2]].tolist()
 
 
 @dataclass
@@ -686,8 +695,10 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         state.swing_ctrl[leg] = swing_control(surface, foot, hit.point, n_start, hit.normal, height, hip_now)
 
 
-def _finish_poses(states: list[SpiderState], feet: np.ndarray, frames: np.ndarray) -> None:
-    """Body details after the IK: the abdomen bend from the front/back feet elevation difference.
+def _finish_poses(world: World, spiders: list[Spider], states: list[SpiderState], feet: np.ndarray,
+                  frames: np.ndarray) -> None:
+    """Body details after the IK: the abdomen bend from the front/back feet elevation difference, then
+    bent up further where its underside would touch the surface (a low-slung abdomen at a concave corner).
 
     feet : (N, 8, 3) world, metres; frames : (N, 3, 3) body frames of the N ``states``.
     """
@@ -700,8 +711,40 @@ def _finish_poses(states: list[SpiderState], feet: np.ndarray, frames: np.ndarra
     # Positive pitch bends the abdomen ventrally. Following the back feet over a crest bends it up (up to
     # about 30 degrees); in a concave corner it may only droop a little, or it would touch the floor.
     target = np.clip(0.8 * elevation, -0.5, 0.12).tolist()
-    for state, goal in zip(states, target, strict=True):
-        state.abdomen_pitch += (goal - state.abdomen_pitch) * 0.35
+    for spider, state, goal in zip(spiders, states, target, strict=True):
+        state.abdomen_pitch = _abdomen_clear(world, spider, state,
+                                             state.abdomen_pitch + (goal - state.abdomen_pitch) * 0.35)
+
+
+def _abdomen_clear(world: World, spider: Spider, state: SpiderState, pitch: float) -> float:
+    """``pitch`` (radians), or bent dorsally (more negative) in steps until the abdomen's underside is
+    ``abdomen_clearance_share`` S clear of the surface: two BVH queries on open ground."""
+    t = spider.tuning
+    clearance = t.abdomen_clearance_share * spider.S
+    origin, frame = Vector(state.origin), state.frame
+    axes = Vector(frame[:, 0]), Vector(frame[:, 1]), Vector(frame[:, 2])
+    centre = origin + axes[2] * spider.h
+    pivot_y, pivot_z = spider.skeleton.pedicel_y, spider.h
+    for _ in range(t.abdomen_clear_steps + 1):
+        c, s = math.cos(pitch), math.sin(pitch)
+        clear = True
+        for _x, y, z in spider.abdomen_underside:
+            # The point bent about the pedicel's X axis, in world space.
+            dy, dz = y - pivot_y, z - pivot_z
+            point = origin + axes[1] * (pivot_y + c * dy - s * dz) + axes[2] * (pivot_z + s * dy + c * dz)
+            world.surface.ray_count += 1
+            loc, face, _index, dist = world.surface.bvh.find_nearest(point, 2.0 * clearance)
+            if loc is None:
+                continue
+            # Inside when on the other side of the nearest face than the body centre, or too close.
+            inside = (point - loc).dot(face) * (centre - loc).dot(face) < 0.0
+            if inside or dist < clearance:
+                clear = False
+                break
+        if clear:
+            return pitch
+        pitch -= t.abdomen_clear_step_rad
+    return pitch
 
 
 def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState], dt: float,
@@ -742,7 +785,7 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
     for k, state in enumerate(states):
         state.angles = angles[k * N_LEGS:(k + 1) * N_LEGS]
         state.residual = residual[k * N_LEGS:(k + 1) * N_LEGS]
-    _finish_poses(states, feet, frames)
+    _finish_poses(world, spiders, states, feet, frames)
 
 
 def _first_crossing(surface: Surface, chain: np.ndarray, first: int, last: int):
