@@ -72,7 +72,8 @@ class ArachnidSettings(bpy.types.PropertyGroup):
                                 description="How the body turns toward a new surface orientation")
     orient_time: FloatProperty(name="Re-orientation Time", default=0.2, min=0.0, soft_max=1.0,
                                subtype="TIME_ABSOLUTE", unit="TIME_ABSOLUTE",
-                               description="Time to turn onto a new surface orientation (longer for larger turns)")
+                               description="Time to turn 45 degrees onto a new surface orientation "
+                                           "(in proportion for other turns)")
 
     preview: BoolProperty(name="Live Preview", default=True,
                           description="Pose the rig from the simulation as the timeline plays (until baked)")

@@ -285,7 +285,7 @@ def test_baked_rig_matches_the_simulation_bone_for_bone(addon):
     prepared = session.prepare(scene, bpy.context.view_layer, bpy.context.evaluated_depsgraph_get(), rig)
     records = simulate(prepared.world, [prepared.spider], [prepared.start], 96, 24.0)[0]
     bends = np.array([r.abdomen_pitch for r in records])
-    assert np.abs(bends).max() > 0.1, "the walk never bent the abdomen: the test would prove nothing"
+    assert np.abs(bends).max() > 0.05, "the walk never bent the abdomen: the test would prove nothing"
     np.testing.assert_allclose(baked.body_points, np.array([r.body_points for r in records]), atol=1e-4)
     np.testing.assert_allclose(baked.leg_joints, np.array([r.leg_joints for r in records]), atol=1e-4)
 

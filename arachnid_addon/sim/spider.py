@@ -692,7 +692,8 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         state.swing_end_normal[leg] = hit.normal
         height = spider.step_height * (1.0 if moving else 0.6)
         n_start = state.foot_normals[leg] if Vector(state.foot_normals[leg]).dot(up) > -0.5 else up
-        state.swing_ctrl[leg] = swing_control(surface, foot, hit.point, n_start, hit.normal, height, hip_now)
+        state.swing_ctrl[leg] = swing_control(surface, foot, hit.point, n_start, hit.normal, height, hip_now,
+                                              edge_height=0.5 * t.step_height_share * spider.S)
 
 
 def _finish_poses(world: World, spiders: list[Spider], states: list[SpiderState], feet: np.ndarray,

@@ -68,13 +68,15 @@ def find_foothold(surface: Surface, ground, normal, offset, hip, reach: float, p
     return None
 
 
-def swing_control(surface: Surface, start, end, n_start, n_end, height: float, hip) -> np.ndarray:
+def swing_control(surface: Surface, start, end, n_start, n_end, height: float, hip,
+                  edge_height: float = 0.0) -> np.ndarray:
     """(3,) control point of the quadratic swing arc from ``start`` to ``end``, lifted ``height`` metres.
 
     The arc lies in the plane of the start and end points and their mean normal, its apex ``height``
     above the chord. When the chord cuts through geometry (a foot stepping around an edge), the apex is
     pulled back toward the ``hip`` (which sees both footholds) until it is ``height`` clear of the surface.
-    The arc is then checked and raised further until no part of it passes through the surface.
+    The arc is then checked and raised further until no part of it passes through the surface; around
+    an edge it is lifted at least ``edge_height`` metres (so that even flat steps clear edges).
     Inputs are (3,) numpy arrays or Vectors.
     """
     start, end, n_start, n_end, hip = Vector(start), Vector(end), Vector(n_start), Vector(n_end), Vector(hip)
@@ -94,25 +96,57 @@ def swing_control(surface: Surface, start, end, n_start, n_end, height: float, h
     ctrl = 2.0 * apex - mid
     if not blocked and n_start.dot(n_end) > 0.98:
         return np.array(ctrl)  # a step across open, nearly flat ground: the lifted arc is clear
+    height = max(height, edge_height)
     lift = hip - mid
     lift_len = lift.length
     lift = lift / lift_len if lift_len > 1e-9 else n
-    eps = 1e-3 * height
+    eps = 1e-3 * max(height, 1e-6)
+    raised = ctrl
     for _ in range(4):
-        pts = [_arc_point(start, ctrl, end, u) for u in _ARC_EASED]
-        clear = True
-        for a, b in zip(pts[:-1], pts[1:], strict=True):  # skip a sliver at the ends, which touch the surface by design
-            seg = b - a
-            seg_len = seg.length
-            if seg_len > 4 * eps:
-                d = seg / seg_len
-                if surface.cast(a + d * eps, d, seg_len - 2 * eps) is not None:
-                    clear = False
-                    break
-        if clear:
-            break
-        ctrl = ctrl + lift * height
-    return np.array(ctrl)
+        if _arc_clear(surface, start, raised, end, eps):
+            return np.array(raised)
+        raised = raised + lift * height
+    # Still through the surface (a long stride around an edge, where raising toward the hip tips the arc
+    # into the face it leaves): an arc over both faces' planes, which clears any one edge, convex or
+    # concave (see _over_both_planes).
+    over = _over_both_planes(start, end, n_start, n_end, height)
+    return np.array(over if _arc_clear(surface, start, over, end, eps) else raised)
+
+
+def _arc_clear(surface: Surface, start: Vector, ctrl: Vector, end: Vector, eps: float) -> bool:
+    """Whether the swing arc misses the surface (tested chord by chord between its samples; a sliver
+    ``eps`` metres long at each end is skipped: the arc touches the surface there by design)."""
+    pts = [_arc_point(start, ctrl, end, u) for u in _ARC_EASED]
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        seg = b - a
+        seg_len = seg.length
+        if seg_len > 4 * eps:
+            d = seg / seg_len
+            if surface.cast(a + d * eps, d, seg_len - 2 * eps) is not None:
+                return False
+    return True
+
+
+def _over_both_planes(start: Vector, end: Vector, n_start: Vector, n_end: Vector, height: float) -> Vector:
+    """The control point ``H`` above both the start face's plane and the end face's plane.
+
+    A quadratic arc with that control point stays above the start plane for its first half and above the
+    end plane for its second, once ``H`` is at least half of how far each end lies behind the other's
+    plane: so it clears the edge between the two faces, whether the solid is convex there (outside one
+    plane is outside the solid) or the free space is (inside both planes is free).
+    """
+    mid = 0.5 * (start + end)
+    behind = max(-(end - start).dot(n_start), -(start - end).dot(n_end), 0.0)
+    lift = max(2.0 * height, 0.5 * behind + height)
+    c = n_start.dot(n_end)
+    det = 1.0 - c * c
+    if det < 1e-6:
+        return mid + n_start * lift
+    # ctrl = mid + x n_start + y n_end with (ctrl - start) . n_start = (ctrl - end) . n_end = lift
+    r1 = lift - (mid - start).dot(n_start)
+    r2 = lift - (mid - end).dot(n_end)
+    x, y = (r1 - c * r2) / det, (r2 - c * r1) / det
+    return mid + n_start * x + n_end * y
 
 
 def _arc_point(start: Vector, ctrl: Vector, end: Vector, u: float) -> Vector:
