@@ -57,6 +57,19 @@ def test_a_low_slung_wolf_spider_climbs_concave_corners_without_its_abdomen_in_t
     assert fig["body_inside_frames"] == 0 and not failures, "; ".join(failures)
 
 
+@pytest.mark.parametrize(("name", "settings"), [
+    ("bevelled_box", {"stride": 1.5}),  # long strides around rounded edges: arcs must clear them
+    ("cube_outside", {"stride": 2.0}),
+    ("floor_box", {"step_height": 0.0}),  # flat steps still lift over an edge
+    ("sphere_outside", {"orient_time": 1.0}),  # slow re-orientation still hugs a curved surface
+])
+def test_the_walk_holds_at_the_ends_of_the_settings_ranges(name, settings):
+    """The sliders' soft limits are where users go: each setting at its extreme still meets every figure."""
+    _world, _spider, _records, fig = walk(SCENES[name], **settings)
+    failures = check_issue_targets(fig)
+    assert not failures, f"{name} with {settings}: " + "; ".join(failures)
+
+
 def test_the_room_walk_goes_up_the_wall_and_across_the_ceiling():
     """The paper's failure case: from the floor of a room to the ceiling, over the inside corners."""
     _world, _spider, records, fig = walk(SCENES["cube_inside"])
