@@ -150,7 +150,7 @@ class UpInterpolator:
     """The body's up vector easing from where it was toward the latest target orientation.
 
     A new target (more than ``retarget_rad`` away from the current one) restarts the interpolation from
-    the current up, as in the paper. The duration is base_time per 45 degrees of turn (at least a quarter
+    the current up, as in the paper. The duration is base_time per 45 degrees of turn (at least half
     of it), so big turns stay slow and a small facet-to-facet change is followed quickly.
 
     Attributes
@@ -191,7 +191,7 @@ class UpInterpolator:
         self.start = self.current.copy()
         self.target = target
         self.elapsed = 0.0
-        self.duration = self.base_time * max(0.25, angle / math.radians(45.0))  # base_time per 45 degrees
+        self.duration = self.base_time * max(0.5, angle / math.radians(45.0))  # base_time per 45 degrees
 
     def track(self, target, max_turn: float) -> Vector:
         """Turn straight toward ``target`` (3,) unit, at most ``max_turn`` radians, without easing (for a
