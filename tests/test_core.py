@@ -70,6 +70,22 @@ def test_the_walk_holds_at_the_ends_of_the_settings_ranges(name, settings):
     assert not failures, f"{name} with {settings}: " + "; ".join(failures)
 
 
+@pytest.mark.parametrize("name", ["plane", "cube_outside"])
+def test_a_moving_target_is_followed_over_the_surface(name):
+    """The target waits a third of the way for 2 s, then moves to the scene's target over 4 s: the spider
+    goes to it, then after it, over the cube's edges, and ends where it stopped."""
+    scene = SCENES[name]
+    start, end = np.asarray(scene.start, float), np.asarray(scene.target, float)
+    waypoint = start + (end - start) * 0.3
+    path = (tuple(waypoint),) * 48 + tuple(tuple(waypoint + (end - waypoint) * k / 96) for k in range(97))
+    world = World.build(scene.vertices, scene.triangles)
+    spider = Spider(SpiderParams(span=1.0, speed=1.0, seed=1, target=path[0], target_path=path))
+    records = simulate(world, [spider], [scene.start], 360, FPS)[0]
+    fig = walk_figures(to_recording(records, 1.0, FPS, end), world.surface.bvh)
+    assert np.linalg.norm(records[48].body_center - waypoint) < 1.2, "did not go to where the target waited"
+    assert fig["reached"] and not check_issue_targets(fig), check_issue_targets(fig)
+
+
 def test_the_room_walk_goes_up_the_wall_and_across_the_ceiling():
     """The paper's failure case: from the floor of a room to the ceiling, over the inside corners."""
     _world, _spider, records, fig = walk(SCENES["cube_inside"])

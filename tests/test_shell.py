@@ -410,3 +410,36 @@ def test_modal_bake_runs_in_slices_and_esc_leaves_the_scene_as_it_was(room_scene
     for frame, snap in poses.items():
         bpy.context.scene.frame_set(frame)
         np.testing.assert_allclose(pose_snapshot(rig), snap, atol=1e-6, err_msg=f"frame {frame}")
+
+
+def test_a_keyframed_target_is_chased_and_the_preview_agrees(addon):
+    """An empty keyframed to wait, then to slide across the floor: the spider goes to it, follows it, and
+    stops where it stops; the live preview shows the same walk."""
+    from arachnid_addon.operators import readback
+
+    bpy.ops.mesh.primitive_plane_add(size=6)
+    rig = add_spider(location=(0.0, -0.6, 0.0))
+    target = bpy.data.objects.new("Moving Target", None)
+    bpy.context.scene.collection.objects.link(target)
+    waypoint, stop = (0.0, 0.0, 0.0), (0.8, 0.4, 0.0)
+    for frame, where in ((1, waypoint), (48, waypoint), (144, stop)):
+        target.location = where
+        target.keyframe_insert("location", frame=frame)
+    rig.arachnid.target = target
+    rig.arachnid.pause = False
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 240
+    select_only(rig)
+    scene.frame_set(48)
+    preview_48 = pose_snapshot(rig)
+    scene.frame_set(200)
+    preview_200 = pose_snapshot(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=240) == {"FINISHED"}
+    walk = readback.read_walk(scene, rig, range(1, 241))
+    near = lambda f, p: np.linalg.norm(walk.body_center[f - 1][:2] - np.array(p[:2]))  # noqa: E731
+    assert near(48, waypoint) < 0.25 * SPAN * 4, "did not go to where the target waited"
+    assert near(240, stop) < 0.5 * SPAN, "did not end where the target stopped"
+    assert near(96, stop) > near(240, stop) + 0.1, "was already at the end: it did not follow"
+    for frame, snap in ((48, preview_48), (200, preview_200)):
+        scene.frame_set(frame)
+        np.testing.assert_allclose(pose_snapshot(rig), snap, atol=2e-5, err_msg=f"frame {frame}")

@@ -40,7 +40,19 @@ def main() -> int:
     assert np.linalg.norm(roots[1] - roots[0]) > 0.02, "the spider did not walk"
     assert bpy.ops.arachnid.bake_clear() == {"FINISHED"}
     assert rig.animation_data is None or rig.animation_data.action is None
-    print("1 passed, 0 failed")
+    # A keyframed target (legacy action fcurves on 4.2): the spider heads where it goes, not where it starts.
+    target = bpy.data.objects.new("Target", None)
+    scene.collection.objects.link(target)
+    for frame, x in ((1, -0.6), (2, 0.6)):
+        target.location = (x, 0.0, 1.0)
+        target.keyframe_insert("location", frame=frame)
+    rig.arachnid.target = target
+    rig.arachnid.pause = False
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=48) == {"FINISHED"}
+    scene.frame_set(48)
+    body = rig.matrix_world @ rig.pose.bones["thorax"].head
+    assert body.x > 0.05, f"the spider went to x={body.x:.2f}, not after the target that moved to x=0.6"
+    print("2 passed, 0 failed")
     return 0
 
 

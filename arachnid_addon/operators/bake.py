@@ -35,7 +35,7 @@ def _prepare_all(op, context):
             raise InputError(conflict)
     scene, view_layer = context.scene, context.view_layer
     depsgraph = context.evaluated_depsgraph_get()
-    prepared = [session.prepare(scene, view_layer, depsgraph, rig) for rig in rigs]
+    prepared = [session.prepare(scene, view_layer, depsgraph, rig, (start, end)) for rig in rigs]
     # Spiders the live preview walks on the same surfaces take part too (not written): spiders keep their
     # distance from each other, so the bake must see the same crowd as the preview did.
     surfaces = {p.key[0] for p in prepared}
@@ -44,7 +44,7 @@ def _prepare_all(op, context):
             continue
         try:
             if session.prepare_key(scene, view_layer, other)[0] in surfaces:
-                ghost = session.prepare(scene, view_layer, depsgraph, other)
+                ghost = session.prepare(scene, view_layer, depsgraph, other, (start, end))
                 ghost.write = False
                 prepared.append(ghost)
         except InputError:

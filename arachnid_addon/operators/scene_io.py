@@ -102,24 +102,104 @@ def rig_scale(rig) -> float:
     return float(cols.mean())
 
 
-def spider_params(rig, scene) -> SpiderParams:
-    """The simulation parameters of ``rig`` from its ``arachnid`` settings, in world units."""
+def spider_params(rig, scene, frames: tuple[int, int] | None = None) -> SpiderParams:
+    """The simulation parameters of ``rig`` from its ``arachnid`` settings, in world units.
+
+    ``frames`` (first, last) is the range simulated (default: the scene's); a keyframed target is sampled
+    over it, so the spider follows where the target goes.
+    """
     s = rig.arachnid
     scale = rig_scale(rig)
-    target = None
+    target = path = None
     if s.target is not None:
         if s.target == rig or spider_of(s.target) == rig:
             raise InputError(f"{rig.name}'s target is the spider itself; pick another object")
-        target = tuple(float(c) for c in s.target.matrix_world.translation)
+        first, last = frames if frames is not None else (scene.frame_start, scene.frame_end)
+        path = target_path(s.target, first, last)
+        target = path[0] if path is not None else tuple(float(c) for c in s.target.matrix_world.translation)
     if s.pause_max < s.pause_min:
         raise InputError(f"{rig.name}: Pause Max ({s.pause_max:.2f} s) is shorter than Pause Min")
     return SpiderParams(
-        span=s.span * scale, species=s.species, speed=s.speed, seed=s.seed, target=target,
+        span=s.span * scale, species=s.species, speed=s.speed, seed=s.seed, target=target, target_path=path,
         wander_size=s.wander_size, wander_rate=s.wander_rate, wander_bias=s.wander_bias, gait=s.gait,
         stride=s.stride, step_height=s.step_height, body_height=s.body_height,
         pause=PauseSettings(enabled=s.pause, rate_hz=s.pause_rate, min_s=s.pause_min, max_s=s.pause_max),
         orient_interp=s.orient_interp, orient_time=s.orient_time,
     )
+
+
+_TRANSFORM_PATHS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale")
+
+
+def _transform_fcurves(obj) -> list:
+    """The fcurves of ``obj``'s own action that move it (layered actions on 4.4+, legacy on 4.2)."""
+    anim = obj.animation_data
+    action = anim.action if anim is not None else None
+    if action is None:
+        return []
+    if hasattr(action, "layers"):
+        from bpy_extras import anim_utils
+
+        slot = getattr(anim, "action_slot", None)
+        bag = anim_utils.action_get_channelbag_for_slot(action, slot) if slot is not None else None
+        fcurves = bag.fcurves if bag is not None else []
+    else:
+        fcurves = action.fcurves
+    return [fc for fc in fcurves if fc.data_path in _TRANSFORM_PATHS and not fc.mute]
+
+
+def _local_matrix_at(obj, fcurves, frame: float):
+    """``obj``'s own transform (location, rotation, scale) at ``frame``, its fcurves evaluated there."""
+    from mathutils import Matrix, Vector
+
+    loc, scale = obj.location.copy(), obj.scale.copy()
+    euler, quat, axis_angle = obj.rotation_euler.copy(), obj.rotation_quaternion.copy(), list(obj.rotation_axis_angle)
+    for fc in fcurves:
+        value, i = fc.evaluate(frame), fc.array_index
+        {"location": loc, "scale": scale, "rotation_euler": euler, "rotation_quaternion": quat,
+         "rotation_axis_angle": axis_angle}[fc.data_path][i] = value
+    mode = obj.rotation_mode
+    if mode == "QUATERNION":
+        rotation = quat.normalized().to_matrix()
+    elif mode == "AXIS_ANGLE":
+        rotation = Matrix.Rotation(axis_angle[0], 3, Vector(axis_angle[1:]))
+    else:
+        euler.order = mode
+        rotation = euler.to_matrix()
+    return Matrix.LocRotScale(loc, rotation, scale)
+
+
+def target_path(obj, first: int, last: int) -> tuple | None:
+    """Where ``obj`` is at each frame ``first``..``last`` (world space), or None when nothing moves it.
+
+    Keyframes on the object and its parents (object parenting) are evaluated frame by frame. Constraints,
+    drivers and NLA strips are not (an object moved only by them is taken to stay where it is now).
+    """
+    chain, o = [], obj
+    while o is not None:
+        chain.append((o, _transform_fcurves(o)))
+        o = o.parent if o.parent_type == "OBJECT" else None
+    if not any(fcurves for _o, fcurves in chain):
+        return None
+    # After the last key every channel holds still (unless it extrapolates or cycles): sample up to it.
+    ends = [fc.range()[1] for _o, fcurves in chain for fc in fcurves]
+    if any(fc.modifiers or fc.extrapolation != "CONSTANT" for _o, fcurves in chain for fc in fcurves):
+        stop = last
+    else:
+        stop = max(first, min(last, int(np.ceil(max(ends)))))
+    top = chain[-1][0]
+    base = top.parent.matrix_world if top.parent is not None else None  # a bone or vertex parent: held still
+    path = []
+    for frame in range(first, stop + 1):
+        world = None
+        for o, fcurves in reversed(chain):
+            local = _local_matrix_at(o, fcurves, frame)
+            if world is None:
+                world = base @ o.matrix_parent_inverse @ local if base is not None else local
+            else:
+                world = world @ o.matrix_parent_inverse @ local
+        path.append(tuple(float(c) for c in world.translation))
+    return tuple(path)
 
 
 def scene_fps(scene) -> float:

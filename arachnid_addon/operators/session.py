@@ -59,25 +59,27 @@ class Prepared:
     write: bool = True  # False for spiders that only take part in a bake (others keep their distance)
 
 
-def prepare_key(scene, view_layer, rig) -> tuple:
-    """What a simulation of ``rig`` depends on: settings, surface, rig placement, frame rate, start frame.
+def prepare_key(scene, view_layer, rig, frames: tuple[int, int] | None = None) -> tuple:
+    """What a simulation of ``rig`` depends on: settings (a keyframed target's path over ``frames``, the
+    scene's range by default), surface, rig placement, frame rate, start frame.
 
     Cheap to compute (nothing is read from the meshes), so the preview can tell when its cache is stale.
     """
-    return _key_and_surface(scene, view_layer, rig)[0]
+    return _key_and_surface(scene, view_layer, rig, frames)[0]
 
 
-def _key_and_surface(scene, view_layer, rig) -> tuple[tuple, list]:
-    params = scene_io.spider_params(rig, scene)
+def _key_and_surface(scene, view_layer, rig, frames=None) -> tuple[tuple, list]:
+    params = scene_io.spider_params(rig, scene, frames)
     objects = scene_io.surface_objects(scene, view_layer, rig)
     key = (surface_key(objects), params, tuple(round(v, 7) for row in rig.matrix_world for v in row),
            scene_io.scene_fps(scene), scene.frame_start)
     return key, objects
 
 
-def prepare(scene, view_layer, depsgraph, rig) -> Prepared:
-    """Validate ``rig``'s settings and surface and build its start state; raises InputError on bad input."""
-    key, objects = _key_and_surface(scene, view_layer, rig)
+def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = None) -> Prepared:
+    """Validate ``rig``'s settings and surface and build its start state for a simulation of ``frames``
+    (first, last; default the scene's range); raises InputError on bad input."""
+    key, objects = _key_and_surface(scene, view_layer, rig, frames)
     params = key[1]
     world, _skey = world_for(depsgraph, objects)
     origin, forward, up = scene_io.rig_start(rig)

@@ -56,6 +56,8 @@ class SpiderTuning:
     knee_clearance_share : how far outside the surface a lifted joint is aimed, S.
     personal_space_share / crowd_push_gain : spiders keep this far apart (S, between their centres) and
         steer away from a neighbour inside it with up to this many cruising speeds.
+    reroute_share / reroute_every : a moving target is followed by a new route once it is this far (S)
+        from where the current route leads, checked every this many steps.
     abdomen_clearance_share / abdomen_clear_step_rad / abdomen_clear_steps : the abdomen's underside keeps
         this far (S) from the surface, bending dorsally in steps of this many radians, at most this many.
     """
@@ -91,6 +93,8 @@ class SpiderTuning:
     knee_clearance_share: float = 0.03
     personal_space_share: float = 1.0
     crowd_push_gain: float = 3.0
+    reroute_share: float = 0.25
+    reroute_every: int = 6
     abdomen_clearance_share: float = 0.008
     abdomen_clear_step_rad: float = 0.06
     abdomen_clear_steps: int = 10
@@ -102,6 +106,8 @@ class SpiderParams:
 
     span : leg span S, metres.  speed : cruising speed, m/s.  seed : random seed.
     target : (3,) world point to travel to, or None to wander.
+    target_path : a moving target: its (3,) world position after each step, index 0 at the start (the last
+        one holds after the end); ``target`` is then its first. None: the target stays at ``target``.
     wander_size : radians; wander_rate : displacements per second; wander_bias : rad/s manual turn.
     stride, step_height, body_height : multipliers of the species' natural values.
     orient_interp : LINEAR, COSINE or SMOOTH; orient_time : seconds for a 45° re-orientation.
@@ -112,6 +118,7 @@ class SpiderParams:
     speed: float = 0.25
     seed: int = 0
     target: tuple[float, float, float] | None = None
+    target_path: tuple[tuple[float, float, float], ...] | None = None
     wander_size: float = 0.35
     wander_rate: float = 2.0
     wander_bias: float = 0.0
@@ -165,6 +172,8 @@ class SpiderState:
     arrived: bool = False
     follower: object | None = None
     route_found: bool = False
+    route_goal: np.ndarray | None = None  # (3,) where the current route leads (a moving target moves on)
+    next_reroute: int = 0  # the step from which a moving target may be routed to again
 
     @property
     def contact(self) -> np.ndarray:
@@ -319,6 +328,7 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
         state.route_found = path is not None
         if path is not None:
             state.follower = PathFollower(path)
+            state.route_goal = np.asarray(spider.params.target, float)
     local = _to_body(state, feet)
     state.angles, state.residual = spider.solver.solve(state.angles, local, iterations=30)
     return state
@@ -336,6 +346,8 @@ def _to_body(state: SpiderState, points: np.ndarray) -> np.ndarray:
 def _desired_velocity(world: World, spider: Spider, state: SpiderState, dt: float, paused: bool) -> Vector:
     p = spider.params
     n = state.walker.normal
+    if p.target_path is not None:
+        _follow_moving_target(world, spider, state)
     if paused or state.arrived:
         return _ZERO.copy()
     if p.target is not None:
@@ -358,6 +370,23 @@ def _desired_velocity(world: World, spider: Spider, state: SpiderState, dt: floa
     desired = _leave_edge(state, desired, n)
     state.wander_heading = desired / max(desired.length, 1e-12)
     return desired
+
+
+def _follow_moving_target(world: World, spider: Spider, state: SpiderState) -> None:
+    """A moving target: once it is ``reroute_share`` S from where the route leads, route to where it is
+    now (at most every ``reroute_every`` steps; routing is an A* search). An arrived spider sets off again."""
+    t, path = spider.tuning, spider.params.target_path
+    if state.steps < state.next_reroute:
+        return
+    goal = np.asarray(path[min(state.steps + 1, len(path) - 1)], float)  # where it is on this step's frame
+    if state.route_goal is not None and norm3(goal - state.route_goal) <= t.reroute_share * spider.S:
+        return
+    state.next_reroute = state.steps + t.reroute_every
+    from .route import PathFollower
+
+    route = world.route(np.array(state.walker.ground), goal, t.route_reach_share * spider.S)
+    if route is not None:
+        state.follower, state.route_goal, state.arrived = PathFollower(route), goal, False
 
 
 def _leave_edge(state: SpiderState, desired: Vector, n: Vector) -> Vector:
