@@ -443,3 +443,43 @@ def test_a_keyframed_target_is_chased_and_the_preview_agrees(addon):
     for frame, snap in ((48, preview_48), (200, preview_200)):
         scene.frame_set(frame)
         np.testing.assert_allclose(pose_snapshot(rig), snap, atol=2e-5, err_msg=f"frame {frame}")
+
+
+def test_target_path_matches_blender_frame_by_frame_and_follows_key_edits(addon):
+    """The sampled path of a keyframed target (here riding on a spinning, keyframed parent) is where Blender
+    puts it on each frame; editing a key changes it; an unanimated target has none."""
+    from arachnid_addon.operators import scene_io
+
+    scene = bpy.context.scene
+    still = bpy.data.objects.new("Still", None)
+    scene.collection.objects.link(still)
+    assert scene_io.target_path(still, 1, 50) is None
+    carrier = bpy.data.objects.new("Carrier", None)
+    target = bpy.data.objects.new("Target", None)
+    for obj in (carrier, target):
+        scene.collection.objects.link(obj)
+    target.parent = carrier
+    target.location = (0.5, 0.0, 0.2)
+    carrier.rotation_mode = "XYZ"
+    for frame, angle, x in ((1, 0.0, 0.0), (40, 1.5, 0.3)):
+        carrier.rotation_euler = (0.0, 0.0, angle)
+        carrier.location = (x, 0.0, 0.0)
+        carrier.keyframe_insert("rotation_euler", frame=frame)
+        carrier.keyframe_insert("location", frame=frame)
+    target.keyframe_insert("location", frame=1)
+    target.location = (0.5, 0.4, 0.2)
+    target.keyframe_insert("location", frame=30)
+    path = scene_io.target_path(target, 1, 50)
+    for frame in (1, 12, 30, 41, 50):
+        scene.frame_set(frame)
+        np.testing.assert_allclose(path[min(frame - 1, len(path) - 1)], target.matrix_world.translation,
+                                   atol=1e-5, err_msg=f"frame {frame}")
+    anim = target.animation_data
+    fcurves = (anim.action.fcurves if not hasattr(anim.action, "layers") else
+               __import__("bpy_extras").anim_utils.action_get_channelbag_for_slot(anim.action,
+                                                                                 anim.action_slot).fcurves)
+    key = next(fc for fc in fcurves if fc.data_path == "location" and fc.array_index == 1).keyframe_points[-1]
+    key.co.y = 0.9
+    key.handle_left.y = key.handle_right.y = 0.9
+    moved = scene_io.target_path(target, 1, 50)
+    assert np.linalg.norm(np.array(moved[29]) - np.array(path[29])) > 0.3, "a key edit did not change the path"

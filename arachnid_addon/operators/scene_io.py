@@ -181,6 +181,44 @@ def target_path(obj, first: int, last: int) -> tuple | None:
         o = o.parent if o.parent_type == "OBJECT" else None
     if not any(fcurves for _o, fcurves in chain):
         return None
+    # The live preview asks every frame: sample again only when a key, a transform or the range changed.
+    key = (first, last, *(_animation_signature(o, fcurves) for o, fcurves in chain))
+    found = _paths.get(key)
+    if found is None:
+        if len(_paths) > 64:
+            _paths.clear()
+        found = _paths[key] = _sample_path(chain, first, last)
+    return found
+
+
+_paths: dict[tuple, tuple] = {}
+
+
+def _animation_signature(obj, fcurves) -> tuple:
+    """Everything that decides where ``obj`` is over time, as a hashable value."""
+    keys = []
+    for fc in fcurves:
+        points = fc.keyframe_points
+        data = np.empty(6 * len(points), dtype=np.float32)
+        for i, attr in enumerate(("co", "handle_left", "handle_right")):
+            part = np.empty(2 * len(points), dtype=np.float32)
+            points.foreach_get(attr, part)
+            data[2 * i * len(points):2 * (i + 1) * len(points)] = part
+        interpolation = [p.interpolation for p in points]
+        keys.append((fc.data_path, fc.array_index, fc.extrapolation, len(fc.modifiers), data.tobytes(),
+                     tuple(interpolation)))
+    # The channels no key drives (the keyed ones show the current frame's value: not part of the path).
+    keyed = {(fc.data_path, fc.array_index) for fc in fcurves}
+    static = tuple(round(float(v), 9) for path in _TRANSFORM_PATHS
+                   for i, v in enumerate(getattr(obj, path)) if (path, i) not in keyed)
+    parent = tuple(round(v, 9) for row in obj.matrix_parent_inverse for v in row)
+    held = obj.parent.matrix_world if obj.parent is not None and obj.parent_type != "OBJECT" else ()
+    return (obj.name, obj.rotation_mode, static, parent, tuple(round(v, 9) for row in held for v in row),
+            tuple(keys))
+
+
+def _sample_path(chain, first: int, last: int) -> tuple:
+    """World positions of ``chain[0]`` over frames ``first``..``last`` (see :func:`target_path`)."""
     # After the last key every channel holds still (unless it extrapolates or cycles): sample up to it.
     ends = [fc.range()[1] for _o, fcurves in chain for fc in fcurves]
     if any(fc.modifiers or fc.extrapolation != "CONSTANT" for _o, fcurves in chain for fc in fcurves):
