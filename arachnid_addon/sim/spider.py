@@ -85,7 +85,7 @@ class SpiderTuning:
     up_turn_deg: float = 12.0
     heading_turn_deg: float = 6.0
     sense_every: int = 2
-    sensor_trust_deg: float = 15.0
+    sensor_trust_deg: float = 10.0
     wall_probe_ball: float = 1.6
     wall_ramp_ball: float = 0.9
     edge_check_dot: float = 0.9
