@@ -54,6 +54,7 @@ class SpiderTuning:
     edge_check_dot : feet on faces whose normal is this far (cosine) from the body's up are checked
         for legs passing through an edge.  edge_miss_share : or feet missing their target by this, S.
     knee_clearance_share : how far outside the surface a lifted joint is aimed, S.
+    knee_fix_slack_share : a knee lifted out of the surface may move its foot off target by up to this, S.
     personal_space_share / crowd_push_gain : spiders keep this far apart (S, between their centres) and
         steer away from a neighbour inside it with up to this many cruising speeds.
     reroute_share / reroute_every : a moving target is followed by a new route once it is this far (S)
@@ -91,6 +92,7 @@ class SpiderTuning:
     edge_check_dot: float = 0.9
     edge_miss_share: float = 0.004
     knee_clearance_share: float = 0.03
+    knee_fix_slack_share: float = 0.02
     personal_space_share: float = 1.0
     crowd_push_gain: float = 3.0
     reroute_share: float = 0.25
@@ -903,7 +905,7 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         sub = solver.subset(mask)
         new, res = sub.clear_joint(angles[mask], targets[mask], np.asarray(fix_joint)[order],
                                    np.asarray(fix_target)[order])
-        slack = np.repeat([sp.tuning.edge_miss_share * sp.S for sp in spiders], N_LEGS)
+        slack = np.repeat([sp.tuning.knee_fix_slack_share * sp.S for sp in spiders], N_LEGS)
         keep = res <= residual[mask] + slack[mask]
         idx = np.flatnonzero(mask)[keep]
         angles[idx], residual[idx] = new[keep], res[keep]
