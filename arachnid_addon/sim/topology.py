@@ -136,8 +136,18 @@ def weld_vertices(vertices: np.ndarray, tolerance: float) -> tuple[np.ndarray, n
         fine_cells = fine[rep]
         n_fine = len(rep)
         us, vs = [], []
-        for shift in _HALF_CELL_SHIFTS:  # (fine + shift) // 2 is the grid of 2*tolerance offset by shift / 2
-            coarse = _grid_keys((fine_cells + shift) // 2)
+        # (fine + shift) // 2 is the grid of 2*tolerance offset by shift / 2: each axis halved once per
+        # shift (0 or 1), then the eight grids' keys packed from those halves.
+        halves = [[(fine_cells[:, a] + s) // 2 for s in (0, 1)] for a in range(3)]
+        low = [h[0].min() for h in halves]
+        span = [int(h[1].max() - lo) + 1 for h, lo in zip(halves, low, strict=True)]
+        packable = float(span[0]) * float(span[1]) * float(span[2]) < _PACKABLE_CELLS
+        for shift in _HALF_CELL_SHIFTS:
+            hx, hy, hz = (halves[a][int(shift[a])] for a in range(3))
+            if packable:
+                coarse = ((hx - low[0]) * span[1] + (hy - low[1])) * span[2] + (hz - low[2])
+            else:
+                coarse = _grid_keys(np.stack([hx, hy, hz], axis=1))
             _, coarse_of = np.unique(coarse, return_inverse=True)
             coarse_of = coarse_of.ravel()
             member = np.empty(coarse_of.max() + 1, dtype=np.int64)
