@@ -76,8 +76,12 @@ class Surface:
         if triangles.size and (triangles.min() < 0 or triangles.max() >= len(vertices)):
             raise ValueError("triangles index vertices that do not exist")
         a, b, c = (vertices[triangles[:, k]] for k in range(3))
-        cross = np.cross(b - a, c - a)
-        area2 = np.linalg.norm(cross, axis=1)
+        u, v = b - a, c - a
+        cross = np.empty_like(u)  # u x v, component by component (np.cross is several times slower)
+        cross[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
+        cross[:, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
+        cross[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+        area2 = np.sqrt(np.einsum("ij,ij->i", cross, cross))
         extent = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
         keep = area2 > (1e-12 * max(extent, 1e-9) ** 2)
         self.dropped = int((~keep).sum())
