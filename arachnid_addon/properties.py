@@ -37,8 +37,8 @@ class ArachnidSettings(bpy.types.PropertyGroup):
                              description="Meshes the spider walks on (all objects in the collection, recursively). "
                                          "Empty: every visible mesh in the scene except spiders")
     target: PointerProperty(name="Target", type=bpy.types.Object,
-                            description="Travel over the surface to this object's location and stop there. "
-                                        "Empty: wander")
+                            description="Travel over the surface to this object's location and stop there; "
+                                        "a keyframed target is followed as it moves. Empty: wander")
     speed: FloatProperty(name="Speed", default=0.25, min=0.0, soft_max=3.0, unit="VELOCITY",
                          description="Cruising speed of the body, metres per second")
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed: same settings and seed, same walk")
