@@ -21,7 +21,6 @@ WAVE_RANK = np.array([3, 2, 1, 0, 3, 2, 1, 0], dtype=float)
 NEIGHBOURS = np.zeros((N_LEGS, N_LEGS), dtype=bool)
 for _a, _b in NEIGHBOUR_PAIRS:
     NEIGHBOURS[_a, _b] = NEIGHBOURS[_b, _a] = True
-NEIGHBOUR_LISTS: tuple[tuple[int, ...], ...] = tuple(tuple(np.flatnonzero(row).tolist()) for row in NEIGHBOURS)
 
 
 @dataclass(frozen=True)
@@ -111,13 +110,6 @@ def stride_frequency(settings: GaitSettings | GaitTable, speed_share, stride_sca
 _WAVE_OFFSETS = (0.25 * WAVE_RANK + 0.5 * np.array([0, 0, 0, 0, 1, 1, 1, 1], dtype=float)) % 1.0
 
 
-def phase_offsets(pattern: str, duty: float) -> np.ndarray:
-    """(8,) phase offsets of the legs' swing windows for a pattern, in cycles (see :func:`phase_offsets_many`)."""
-    if pattern not in PATTERNS:
-        raise ValueError(f"unknown gait pattern {pattern!r}; known: {', '.join(PATTERNS)}")
-    return phase_offsets_many(np.array([pattern == "WAVE"]), np.array([duty], dtype=float))[0]
-
-
 def phase_offsets_many(wave: np.ndarray, duty: np.ndarray) -> np.ndarray:
     """(N, 8) phase offsets of the legs' swing windows, in cycles, for N spiders' patterns and duty factors.
 
@@ -147,61 +139,23 @@ class GaitState:
     done_cycle: np.ndarray = field(default_factory=lambda: np.full(N_LEGS, -1, dtype=np.int64))
 
 
-def legs_to_lift(state: GaitState, offsets: np.ndarray, duty: float, moving: bool, reflex: np.ndarray,
-                 urgent: np.ndarray | None = None) -> np.ndarray:
-    """Which planted legs start a swing now.
+def legs_to_lift_many(phase: np.ndarray, done_cycle: np.ndarray, swinging: np.ndarray, offsets: np.ndarray,
+                      duty: np.ndarray, moving: np.ndarray, reflex: np.ndarray, urgent: np.ndarray) -> np.ndarray:
+    """Which planted legs of N spiders start a swing now.
 
     Parameters
     ----------
-    offsets : (8,) phase offsets.  duty : duty factor.  moving : the body travels (the cycle runs).
-    reflex : (8,) bool, legs whose foot must be moved now (about to leave reach), even off-cycle.
-    urgent : (8,) bool or None, reflex legs that lift even while a neighbour is in the air (a leg whose
-        bones pass through the surface: a visible fault worse than two neighbours swinging together).
+    phase, duty : (N,) shared cycle phases (cycles) and duty factors.  moving : (N,) bool, the body
+        travels (the cycle runs).  offsets : (N, 8) phase offsets, cycles.
+    done_cycle : (N, 8) int, the last cycle each leg has stepped (or skipped) in; updated in place.
+    swinging : (N, 8) bool.  reflex : (N, 8) bool, legs whose foot must be moved now (about to leave
+        reach), even off-cycle.  urgent : (N, 8) bool, reflex legs that lift even while a neighbour is in
+        the air (a leg whose bones pass through the surface: a visible fault worse than two neighbours
+        swinging together).
 
     Returns
     -------
-    (8,) bool. At most one of any neighbouring pair is in the air afterwards; back legs go first.
-    """
-    leg_phase = state.phase - offsets
-    cycle = np.floor(leg_phase).astype(np.int64)
-    frac = leg_phase - cycle
-    # A leg held back by a swinging neighbour may still lift a little after its window (grace), rather
-    # than skip its step and fall behind.
-    window = frac < min(1.0 - duty + 0.15, 0.6)
-    due = moving & window & (cycle > state.done_cycle)
-    want = (due | reflex) & ~state.swinging
-    # Skip a cycle whose window passed without a chance to lift.
-    missed = moving & ~window & (cycle > state.done_cycle) & ~state.swinging
-    state.done_cycle[missed] = cycle[missed]
-    lift = np.zeros(N_LEGS, dtype=bool)
-    if not want.any():
-        return lift
-    airborne = state.swinging.tolist()
-    waiting = (reflex & ~state.swinging).tolist()
-    reflex_l, want_l = reflex.tolist(), want.tolist()
-    # Reflex first (urgent), then by how far into the window a leg is; ties: back legs first.
-    urgency = np.where(reflex, 10.0, 0.0) + frac + 0.001 * (3 - WAVE_RANK)
-    for leg in np.argsort(-urgency).tolist():
-        if not want_l[leg]:
-            continue
-        # A leg that must step soon has priority: its neighbours do not start a routine swing meanwhile.
-        near = NEIGHBOUR_LISTS[leg]
-        held = any(airborne[k] for k in near) or (not reflex_l[leg] and any(waiting[k] for k in near))
-        if held and not (urgent is not None and urgent[leg]):
-            continue
-        lift[leg] = True
-        airborne[leg] = True
-    state.done_cycle[lift & due] = cycle[lift & due]
-    return lift
-
-
-def legs_to_lift_many(phase: np.ndarray, done_cycle: np.ndarray, swinging: np.ndarray, offsets: np.ndarray,
-                      duty: np.ndarray, moving: np.ndarray, reflex: np.ndarray, urgent: np.ndarray) -> np.ndarray:
-    """:func:`legs_to_lift` for N spiders at once (same rules, same result per spider).
-
-    phase, duty : (N,) cycles and shares; moving : (N,) bool; offsets : (N, 8) cycles;
-    done_cycle : (N, 8) int, updated in place; swinging, reflex, urgent : (N, 8) bool.
-    Returns (N, 8) bool, the legs that start a swing now.
+    (N, 8) bool. At most one of any neighbouring pair is in the air afterwards; back legs go first.
     """
     leg_phase = phase[:, None] - offsets
     cycle = np.floor(leg_phase).astype(np.int64)

@@ -446,13 +446,9 @@ def _leg_strains(spiders: list[Spider], states: list[SpiderState]) -> np.ndarray
     return np.where(planted, np.maximum(strain, miss), 0.0).max(axis=1)
 
 
-def advance_body(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
-    """Behaviour, steering, locomotion and orientation of the body for one step of ``dt`` seconds."""
-    advance_bodies(world, [spider], [state], dt)
-
-
 def advance_bodies(world: World, spiders: list[Spider], states: list[SpiderState], dt: float) -> None:
-    """:func:`advance_body` for several spiders; the polygon sensor's ray tests run for all of them at once."""
+    """Behaviour, steering, locomotion and orientation of the bodies for one step of ``dt`` seconds (the
+    polygon sensor's tests for all of them together)."""
     strains = _leg_strains(spiders, states).tolist()
     speeds = [_move_body(world, sp, st, dt, strain) for sp, st, strain in zip(spiders, states, strains, strict=True)]
     # The polygon test runs every other step, as in the paper ("every set number of simulation steps").
@@ -551,11 +547,6 @@ def _orient_body(world: World, spider: Spider, state: SpiderState, dt: float, st
     state.time += dt
 
 
-def advance_legs(world: World, spider: Spider, state: SpiderState, dt: float) -> None:
-    """Gait timing, stride targets and swing paths for one step (the IK comes after, batched)."""
-    advance_legs_many(world, [spider], [state], dt)
-
-
 @dataclass
 class _LegConstants:
     """The spiders' unchanging per-leg numbers, stacked: hips and neutral feet (N, 8, 3) body frame, metres;
@@ -613,8 +604,8 @@ def _leg_constants(spiders: list[Spider]) -> _LegConstants:
 
 
 def advance_legs_many(world: World, spiders: list[Spider], states: list[SpiderState], dt: float) -> None:
-    """:func:`advance_legs` for N spiders: the swing and reflex bookkeeping runs on (N, 8) arrays, the
-    foothold search only for the legs that lift."""
+    """Gait timing, stride targets and swing paths of N spiders for one step (the IK comes after, batched):
+    the swing and reflex bookkeeping runs on (N, 8) arrays, the foothold search only for legs that lift."""
     c = _leg_constants(spiders)
     gaits = [st.gait for st in states]
     # Feet must keep up with turning as well as travel: a turn on the spot moves them too.

@@ -294,14 +294,3 @@ class Walker:
         self.center = center
         self.normal = n
         return d
-
-
-def _rotate_axis(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rotate ``v`` (3,) about unit ``axis`` (3,) by ``angle`` radians (right-hand rule)."""
-    c, s = math.cos(angle), math.sin(angle)
-    vx, vy, vz = float(v[0]), float(v[1]), float(v[2])
-    kx, ky, kz = float(axis[0]), float(axis[1]), float(axis[2])
-    d = (kx * vx + ky * vy + kz * vz) * (1.0 - c)
-    return np.array((vx * c + (ky * vz - kz * vy) * s + kx * d,
-                     vy * c + (kz * vx - kx * vz) * s + ky * d,
-                     vz * c + (kx * vy - ky * vx) * s + kz * d))
