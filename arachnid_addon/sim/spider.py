@@ -85,7 +85,7 @@ class SpiderTuning:
     turn_rate_foot_share: float = 0.45
     up_turn_deg: float = 12.0
     heading_turn_deg: float = 6.0
-    sense_every: int = 2
+    sense_every: int = 3
     sensor_trust_deg: float = 10.0
     wall_probe_ball: float = 1.6
     wall_ramp_ball: float = 0.9
@@ -451,7 +451,7 @@ def advance_bodies(world: World, spiders: list[Spider], states: list[SpiderState
     polygon sensor's tests for all of them together)."""
     strains = _leg_strains(spiders, states).tolist()
     speeds = [_move_body(world, sp, st, dt, strain) for sp, st, strain in zip(spiders, states, strains, strict=True)]
-    # The polygon test runs every other step, as in the paper ("every set number of simulation steps").
+    # The polygon test runs every few steps, as in the paper ("every set number of simulation steps").
     sensing = []
     for k, (sp, st) in enumerate(zip(spiders, states, strict=True)):
         st.steps += 1
