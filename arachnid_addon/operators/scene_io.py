@@ -154,10 +154,10 @@ def _local_matrix_at(obj, fcurves, frame: float):
 
     loc, scale = obj.location.copy(), obj.scale.copy()
     euler, quat, axis_angle = obj.rotation_euler.copy(), obj.rotation_quaternion.copy(), list(obj.rotation_axis_angle)
+    channels = {"location": loc, "scale": scale, "rotation_euler": euler, "rotation_quaternion": quat,
+                "rotation_axis_angle": axis_angle}
     for fc in fcurves:
-        value, i = fc.evaluate(frame), fc.array_index
-        {"location": loc, "scale": scale, "rotation_euler": euler, "rotation_quaternion": quat,
-         "rotation_axis_angle": axis_angle}[fc.data_path][i] = value
+        channels[fc.data_path][fc.array_index] = fc.evaluate(frame)
     mode = obj.rotation_mode
     if mode == "QUATERNION":
         rotation = quat.normalized().to_matrix()
@@ -199,14 +199,11 @@ def _animation_signature(obj, fcurves) -> tuple:
     keys = []
     for fc in fcurves:
         points = fc.keyframe_points
-        data = np.empty(6 * len(points), dtype=np.float32)
-        for i, attr in enumerate(("co", "handle_left", "handle_right")):
-            part = np.empty(2 * len(points), dtype=np.float32)
-            points.foreach_get(attr, part)
-            data[2 * i * len(points):2 * (i + 1) * len(points)] = part
-        interpolation = [p.interpolation for p in points]
+        data = np.empty((3, 2 * len(points)), dtype=np.float32)
+        for row, attr in zip(data, ("co", "handle_left", "handle_right"), strict=True):
+            points.foreach_get(attr, row)
         keys.append((fc.data_path, fc.array_index, fc.extrapolation, len(fc.modifiers), data.tobytes(),
-                     tuple(interpolation)))
+                     tuple(p.interpolation for p in points)))
     # The channels no key drives (the keyed ones show the current frame's value: not part of the path).
     keyed = {(fc.data_path, fc.array_index) for fc in fcurves}
     static = tuple(round(float(v), 9) for path in _TRANSFORM_PATHS

@@ -24,7 +24,7 @@ import numpy as np
 from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
-from .topology import connected_components, csr_gather, union_find, weld_vertices
+from .topology import check_points, connected_components, csr_gather, union_find, weld_vertices
 
 __all__ = ["PathFollower", "RouteGraph", "RouteSettings", "path_length"]
 
@@ -67,19 +67,10 @@ class RouteSettings:
 
 def path_length(polyline: np.ndarray) -> float:
     """Arclength in metres of a polyline (K, 3); 0 for fewer than two points."""
-    polyline = _check_points(polyline, "polyline")
+    polyline = check_points(polyline, "polyline", rows="K")
     if len(polyline) < 2:
         return 0.0
     return float(np.linalg.norm(np.diff(polyline, axis=0), axis=1).sum())
-
-
-def _check_points(points, name: str) -> np.ndarray:
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (K, 3), got {points.shape}")
-    if not np.all(np.isfinite(points)):
-        raise ValueError(f"{name} contain NaN or infinite coordinates")
-    return points
 
 
 def _check_point(point, name: str) -> np.ndarray:
@@ -635,7 +626,7 @@ class PathFollower:
     _lengths: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self.points = _check_points(self.points, "points").copy()
+        self.points = check_points(self.points, "points", rows="K").copy()
         if len(self.points) == 0:
             raise ValueError("points must hold at least one point, got shape (0, 3)")
         if not self.window > 0.0:

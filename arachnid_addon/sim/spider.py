@@ -14,15 +14,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from mathutils import Quaternion, Vector
+from mathutils.kdtree import KDTree
 
 from . import gait as gait_mod
 from .behaviour import PauseSettings, PauseState, pause_step
 from .ik import IKSolver
 from .orientation import PolygonTracker, UpInterpolator, body_frame, frame_axes, slerp_unit, wall_ahead
+from .route import PathFollower, RouteGraph
 from .skeleton import BACK_LEGS, FRONT_LEGS, LEG_NAMES, N_LEGS, Skeleton, build_skeleton, leg_fk
 from .steering import SteeringSettings, arrive_velocity, integrate, tangent, wander_turn, wander_velocity
 from .stepping import find_foothold, swing_control, swing_point
 from .surface import Surface, Walker, clamp, norm3
+from .topology import boundary_edges
 
 
 @dataclass(frozen=True)
@@ -239,10 +242,6 @@ class World:
             return found
         key = float(f"{spacing:.4g}")  # spans read from Blender's single-precision settings differ in the 8th digit
         if key not in cache:
-            from mathutils.kdtree import KDTree
-
-            from .topology import boundary_edges
-
             tris, welded = self.tracker.welded  # the connectivity map the tracker already built
             rim = boundary_edges(tris)
             tree = None
@@ -262,8 +261,6 @@ class World:
 
     def route(self, start: np.ndarray, goal: np.ndarray, reach: float):
         """A polyline over the surface from ``start`` to ``goal`` (both (3,)), or None if unreachable."""
-        from .route import RouteGraph
-
         if self.route_graph is None or getattr(self.route_graph, "reach", reach) < reach:
             self.route_graph = RouteGraph.build(self.surface.vertices, self.surface.triangles, self.surface.bvh,
                                                 reach)
@@ -323,8 +320,6 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
         abdomen_pitch=0.0, pause=PauseState(), rng=rng,
     )
     if spider.params.target is not None:
-        from .route import PathFollower
-
         path = world.route(np.array(walker.ground), np.asarray(spider.params.target, float),
                            spider.tuning.route_reach_share * spider.S)
         state.route_found = path is not None
@@ -384,8 +379,6 @@ def _follow_moving_target(world: World, spider: Spider, state: SpiderState) -> N
     if state.route_goal is not None and norm3(goal - state.route_goal) <= t.reroute_share * spider.S:
         return
     state.next_reroute = state.steps + t.reroute_every
-    from .route import PathFollower
-
     route = world.route(np.array(state.walker.ground), goal, t.route_reach_share * spider.S)
     if route is not None:
         state.follower, state.route_goal, state.arrived = PathFollower(route), goal, False
@@ -603,9 +596,13 @@ def _leg_constants(spiders: list[Spider]) -> _LegConstants:
     return consts
 
 
-def advance_legs_many(world: World, spiders: list[Spider], states: list[SpiderState], dt: float) -> None:
+def advance_legs_many(world: World, spiders: list[Spider], states: list[SpiderState],
+                      dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gait timing, stride targets and swing paths of N spiders for one step (the IK comes after, batched):
-    the swing and reflex bookkeeping runs on (N, 8) arrays, the foothold search only for legs that lift."""
+    the swing and reflex bookkeeping runs on (N, 8) arrays, the foothold search only for legs that lift.
+
+    Returns the feet (N, 8, 3), origins (N, 3) and body frames (N, 3, 3) it worked on, stacked, for the IK.
+    """
     c = _leg_constants(spiders)
     gaits = [st.gait for st in states]
     # Feet must keep up with turning as well as travel: a turn on the spot moves them too.
@@ -649,13 +646,14 @@ def advance_legs_many(world: World, spiders: list[Spider], states: list[SpiderSt
             if landed[k].any():
                 state.foot_normals[landed[k]] = state.swing_end_normal[landed[k]]
     # Reflex: planted feet near the end of their reach, or far behind where they should be.
-    origins = np.array([st.origin for st in states])[:, None, :]
-    frames_t = np.array([st.frame for st in states]).transpose(0, 2, 1)
-    hips_world = origins + np.matmul(c.hips, frames_t)
+    origins = np.array([st.origin for st in states])
+    frames = np.array([st.frame for st in states])
+    frames_t = frames.transpose(0, 2, 1)
+    hips_world = origins[:, None, :] + np.matmul(c.hips, frames_t)
     to_hip = feet - hips_world
     dist = np.sqrt(np.einsum("nij,nij->ni", to_hip, to_hip))
     stretch = dist / c.reach
-    to_neutral = feet - (origins + np.matmul(c.neutral, frames_t))
+    to_neutral = feet - (origins[:, None, :] + np.matmul(c.neutral, frames_t))
     drift = np.sqrt(np.einsum("nij,nij->ni", to_neutral, to_neutral))
     blocked = np.array([st.leg_blocked for st in states])
     residual = np.array([st.residual for st in states])
@@ -663,14 +661,14 @@ def advance_legs_many(world: World, spiders: list[Spider], states: list[SpiderSt
     reflex &= moving[:, None] | (drift > c.drift_still)
     urgent = (blocked | (residual > c.miss_urgent)) & ~swinging
     done_cycle = np.array([g.done_cycle for g in gaits])
-    lift = gait_mod.legs_to_lift_many(np.array([g.phase for g in gaits]), done_cycle, swinging, offsets, duty,
-                                      moving, reflex, urgent)
+    lift = gait_mod.legs_to_lift_many(phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent)
     for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
         state.stretch = stretch[k]
         state.gait.done_cycle[:] = done_cycle[k]
         if lift[k].any():
             _lift_legs(world, spider, state, np.flatnonzero(lift[k]), hips_world[k], dt, bool(moving[k]),
                        float(duty[k]), float(freq[k]), int(swing_steps[k]))
+    return feet, origins, frames
 
 
 def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarray, hips_world: np.ndarray,
@@ -779,13 +777,10 @@ def step_spiders(world: World, spiders: list[Spider], states: list[SpiderState],
     if len(spiders) > 1:
         _crowd_push(spiders, states)
     advance_bodies(world, spiders, states, dt)
-    advance_legs_many(world, spiders, states, dt)
+    feet, origins, frames = advance_legs_many(world, spiders, states, dt)
     if solver is None:
         solver = spiders[0].solver if len(spiders) == 1 else IKSolver.concat([s.solver for s in spiders])
     angles = np.concatenate([s.angles for s in states])
-    feet = np.array([s.feet for s in states])
-    frames = np.array([s.frame for s in states])
-    origins = np.array([s.origin for s in states])
     targets = np.matmul(feet - origins[:, None, :], frames).reshape(-1, 3)  # feet in each body frame
     wanted = targets.copy()
     # A foot left out of reach is drawn toward its hip (so the leg lifts clear instead of diving through

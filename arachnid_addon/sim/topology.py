@@ -16,13 +16,14 @@ _HALF_CELL_SHIFTS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in
 _PACKABLE_CELLS = 2**62  # grid keys are packed into one int64 while the grid has fewer cells than this
 
 
-def _check_vertices(vertices, name: str = "vertices") -> np.ndarray:
-    vertices = np.asarray(vertices, dtype=np.float64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (V, 3), got {vertices.shape}")
-    if not np.all(np.isfinite(vertices)):
+def check_points(points, name: str = "vertices", rows: str = "V") -> np.ndarray:
+    """``points`` as a (``rows``, 3) float64 array of finite coordinates, or a ValueError naming ``name``."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"{name} must have shape ({rows}, 3), got {points.shape}")
+    if not np.all(np.isfinite(points)):
         raise ValueError(f"{name} contain NaN or infinite coordinates")
-    return vertices
+    return points
 
 
 def _check_tris(tris, n_vertices: int, name: str = "tris") -> np.ndarray:
@@ -115,7 +116,7 @@ def weld_vertices(vertices: np.ndarray, tolerance: float) -> tuple[np.ndarray, n
     welded : (W, 3) float array, the position of the first input vertex of each welded vertex (an exact
         input position, so welded vertices stay on the surface).
     """
-    vertices = _check_vertices(vertices)
+    vertices = check_points(vertices)
     tolerance = float(tolerance)
     if not np.isfinite(tolerance) or tolerance < 0.0:
         raise ValueError(f"tolerance must be a finite distance >= 0, got {tolerance}")
