@@ -26,13 +26,22 @@ def _frame_range(op, scene) -> tuple[int, int]:
 
 
 def _prepare_all(op, context):
-    """Validate everything and build the simulations; raises InputError before anything is changed."""
+    """Validate everything and build the simulations; raises InputError before anything is changed.
+
+    The scene is read as it is at the bake's first frame (a target moved by a constraint, an animated
+    floor), whatever frame it is at now; it is put back at its frame afterwards.
+    """
     rigs = scene_io.selected_spiders(context)
     start, end = _frame_range(op, context.scene)
     for rig in rigs:
-        conflict = keys.bake_conflict(rig)
-        if conflict:
-            raise InputError(conflict)
+        problem = keys.bake_conflict(rig) or scene_io.linked_problem(rig) or posing.missing_bones(rig)
+        if problem:
+            raise InputError(problem)
+    with scene_io.at_frame(context.scene, start):
+        return rigs, start, end, _simulations(context, rigs, start, end)
+
+
+def _simulations(context, rigs, start: int, end: int):
     scene, view_layer = context.scene, context.view_layer
     depsgraph = context.evaluated_depsgraph_get()
     prepared = [session.prepare(scene, view_layer, depsgraph, rig, (start, end)) for rig in rigs]
@@ -54,9 +63,8 @@ def _prepare_all(op, context):
     groups: dict[tuple, list] = {}
     for p in prepared:
         groups.setdefault(p.key[0], []).append(p)
-    sims = [(group, Simulation(group[0].world, [p.spider for p in group], [p.start for p in group], fps))
+    return [(group, Simulation(group[0].world, [p.spider for p in group], [p.start for p in group], fps))
             for group in groups.values()]
-    return rigs, start, end, sims
 
 
 def _write(context, start: int, sims) -> int:
@@ -68,11 +76,8 @@ def _write(context, start: int, sims) -> int:
             if not p.write:
                 continue
             rig = scene.objects[p.rig_name]
-            for prop in posing.CONTACT_PROPS:
-                if prop not in rig:
-                    rig[prop] = 0.0
             frames = np.arange(start, start + len(records), dtype=np.float64)
-            keys.write_bake(rig, posing.bake_channels(p.mapper, records), frames)
+            keys.write_bake(rig, posing.bake_channels(p.mapper, records), frames, new_props=posing.CONTACT_PROPS)
             posing.set_rotation_modes(rig)  # a rig from an older version may have other modes
             count += 1
     return count
@@ -185,6 +190,9 @@ class ARACHNID_OT_bake_clear(bpy.types.Operator):
                 anim = rig.animation_data
                 if anim is not None and anim.use_tweak_mode:
                     raise InputError(f"'{rig.name}' is in NLA tweak mode; exit tweak mode before clearing")
+                problem = scene_io.linked_problem(rig)
+                if problem:
+                    raise InputError(problem)
         except InputError as exc:
             self.report({"WARNING"}, str(exc))
             return {"CANCELLED"}
@@ -192,9 +200,6 @@ class ARACHNID_OT_bake_clear(bpy.types.Operator):
         for rig in rigs:
             if keys.clear_bake(rig):
                 cleared += 1
-                for prop in posing.CONTACT_PROPS:
-                    if prop in rig:
-                        del rig[prop]
                 posing.reset_pose(rig)
         if not cleared:
             self.report({"WARNING"}, "No Arachnid bake on the selected spiders")

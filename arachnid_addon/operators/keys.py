@@ -3,8 +3,14 @@
 
 Blender 4.4 introduced layered actions (slots, layers, keyframe strips, channelbags) and 5.0 removed the
 legacy ``Action.fcurves``; 4.2 only has the legacy API. The functions here detect which one the running
-Blender offers and behave the same on both. Nothing here touches an action the add-on did not create: an
-action is ours when it carries the custom property :data:`OWNER_KEY`.
+Blender offers and behave the same on both.
+
+Nothing here touches what the add-on did not write. An action is the add-on's bake of an object only when
+it carries the mark :data:`OWNER_KEY` *and* the object points to it through :data:`ACTION_KEY` (a copy of
+the bake, made to edit it by hand, carries the mark but is not the one the object points to). Inside that
+action only the channels listed in :data:`CHANNELS_KEY` are the add-on's: keys the user adds to it (Blender
+puts keys on the rig object into its assigned action) survive a re-bake and a clear. Custom properties the
+add-on created on the object are listed in :data:`MADE_PROPS_KEY`; only those are removed by a clear.
 """
 
 from __future__ import annotations
@@ -16,6 +22,13 @@ import numpy as np
 
 OWNER_KEY = "arachnid_bake"
 """Custom property on actions the add-on created; its value is the rig object's name at bake time."""
+CHANNELS_KEY = "arachnid_channels"
+"""Custom property on the add-on's action: the channels it wrote, one ``data_path<TAB>index`` per line."""
+ACTION_KEY = "_arachnid_action"
+"""Custom property on a baked object (hidden in the UI by its underscore): the action the add-on made for it.
+Duplicating the object remaps it to the duplicate's copy of the action; copying the action does not."""
+MADE_PROPS_KEY = "_arachnid_props"
+"""Custom property on a baked object: the names of the custom properties the add-on created, one per line."""
 
 ACTION_SUFFIX = "_ArachnidBake"
 GROUP_OBJECT = "Object"
@@ -25,14 +38,44 @@ _POSE_BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
 
 
 def is_owned(action: bpy.types.Action | None) -> bool:
-    """Whether ``action`` was created by the add-on (carries :data:`OWNER_KEY`)."""
+    """Whether ``action`` carries the add-on's mark :data:`OWNER_KEY` (it, or the action it was copied from,
+    was made by the add-on). Whether it is an object's bake is :func:`owns`."""
     return action is not None and action.get(OWNER_KEY) is not None
 
 
+def owns(obj: bpy.types.Object, action: bpy.types.Action | None) -> bool:
+    """Whether ``action`` is the one the add-on made for ``obj`` (not a copy of it, not another's)."""
+    if not is_owned(action):
+        return False
+    pointer = obj.get(ACTION_KEY)
+    if pointer is None:  # baked by version 0.1, which kept no pointer: its name was never a copy's
+        return action.get(OWNER_KEY) == obj.name and action.name == f"{obj.name}{ACTION_SUFFIX}"
+    return pointer == action
+
+
+def _written(action: bpy.types.Action) -> list[tuple[str, int]]:
+    """The channels the add-on wrote into ``action`` (its :data:`CHANNELS_KEY` list)."""
+    text = action.get(CHANNELS_KEY)
+    if not isinstance(text, str):
+        return []
+    out = []
+    for line in text.splitlines():
+        path, _tab, index = line.rpartition("\t")
+        if path and index.isdigit():
+            out.append((path, int(index)))
+    return out
+
+
 def is_baked(obj: bpy.types.Object) -> bool:
-    """Whether ``obj`` plays an Arachnid bake (its assigned action is owned by the add-on)."""
+    """Whether ``obj`` plays an Arachnid bake (its assigned action is the add-on's, with channels in it)."""
     anim = obj.animation_data
-    return anim is not None and is_owned(anim.action)
+    return anim is not None and owns(obj, anim.action) and bool(_written(anim.action))
+
+
+def made_props(obj: bpy.types.Object) -> list[str]:
+    """The custom properties of ``obj`` that the add-on created (see :data:`MADE_PROPS_KEY`)."""
+    text = obj.get(MADE_PROPS_KEY)
+    return [name for name in text.splitlines() if name] if isinstance(text, str) else []
 
 
 def _uses_slots(action: bpy.types.Action) -> bool:
@@ -47,7 +90,11 @@ def bake_conflict(obj: bpy.types.Object) -> str | None:
         return None
     if anim.use_tweak_mode:
         return f"'{obj.name}' is in NLA tweak mode; exit tweak mode before baking or clearing the bake"
-    if anim.action is not None and not is_owned(anim.action):
+    if anim.action is not None and not owns(obj, anim.action):
+        if is_owned(anim.action):
+            return (f"'{obj.name}' plays the action '{anim.action.name}', a copy of an Arachnid bake (yours "
+                    "to edit, so a bake will not replace it); unassign it (or push it down to the NLA) "
+                    "before baking")
         return (f"'{obj.name}' already has the action '{anim.action.name}', which Arachnid did not create; "
                 "unassign it (or push it down to the NLA) before baking")
     return None
@@ -61,8 +108,13 @@ def _group_for(data_path: str) -> str:
     return GROUP_CUSTOM if data_path.startswith("[") else GROUP_OBJECT
 
 
-def _check_inputs(obj: bpy.types.Object, channels, frames) -> tuple[np.ndarray, list[tuple[str, int, np.ndarray]]]:
-    """Validate everything before anything is created, so a bad call leaves the file untouched."""
+def _check_inputs(obj: bpy.types.Object, channels, frames,
+                  new_props=()) -> tuple[np.ndarray, list[tuple[str, int, np.ndarray]]]:
+    """Validate everything before anything is created, so a bad call leaves the file untouched.
+
+    ``new_props`` are custom properties that will be created before writing: their channels
+    (``'["name"]'``, index 0) need not resolve yet.
+    """
     frames = np.asarray(frames, dtype=np.float64)
     if frames.ndim != 1 or frames.size == 0:
         raise ValueError(f"frames must have shape (F,) with F >= 1, got {frames.shape}")
@@ -71,6 +123,7 @@ def _check_inputs(obj: bpy.types.Object, channels, frames) -> tuple[np.ndarray, 
     if not channels:
         raise ValueError("no channels to bake")
 
+    pending = {f'["{name}"]' for name in new_props if name not in obj}
     checked = []
     seen = set()
     for data_path, index, values in channels:
@@ -83,39 +136,59 @@ def _check_inputs(obj: bpy.types.Object, channels, frames) -> tuple[np.ndarray, 
         if (data_path, index) in seen:
             raise ValueError(f"channel {data_path}[{index}] is given twice")
         seen.add((data_path, index))
-        try:
-            target = obj.path_resolve(data_path)
-        except ValueError:
-            raise ValueError(f"'{obj.name}' has no property at data path {data_path!r}") from None
-        length = len(target) if hasattr(target, "__len__") and not isinstance(target, str) else 1
+        if data_path in pending:
+            length = 1
+        else:
+            try:
+                target = obj.path_resolve(data_path)
+            except ValueError:
+                raise ValueError(f"'{obj.name}' has no property at data path {data_path!r}") from None
+            length = len(target) if hasattr(target, "__len__") and not isinstance(target, str) else 1
         if not 0 <= index < length:
             raise ValueError(f"channel {data_path}[{index}]: index out of range (length {length})")
         checked.append((data_path, int(index), values))
     return frames, checked
 
 
+def _fcurves_of(obj: bpy.types.Object, action: bpy.types.Action):
+    """The fcurve collection of ``action`` that animates ``obj`` (its slot's channelbag on 4.4+), or None."""
+    if not _uses_slots(action):
+        return action.fcurves
+    from bpy_extras import anim_utils
+
+    anim = obj.animation_data
+    slot = anim.action_slot if anim is not None and anim.action == action else None
+    if slot is None:
+        return None
+    bag = anim_utils.action_get_channelbag_for_slot(action, slot)
+    return bag.fcurves if bag is not None else None
+
+
 def _new_fcurve_factory(action: bpy.types.Action, obj: bpy.types.Object):
-    """A function ``(data_path, index, group) -> FCurve`` creating fcurves where this Blender keeps them.
+    """A function ``(data_path, index, group) -> FCurve`` creating fcurves where this Blender keeps them,
+    in a new action (with a slot for ``obj`` on 4.4+), or in ``obj``'s assigned ``action``.
 
-    Returns it together with the slot for the object (None on 4.2).
+    Returns it together with the slot for the object (None on 4.2, or when ``action`` is already assigned).
     """
-    if _uses_slots(action):
+    if not _uses_slots(action):
+        action.id_root = 'OBJECT'
+
+        def new_legacy(data_path, index, group):
+            return action.fcurves.new(data_path, index=index, action_group=group)
+
+        return new_legacy, None
+    fcurves = _fcurves_of(obj, action)
+    slot = None
+    if fcurves is None:
         slot = action.slots.new(id_type='OBJECT', name=obj.name)
-        layer = action.layers.new("Layer")
-        strip = layer.strips.new(type='KEYFRAME')
-        channelbag = strip.channelbag(slot, ensure=True)
+        layer = action.layers[0] if len(action.layers) else action.layers.new("Layer")
+        strip = layer.strips[0] if len(layer.strips) else layer.strips.new(type='KEYFRAME')
+        fcurves = strip.channelbag(slot, ensure=True).fcurves
 
-        def new(data_path, index, group):
-            return channelbag.fcurves.new(data_path, index=index, group_name=group)
+    def new(data_path, index, group):
+        return fcurves.new(data_path, index=index, group_name=group)
 
-        return new, slot
-
-    action.id_root = 'OBJECT'
-
-    def new_legacy(data_path, index, group):
-        return action.fcurves.new(data_path, index=index, action_group=group)
-
-    return new_legacy, None
+    return new, slot
 
 
 def _fill_fcurve(fcurve: bpy.types.FCurve, frames: np.ndarray, values: np.ndarray, linear: int) -> None:
@@ -143,8 +216,17 @@ def _fill_fcurve(fcurve: bpy.types.FCurve, frames: np.ndarray, values: np.ndarra
     fcurve.update()
 
 
-def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None = None) -> bpy.types.Action:
-    """Key ``channels`` of ``obj`` at ``frames`` in a new action owned by the add-on and assign it.
+def _remove_channels(fcurves, channels) -> None:
+    """Remove the fcurves of ``channels`` [(data_path, index)] from ``fcurves`` (missing ones are skipped)."""
+    for data_path, index in channels:
+        fcurve = fcurves.find(data_path, index=index)
+        if fcurve is not None:
+            fcurves.remove(fcurve)
+
+
+def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None = None,
+               new_props=()) -> bpy.types.Action:
+    """Key ``channels`` of ``obj`` at ``frames`` in the action the add-on owns for ``obj`` and assign it.
 
     Parameters
     ----------
@@ -153,17 +235,21 @@ def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None 
     channels : list of (str, int, numpy.ndarray)
         ``(data_path, index, values)`` per fcurve, data paths relative to ``obj`` (``"location"``,
         ``'pose.bones["L1"].rotation_quaternion'``, ``'["contact_L1"]'``); ``values`` has shape ``(F,)``.
-        The properties must already exist on ``obj``.
+        The properties must exist on ``obj``, or be named in ``new_props``.
     frames : numpy.ndarray
         Shape ``(F,)``, strictly increasing frame numbers (may be fractional).
     action_name : str, optional
-        Name of the new action; default ``"<obj.name>_ArachnidBake"``.
+        Name of a new action; default ``"<obj.name>_ArachnidBake"``.
+    new_props : iterable of str
+        Float custom properties to create on ``obj`` (after validation) where missing; the ones created are
+        recorded as the add-on's (:func:`made_props`), and removed again if writing fails.
 
     Returns
     -------
     bpy.types.Action
-        The new action, assigned to ``obj`` (and on Blender 4.4+ to a slot for it). An earlier action owned
-        by the add-on on ``obj`` is removed once nothing else uses it.
+        The action, assigned to ``obj`` (and on Blender 4.4+ to a slot for it). Re-baking writes into the
+        add-on's own action again: the channels the earlier bake wrote are replaced, every other channel in
+        it (keys the user added) is kept.
 
     Raises
     ------
@@ -174,29 +260,43 @@ def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None 
     conflict = bake_conflict(obj)
     if conflict:
         raise ValueError(conflict)
-    frames, checked = _check_inputs(obj, channels, frames)
-    name = action_name or f"{obj.name}{ACTION_SUFFIX}"
+    frames, checked = _check_inputs(obj, channels, frames, new_props)
     linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
-
-    action = bpy.data.actions.new(name)
+    anim = obj.animation_data
+    action = anim.action if anim is not None and owns(obj, anim.action) else None
+    created = action is None
+    made = [name for name in dict.fromkeys(new_props) if name not in obj]
+    for name in made:
+        obj[name] = 0.0
+    slot = None
     try:
-        action[OWNER_KEY] = obj.name
+        if created:
+            action = bpy.data.actions.new(action_name or f"{obj.name}{ACTION_SUFFIX}")
+            action[OWNER_KEY] = obj.name
+        else:
+            # Everything was validated: the old bake's channels go, the user's stay.
+            fcurves = _fcurves_of(obj, action)
+            if fcurves is not None:
+                _remove_channels(fcurves, _written(action) + [(path, index) for path, index, _v in checked])
         new_fcurve, slot = _new_fcurve_factory(action, obj)
         for data_path, index, values in checked:
             _fill_fcurve(new_fcurve(data_path, index, _group_for(data_path)), frames, values, linear)
+        action[CHANNELS_KEY] = "\n".join(f"{path}\t{index}" for path, index, _v in checked)
     except Exception:
-        bpy.data.actions.remove(action)
+        if created:
+            bpy.data.actions.remove(action)
+        for name in made:
+            del obj[name]
         raise
 
-    anim = obj.animation_data or obj.animation_data_create()
-    old = anim.action
-    anim.action = action
-    if slot is not None:
-        anim.action_slot = slot
-    if old is not None and old != action and is_owned(old):
-        _remove_if_unused(old)
-    if action.name != name and name not in bpy.data.actions:
-        action.name = name  # the old bake held the name until it was removed
+    if created:
+        anim = obj.animation_data or obj.animation_data_create()
+        anim.action = action
+        if slot is not None and anim.action_slot is None:
+            anim.action_slot = action.slots[-1]  # the slot just made (a fresh reference: see below)
+        obj[ACTION_KEY] = action
+    if made:
+        obj[MADE_PROPS_KEY] = "\n".join(dict.fromkeys(made_props(obj) + made))
     return action
 
 
@@ -207,10 +307,12 @@ def _remove_if_unused(action: bpy.types.Action) -> None:
 
 
 def clear_bake(obj: bpy.types.Object) -> bool:
-    """Unassign and remove the add-on's action from ``obj``; returns whether there was one.
+    """Remove what the add-on wrote on ``obj``: its channels, and the custom properties it created; returns
+    whether there was a bake.
 
-    A user's action is never touched. ``animation_data`` is cleared too when nothing is left in it (no
-    action, drivers or NLA tracks).
+    The user's channels in the add-on's action stay (the action stays assigned while any are left); an action
+    the add-on did not make for ``obj`` is never touched. ``animation_data`` is cleared too when nothing is
+    left in it (no action, drivers or NLA tracks).
 
     Raises
     ------
@@ -223,10 +325,22 @@ def clear_bake(obj: bpy.types.Object) -> bool:
     if anim.use_tweak_mode:
         raise ValueError(f"'{obj.name}' is in NLA tweak mode; exit tweak mode before clearing the bake")
     action = anim.action
-    if not is_owned(action):
+    if not owns(obj, action) or not _written(action):
         return False
-    anim.action = None
-    _remove_if_unused(action)
-    if anim.action is None and not anim.drivers and not anim.nla_tracks:
-        obj.animation_data_clear()
+    fcurves = _fcurves_of(obj, action)
+    if fcurves is not None:
+        _remove_channels(fcurves, _written(action))
+    action[CHANNELS_KEY] = ""
+    for name in made_props(obj):
+        if name in obj:
+            del obj[name]
+    if MADE_PROPS_KEY in obj:
+        del obj[MADE_PROPS_KEY]
+    if fcurves is None or len(fcurves) == 0:
+        anim.action = None
+        if ACTION_KEY in obj:
+            del obj[ACTION_KEY]
+        _remove_if_unused(action)
+        if anim.action is None and not anim.drivers and not anim.nla_tracks:
+            obj.animation_data_clear()
     return True

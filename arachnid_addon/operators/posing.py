@@ -65,3 +65,14 @@ def bake_channels(mapper: PoseMapper, records: list[FrameRecord]) -> list[tuple[
     for k, prop in enumerate(CONTACT_PROPS):
         channels.append((f'["{prop}"]', 0, contact[:, k]))
     return channels
+
+
+def missing_bones(rig) -> str | None:
+    """Why ``rig`` cannot be keyed because bones the walk drives are gone (the rig was edited), or None."""
+    bones = rig.pose.bones
+    missing = [name for name in POSED_BONES if bones.get(name) is None]
+    if not missing:
+        return None
+    shown = ", ".join(missing[:4]) + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
+    return (f"{rig.name} lacks the bone{'s' * (len(missing) > 1)} {shown} that the walk drives; "
+            "restore them (undo the edit) or add a new spider")

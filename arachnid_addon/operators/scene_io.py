@@ -5,6 +5,8 @@ Everything here reads; nothing changes the scene.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from ..sim.behaviour import PauseSettings
@@ -47,6 +49,29 @@ def selected_spiders(context) -> list:
     if not rigs:
         raise InputError("Select a spider rig first (add one with Add > Spider)")
     return rigs
+
+
+def linked_problem(obj) -> str | None:
+    """Why ``obj`` cannot keep a bake: linked from a library without an override (keys written on it would
+    be lost on save), or None."""
+    if obj.library is not None and obj.override_library is None:
+        return (f"{obj.name} is linked from {obj.library.filepath or obj.library.name} and cannot keep a bake; "
+                "make a library override of it first (Object > Library Override > Make)")
+    return None
+
+
+@contextlib.contextmanager
+def at_frame(scene, frame: int):
+    """The scene evaluated at ``frame`` inside the block, and put back at its own frame afterwards."""
+    current, subframe = scene.frame_current, scene.frame_subframe
+    if current == frame and subframe == 0.0:
+        yield
+        return
+    scene.frame_set(frame)
+    try:
+        yield
+    finally:
+        scene.frame_set(current, subframe=subframe)
 
 
 def surface_objects(scene, view_layer, rig) -> list:

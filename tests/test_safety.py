@@ -1,0 +1,146 @@
+"""Nothing of the user's is lost: their keys in the bake's action, a hand-edited copy of the bake, their own
+custom properties, a linked rig, a rig with a bone deleted. Driven through the operators of the installed zip."""
+
+import bpy
+import numpy as np
+import pytest
+
+from tests.test_shell import add_spider, select_only, snapshot_scene
+
+FLOOR = 3.0
+
+
+def add_floor(size=FLOOR):
+    bpy.ops.mesh.primitive_plane_add(size=size)
+    return bpy.context.active_object
+
+
+@pytest.fixture()
+def baked(addon):
+    add_floor()
+    rig = add_spider(location=(0.0, 0.0, 0.0), seed=3)
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=12) == {"FINISHED"}
+    return rig
+
+
+def _fcurves(rig):
+    anim = rig.animation_data
+    action = anim.action
+    if hasattr(action, "layers"):
+        from bpy_extras import anim_utils
+
+        return anim_utils.action_get_channelbag_for_slot(action, anim.action_slot).fcurves
+    return action.fcurves
+
+
+def _user_location_keys(rig):
+    """Key the rig object's location at frames 1 and 12, as a user does after a bake."""
+    rig.location = (0.0, 0.0, 0.0)
+    rig.keyframe_insert("location", frame=1)
+    rig.location = (0.0, 0.0, 0.01)
+    rig.keyframe_insert("location", frame=12)
+
+
+def _location_at(rig, frame):
+    bpy.context.scene.frame_set(frame)
+    return tuple(rig.location)
+
+
+def test_rebake_and_clear_keep_the_users_own_keys_in_the_bakes_action(baked):
+    rig = baked
+    _user_location_keys(rig)
+    action = rig.animation_data.action
+    assert action.get("arachnid_bake") is not None, "Blender keyed into the bake's action"
+    rig.arachnid.seed = 4
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=12) == {"FINISHED"}
+    paths = {(fc.data_path, fc.array_index) for fc in _fcurves(rig)}
+    assert ("location", 2) in paths, "re-bake removed the user's location keys"
+    np.testing.assert_allclose(_location_at(rig, 12), (0.0, 0.0, 0.01), atol=1e-6)
+    assert any(p.startswith('pose.bones["L1') for p, _i in paths)
+
+    assert bpy.ops.arachnid.bake_clear() == {"FINISHED"}
+    assert rig.animation_data is not None and rig.animation_data.action is not None, "clear removed the user's keys"
+    paths = {(fc.data_path, fc.array_index) for fc in _fcurves(rig)}
+    assert paths == {("location", 0), ("location", 1), ("location", 2)}, paths
+    np.testing.assert_allclose(_location_at(rig, 12), (0.0, 0.0, 0.01), atol=1e-6)
+    assert not [k for k in rig.keys() if k.startswith("contact_")]  # noqa: SIM118 (ID properties)
+    # The action still holds the user's keys: baking again writes beside them.
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=12) == {"FINISHED"}
+    assert any(fc.data_path.startswith("pose.bones") for fc in _fcurves(rig))
+    np.testing.assert_allclose(_location_at(rig, 12), (0.0, 0.0, 0.01), atol=1e-6)
+
+
+def test_a_hand_edited_copy_of_the_bake_is_never_replaced(baked, capfd):
+    rig = baked
+    original = rig.animation_data.action
+    copy = original.copy()
+    copy.name = "MyEditedWalk"
+    copy.use_fake_user = False
+    rig.animation_data.action = copy
+    before = snapshot_scene()
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=12) == {"CANCELLED"}
+    text = capfd.readouterr()
+    assert "copy" in (text.out + text.err).lower()
+    assert snapshot_scene() == before
+    assert rig.animation_data.action == copy and "MyEditedWalk" in bpy.data.actions
+    assert bpy.ops.arachnid.bake_clear() == {"CANCELLED"}, "clear removed a copy it did not make"
+    assert "MyEditedWalk" in bpy.data.actions
+
+
+def test_a_duplicated_rig_owns_its_own_copy_of_the_bake(baked):
+    rig = baked
+    bpy.ops.object.duplicate()
+    twin = bpy.context.active_object
+    assert twin != rig and twin.animation_data.action != rig.animation_data.action
+    select_only(twin)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=12) == {"FINISHED"}
+    assert bpy.ops.arachnid.bake_clear() == {"FINISHED"}
+    assert rig.animation_data.action is not None, "clearing the duplicate cleared the original"
+
+
+def test_clear_removes_only_the_contact_properties_arachnid_made(addon):
+    add_floor()
+    rig = add_spider(location=(0.0, 0.0, 0.0))
+    rig["contact_L1"] = 0.5  # the user's own, made before the bake
+    rig["contact_notes"] = "mine"
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=6) == {"FINISHED"}
+    assert "contact_R4" in rig
+    assert bpy.ops.arachnid.bake_clear() == {"FINISHED"}
+    assert "contact_L1" in rig and rig["contact_notes"] == "mine"
+    assert "contact_R4" not in rig
+
+
+def test_a_rig_missing_a_bone_is_refused_before_simulating_and_keeps_no_new_property(addon, capfd):
+    add_floor()
+    rig = add_spider(location=(0.0, 0.0, 0.0))
+    select_only(rig)
+    bpy.ops.object.mode_set(mode="EDIT")
+    rig.data.edit_bones.remove(rig.data.edit_bones["L4.coxa"])
+    bpy.ops.object.mode_set(mode="OBJECT")
+    before = snapshot_scene()
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=200) == {"CANCELLED"}
+    text = capfd.readouterr()
+    assert "l4.coxa" in (text.out + text.err).lower()
+    assert snapshot_scene() == before
+    assert not [k for k in rig.keys() if k.startswith("contact_")]  # noqa: SIM118 (ID properties)
+
+
+def test_a_linked_rig_without_an_override_is_refused(addon, tmp_path, capfd):
+    add_floor()
+    rig = add_spider(location=(0.0, 0.0, 0.0))
+    library = tmp_path / "lib.blend"
+    bpy.data.libraries.write(str(library), {rig, *rig.children})
+    bpy.ops.wm.read_homefile(use_empty=True)
+    add_floor()
+    with bpy.data.libraries.load(str(library), link=True) as (_src, dst):
+        dst.objects = ["Spider"]
+    linked = dst.objects[0]
+    bpy.context.scene.collection.objects.link(linked)
+    select_only(linked)
+    before = snapshot_scene()
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=6) == {"CANCELLED"}
+    text = capfd.readouterr()
+    assert "library override" in (text.out + text.err).lower()
+    assert snapshot_scene() == before and linked.animation_data is None
