@@ -27,7 +27,16 @@ class ARACHNID_PT_spider(bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(s, "surface")
         col.prop(s, "target")
+        if s.target is not None and scene_io.live_target(rig, context.scene) is None:
+            col.label(text=f"{s.target.name} is not in this scene: wandering", icon="INFO")
         col.prop(s, "speed")
+        try:
+            _speed, top, capped = scene_io.speed_limit(rig)
+        except scene_io.InputError as exc:
+            col.label(text=str(exc), icon="ERROR")
+        else:
+            if capped:
+                col.label(text=f"Capped at {top:.3g} m/s: a {s.species}'s top speed at this size", icon="INFO")
         col.prop(s, "seed")
         box = layout.box()
         box.label(text="Wander")

@@ -144,3 +144,113 @@ def test_a_linked_rig_without_an_override_is_refused(addon, tmp_path, capfd):
     text = capfd.readouterr()
     assert "library override" in (text.out + text.err).lower()
     assert snapshot_scene() == before and linked.animation_data is None
+
+
+def _root_path(rig, frames):
+    out = []
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        out.append(np.array(rig.matrix_world @ rig.pose.bones["root"].matrix.translation))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("span", [0.001, 0.25, 25.0])
+def test_speed_is_capped_at_the_species_top_speed_whatever_the_size(addon, capfd, span):
+    """At 0.25 m/s a 1 mm spider would run 250 spans a second: it runs at its top speed and the report
+    says so; a 25 m spider at 0.25 m/s is not capped."""
+    from arachnid_addon.sim.skeleton import SPECIES
+
+    top_spans = SPECIES["huntsman"].top_speed_spans
+    add_floor(size=max(40.0 * span, 3.0))
+    bpy.context.scene.cursor.location = (0.0, 0.0, 0.0)
+    assert bpy.ops.arachnid.spider_add(span=span) == {"FINISHED"}
+    rig = bpy.context.active_object
+    rig.arachnid.pause = False
+    rig.arachnid.speed = 0.25
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=49) == {"FINISHED"}
+    text = capfd.readouterr()
+    capped = top_spans * span < 0.25
+    assert ("capped" in (text.out + text.err)) == capped
+    path = _root_path(rig, range(1, 50))
+    step = np.linalg.norm(np.diff(path, axis=0), axis=1) / span  # spans per frame
+    expected = min(0.25 / span, top_spans) / 24.0
+    assert step.max() <= 1.15 * expected, f"{step.max():.3f} spans a frame, expected at most {expected:.3f}"
+    assert np.median(step[24:]) >= 0.5 * expected, "the spider did not walk at its speed"
+
+
+@pytest.mark.parametrize("value", [float("nan")])  # an infinite one is stored as the largest float: capped
+def test_a_speed_that_is_not_a_number_is_refused(addon, capfd, value):
+    add_floor()
+    rig = add_spider(location=(0.0, 0.0, 0.0))
+    rig.arachnid.speed = value
+    if np.isfinite(rig.arachnid.speed):
+        pytest.skip(f"Blender stored {value} as {rig.arachnid.speed}")
+    select_only(rig)
+    before = snapshot_scene()
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=6) == {"CANCELLED"}
+    assert "speed" in "".join(capfd.readouterr()).lower()
+    assert snapshot_scene() == before
+
+
+def test_bad_transforms_are_refused_with_a_message(addon, capfd):
+    add_floor()
+    rig = add_spider(location=(0.0, 0.0, 0.0))
+    target = bpy.data.objects.new("Goal", None)
+    bpy.context.scene.collection.objects.link(target)
+    rig.arachnid.target = target
+    select_only(rig)
+    target.location = (float("nan"), 0.0, 0.0)
+    before = snapshot_scene()
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=6) == {"CANCELLED"}
+    assert "goal" in "".join(capfd.readouterr()).lower()
+    target.location = (0.5, 0.0, 0.0)
+    rig.scale = (float("inf"),) * 3  # Blender stores the largest float
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=6) == {"CANCELLED"}
+    assert "scale" in "".join(capfd.readouterr()).lower()
+    rig.scale = (1.0, 1.0, 1.0)
+    assert snapshot_scene() == before
+
+
+def test_a_spider_far_from_the_world_origin_is_refused(addon, capfd):
+    bpy.ops.mesh.primitive_plane_add(size=3.0, location=(1.0e6, 0.0, 0.0))
+    rig = add_spider(location=(1.0e6, 0.0, 0.0))
+    select_only(rig)
+    before = snapshot_scene()
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=6) == {"CANCELLED"}
+    assert "origin" in "".join(capfd.readouterr()).lower()
+    assert snapshot_scene() == before
+
+
+def test_a_deleted_target_counts_as_no_target(addon):
+    add_floor()
+    rig = add_spider(location=(0.0, 0.0, 0.0), seed=5)
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=30) == {"FINISHED"}
+    wander = _root_path(rig, range(1, 31))
+    assert bpy.ops.arachnid.bake_clear() == {"FINISHED"}
+    target = bpy.data.objects.new("Goal", None)
+    target.location = (1.0, 0.0, 0.0)
+    bpy.context.scene.collection.objects.link(target)
+    rig.arachnid.target = target
+    select_only(target)
+    assert bpy.ops.object.delete() == {"FINISHED"}
+    assert rig.arachnid.target is not None, "the setting still points at the deleted object"
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=30) == {"FINISHED"}
+    np.testing.assert_allclose(_root_path(rig, range(1, 31)), wander, atol=1e-6)
+
+
+def test_a_rig_carried_by_an_animated_parent_is_refused(addon, capfd):
+    add_floor()
+    rig = add_spider(location=(0.0, 0.0, 0.0))
+    carrier = bpy.data.objects.new("Cart", None)
+    bpy.context.scene.collection.objects.link(carrier)
+    carrier.keyframe_insert("location", frame=1)
+    carrier.location.x = 1.0
+    carrier.keyframe_insert("location", frame=20)
+    rig.parent = carrier
+    select_only(rig)
+    before = snapshot_scene()
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=6) == {"CANCELLED"}
+    assert "carried" in "".join(capfd.readouterr()).lower()
+    assert snapshot_scene() == before

@@ -83,6 +83,20 @@ def _write(context, start: int, sims) -> int:
     return count
 
 
+def _capped_speeds(scene, sims) -> list[str]:
+    """A note per baked rig whose Speed was above its species' top speed (and was walked at the top speed)."""
+    notes = []
+    for group, _sim in sims:
+        for p in group:
+            rig = scene.objects.get(p.rig_name)
+            if p.write and rig is not None:
+                speed, top, capped = scene_io.speed_limit(rig)
+                if capped:
+                    notes.append(f"{rig.name}'s speed {rig.arachnid.speed:.3g} m/s was capped at {top:.3g} m/s, "
+                                 f"the top speed of a {rig.arachnid.species} of its size")
+    return notes
+
+
 class ARACHNID_OT_bake(bpy.types.Operator):
     """Simulate the selected spiders over the frame range and bake their walk into keyframes"""
 
@@ -123,8 +137,10 @@ class ARACHNID_OT_bake(bpy.types.Operator):
             self.report({"WARNING"}, str(exc))
             return {"CANCELLED"}
         context.scene.frame_set(context.scene.frame_current)
-        self.report({"INFO"}, f"Baked {count} spider{'s' * (count != 1)} over frames {start}-{end} "
-                              f"in {time.perf_counter() - t0:.1f} s")
+        message = (f"Baked {count} spider{'s' * (count != 1)} over frames {start}-{end} "
+                   f"in {time.perf_counter() - t0:.1f} s")
+        capped = _capped_speeds(context.scene, sims)
+        self.report({"WARNING"} if capped else {"INFO"}, "; ".join([message, *capped]))
         return {"FINISHED"}
 
     def invoke(self, context, event):

@@ -6,11 +6,19 @@ Everything here reads; nothing changes the scene.
 from __future__ import annotations
 
 import contextlib
+import math
 
 import numpy as np
 
 from ..sim.behaviour import PauseSettings
+from ..sim.skeleton import SPECIES
 from ..sim.spider import SpiderParams
+
+SPAN_RANGE_M = (1.0e-5, 1.0e4)
+"""The leg spans (metres, after the rig's scale) a walk is simulated for."""
+FAR_FROM_ORIGIN_SPANS = 1.0e4
+"""Farther than this many leg spans from the world origin, Blender's single-precision geometry (its BVH)
+is coarser than a thousandth of a span: a walk there is refused."""
 
 
 class InputError(ValueError):
@@ -119,8 +127,11 @@ def read_surface(depsgraph, objects) -> tuple[np.ndarray, np.ndarray]:
 
 
 def rig_scale(rig) -> float:
-    """The rig's uniform world scale; raises InputError for non-uniform or mirrored scale."""
-    m = np.array(rig.matrix_world, dtype=np.float64)[:3, :3]
+    """The rig's uniform world scale; raises InputError for non-uniform, mirrored or non-finite scale."""
+    m = np.array(rig.matrix_world, dtype=np.float64)
+    if not np.isfinite(m).all():
+        raise InputError(f"{rig.name} has an infinite or undefined location, rotation or scale; reset its transform")
+    m = m[:3, :3]
     cols = np.linalg.norm(m, axis=0)
     if cols.min() <= 1e-9 or cols.max() - cols.min() > 1e-4 * cols.max() or np.linalg.det(m) < 0:
         raise InputError(f"{rig.name} has a non-uniform or negative scale; apply or reset its scale")
@@ -135,22 +146,82 @@ def spider_params(rig, scene, frames: tuple[int, int] | None = None) -> SpiderPa
     """
     s = rig.arachnid
     scale = rig_scale(rig)
+    span = s.span * scale
+    if not SPAN_RANGE_M[0] <= span <= SPAN_RANGE_M[1]:
+        raise InputError(f"{rig.name} is {span:.3g} m across (its Leg Span times its scale): Arachnid walks "
+                         f"spiders from {SPAN_RANGE_M[0] * 1e3:g} mm to {SPAN_RANGE_M[1] / 1e3:g} km; "
+                         "change its scale")
+    problem = moving_parent(rig)
+    if problem:
+        raise InputError(problem)
+    _near_origin(rig.name, rig.matrix_world.translation, span)
     target = path = None
-    if s.target is not None:
-        if s.target == rig or spider_of(s.target) == rig:
+    goal = live_target(rig, scene)
+    if goal is not None:
+        if goal == rig or spider_of(goal) == rig:
             raise InputError(f"{rig.name}'s target is the spider itself; pick another object")
         first, last = frames if frames is not None else (scene.frame_start, scene.frame_end)
-        path = target_path(s.target, first, last)
-        target = path[0] if path is not None else tuple(float(c) for c in s.target.matrix_world.translation)
+        path = target_path(goal, first, last)
+        target = path[0] if path is not None else tuple(float(c) for c in goal.matrix_world.translation)
+        points = np.asarray(path if path is not None else [target], dtype=np.float64)
+        if not np.isfinite(points).all():
+            raise InputError(f"{rig.name}'s target {goal.name} has an infinite or undefined location; "
+                             "fix its transform (or its keys)")
+        _near_origin(goal.name, points[np.abs(points).max(axis=1).argmax()], span)
     if s.pause_max < s.pause_min:
         raise InputError(f"{rig.name}: Pause Max ({s.pause_max:.2f} s) is shorter than Pause Min")
     return SpiderParams(
-        span=s.span * scale, species=s.species, speed=s.speed, seed=s.seed, target=target, target_path=path,
+        span=span, species=s.species, speed=speed_limit(rig)[0], seed=s.seed, target=target, target_path=path,
         wander_size=s.wander_size, wander_rate=s.wander_rate, wander_bias=s.wander_bias, gait=s.gait,
         stride=s.stride, step_height=s.step_height, body_height=s.body_height,
         pause=PauseSettings(enabled=s.pause, rate_hz=s.pause_rate, min_s=s.pause_min, max_s=s.pause_max),
         orient_interp=s.orient_interp, orient_time=s.orient_time,
     )
+
+
+def live_target(rig, scene):
+    """``rig``'s target object, or None when it has none or the target is not in ``scene`` (deleted, or
+    unlinked from every collection of the scene): such a target counts as no target."""
+    goal = rig.arachnid.target
+    if goal is None or scene.objects.get(goal.name) != goal:
+        return None
+    return goal
+
+
+def speed_limit(rig) -> tuple[float, float, bool]:
+    """``rig``'s cruising speed (m/s) as walked, its species' top speed at its size (m/s), and whether the
+    setting was above the top speed (then it is capped to it). Raises InputError for a non-finite speed."""
+    s = rig.arachnid
+    if not math.isfinite(s.speed):
+        raise InputError(f"{rig.name}: Speed is not a finite number; set a speed in metres per second")
+    top = SPECIES[s.species].top_speed_spans * s.span * rig_scale(rig)
+    return min(s.speed, top), top, s.speed > top
+
+
+def moving_parent(rig) -> str | None:
+    """Why ``rig`` cannot walk because something moves it as a whole (an animated parent, a constraint on it
+    or a parent), or None. The walk is simulated in world space from where the rig stands at the start."""
+    obj = rig
+    while obj is not None:
+        anim = obj.animation_data
+        animated = obj is not rig and anim is not None and (anim.action is not None or len(anim.drivers)
+                                                             or len(anim.nla_tracks))
+        if animated or len(obj.constraints):
+            what = "has constraints" if len(obj.constraints) else "is animated"
+            whose = "it" if obj is rig else f"its parent {obj.name}"
+            return (f"{rig.name} would be carried along while it walks: {whose} {what}. Clear the parent "
+                    "(Alt+P, keep transform) or the constraints, then bake")
+        obj = obj.parent
+    return None
+
+
+def _near_origin(name: str, point, span: float) -> None:
+    """Raises InputError when ``point`` (3,) is too far from the world origin for a walk of span ``span``."""
+    far = float(np.abs(np.asarray(point, dtype=np.float64)).max())
+    if far > FAR_FROM_ORIGIN_SPANS * span:
+        raise InputError(f"{name} is {far:.0f} m from the world origin: for a spider of {span:.3g} m span Blender's "
+                         f"single-precision geometry is too coarse beyond {FAR_FROM_ORIGIN_SPANS * span:.0f} m; "
+                         "move the scene nearer the origin")
 
 
 _TRANSFORM_PATHS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale")

@@ -50,6 +50,9 @@ class Species:
         Rest direction of legs 1..4 seen from above, degrees from forward (laterigrade: sideways).
     comfort_deg : tuple of 5 floats
         The comfortable hip pitch and the four hinge angles (degrees) that shape the standing leg.
+    top_speed_spans : float
+        The fastest cruising speed, in leg spans per second, at which the walk holds every figure on every
+        test scene (faster settings are capped to it).
     """
 
     name: str = "huntsman"
@@ -59,6 +62,7 @@ class Species:
     segment_shares: tuple[float, float, float, float, float] = (0.07, 0.28, 0.12, 0.27, 0.26)
     splay_deg: tuple[float, float, float, float] = (38.0, 78.0, 112.0, 146.0)
     comfort_deg: tuple[float, float, float, float, float] = (10.0, 30.0, -5.0, -75.0, -30.0)
+    top_speed_spans: float = 1.5
 
 
 SPECIES: dict[str, Species] = {
