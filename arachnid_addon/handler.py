@@ -1,11 +1,17 @@
 """The live preview: a persistent frame-change handler that simulates and poses spiders as time moves.
 
 Frame N always looks the same however the timeline got there (playing, jumping, scrubbing back): states
-are cached per frame from the scene's start frame and recomputed only when something the simulation
-depends on changes (settings, surface geometry, rig placement, frame rate, start frame).
+are kept at checkpoints from the scene's start frame and recomputed only when something the simulation
+depends on changes (settings, surface geometry, rig placement, frame rate, start frame). The scene is read
+as it is at the start frame, as the bake reads it. Memory is bounded: a checkpoint every
+``CHECKPOINT_EVERY`` frames, at most ``MAX_RECORDS`` frame records per group, and only live groups kept.
 """
 
 from __future__ import annotations
+
+import contextlib
+import uuid
+from collections import OrderedDict
 
 import bpy
 from bpy.app.handlers import persistent
@@ -16,34 +22,49 @@ from .sim.ik import IKSolver
 from .sim.spider import record, step_spiders
 
 _MAX_CACHED_FRAMES = 20000
+CHECKPOINT_EVERY = 32
+"""Frames between the states the preview keeps (a state in between is recomputed from the one before)."""
+MAX_RECORDS = 2048
+"""Frame records kept per group (least recently used go first)."""
 
 
 class PreviewGroup:
-    """Spiders on one surface, simulated together (they keep their distance from each other) and cached
-    per frame (offset from the scene's start frame)."""
+    """Spiders on one surface, simulated together (they keep their distance from each other), with states
+    at checkpoints (offsets from the scene's start frame that are multiples of ``CHECKPOINT_EVERY``), the
+    latest state, and a bounded cache of frame records."""
 
     def __init__(self, prepared: list[session.Prepared]):
         self.prepared = prepared
-        self.keys = tuple(p.key for p in prepared)
         self.spiders = [p.spider for p in prepared]
         self.world = prepared[0].world
         self.dt = 1.0 / prepared[0].key[3]
         self.solver = IKSolver.concat([sp.solver for sp in self.spiders]) if len(prepared) > 1 else None
-        self.states = {0: [p.start.copy() for p in prepared]}
-        self.records = {0: [record(p.spider, p.start) for p in prepared]}
+        self.checkpoints = {0: [p.start.copy() for p in prepared]}
+        self.latest = (0, [p.start.copy() for p in prepared])
+        self.records: OrderedDict[int, list] = OrderedDict({0: [record(p.spider, p.start) for p in prepared]})
 
     def records_at(self, offset: int):
         """The frame records of every spider ``offset`` frames after the start (negative: the start)."""
         offset = max(0, min(offset, _MAX_CACHED_FRAMES))
-        if offset in self.records:
-            return self.records[offset]
-        known = max(k for k in self.states if k <= offset)
-        states = [st.copy() for st in self.states[known]]
+        found = self.records.get(offset)
+        if found is not None:
+            self.records.move_to_end(offset)
+            return found
+        known, states = self.latest
+        if known > offset:
+            known = max(k for k in self.checkpoints if k <= offset)
+            states = self.checkpoints[known]
+        states = [st.copy() for st in states]
         for k in range(known + 1, offset + 1):
             step_spiders(self.world, self.spiders, states, self.dt, solver=self.solver)
-            self.states[k] = [st.copy() for st in states]
-            self.records[k] = [record(sp, st) for sp, st in zip(self.spiders, states, strict=True)]
-        return self.records[offset]
+            if k % CHECKPOINT_EVERY == 0 and k not in self.checkpoints:
+                self.checkpoints[k] = [st.copy() for st in states]
+        recs = [record(sp, st) for sp, st in zip(self.spiders, states, strict=True)]
+        self.latest = (offset, states)
+        self.records[offset] = recs
+        while len(self.records) > MAX_RECORDS:
+            self.records.popitem(last=False)
+        return recs
 
 
 _groups: dict[tuple, tuple] = {}  # rig ids -> (their keys, PreviewGroup or None, ids of rigs in it)
@@ -51,8 +72,19 @@ _groups: dict[tuple, tuple] = {}  # rig ids -> (their keys, PreviewGroup or None
 errors: dict[str, str] = {}
 
 
-def _cache_id(rig) -> str:
-    return rig.arachnid.rig_uid or rig.name
+def cache_id(rig) -> int:
+    """The preview's key for ``rig``: its datablock's id in this Blender session (a duplicate has its own)."""
+    return rig.session_uid
+
+
+def _unique_uids(scene) -> None:
+    """Every spider rig keeps its own ``rig_uid``: a duplicate (Shift+D copies the setting) gets a new one."""
+    seen = {}
+    for obj in sorted((o for o in scene.objects if scene_io.is_spider(o)), key=lambda o: o.session_uid):
+        uid = obj.arachnid.rig_uid
+        if not uid or uid in seen:
+            obj.arachnid.rig_uid = uuid.uuid4().hex
+        seen[obj.arachnid.rig_uid] = obj
 
 
 def live_groups(scene, view_layer, rigs) -> list[list[tuple]]:
@@ -63,22 +95,21 @@ def live_groups(scene, view_layer, rigs) -> list[list[tuple]]:
         try:
             key = session.prepare_key(scene, view_layer, rig)
         except InputError as exc:
-            errors[_cache_id(rig)] = str(exc)
+            errors[cache_id(rig)] = str(exc)
             continue
         groups.setdefault(key[0], []).append((rig, key))
-    return [sorted(members, key=lambda m: _cache_id(m[0])) for members in groups.values()]
+    return [sorted(members, key=lambda m: cache_id(m[0])) for members in groups.values()]
 
 
-def group_records(scene, view_layer, depsgraph, members, frame: int):
-    """Frame records at ``frame`` for a group of (rig, key), from the cache (built or rebuilt as needed).
+def _group(scene, view_layer, depsgraph, members) -> tuple:
+    """The cache entry (keys, PreviewGroup or None, ids of the rigs in it) of a group of (rig, key), built or
+    rebuilt when some member's key changed. Reads the scene: called at the start frame.
 
     ``depsgraph`` may be None (the frame-change handler gets none): it is then fetched only if the
-    cache must be rebuilt.
-
-    Returns [(rig, prepared, record)], without the rigs that could not be prepared (their problem is in
-    ``errors``; the group stays cached as it is until some member's settings change).
+    cache must be rebuilt. Rigs that cannot be prepared are left out (their problem is in ``errors``; the
+    group stays cached as it is until some member's key changes).
     """
-    gid = tuple(_cache_id(rig) for rig, _key in members)
+    gid = tuple(cache_id(rig) for rig, _key in members)
     keys_now = tuple(key for _rig, key in members)
     cached = _groups.get(gid)
     if cached is None or cached[0] != keys_now:
@@ -88,16 +119,21 @@ def group_records(scene, view_layer, depsgraph, members, frame: int):
         for rig, _key in members:
             try:
                 prepared.append(session.prepare(scene, view_layer, depsgraph, rig))
-                kept.append(_cache_id(rig))
+                kept.append(cache_id(rig))
             except InputError as exc:
-                errors[_cache_id(rig)] = str(exc)
+                errors[cache_id(rig)] = str(exc)
         cached = (keys_now, PreviewGroup(prepared) if prepared else None, tuple(kept))
         _groups[gid] = cached
+    return cached
+
+
+def _records(scene, members, cached) -> list[tuple]:
+    """[(rig, prepared, record)] at the current frame for a group's cache entry (see :func:`_group`)."""
     _keys, group, kept = cached
     if group is None:
         return []
-    rigs = {_cache_id(rig): rig for rig, _key in members}
-    records = group.records_at(frame - scene.frame_start)
+    rigs = {cache_id(rig): rig for rig, _key in members}
+    records = group.records_at(scene.frame_current - scene.frame_start)
     return [(rigs[cid], p, rec) for cid, p, rec in zip(kept, group.prepared, records, strict=True)]
 
 
@@ -113,21 +149,59 @@ def previewed_rigs(scene) -> list:
             if scene_io.is_spider(obj) and obj.arachnid.preview and not keys.is_baked(obj)]
 
 
+_busy = [False]  # inside pose_spiders (its frame jumps to the start frame call the handlers again)
+
+
 def pose_spiders(scene, depsgraph=None) -> None:
     """Pose every previewed, unbaked spider of ``scene`` at the current frame."""
+    if _busy[0]:
+        return
     rigs = previewed_rigs(scene)
     if not rigs:
         return
-    view_layer = bpy.context.view_layer if bpy.context.view_layer is not None else scene.view_layers[0]
-    for members in live_groups(scene, view_layer, rigs):
-        for rig, prepared, rec in group_records(scene, view_layer, depsgraph, members, scene.frame_current):
-            errors.pop(_cache_id(rig), None)
-            posing.apply_pose(rig, prepared.mapper, rec)
+    _busy[0] = True
+    try:
+        _unique_uids(scene)
+        view_layer = bpy.context.view_layer if bpy.context.view_layer is not None else scene.view_layers[0]
+        # Read the scene as the bake does, at the start frame; jump there only when something the walk
+        # reads moves over time (and never while rendering).
+        jump = not bpy.app.is_job_running("RENDER") and any(
+            session.time_dependent(scene, view_layer, rig) for rig in rigs)
+        with scene_io.at_frame(scene, scene.frame_start, evaluate=True) if jump else contextlib.nullcontext():
+            if jump:
+                depsgraph = None  # the frame changed under it
+            groups = [(members, _group(scene, view_layer, depsgraph, members))
+                      for members in live_groups(scene, view_layer, rigs)]
+        live = {tuple(cache_id(rig) for rig, _key in members) for members, _cached in groups}
+        for gid in [g for g in _groups if g not in live]:
+            del _groups[gid]  # rigs regrouped, deleted or baked: their cache goes
+        for members, cached in groups:
+            for rig, prepared, rec in _records(scene, members, cached):
+                errors.pop(cache_id(rig), None)
+                posing.apply_pose(rig, prepared.mapper, rec)
+    finally:
+        _busy[0] = False
 
 
 @persistent
 def arachnid_frame_change(scene, depsgraph=None):
     pose_spiders(scene, depsgraph)
+
+
+@persistent
+def arachnid_frame_change_post(scene, depsgraph=None):
+    """A mesh edited through the data API is evaluated by the next frame change, which tells no depsgraph
+    update handler: a changed unanimated surface mesh here renews the preview (and the bake's surface)."""
+    if depsgraph is None:
+        return
+    for update in depsgraph.updates:
+        obj = getattr(update.id, "original", update.id)
+        if isinstance(obj, bpy.types.Object) and obj.type == "MESH" and update.is_updated_geometry \
+                and scene_io.spider_of(obj) is None and not session.moves_by_itself(obj):
+            session.GEOMETRY_REVISION[0] += 1
+            if not _busy[0]:
+                pose_spiders(scene)
+            return
 
 
 @persistent
@@ -147,6 +221,7 @@ def arachnid_load_post(*_args):
 
 _HANDLERS = (
     (bpy.app.handlers.frame_change_pre, arachnid_frame_change),
+    (bpy.app.handlers.frame_change_post, arachnid_frame_change_post),
     (bpy.app.handlers.depsgraph_update_post, arachnid_depsgraph_update),
     (bpy.app.handlers.load_post, arachnid_load_post),
 )

@@ -60,7 +60,7 @@ class ARACHNID_PT_spider(bpy.types.Panel):
         box.prop(s, "orient_interp")
         box.prop(s, "orient_time")
         layout.prop(s, "preview")
-        error = handler.errors.get(s.rig_uid or rig.name)
+        error = handler.errors.get(handler.cache_id(rig))
         if error:
             layout.label(text=error, icon="ERROR")
         row = layout.row(align=True)

@@ -359,7 +359,7 @@ def test_preview_goes_on_for_the_other_spiders_when_one_cannot_walk(addon):
     scene.frame_set(30)
     assert np.abs(np.array(good.pose.bones["root"].location)).max() > 0.02, "the good spider did not walk"
     handler = sys.modules[addon + ".arachnid_addon.handler"]
-    assert "from the nearest surface" in handler.errors[stray.arachnid.rig_uid]
+    assert "from the nearest surface" in handler.errors[handler.cache_id(stray)]
 
 
 def test_modal_bake_runs_in_slices_and_esc_leaves_the_scene_as_it_was(room_scene):

@@ -69,10 +69,16 @@ def linked_problem(obj) -> str | None:
 
 
 @contextlib.contextmanager
-def at_frame(scene, frame: int):
-    """The scene evaluated at ``frame`` inside the block, and put back at its own frame afterwards."""
+def at_frame(scene, frame: int, evaluate: bool = False):
+    """The scene evaluated at ``frame`` inside the block, and put back at its own frame afterwards.
+
+    ``evaluate``: evaluate it even when it is at ``frame`` already (in a frame-change-pre handler the new
+    frame is not evaluated yet).
+    """
     current, subframe = scene.frame_current, scene.frame_subframe
     if current == frame and subframe == 0.0:
+        if evaluate:
+            scene.frame_set(frame)
         yield
         return
     scene.frame_set(frame)

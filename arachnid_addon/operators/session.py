@@ -46,6 +46,49 @@ def clear_worlds() -> None:
     _worlds.clear()
 
 
+#: Modifiers whose result may change from frame to frame by themselves.
+_TIME_MODIFIERS = {"WAVE", "NODES", "OCEAN", "DYNAMIC_PAINT", "CLOTH", "SOFT_BODY", "FLUID", "EXPLODE",
+                   "PARTICLE_SYSTEM", "MESH_CACHE", "MESH_SEQUENCE_CACHE", "ARMATURE", "HOOK", "SURFACE_DEFORM",
+                   "MESH_DEFORM", "LATTICE", "CURVE", "COLLISION"}
+
+
+def moves_by_itself(obj) -> bool:
+    """Whether ``obj`` may move or deform over time with nobody editing it: keys, drivers, NLA, constraints,
+    a parent that does, or time-dependent modifiers (a conservative guess)."""
+    while obj is not None:
+        anim = obj.animation_data
+        if anim is not None and (anim.action is not None or len(anim.drivers) or len(anim.nla_tracks)):
+            return True
+        data_anim = getattr(obj.data, "animation_data", None) if obj.data is not None else None
+        keys_anim = getattr(getattr(obj.data, "shape_keys", None), "animation_data", None)
+        if data_anim is not None or keys_anim is not None or len(obj.constraints):
+            return True
+        if any(m.type in _TIME_MODIFIERS for m in getattr(obj, "modifiers", ())):
+            return True
+        obj = obj.parent
+    return False
+
+
+def time_dependent(scene, view_layer, rig) -> bool:
+    """Whether what a walk of ``rig`` reads (its surface, its target) may be elsewhere at the start frame
+    than now: then the preview reads it at the start frame. A keyframed target needs no jump (its path is
+    sampled from its keys), but one moved by constraints, drivers or a bone does."""
+    target = scene_io.live_target(rig, scene)
+    if target is not None:
+        obj = target
+        while obj is not None:
+            anim = obj.animation_data
+            if len(obj.constraints) or obj.parent_type not in {"OBJECT"} and obj.parent is not None or (
+                    anim is not None and (len(anim.drivers) or len(anim.nla_tracks))):
+                return True
+            obj = obj.parent
+    try:
+        objects = scene_io.surface_objects(scene, view_layer, rig)
+    except InputError:
+        return False
+    return any(moves_by_itself(o) for o in objects)
+
+
 @dataclass
 class Prepared:
     """A spider ready to simulate: its world, model, start state and pose mapping."""
