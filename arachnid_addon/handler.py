@@ -208,7 +208,7 @@ def arachnid_frame_change_post(scene, depsgraph=None):
 def arachnid_depsgraph_update(scene, depsgraph):
     for update in depsgraph.updates:
         obj = getattr(update.id, "original", update.id)
-        if isinstance(obj, bpy.types.Object) and obj.type == "MESH" and scene_io.spider_of(obj) is None \
+        if isinstance(obj, bpy.types.Object) and scene_io.is_surface_source(obj) \
                 and (update.is_updated_geometry or update.is_updated_transform):
             session.GEOMETRY_REVISION[0] += 1
             return

@@ -88,48 +88,69 @@ def at_frame(scene, frame: int, evaluate: bool = False):
         scene.frame_set(current, subframe=subframe)
 
 
+def is_surface_source(obj) -> bool:
+    """A mesh, or an object that instances a collection (whose meshes are walked on as they are rendered)."""
+    if spider_of(obj) is not None:
+        return False
+    return obj.type == "MESH" or (obj.instance_type == "COLLECTION" and obj.instance_collection is not None)
+
+
 def surface_objects(scene, view_layer, rig) -> list:
-    """The mesh objects ``rig`` walks on: its surface collection (recursively), else every visible mesh."""
+    """The objects ``rig`` walks on: meshes and collection instancers in its surface collection
+    (recursively), else every visible one in the scene. Instances they make (a collection instance, a
+    geometry-nodes scatter) count as surface too (see :func:`read_surface`)."""
     coll = rig.arachnid.surface
     if coll is not None:
-        objects = [o for o in coll.all_objects if o.type == "MESH" and spider_of(o) is None]
+        objects = [o for o in coll.all_objects if is_surface_source(o)]
         if not objects:
             raise InputError(f"The surface collection '{coll.name}' of {rig.name} has no mesh objects")
         return sorted(objects, key=lambda o: o.name)
-    objects = [o for o in scene.objects if o.type == "MESH" and spider_of(o) is None and o.visible_get(
-        view_layer=view_layer)]
+    objects = [o for o in scene.objects if is_surface_source(o) and o.visible_get(view_layer=view_layer)]
     if not objects:
         raise InputError(f"No surface for {rig.name}: the scene has no visible mesh to walk on "
                          "(add one, or set a Surface collection)")
     return sorted(objects, key=lambda o: o.name)
 
 
+def _mesh_arrays(ev, matrix) -> tuple[np.ndarray, np.ndarray] | None:
+    """World-space vertices (V, 3) and triangles (T, 3) of evaluated object ``ev`` placed by ``matrix``."""
+    mesh = ev.to_mesh()
+    try:
+        mesh.calc_loop_triangles()
+        n_v, n_t = len(mesh.vertices), len(mesh.loop_triangles)
+        if n_v == 0 or n_t == 0:
+            return None
+        co = np.empty(n_v * 3, dtype=np.float64)
+        mesh.vertices.foreach_get("co", co)
+        tri = np.empty(n_t * 3, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("vertices", tri)
+    finally:
+        ev.to_mesh_clear()
+    m = np.array(matrix, dtype=np.float64)
+    return co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3], tri.reshape(-1, 3)
+
+
 def read_surface(depsgraph, objects) -> tuple[np.ndarray, np.ndarray]:
-    """World-space vertices (V, 3) and triangles (T, 3) of the evaluated meshes (modifiers, shape keys)."""
-    verts, tris, offset = [], [], 0
+    """World-space vertices (V, 3) and triangles (T, 3) of the evaluated meshes (modifiers, shape keys) of
+    ``objects``, and of the mesh instances they make, as the depsgraph places them (as rendered)."""
+    parts = []
     for obj in objects:
-        ev = obj.evaluated_get(depsgraph)
-        mesh = ev.to_mesh()
-        try:
-            mesh.calc_loop_triangles()
-            n_v, n_t = len(mesh.vertices), len(mesh.loop_triangles)
-            if n_v == 0 or n_t == 0:
-                continue
-            co = np.empty(n_v * 3, dtype=np.float64)
-            mesh.vertices.foreach_get("co", co)
-            tri = np.empty(n_t * 3, dtype=np.int64)
-            mesh.loop_triangles.foreach_get("vertices", tri)
-            m = np.array(ev.matrix_world, dtype=np.float64)
-            co = co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
-            verts.append(co)
-            tris.append(tri.reshape(-1, 3) + offset)
-            offset += n_v
-        finally:
-            ev.to_mesh_clear()
-    if not tris:
+        if obj.type == "MESH":
+            parts.append(_mesh_arrays(obj.evaluated_get(depsgraph), obj.matrix_world))
+    sources = {o.name for o in objects}
+    for inst in depsgraph.object_instances:
+        if not inst.is_instance or inst.parent is None or inst.parent.original.name not in sources:
+            continue
+        ob = inst.object
+        if ob.type == "MESH" and spider_of(ob.original) is None:
+            parts.append(_mesh_arrays(ob, inst.matrix_world.copy()))
+    parts = [part for part in parts if part is not None]
+    if not parts:
         names = ", ".join(o.name for o in objects)
         raise InputError(f"The surface meshes ({names}) have no faces to walk on")
-    return np.concatenate(verts), np.concatenate(tris)
+    offsets = np.cumsum([0] + [len(v) for v, _t in parts[:-1]])
+    return (np.concatenate([v for v, _t in parts]),
+            np.concatenate([t + off for (_v, t), off in zip(parts, offsets, strict=True)]))
 
 
 def rig_scale(rig) -> float:
