@@ -127,6 +127,17 @@ def test_a_rig_missing_a_bone_is_refused_before_simulating_and_keeps_no_new_prop
     assert not [k for k in rig.keys() if k.startswith("contact_")]  # noqa: SIM118 (ID properties)
 
 
+def test_a_contact_property_of_the_users_that_is_text_is_refused_and_the_old_bake_kept(baked, capfd):
+    rig = baked
+    before_paths = {(fc.data_path, fc.array_index) for fc in _fcurves(rig)}
+    rig["contact_R2"] = "my note"
+    snapshot = snapshot_scene()
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=12) == {"CANCELLED"}
+    assert "contact_r2" in "".join(capfd.readouterr()).lower()
+    assert snapshot_scene() == snapshot and rig["contact_R2"] == "my note"
+    assert {(fc.data_path, fc.array_index) for fc in _fcurves(rig)} == before_paths, "the old bake was damaged"
+
+
 def test_a_linked_rig_without_an_override_is_refused(addon, tmp_path, capfd):
     add_floor()
     rig = add_spider(location=(0.0, 0.0, 0.0))

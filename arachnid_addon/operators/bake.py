@@ -34,7 +34,7 @@ def _prepare_all(op, context):
     rigs = scene_io.selected_spiders(context)
     start, end = _frame_range(op, context.scene)
     for rig in rigs:
-        problem = keys.bake_conflict(rig) or scene_io.linked_problem(rig) or posing.missing_bones(rig)
+        problem = keys.bake_conflict(rig) or scene_io.linked_problem(rig) or posing.rig_problem(rig)
         if problem:
             raise InputError(problem)
     with scene_io.at_frame(context.scene, start):

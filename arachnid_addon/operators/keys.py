@@ -143,7 +143,9 @@ def _check_inputs(obj: bpy.types.Object, channels, frames,
                 target = obj.path_resolve(data_path)
             except ValueError:
                 raise ValueError(f"'{obj.name}' has no property at data path {data_path!r}") from None
-            length = len(target) if hasattr(target, "__len__") and not isinstance(target, str) else 1
+            if isinstance(target, str):
+                raise ValueError(f"'{obj.name}': the property at {data_path!r} is text and cannot be keyed")
+            length = len(target) if hasattr(target, "__len__") else 1
         if not 0 <= index < length:
             raise ValueError(f"channel {data_path}[{index}]: index out of range (length {length})")
         checked.append((data_path, int(index), values))

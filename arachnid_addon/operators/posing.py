@@ -67,12 +67,17 @@ def bake_channels(mapper: PoseMapper, records: list[FrameRecord]) -> list[tuple[
     return channels
 
 
-def missing_bones(rig) -> str | None:
-    """Why ``rig`` cannot be keyed because bones the walk drives are gone (the rig was edited), or None."""
+def rig_problem(rig) -> str | None:
+    """Why ``rig`` cannot be keyed: bones the walk drives are gone (the rig was edited), or a ``contact_*``
+    property of the user's holds something that is not a number; else None."""
     bones = rig.pose.bones
     missing = [name for name in POSED_BONES if bones.get(name) is None]
-    if not missing:
-        return None
-    shown = ", ".join(missing[:4]) + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
-    return (f"{rig.name} lacks the bone{'s' * (len(missing) > 1)} {shown} that the walk drives; "
-            "restore them (undo the edit) or add a new spider")
+    if missing:
+        shown = ", ".join(missing[:4]) + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
+        return (f"{rig.name} lacks the bone{'s' * (len(missing) > 1)} {shown} that the walk drives; "
+                "restore them (undo the edit) or add a new spider")
+    for prop in CONTACT_PROPS:
+        if prop in rig and (isinstance(rig[prop], bool) or not isinstance(rig[prop], int | float)):
+            return (f"{rig.name}'s custom property '{prop}' is not a number, so the bake cannot key foot "
+                    "contact into it; rename or remove it")
+    return None
