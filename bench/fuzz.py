@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import io
 import json
 import math
 import os
@@ -52,7 +53,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 ADDON_MODULE = "bl_ext.user_default.arachnid"
 SLOW_S = 5.0
 """A bake slower than this (seconds of wall time) is a failure: the issue asks for no case slower than a few s."""
-HARD_TIMEOUT_S = 30.0
+HARD_TIMEOUT_S = 20.0
 """A case still running after this is killed (subprocess runs) or interrupted (in-process runs)."""
 MEMORY_LIMIT_GB = 6.0
 MARK = "@@FUZZ@@ "
@@ -195,7 +196,11 @@ def make_spec(seed: int, index: int) -> dict:
     rng = random.Random(f"arachnid-fuzz:{seed}:{index}")
     kind = KINDS[index % len(KINDS)]
     span = _loguniform(rng, 1e-3, 3.0)
-    if rng.random() < 0.5:
+    r = rng.random()
+    extreme = r < 0.1
+    if extreme:  # a tiny spider on a big surface: 1-4 mm on 20-100 m
+        span, size = _loguniform(rng, 1e-3, 4e-3), _loguniform(rng, 20.0, 100.0)
+    elif r < 0.55:
         size = min(100.0, max(0.01, span * _loguniform(rng, 1.5, 300.0)))  # a surface that suits the spider
     else:
         size = _loguniform(rng, 0.01, 100.0)  # any surface, up to a 100 m floor
@@ -232,6 +237,8 @@ def make_spec(seed: int, index: int) -> dict:
 
     surface = _pick(rng, {"collection": 5, "nested": 1, "none": 4, "empty_collection": 0.15, "no_mesh": 0.15})
     placement = _pick(rng, {"on": 4, "near": 3, "above": 1, "under": 1, "far": 0.6, "origin": 0.5})
+    if extreme and rng.random() < 0.5:
+        placement = "origin"  # where single precision still resolves a millimetre
     orient = _pick(rng, {"aligned": 5, "upright": 2, "random": 2})
     rig_scale = _pick(rng, {"one": 20, "uniform": 3, "nonuniform": 0.6, "negative": 0.4, "zero": 0.3,
                             "huge": 0.3, "inf": 0.2})
@@ -262,7 +269,7 @@ def make_spec(seed: int, index: int) -> dict:
         "nothing_selected": rng.random() < 0.015,
     }
     return {
-        "seed": seed, "index": index, "kind": kind, "span": span, "size": size,
+        "seed": seed, "index": index, "kind": kind, "span": span, "size": size, "extreme": extreme,
         "species": rng.choice(("huntsman", "wolf")), "objects": objects, "offset": offset, "surface": surface,
         "placement": placement, "placement_anchor": _anchor(rng), "placement_offset": rng.random(),
         "placement_far": _loguniform(rng, 5.0, 1e4), "orient": orient, "yaw": rng.uniform(-math.pi, math.pi),
@@ -280,6 +287,8 @@ def describe(spec: dict) -> str:
                           "frames_from_scene") if spec[k]]
     if spec["second_spider"] != "none":
         extras.append(f"second spider {spec['second_spider']}")
+    if spec.get("extreme"):
+        extras.append("tiny spider on a big surface")
     if any(spec["offset"]):
         extras.append(f"offset {max(abs(v) for v in spec['offset']):.0e}")
     scales = {o["transform"]["scale_kind"] for o in spec["objects"]} - {"one"}
@@ -850,6 +859,11 @@ def diff(before: dict, after: dict, allowed=lambda path: False) -> list[str]:
     return out
 
 
+def _written_by_bake(prop: str) -> bool:
+    """Custom properties a bake may add to its rig: the keyed ``contact_<leg>`` and Arachnid's own records."""
+    return prop.startswith(("contact_", "_arachnid", "arachnid_"))
+
+
 def _owned_action_names() -> set:
     import bpy
 
@@ -914,19 +928,23 @@ def captured_output():
     box = {"text": ""}
     _flush_all()
     saved = os.dup(1), os.dup(2)
+    py_saved = sys.stdout, sys.stderr
+    text = io.StringIO()  # where sys.stdout is not fd 1 (under pytest), Python-level prints land here
     with tempfile.TemporaryFile() as tmp:
         os.dup2(tmp.fileno(), 1)
         os.dup2(tmp.fileno(), 2)
+        sys.stdout = sys.stderr = text
         try:
             yield box
         finally:
+            sys.stdout, sys.stderr = py_saved
             _flush_all()
             os.dup2(saved[0], 1)
             os.dup2(saved[1], 2)
             os.close(saved[0])
             os.close(saved[1])
             tmp.seek(0)
-            box["text"] = tmp.read().decode("utf-8", "replace")
+            box["text"] = tmp.read().decode("utf-8", "replace") + text.getvalue()
 
 
 _REPORT = re.compile(r"^(Info|Warning|Error|Error Invalid Input|Operator Warning): (.*)$", re.M)
@@ -1041,8 +1059,14 @@ def _bake_and_check(spec: dict, built: dict, res: dict) -> None:
     after = fingerprint()
     if result == {"CANCELLED"}:
         changed = diff(before, after)
+        # Told apart: only the pose of a spider the bake did not select (posed by the live preview).
+        ghosts = set(built["spiders"]) - set(built["rigs"])
+        kind = "refused_changed_scene"
+        if changed and all(c.split("/")[0] == "obj" and c.split("/")[1] in ghosts and c.split("/")[2] == "pose"
+                           for c in changed):
+            kind = "refused_posed_unselected_spider"
         if changed:
-            fail.append({"kind": "refused_changed_scene", "detail": f"{len(changed)} changes, e.g. {changed[0]}",
+            fail.append({"kind": kind, "detail": f"{len(changed)} changes, e.g. {changed[0]}",
                          "changes": changed[:20]})
         if not res["reports"]:
             fail.append({"kind": "refused_silently", "detail": "CANCELLED without a reported message"})
@@ -1064,7 +1088,7 @@ def _bake_and_check(spec: dict, built: dict, res: dict) -> None:
             name, what = parts[1], parts[2]
             if name in spiders and what == "pose":
                 return True  # baked rigs are keyed, previewed ones posed by the preview
-            if name in baked and (what == "anim" or (what == "key" and parts[3].startswith("contact_"))):
+            if name in baked and (what == "anim" or (what == "key" and _written_by_bake(parts[3]))):
                 return True
         if parts[0] == "action" and parts[1] in owned:
             return True
@@ -1086,7 +1110,7 @@ def _bake_and_check(spec: dict, built: dict, res: dict) -> None:
     if cleared != {"FINISHED"}:
         fail.append({"kind": "clear_result", "detail": f"bake_clear returned {cleared}: {_reports(out['text'])}"})
     for rig in rigs:
-        left = [k for k in rig.keys() if k.startswith("contact_")]  # noqa: SIM118
+        left = [k for k in rig.keys() if _written_by_bake(k)]  # noqa: SIM118
         if left:
             fail.append({"kind": "clear_left_contact", "detail": f"{rig.name} still has {', '.join(left)}"})
         if rig.animation_data is not None and rig.animation_data.action is not None:
@@ -1102,7 +1126,7 @@ def _bake_and_check(spec: dict, built: dict, res: dict) -> None:
             if name in spiders and what == "pose":
                 return True
             if name in baked and spec["prebake"] and (what == "anim" or (what == "key"
-                                                                        and parts[3].startswith("contact_"))):
+                                                                        and _written_by_bake(parts[3]))):
                 return True  # the earlier bake is cleared too
         if parts[0] == "action" and parts[1] in owned:
             return True
@@ -1339,7 +1363,8 @@ def summarise(results: list[dict], wall_s: float, seed: int) -> dict:
     failed = [r for r in results if r["failures"]]
     slowest = sorted(results, key=lambda r: -(r.get("bake_s") or r.get("case_s") or 0.0))[:10]
     return {
-        "seed": seed, "cases": len(results), "wall_s": round(wall_s, 1), "statuses": statuses,
+        "seed": seed, "code": code_version(), "cases": len(results), "wall_s": round(wall_s, 1),
+        "statuses": statuses,
         "passed": len(results) - len(failed), "failed": len(failed),
         "failure_groups": sorted(groups.values(), key=lambda g: -len(g["cases"])),
         "slowest": [{"index": r["index"], "status": r["status"], "bake_s": round(r.get("bake_s") or 0.0, 2),
@@ -1350,8 +1375,20 @@ def summarise(results: list[dict], wall_s: float, seed: int) -> dict:
     }
 
 
+def code_version() -> str:
+    """The commit the add-on was built from, and whether its sources had uncommitted changes."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "arachnid_addon", "blender_manifest.toml"],
+                               cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + (" + uncommitted add-on changes" if dirty else "")
+
+
 def format_summary(s: dict) -> str:
-    lines = [f"Arachnid fuzz: seed {s['seed']}, {s['cases']} cases in {s['wall_s']:.0f} s wall time "
+    lines = [f"Arachnid fuzz: seed {s['seed']}, code {s['code']}, {s['cases']} cases in {s['wall_s']:.0f} s wall time "
              f"(mean {s['time_per_case_s']['mean']:.2f} s, max {s['time_per_case_s']['max']:.1f} s per case)",
              "results: " + ", ".join(f"{k} {v}" for k, v in sorted(s["statuses"].items())),
              f"passed {s['passed']}, failed {s['failed']}", ""]
@@ -1416,6 +1453,7 @@ def main() -> int:
         results = run_many(args.seed, indices, zip_path, out, jobs=args.jobs, timeout=args.timeout,
                            memory_gb=args.memory_gb)
         summary = summarise(results, time.perf_counter() - t0, args.seed)
+        summary["zip"] = str(args.zip) if args.zip else "built from the working tree"
     text = format_summary(summary)
     (out / "fuzz.json").write_text(json.dumps({"summary": summary, "cases": results}, indent=1))
     (out / "summary.txt").write_text(text + "\n")
