@@ -237,8 +237,9 @@ def make_spec(seed: int, index: int) -> dict:
 
     surface = _pick(rng, {"collection": 5, "nested": 1, "none": 4, "empty_collection": 0.15, "no_mesh": 0.15})
     placement = _pick(rng, {"on": 4, "near": 3, "above": 1, "under": 1, "far": 0.6, "origin": 0.5})
-    if extreme and rng.random() < 0.5:
-        placement = "origin"  # where single precision still resolves a millimetre
+    if extreme and rng.random() < 0.7:
+        placement = "closest"  # on the surface nearest the origin, where single precision resolves a millimetre
+        objects[0]["transform"]["location"] = [0.0, 0.0, 0.0]
     orient = _pick(rng, {"aligned": 5, "upright": 2, "random": 2})
     rig_scale = _pick(rng, {"one": 20, "uniform": 3, "nonuniform": 0.6, "negative": 0.4, "zero": 0.3,
                             "huge": 0.3, "inf": 0.2})
@@ -574,6 +575,26 @@ def _anchor_point(tris_per_object, anchor: dict):
     return p, normals[t]
 
 
+def _closest_point(tris_per_object, origin):
+    """(point, unit normal) of the surface point nearest ``origin``, or None."""
+    import numpy as np
+    from mathutils import Vector
+    from mathutils.geometry import closest_point_on_tri
+
+    best, o = None, Vector(origin)
+    for tris in tris_per_object:
+        for tri in tris:
+            n = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+            area = float(np.linalg.norm(n))
+            if not np.isfinite(area) or area <= 1e-18:
+                continue
+            p = closest_point_on_tri(o, *(Vector(v) for v in tri))
+            d = (p - o).length
+            if best is None or d < best[0]:
+                best = (d, np.array(p), n / area)
+    return None if best is None else (best[1], best[2])
+
+
 def build_scene(spec: dict) -> dict:
     """Build the case in the current (empty) scene; returns names of what was made and how the bake is called."""
     import bpy
@@ -613,13 +634,15 @@ def build_scene(spec: dict) -> dict:
     bpy.context.view_layer.update()
     tris = _surface_points(meshes)
     found = _anchor_point(tris, spec["placement_anchor"])
+    if spec["placement"] == "closest":
+        found = _closest_point(tris, spec["offset"]) or found
     offset = Vector(spec["offset"])
     point, normal = (Vector(found[0]), Vector(found[1])) if found is not None else (offset.copy(), Vector((0, 0, 1)))
 
     # The spider.
     u = spec["placement_offset"]
     place = spec["placement"]
-    if place == "on":
+    if place in ("on", "closest"):
         loc = point + normal * (0.05 * u * span)
     elif place == "near":
         side = normal.orthogonal().normalized()
@@ -859,6 +882,16 @@ def diff(before: dict, after: dict, allowed=lambda path: False) -> list[str]:
     return out
 
 
+def _changes_summary(changed: list[str]) -> str:
+    """What changed, by kind of entry (e.g. ``pose of Spider.001 (41 entries)``), for grouping failures."""
+    kinds: dict[str, int] = {}
+    for c in changed:
+        parts = c.split(":")[0].split("/")
+        what = f"{parts[2]} of {parts[1]}" if parts[0] == "obj" and len(parts) > 2 else parts[0]
+        kinds[what] = kinds.get(what, 0) + 1
+    return "changed " + ", ".join(f"{k} ({v} entr{'y' if v == 1 else 'ies'})" for k, v in sorted(kinds.items()))
+
+
 def _written_by_bake(prop: str) -> bool:
     """Custom properties a bake may add to its rig: the keyed ``contact_<leg>`` and Arachnid's own records."""
     return prop.startswith(("contact_", "_arachnid", "arachnid_"))
@@ -1059,15 +1092,14 @@ def _bake_and_check(spec: dict, built: dict, res: dict) -> None:
     after = fingerprint()
     if result == {"CANCELLED"}:
         changed = diff(before, after)
-        # Told apart: only the pose of a spider the bake did not select (posed by the live preview).
-        ghosts = set(built["spiders"]) - set(built["rigs"])
+        # Told apart: only pose bones of spiders changed (the live preview posed them on a frame change).
+        spiders = set(built["spiders"])
         kind = "refused_changed_scene"
-        if changed and all(c.split("/")[0] == "obj" and c.split("/")[1] in ghosts and c.split("/")[2] == "pose"
+        if changed and all(c.split("/")[0] == "obj" and c.split("/")[1] in spiders and c.split("/")[2] == "pose"
                            for c in changed):
-            kind = "refused_posed_unselected_spider"
+            kind = "refused_changed_spider_pose"
         if changed:
-            fail.append({"kind": kind, "detail": f"{len(changed)} changes, e.g. {changed[0]}",
-                         "changes": changed[:20]})
+            fail.append({"kind": kind, "detail": _changes_summary(changed), "changes": changed[:20]})
         if not res["reports"]:
             fail.append({"kind": "refused_silently", "detail": "CANCELLED without a reported message"})
         return
@@ -1096,7 +1128,7 @@ def _bake_and_check(spec: dict, built: dict, res: dict) -> None:
 
     changed = diff(before, after, allowed_bake)
     if changed:
-        fail.append({"kind": "bake_changed_other", "detail": f"{len(changed)} changes, e.g. {changed[0]}",
+        fail.append({"kind": "bake_changed_other", "detail": _changes_summary(changed),
                      "changes": changed[:20]})
     # Clear the bake: only what Arachnid wrote goes, the rest is as before the bake.
     try:
@@ -1134,7 +1166,7 @@ def _bake_and_check(spec: dict, built: dict, res: dict) -> None:
 
     changed = diff(before, fingerprint(), allowed_clear)
     if changed:
-        fail.append({"kind": "clear_changed_other", "detail": f"{len(changed)} changes, e.g. {changed[0]}",
+        fail.append({"kind": "clear_changed_other", "detail": _changes_summary(changed),
                      "changes": changed[:20]})
 
 
