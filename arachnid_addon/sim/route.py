@@ -101,6 +101,7 @@ class RouteGraph:
     bridge_triangle : (B,) int64 array, the triangle each bridge point lies on.
     bridge_source : (B,) int64 array, the welded vertex (of another object) each bridge point serves.
     bvh : the whole-surface BVH the graph was built with.
+    reach : metres, the widest gap between separate pieces that the graph's bridges jump.
     """
 
     def __init__(self) -> None:  # filled in by build()
@@ -115,6 +116,7 @@ class RouteGraph:
         self.bridge_triangle = np.zeros(0, dtype=np.int64)
         self.bridge_source = np.zeros(0, dtype=np.int64)
         self.bvh: BVHTree | None = None
+        self.reach = 0.0
         self.settings = RouteSettings()
         self._centroid_ok = np.zeros(0, dtype=bool)
         self._bridge_offsets = np.zeros(1, dtype=np.int64)
@@ -166,6 +168,7 @@ class RouteGraph:
 
         graph = cls()
         graph.settings = settings
+        graph.reach = reach
         extent = float(np.linalg.norm(np.ptp(vertices, axis=0))) if len(vertices) else 0.0
         scale = max(extent, float(np.abs(vertices).max()) if len(vertices) else 0.0, 1e-9)
         graph._surface_tolerance = settings.surface_tolerance_rel * scale

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from mathutils import Quaternion, Vector
-from mathutils.kdtree import KDTree
 
 from . import gait as gait_mod
 from .behaviour import PauseSettings, PauseState, pause_step
@@ -24,7 +23,7 @@ from .route import PathFollower, RouteGraph
 from .skeleton import BACK_LEGS, FRONT_LEGS, LEG_NAMES, N_LEGS, Skeleton, build_skeleton, leg_fk
 from .steering import SteeringSettings, arrive_velocity, integrate, tangent, wander_turn, wander_velocity
 from .stepping import find_foothold, swing_control, swing_point
-from .surface import Surface, Walker, clamp, norm3
+from .surface import Borders, Surface, Walker, clamp, norm3
 from .topology import boundary_edges
 
 
@@ -35,7 +34,6 @@ class SpiderTuning:
     ball_share : radius of the ball the body rides on (its concave-corner look-ahead), S.
     step_height_share : swing lift at step height 1, S.  probe_share : foothold probe radius, S.
     route_reach_share : gap the route may bridge between separate objects, S.
-    rim_spacing_share : spacing of the sampled open borders wandering avoids, S.
     reach_land / reach_reflex : a foothold must lie within this share of the leg's reach; a planted foot
         beyond ``reach_reflex`` steps at once.
     miss_reflex_share / miss_urgent_share : a foot this far from where it should be steps at once /
@@ -70,7 +68,6 @@ class SpiderTuning:
     step_height_share: float = 0.09
     probe_share: float = 0.05
     route_reach_share: float = 0.3
-    rim_spacing_share: float = 0.2
     reach_land: float = 0.84
     reach_reflex: float = 0.88
     miss_reflex_share: float = 0.01
@@ -223,48 +220,42 @@ class World:
 
     surface: Surface
     tracker: PolygonTracker
-    route_graph: object | None = None
-    rims: dict = field(default_factory=dict)  # rim KD-trees by sample spacing (see rim_points)
+    route_graphs: dict = field(default_factory=dict)  # route graphs by bridge reach (see route)
+    rims: dict = field(default_factory=dict)  # open-border indices by piece length (see nearest_rim)
 
     @classmethod
     def build(cls, vertices: np.ndarray, triangles: np.ndarray) -> World:
         surface = Surface(vertices, triangles)
         return cls(surface, PolygonTracker(surface))
 
-    def rim_points(self, spacing: float):
-        """A KD-tree of points spaced ``spacing`` metres along the surface's open borders, or None.
+    def nearest_rim(self, point, radius: float) -> tuple[Vector, float] | None:
+        """The point (3,) of the surface's open borders nearest ``point`` (3,) and its distance in metres,
+        if within ``radius`` metres; None otherwise or on a closed surface.
 
-        Built on first use (wandering spiders avoid walking off a terrain's edge onto its underside).
+        The index of the borders is built on first use for each radius (wandering spiders avoid walking
+        off a terrain's edge onto its underside), from the rim edges cut into pieces of about ``radius``
+        (a bounded number per edge: its size depends on the mesh, never on the spider's size).
         """
-        cache = self.rims
-        found = cache.get(spacing, cache)
-        if found is not cache:
-            return found
-        key = float(f"{spacing:.4g}")  # spans read from Blender's single-precision settings differ in the 8th digit
-        if key not in cache:
+        key = float(f"{radius:.4g}")  # spans read from Blender's single-precision settings differ in the 8th digit
+        borders = self.rims.get(key, self.rims)
+        if borders is self.rims:
             tris, welded = self.tracker.welded  # the connectivity map the tracker already built
             rim = boundary_edges(tris)
-            tree = None
-            if len(rim):
-                a, b = welded[rim[:, 0]], welded[rim[:, 1]]
-                counts = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / spacing)).astype(int)
-                t = np.concatenate([np.arange(c) / c for c in counts])
-                edge = np.repeat(np.arange(len(rim)), counts)
-                pts = a[edge] + (b[edge] - a[edge]) * t[:, None]
-                tree = KDTree(len(pts))
-                for i, p in enumerate(pts.tolist()):
-                    tree.insert(p, i)
-                tree.balance()
-            cache[key] = tree
-        cache[spacing] = cache[key]
-        return cache[key]
+            borders = self.rims[key] = Borders(welded[rim[:, 0]], welded[rim[:, 1]], key) if len(rim) else None
+        return None if borders is None else borders.nearest(point, radius)
 
     def route(self, start: np.ndarray, goal: np.ndarray, reach: float):
-        """A polyline over the surface from ``start`` to ``goal`` (both (3,)), or None if unreachable."""
-        if self.route_graph is None or getattr(self.route_graph, "reach", reach) < reach:
-            self.route_graph = RouteGraph.build(self.surface.vertices, self.surface.triangles, self.surface.bvh,
-                                                reach)
-        return self.route_graph.path(start, goal)
+        """A polyline over the surface from ``start`` to ``goal`` (both (3,)), or None if unreachable.
+
+        ``reach`` (metres) is the widest gap between separate objects the route may jump; one route graph is
+        built (on first use) and kept per reach, so spiders of different sizes on one world each get theirs.
+        """
+        key = float(f"{reach:.4g}")
+        graph = self.route_graphs.get(key)
+        if graph is None:
+            graph = self.route_graphs[key] = RouteGraph.build(self.surface.vertices, self.surface.triangles,
+                                                              self.surface.bvh, key)
+        return graph.path(start, goal)
 
 
 def _scaled_height(skel: Skeleton, factor: float) -> Skeleton:
@@ -404,14 +395,12 @@ def _leave_edge(state: SpiderState, desired: Vector, n: Vector) -> Vector:
 def _contain(world: World, spider: Spider, state: SpiderState, desired: Vector, n: Vector) -> Vector:
     """Reynolds' containment: a wandering spider turns back from an open border (a terrain's rim)
     ahead of it instead of crawling over the edge onto the underside."""
-    rims = world.rim_points(spider.tuning.rim_spacing_share * spider.S)
-    if rims is None:
-        return desired
     ground = state.walker.ground
     radius = 1.2 * spider.S
-    co, _index, dist = rims.find(ground)
-    if co is None or dist > radius:
+    found = world.nearest_rim(ground, radius)
+    if found is None:
         return desired
+    co, dist = found
     away = tangent(ground - co, n)
     length = away.length
     if length < 1e-9:

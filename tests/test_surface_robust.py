@@ -1,0 +1,82 @@
+"""The simulation core on awkward surfaces: sizes far from the spider's, far-away objects, and the same
+scene in different processes. Pure core (numpy + mathutils), no Blender scene."""
+
+import contextlib
+import signal
+import tracemalloc
+
+import bpy  # noqa: F401  (mathutils needs bpy imported first)
+import numpy as np
+import pytest
+
+from arachnid_addon.sim.simulate import simulate
+from arachnid_addon.sim.spider import Spider, SpiderParams, World, start_state
+from tests import scenes
+
+FPS = 24.0
+
+
+def _square(size: float, z: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """A ``size`` x ``size`` metre square of two triangles centred on the origin at height ``z``, normal +Z."""
+    h = size / 2.0
+    vertices = np.array([[-h, -h, z], [h, -h, z], [h, h, z], [-h, h, z]], dtype=np.float64)
+    return vertices, np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int64)
+
+
+@contextlib.contextmanager
+def _time_limit(seconds: int):
+    """Raise TimeoutError in the block after ``seconds`` (a guard against hangs, not a timing)."""
+    def expire(_signum, _frame):
+        raise TimeoutError(f"took more than {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+@pytest.mark.parametrize(("size", "span"), [(20.0, 0.0025), (4.0, 1e-5), (500.0, 0.0025)])
+def test_preparing_a_walk_does_not_grow_with_the_surface_size_in_spans(size, span):
+    """A tiny spider on a large plane of two triangles (8,000 to 400,000 spans across): building the world,
+    a wandering walk near the rim (its border index) and a walk to a target (its route graph) stay small
+    in memory. Sampling the borders every fifth of a span took 32 MB on the smallest of these and never
+    finished on the others."""
+    vertices, triangles = _square(size)
+    near_rim = np.array([size / 2.0 - 0.5 * span, 0.0, 0.001 * span])
+    start, target = np.array([0.0, -span, 0.001 * span]), (0.0, 2.0 * span, 0.0)  # across the diagonal
+    tracemalloc.start()
+    try:
+        with _time_limit(60):
+            world = World.build(vertices, triangles)
+            wanderer = Spider(SpiderParams(span=span, speed=span, seed=1))
+            walker = Spider(SpiderParams(span=span, speed=span, seed=1, target=target))
+            wander, walk = simulate(world, [wanderer, walker], [near_rim, start], 6, FPS)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 8e6, f"preparing the walk peaked at {peak / 1e6:.1f} MB"
+    for records in (wander, walk):
+        origins = np.array([r.origin for r in records])
+        assert np.abs(origins[:, 2]).max() < 0.01 * span, "the spider left the plane"
+        assert np.linalg.norm(origins[-1] - origins[0]) > 0.01 * span, "the spider did not walk"
+    assert world.route_graphs, "the walk to the target was routed"
+
+
+def test_a_larger_spider_routed_after_a_smaller_one_gets_its_own_bridges():
+    """A 1 m platform floats 0.15 m above a floor: a spider of span 0.25 m (bridging 0.075 m) cannot get
+    onto it, one of span 1 m (0.3 m) can, whichever of them was routed first on the shared world."""
+    floor_v, floor_t = _square(10.0)
+    box_v, box_t = scenes._box(np.array([0.5, 0.5, 0.25]))
+    box_v = box_v + (0.0, 0.0, 0.4)  # bottom at z = 0.15
+    world = World.build(np.concatenate([floor_v, box_v]), np.concatenate([floor_t, box_t + len(floor_v)]))
+    start, goal = np.array([3.0, 0.0, 0.001]), (0.0, 0.0, 0.651)
+
+    def can_reach(span):
+        state = start_state(world, Spider(SpiderParams(span=span, speed=span, seed=1, target=goal)), start,
+                            up_hint=np.array([0.0, 0.0, 1.0]))
+        return state.route_found
+
+    assert [can_reach(0.25), can_reach(1.0), can_reach(0.25)] == [False, True, False]
