@@ -603,6 +603,7 @@ def build_scene(spec: dict) -> dict:
 
     scene = bpy.context.scene
     scene.render.fps, scene.render.fps_base = int(spec["fps"]), float(spec["fps_base"])
+    timings: dict[str, float] = {}
     span = spec["span"]
     surface_coll = None
     if spec["surface"] in ("collection", "nested", "empty_collection", "no_mesh"):
@@ -753,8 +754,10 @@ def build_scene(spec: dict) -> dict:
 
     if spec["prebake"]:  # an earlier bake of this rig, replaced (or kept, if the case's bake is refused)
         select(rigs)
+        t0 = time.perf_counter()
         with captured_output():
             bpy.ops.arachnid.bake(frame_start=spec["frame_start"], frame_end=spec["frame_start"] + 3)
+        timings["prebake_s"] = time.perf_counter() - t0
     if spec["user_action"]:
         action = bpy.data.actions.new("Hand keyed")
         action.use_fake_user = True
@@ -775,10 +778,15 @@ def build_scene(spec: dict) -> dict:
     else:
         kwargs = {"frame_start": spec["frame_start"], "frame_end": spec["frame_end"]}
         frames = (spec["frame_start"], spec["frame_end"])
+    # As a user sees it: the live preview has posed every previewed spider at the current frame.
+    t0 = time.perf_counter()
+    scene.frame_set(scene.frame_current)
+    timings["preview_s"] = time.perf_counter() - t0
     bpy.context.view_layer.update()
     n_tris = int(sum(len(t) for t in tris))
     return {"rigs": [r.name for r in rigs], "spiders": [r.name for r in (rig, other) if r is not None],
-            "kwargs": kwargs, "frames": frames, "triangles": n_tris, "meshes": [m.name for m in meshes],
+            "kwargs": kwargs, "frames": frames, "timings": timings, "triangles": n_tris,
+            "meshes": [m.name for m in meshes],
             "rig_matrix": np.array(rig.matrix_world).tolist()}
 
 
@@ -889,7 +897,7 @@ def _changes_summary(changed: list[str]) -> str:
         parts = c.split(":")[0].split("/")
         what = f"{parts[2]} of {parts[1]}" if parts[0] == "obj" and len(parts) > 2 else parts[0]
         kinds[what] = kinds.get(what, 0) + 1
-    return "changed " + ", ".join(f"{k} ({v} entr{'y' if v == 1 else 'ies'})" for k, v in sorted(kinds.items()))
+    return "changed " + ", ".join(f"{k} (x{v})" for k, v in sorted(kinds.items()))
 
 
 def _written_by_bake(prop: str) -> bool:
@@ -1054,12 +1062,27 @@ def run_case(spec: dict, timeout: float | None = None, blend: str | None = None)
             res["triangles"] = built["triangles"]
             if blend:
                 bpy.ops.wm.save_as_mainfile(filepath=str(pathlib.Path(blend).resolve()), copy=True)
+            res.update(built["timings"])
             _bake_and_check(spec, built, res)
+            _check_time(res)
     except CaseTimeoutError as exc:
         fail.append({"kind": "timeout", "detail": str(exc)})
         res["status"] = res["status"] or "TIMEOUT"
     res["case_s"] = time.perf_counter() - t_case
     return res
+
+
+TIMED = ("prebake_s", "preview_s", "bake_s", "clear_s")
+"""The add-on's work in a case, timed: an earlier bake, the preview's first frame, the bake, the clear."""
+
+
+def _check_time(res: dict) -> None:
+    """A case whose add-on calls take over :data:`SLOW_S` in all is slow."""
+    res["addon_s"] = sum(res.get(k) or 0.0 for k in TIMED)
+    if res["addon_s"] > SLOW_S:
+        parts = ", ".join(f"{k[:-2]} {res[k]:.1f} s" for k in TIMED if (res.get(k) or 0.0) > 0.05)
+        res["failures"].append({"kind": "slow", "detail": f"add-on calls took {res['addon_s']:.1f} s "
+                                                          f"(limit {SLOW_S:g} s): {parts}"})
 
 
 def _bake_and_check(spec: dict, built: dict, res: dict) -> None:
@@ -1087,8 +1110,6 @@ def _bake_and_check(spec: dict, built: dict, res: dict) -> None:
     res["bake_s"] = time.perf_counter() - t0
     res["reports"] = _reports(out["text"])
     res["status"] = "+".join(sorted(result))
-    if res["bake_s"] > SLOW_S:
-        fail.append({"kind": "slow", "detail": f"bake took {res['bake_s']:.1f} s (limit {SLOW_S:g} s)"})
     after = fingerprint()
     if result == {"CANCELLED"}:
         changed = diff(before, after)
@@ -1131,6 +1152,7 @@ def _bake_and_check(spec: dict, built: dict, res: dict) -> None:
         fail.append({"kind": "bake_changed_other", "detail": _changes_summary(changed),
                      "changes": changed[:20]})
     # Clear the bake: only what Arachnid wrote goes, the rest is as before the bake.
+    t0 = time.perf_counter()
     try:
         with captured_output() as out:
             cleared = bpy.ops.arachnid.bake_clear()
@@ -1139,6 +1161,7 @@ def _bake_and_check(spec: dict, built: dict, res: dict) -> None:
                      "traceback": str(exc)[-3000:]})
         return
     res["clear"] = "+".join(sorted(cleared))
+    res["clear_s"] = time.perf_counter() - t0
     if cleared != {"FINISHED"}:
         fail.append({"kind": "clear_result", "detail": f"bake_clear returned {cleared}: {_reports(out['text'])}"})
     for rig in rigs:
@@ -1207,6 +1230,10 @@ def worker_main(zip_path: str, seed: int, timeout: float, result_fd: int) -> int
     """Read case indices from stdin, one a line; answer each with a result line on ``result_fd`` (a pipe of
     its own, so nothing Blender prints can mix into it)."""
     _RESULT_FD[0] = result_fd
+    with contextlib.suppress(Exception):  # Linux: die with the parent (a killed run leaves no workers)
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     install_addon(zip_path)
     _emit({"ready": True})
     for line in sys.stdin:
@@ -1393,13 +1420,14 @@ def summarise(results: list[dict], wall_s: float, seed: int) -> dict:
                 g["example"] = {"index": r["index"], "describe": r["describe"],
                                 "repro": repro_command(make_spec(seed, r["index"]))}
     failed = [r for r in results if r["failures"]]
-    slowest = sorted(results, key=lambda r: -(r.get("bake_s") or r.get("case_s") or 0.0))[:10]
+    slowest = sorted(results, key=lambda r: -max(r.get("addon_s") or 0.0, r.get("case_s") or 0.0))[:10]
     return {
         "seed": seed, "code": code_version(), "cases": len(results), "wall_s": round(wall_s, 1),
         "statuses": statuses,
         "passed": len(results) - len(failed), "failed": len(failed),
         "failure_groups": sorted(groups.values(), key=lambda g: -len(g["cases"])),
         "slowest": [{"index": r["index"], "status": r["status"], "bake_s": round(r.get("bake_s") or 0.0, 2),
+                     "addon_s": round(r.get("addon_s") or 0.0, 2),
                      "case_s": round(r.get("case_s") or 0.0, 2), "rss_peak_mb": r.get("rss_peak_mb"),
                      "describe": r["describe"]} for r in slowest],
         "time_per_case_s": {"mean": round(sum(r.get("case_s") or 0.0 for r in results) / max(len(results), 1), 3),
@@ -1420,7 +1448,8 @@ def code_version() -> str:
 
 
 def format_summary(s: dict) -> str:
-    lines = [f"Arachnid fuzz: seed {s['seed']}, code {s['code']}, {s['cases']} cases in {s['wall_s']:.0f} s wall time "
+    code = s.get("zip") or s["code"]
+    lines = [f"Arachnid fuzz: seed {s['seed']}, add-on {code}, {s['cases']} cases in {s['wall_s']:.0f} s wall time "
              f"(mean {s['time_per_case_s']['mean']:.2f} s, max {s['time_per_case_s']['max']:.1f} s per case)",
              "results: " + ", ".join(f"{k} {v}" for k, v in sorted(s["statuses"].items())),
              f"passed {s['passed']}, failed {s['failed']}", ""]
@@ -1437,7 +1466,8 @@ def format_summary(s: dict) -> str:
         lines.append("")
     lines.append("slowest cases:")
     for r in s["slowest"]:
-        lines.append(f"  case {r['index']:4d} {r['status'] or '?':10s} bake {r['bake_s']:6.2f} s, case "
+        lines.append(f"  case {r['index']:4d} {r['status'] or '?':10s} bake {r['bake_s']:6.2f} s, add-on "
+                     f"{r['addon_s']:6.2f} s, case "
                      f"{r['case_s']:6.2f} s, peak {r['rss_peak_mb']} MB: {r['describe'][:160]}")
     return "\n".join(lines)
 
@@ -1485,7 +1515,7 @@ def main() -> int:
         results = run_many(args.seed, indices, zip_path, out, jobs=args.jobs, timeout=args.timeout,
                            memory_gb=args.memory_gb)
         summary = summarise(results, time.perf_counter() - t0, args.seed)
-        summary["zip"] = str(args.zip) if args.zip else "built from the working tree"
+        summary["zip"] = str(args.zip) if args.zip else f"built from the working tree ({summary['code']})"
     text = format_summary(summary)
     (out / "fuzz.json").write_text(json.dumps({"summary": summary, "cases": results}, indent=1))
     (out / "summary.txt").write_text(text + "\n")
