@@ -25,9 +25,8 @@ import numpy as np
 from mathutils import Vector
 
 from arachnid_addon.operators import scene_io
-from arachnid_addon.sim.metrics import check_issue_targets, walk_figures
-from arachnid_addon.sim.simulate import to_recording
 from arachnid_addon.sim.spider import Spider, World, start_state
+from evaluation.metrics import check_issue_targets, to_recording, walk_figures
 from tests import scenes as test_scenes
 
 from . import blender_scene as bs

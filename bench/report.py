@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from arachnid_addon.sim.metrics import IssueTargets
+from evaluation.metrics import IssueTargets
 
 from . import plot
 from .gait import BIOLOGY, LEGS

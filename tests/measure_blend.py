@@ -14,11 +14,11 @@ os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="arachnid-no-addo
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 import bpy  # noqa: E402
-import numpy as np  # noqa: E402
 from mathutils.bvhtree import BVHTree  # noqa: E402
 
-from arachnid_addon.operators.readback import read_walk  # noqa: E402
-from arachnid_addon.sim.metrics import check_issue_targets, walk_figures  # noqa: E402
+from evaluation.metrics import check_issue_targets, walk_figures  # noqa: E402
+from evaluation.readback import read_walk  # noqa: E402
+from evaluation.scene import read_surface  # noqa: E402
 
 
 def main() -> int:
@@ -29,20 +29,8 @@ def main() -> int:
     scene = bpy.context.scene
     rig = scene.objects[rig_name]
     loaded = any("arachnid" in key for key in bpy.context.preferences.addons.keys())  # noqa: SIM118
-    objects = bpy.data.collections[coll_name].all_objects
-    depsgraph = bpy.context.evaluated_depsgraph_get()
-    verts, tris = [], []
-    for obj in objects:
-        if obj.type != "MESH" or obj.parent == rig:
-            continue
-        ev = obj.evaluated_get(depsgraph)
-        mesh = ev.to_mesh()
-        mesh.calc_loop_triangles()
-        co = np.array([obj.matrix_world @ v.co for v in mesh.vertices])
-        tris += [[len(sum(verts, [])) + i for i in t.vertices] for t in mesh.loop_triangles]
-        verts.append(co.tolist())
-        ev.to_mesh_clear()
-    bvh = BVHTree.FromPolygons(sum(verts, []), tris, all_triangles=True)
+    verts, tris = read_surface(bpy.data.collections[coll_name], leave_out=[rig])
+    bvh = BVHTree.FromPolygons(verts.tolist(), tris.tolist(), all_triangles=True)
     rec = read_walk(scene, rig, range(start, end + 1), target)
     fig = walk_figures(rec, bvh)
     channels = []

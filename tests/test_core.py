@@ -9,12 +9,12 @@ import pytest
 from arachnid_addon.sim import gait as gait_mod
 from arachnid_addon.sim.behaviour import PauseSettings
 from arachnid_addon.sim.ik import IKSolver
-from arachnid_addon.sim.metrics import check_issue_targets, walk_figures
 from arachnid_addon.sim.orientation import UpInterpolator
-from arachnid_addon.sim.simulate import simulate, to_recording
+from arachnid_addon.sim.simulate import simulate
 from arachnid_addon.sim.skeleton import LEG_NAMES, NEIGHBOUR_PAIRS, build_skeleton
 from arachnid_addon.sim.spider import Spider, SpiderParams, World, record, start_state, step, step_spiders
 from arachnid_addon.sim.surface import Surface
+from evaluation.metrics import check_issue_targets, to_recording, walk_figures
 from tests import scenes
 
 FPS = 24.0

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from arachnid_addon.sim import metrics
+from evaluation import metrics
 from tests import scenes
 
 SPAN = 0.5  # metres, so that every length really goes through the span

@@ -223,7 +223,7 @@ def test_two_spiders_bake_together_and_a_scaled_rig_walks_at_its_size(addon):
     b.scale = (2.0, 2.0, 2.0)
     select_only(a, b)
     assert bpy.ops.arachnid.bake(frame_start=1, frame_end=48) == {"FINISHED"}
-    from arachnid_addon.operators.readback import read_walk
+    from evaluation.readback import read_walk
 
     ra = read_walk(bpy.context.scene, a, range(1, 49))
     rb = read_walk(bpy.context.scene, b, range(1, 49))
@@ -267,8 +267,9 @@ def test_rendering_an_unbaked_spider_renders_the_previewed_pose(room_scene, tmp_
 
 def test_baked_rig_matches_the_simulation_bone_for_bone(addon):
     """Every baked bone, the abdomen bend included, is where the core simulation put it."""
-    from arachnid_addon.operators import readback, session
+    from arachnid_addon.operators import session
     from arachnid_addon.sim.simulate import simulate
+    from evaluation import readback
 
     bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0, 0, 0.5))
     rig = add_spider(location=(0.0, -0.1, 1.0))
@@ -303,8 +304,8 @@ def test_walks_over_a_subdivided_monkey_to_the_back_of_its_head(addon):
     from mathutils import Vector
     from mathutils.bvhtree import BVHTree
 
-    from arachnid_addon.operators.readback import read_walk
-    from arachnid_addon.sim.metrics import check_issue_targets, walk_figures
+    from evaluation.metrics import check_issue_targets, walk_figures
+    from evaluation.readback import read_walk
 
     bpy.ops.mesh.primitive_monkey_add(size=2.0, location=(0, 0, 1.0))
     monkey = bpy.context.active_object
@@ -335,7 +336,7 @@ def test_spiders_keep_their_distance_and_a_partial_bake_matches_the_preview(addo
     for frame in range(1, 73):
         scene.frame_set(frame)
         preview[frame] = pose_snapshot(a)
-    from arachnid_addon.operators.readback import read_walk
+    from evaluation.readback import read_walk
 
     ra, rb = read_walk(scene, a, range(1, 73)), read_walk(scene, b, range(1, 73))
     gap = np.linalg.norm(ra.body_center - rb.body_center, axis=1) / SPAN
@@ -415,7 +416,7 @@ def test_modal_bake_runs_in_slices_and_esc_leaves_the_scene_as_it_was(room_scene
 def test_a_keyframed_target_is_chased_and_the_preview_agrees(addon):
     """An empty keyframed to wait, then to slide across the floor: the spider goes to it, follows it, and
     stops where it stops; the live preview shows the same walk."""
-    from arachnid_addon.operators import readback
+    from evaluation import readback
 
     bpy.ops.mesh.primitive_plane_add(size=6)
     rig = add_spider(location=(0.0, -0.6, 0.0))

@@ -5,10 +5,7 @@ Used by the Blender shell's bake and preview, by the tests and by the benchmark,
 
 from __future__ import annotations
 
-import numpy as np
-
 from .ik import IKSolver
-from .metrics import Recording
 from .spider import FrameRecord, Spider, SpiderState, World, record, start_state, step_spiders
 
 
@@ -40,16 +37,3 @@ def simulate(world: World, spiders: list[Spider], starts, frames: int, fps: floa
     for _ in range(1, frames):
         sim.advance()
     return sim.records
-
-
-def to_recording(records: list[FrameRecord], span: float, fps: float, target=None) -> Recording:
-    """Stack one spider's frame records into a :class:`metrics.Recording`."""
-    return Recording(
-        body_center=np.array([r.body_center for r in records]),
-        body_up=np.array([r.frame[:, 2] for r in records]),
-        body_forward=np.array([r.frame[:, 1] for r in records]),
-        body_points=np.array([r.body_points for r in records]),
-        leg_joints=np.array([r.leg_joints for r in records]),
-        contact=np.array([r.contact for r in records]),
-        span=span, fps=fps, target=None if target is None else np.asarray(target, float),
-    )

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .skeleton import LEG_NAMES, NEIGHBOUR_PAIRS
+from arachnid_addon.sim.skeleton import LEG_NAMES, NEIGHBOUR_PAIRS
 
 if TYPE_CHECKING:
     from mathutils.bvhtree import BVHTree
@@ -500,3 +500,16 @@ def check_issue_targets(fig: dict[str, Any], targets: IssueTargets | None = None
     if fig["any_nan"]:
         failures.append("the recording contains NaN or infinite values")
     return failures
+
+
+def to_recording(records, span: float, fps: float, target=None) -> Recording:
+    """Stack one spider's frame records (``arachnid_addon.sim`` FrameRecords, F of them) into a Recording."""
+    return Recording(
+        body_center=np.array([r.body_center for r in records]),
+        body_up=np.array([r.frame[:, 2] for r in records]),
+        body_forward=np.array([r.frame[:, 1] for r in records]),
+        body_points=np.array([r.body_points for r in records]),
+        leg_joints=np.array([r.leg_joints for r in records]),
+        contact=np.array([r.contact for r in records]),
+        span=span, fps=fps, target=None if target is None else np.asarray(target, float),
+    )
