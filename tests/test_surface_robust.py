@@ -80,3 +80,44 @@ def test_a_larger_spider_routed_after_a_smaller_one_gets_its_own_bridges():
         return state.route_found
 
     assert [can_reach(0.25), can_reach(1.0), can_reach(0.25)] == [False, True, False]
+
+
+def _fine_floor_and_far_cube() -> tuple[np.ndarray, np.ndarray, int, int]:
+    """A 0.2 m floor of 5 mm cells (3,200 triangles) at the origin and a 2 m cube 10 km away: vertices,
+    triangles, and how many of each belong to the floor (it comes first)."""
+    cells = 40
+    coords = np.linspace(-0.1, 0.1, cells + 1)
+    gx, gy = np.meshgrid(coords, coords, indexing="ij")
+    floor_v = np.stack([gx, gy, np.zeros_like(gx)], axis=-1).reshape(-1, 3)
+    floor_t = scenes._grid_triangles(cells, cells)
+    cube_v, cube_t = scenes._box(np.array([1.0, 1.0, 1.0]))
+    cube_v = cube_v + (1.0e4, 0.0, 0.0)
+    return (np.concatenate([floor_v, cube_v]), np.concatenate([floor_t, cube_t + len(floor_v)]),
+            len(floor_v), len(floor_t))
+
+
+def test_a_far_away_object_does_not_change_how_a_fine_floor_is_judged():
+    """Degenerate triangles, welding and the route graph judge each piece at its own scale: a cube 10 km
+    away leaves a floor of 5 mm cells with all its triangles, the same welded connectivity as alone, and
+    a route and a walk across it (the scene's extent once made 5 mm cells count as dust, and welded them
+    together 10 mm at a time)."""
+    vertices, triangles, n_floor_v, n_floor_t = _fine_floor_and_far_cube()
+    alone = World.build(vertices[:n_floor_v], triangles[:n_floor_t])
+    world = World.build(vertices, triangles)
+    assert world.surface.dropped == 0 and world.surface.n_triangles == len(triangles)
+    floor_tris, floor_welded = alone.tracker.welded
+    tris, welded = world.tracker.welded
+    np.testing.assert_array_equal(tris[:n_floor_t], floor_tris)
+    np.testing.assert_array_equal(welded[:len(floor_welded)], floor_welded)
+    assert len(welded) == len(floor_welded) + 8, "the cube's 24 corners weld to 8"
+
+    span = 0.02
+    start, goal = np.array([-0.03, 0.001, 0.0001]), (0.03, 0.001, 0.0)
+    route = world.route(start, np.array(goal), 0.3 * span)
+    assert route is not None and len(route) == 2, "straight across a flat floor"
+    spider = Spider(SpiderParams(span=span, speed=span, seed=1, target=goal))
+    records = simulate(world, [spider], [start], 120, FPS)[0]
+    origins = np.array([r.origin for r in records])
+    ups = np.array([r.frame[:, 2] for r in records])
+    assert np.abs(origins[:, 2]).max() < 0.01 * span and ups[:, 2].min() > 0.99, "the spider left the floor"
+    assert np.linalg.norm(origins[-1] - goal) < 0.2 * span, f"ended {origins[-1]}, not at {goal}"

@@ -31,9 +31,10 @@ class PolygonTracker:
     _CACHE = 200_000  # cached rings and triangle corners, beyond which the caches start again
 
     def __init__(self, surface: Surface, rings: int = 2):
-        from .topology import vertex_triangles, weld_vertices
+        from .topology import vertex_triangles, weld_tolerances, weld_vertices
 
-        remap, welded = weld_vertices(surface.vertices, 1e-6 * max(surface.extent, 1e-6))
+        # Welded at each vertex's own precision (its coordinates and edges), never the scene's size.
+        remap, welded = weld_vertices(surface.vertices, weld_tolerances(surface.vertices, surface.triangles))
         self._tris = remap[surface.triangles]
         self.welded = (self._tris, welded)  # (T, 3) welded triangles and (W, 3) positions, for other users
         self._offsets, self._tri_ids = vertex_triangles(self._tris, len(welded))

@@ -24,7 +24,15 @@ import numpy as np
 from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
-from .topology import check_points, connected_components, csr_gather, union_find, weld_vertices
+from .topology import (
+    WeldSettings,
+    check_points,
+    connected_components,
+    csr_gather,
+    union_find,
+    weld_tolerances,
+    weld_vertices,
+)
 
 __all__ = ["PathFollower", "RouteGraph", "RouteSettings", "path_length"]
 
@@ -35,25 +43,27 @@ class RouteSettings:
 
     Attributes
     ----------
-    weld_tolerance_rel : vertices closer than this fraction of the bounding-box diagonal are welded.
-    area_epsilon_rel : triangles whose doubled area is below this times the squared diagonal are
+    weld : how close vertices are welded, judged at each vertex from its own coordinates and edges
+        (:class:`topology.WeldSettings`).
+    area_epsilon_rel : triangles whose doubled area is below this times their longest edge squared are
         degenerate: they get no centroid node.
     per_component_trees_max : up to this many separate objects, bridges are found with one BVH per
         object; with more, with range queries on the whole-surface BVH filtered by object.
     bridge_band : each bridge point is linked to this many neighbours among the bridge points on its
         triangle (all of them when there are fewer).
-    surface_tolerance_rel : a point within this fraction of the scene size (the larger of its diagonal and
-        its largest coordinate) from the surface is on it; the BVH stores float32.
+    surface_tolerance_rel : a point is on the surface within this fraction of its own largest coordinate
+        plus the median edge length (the BVH stores float32: its precision goes with the coordinates).
     smooth_step_rel : shortcut segments are sampled this fraction of the median edge length apart.
     smooth_samples_max : shortcuts needing more samples than this are not tried.
-    steiner_spacing_rel : edges longer than this fraction of the bounding-box diagonal get evenly spaced
-        extra nodes (Steiner points), linked across each triangle, so that routes over coarse meshes (a
-        room of 12 triangles) cross edges where they should and not only at corners.
+    steiner_spacing_rel : edges longer than this fraction of the bounding-box diagonal of their connected
+        piece of the mesh get evenly spaced extra nodes (Steiner points), linked across each triangle, so
+        that routes over coarse meshes (a room of 12 triangles) cross edges where they should and not only
+        at corners.
     steiner_per_edge_max : at most this many Steiner points on one edge.
     steiner_budget : at most this many Steiner points in all; the spacing widens to fit.
     """
 
-    weld_tolerance_rel: float = 1e-6
+    weld: WeldSettings = field(default_factory=WeldSettings)
     area_epsilon_rel: float = 1e-12
     per_component_trees_max: int = 64
     bridge_band: int = 8
@@ -124,7 +134,7 @@ class RouteGraph:
         self._steiner_offsets = np.zeros(1, dtype=np.int64)
         self._steiner_base = 0
         self._bridge_nodes = np.zeros(0, dtype=np.int64)
-        self._surface_tolerance = 0.0
+        self._edge_scale = 0.0
         self._smooth_step = 0.0
 
     # ------------------------------------------------------------------ building
@@ -169,14 +179,11 @@ class RouteGraph:
         graph = cls()
         graph.settings = settings
         graph.reach = reach
-        extent = float(np.linalg.norm(np.ptp(vertices, axis=0))) if len(vertices) else 0.0
-        scale = max(extent, float(np.abs(vertices).max()) if len(vertices) else 0.0, 1e-9)
-        graph._surface_tolerance = settings.surface_tolerance_rel * scale
         if bvh is None:
             bvh = BVHTree.FromPolygons(vertices.tolist(), tris.tolist(), all_triangles=True)
         graph.bvh = bvh
 
-        remap, welded = weld_vertices(vertices, settings.weld_tolerance_rel * max(extent, 1e-9))
+        remap, welded = weld_vertices(vertices, weld_tolerances(vertices, tris, settings.weld))
         wt = remap[tris] if len(tris) else np.zeros((0, 3), dtype=np.int64)
         n_w, n_t = len(welded), len(tris)
         graph.vertex_remap, graph.triangles = remap, wt
@@ -185,7 +192,9 @@ class RouteGraph:
         # Triangle edges, each once.
         corners = [vertices[tris[:, k]] for k in range(3)]
         double_area = np.linalg.norm(np.cross(corners[1] - corners[0], corners[2] - corners[0]), axis=1)
-        ok = (double_area > settings.area_epsilon_rel * max(extent, 1e-9) ** 2)
+        longest = np.max([np.linalg.norm(corners[k] - corners[k - 1], axis=1) for k in range(3)], axis=0) \
+            if len(tris) else np.zeros(0)
+        ok = double_area > settings.area_epsilon_rel * longest**2
         ok &= (wt[:, 0] != wt[:, 1]) & (wt[:, 1] != wt[:, 2]) & (wt[:, 2] != wt[:, 0])
         graph._centroid_ok = ok
         pairs = np.concatenate([wt[:, [0, 1]], wt[:, [1, 2]], wt[:, [2, 0]]])
@@ -193,11 +202,14 @@ class RouteGraph:
         keys = np.unique((lo * n_w + hi)[lo != hi])
         edge_u, edge_v = keys // max(n_w, 1), keys % max(n_w, 1)
         lengths = np.linalg.norm(welded[edge_u] - welded[edge_v], axis=1)
-        graph._smooth_step = settings.smooth_step_rel * (float(np.median(lengths)) if len(lengths) else 0.0)
+        median_edge = float(np.median(lengths)) if len(lengths) else 0.0
+        graph._smooth_step = settings.smooth_step_rel * median_edge
+        graph._edge_scale = median_edge
+        labels, _ = connected_components(wt, n_w)
 
         # Steiner points along long edges, chained along them and linked across their triangles.
         tri_edge = _triangle_edges(wt, keys, n_w)
-        s_count, s_offsets, s_pos = _steiner_points(welded, edge_u, edge_v, lengths, extent, settings)
+        s_count, s_offsets, s_pos = _steiner_points(welded, edge_u, edge_v, lengths, labels, settings)
         s_base = n_w + n_t
         su, sv = _steiner_links(wt, tri_edge, edge_u, edge_v, s_count, s_offsets, s_base, ok, n_w)
         graph._tri_edge, graph._steiner_offsets, graph._steiner_base = tri_edge, s_offsets, s_base
@@ -211,7 +223,6 @@ class RouteGraph:
         cw = np.linalg.norm(centroids[good].repeat(3, axis=0) - welded[cv], axis=1)
 
         # Bridges between separate pieces.
-        labels, _ = connected_components(wt, n_w)
         b_src, b_pos, b_tri = _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings)
         if len(s_pos):
             # Steiner points bridge too: a box's long bottom edge touches the floor all along, not only at
@@ -303,7 +314,7 @@ class RouteGraph:
         if nodes is None:
             return None
         polyline = np.concatenate([s_point[None], self.positions[nodes], g_point[None]])
-        polyline = _drop_repeats(polyline, 1e-3 * self._surface_tolerance)
+        polyline = _drop_repeats(polyline, 1e-3 * self._tolerance(polyline))
         if smooth and len(polyline) > 2:
             polyline = self._smooth(polyline)
         return polyline
@@ -315,7 +326,8 @@ class RouteGraph:
 
     def on_surface(self, point: np.ndarray) -> bool:
         """Whether ``point`` (3,) lies on the surface, within the float32 tolerance of the BVH."""
-        loc = self.bvh.find_nearest(Vector(_check_point(point, "point")), self._surface_tolerance)[0]
+        point = _check_point(point, "point")
+        loc = self.bvh.find_nearest(Vector(point), self._tolerance(point[None]))[0]
         return loc is not None
 
     # ------------------------------------------------------------------ internals
@@ -367,6 +379,15 @@ class RouteGraph:
         nodes.reverse()
         return nodes
 
+    def _tolerances(self, points: np.ndarray) -> np.ndarray:
+        """(K,) metres: how far from the surface each of ``points`` (K, 3) may be and still count as on it,
+        from its own coordinates (the BVH's float32 precision there) and the mesh's median edge length."""
+        return self.settings.surface_tolerance_rel * (np.abs(points).max(axis=1) + self._edge_scale)
+
+    def _tolerance(self, points: np.ndarray) -> float:
+        """The largest of :meth:`_tolerances` for ``points`` (K, 3), metres."""
+        return float(self._tolerances(points).max())
+
     def _segment_on_surface(self, a: np.ndarray, b: np.ndarray) -> bool:
         """Whether the straight segment ``a``–``b`` stays on the surface, tested at sample points."""
         length = float(np.linalg.norm(b - a))
@@ -375,7 +396,7 @@ class RouteGraph:
         n = max(2, math.ceil(length / self._smooth_step))
         if n > self.settings.smooth_samples_max:
             return False
-        find, tol = self.bvh.find_nearest, self._surface_tolerance
+        find, tol = self.bvh.find_nearest, self._tolerance(np.stack([a, b]))
         samples = (a + (b - a) * (np.arange(1, n) / n)[:, None]).tolist()
         return all(find(p, tol)[0] is not None for p in samples)
 
@@ -385,9 +406,10 @@ class RouteGraph:
         Segments of the route that leave the surface (bridges over gaps) are kept as they are: no
         shortcut spans them, however coarse the sampling.
         """
-        find, tol = self.bvh.find_nearest, self._surface_tolerance
-        midpoints = ((polyline[1:] + polyline[:-1]) / 2.0).tolist()
-        grounded = [find(p, tol)[0] is not None for p in midpoints]
+        find = self.bvh.find_nearest
+        midpoints = (polyline[1:] + polyline[:-1]) / 2.0
+        grounded = [find(p, tol)[0] is not None
+                    for p, tol in zip(midpoints.tolist(), self._tolerances(midpoints).tolist(), strict=True)]
         keep = [0]
         i, last = 0, len(polyline) - 1
         while i < last:
@@ -508,15 +530,23 @@ def _triangle_edges(wt: np.ndarray, keys: np.ndarray, n_w: int) -> np.ndarray:
     return out
 
 
-def _steiner_points(welded, edge_u, edge_v, lengths, extent, settings):
-    """Evenly spaced points inside long edges: (count per edge (E,), CSR offsets (E+1,), positions (S, 3))."""
+def _steiner_points(welded, edge_u, edge_v, lengths, labels, settings):
+    """Evenly spaced points inside long edges: (count per edge (E,), CSR offsets (E+1,), positions (S, 3)).
+
+    The spacing is a share of the bounding-box diagonal of each edge's connected piece (``labels`` (W,), the
+    component of each welded vertex): a far-away object does not make a room's walls count as short.
+    """
     n_edges = len(lengths)
     count = np.zeros(n_edges, dtype=np.int64)
-    spacing = settings.steiner_spacing_rel * extent
-    if spacing > 0.0 and settings.steiner_per_edge_max > 0 and n_edges:
+    if settings.steiner_spacing_rel > 0.0 and settings.steiner_per_edge_max > 0 and n_edges:
+        n_comp = int(labels.max()) + 1
+        low, high = np.full((n_comp, 3), np.inf), np.full((n_comp, 3), -np.inf)
+        np.minimum.at(low, labels, welded)
+        np.maximum.at(high, labels, welded)
+        spacing = settings.steiner_spacing_rel * np.linalg.norm(high - low, axis=1)[labels[edge_u]]
         long_edges = lengths > spacing
         for _ in range(64):
-            count[long_edges] = np.clip(np.ceil(lengths[long_edges] / spacing) - 1, 0,
+            count[long_edges] = np.clip(np.ceil(lengths[long_edges] / spacing[long_edges]) - 1, 0,
                                         settings.steiner_per_edge_max).astype(np.int64)
             total = int(count.sum())
             if total <= settings.steiner_budget:

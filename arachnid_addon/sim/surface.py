@@ -57,6 +57,17 @@ def _bvh_from_arrays(vertices: np.ndarray, triangles: np.ndarray) -> BVHTree:
             gc.enable()
 
 
+@dataclass(frozen=True)
+class SurfaceSettings:
+    """Tunables of :class:`Surface`.
+
+    degenerate_rel : a triangle whose doubled area is at most this times its longest edge squared (a height
+        under this share of that edge) has no area and is dropped.
+    """
+
+    degenerate_rel: float = 1e-12
+
+
 class Surface:
     """Triangles merged from all surface meshes, with a BVH and per-triangle normals.
 
@@ -64,9 +75,17 @@ class Surface:
     ----------
     vertices : (V, 3) float array, world space, metres.
     triangles : (T, 3) int array of vertex indices.
+    settings : :class:`SurfaceSettings`, defaults when None.
+
+    Attributes
+    ----------
+    vertices : (V, 3) float64 array.  triangles : (T', 3) int64 array, the triangles with area.
+    normals : (T', 3) unit face normals (winding order).  dropped : how many triangles had no area.
+    extent : metres, the largest side of the bounding box (informative: no tolerance depends on it).
     """
 
-    def __init__(self, vertices: np.ndarray, triangles: np.ndarray):
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, settings: SurfaceSettings | None = None):
+        self.settings = settings = settings or SurfaceSettings()
         vertices = np.asarray(vertices, dtype=np.float64)
         triangles = np.asarray(triangles, dtype=np.int64)
         if vertices.ndim != 2 or vertices.shape[1] != 3:
@@ -85,7 +104,12 @@ class Surface:
         cross[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
         area2 = np.sqrt(np.einsum("ij,ij->i", cross, cross))
         extent = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
-        keep = area2 > (1e-12 * max(extent, 1e-9) ** 2)
+        w = c - b
+        longest2 = np.maximum(np.maximum(np.einsum("ij,ij->i", u, u), np.einsum("ij,ij->i", v, v)),
+                              np.einsum("ij,ij->i", w, w))
+        # Degenerate relative to the triangle's own size (its height under 1e-12 of its longest edge), never
+        # the scene's: a far-away object must not make a finely modelled floor count as dust.
+        keep = area2 > self.settings.degenerate_rel * longest2
         self.dropped = int((~keep).sum())
         self.vertices = vertices
         self.triangles = triangles[keep]

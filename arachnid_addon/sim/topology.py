@@ -7,9 +7,13 @@ meshes of a million triangles. Positions are world-space metres; indices are int
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 
-__all__ = ["connected_components", "csr_gather", "triangle_rings", "union_find", "vertex_triangles", "weld_vertices"]
+__all__ = ["connected_components", "csr_gather", "triangle_rings", "union_find", "vertex_triangles", "weld_tolerances",
+           "weld_vertices", "WeldSettings"]
 
 # The eight grids offset by half a cell along each combination of axes used by ``weld_vertices``.
 _HALF_CELL_SHIFTS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)
@@ -95,7 +99,117 @@ def _grid_keys(cells: np.ndarray) -> np.ndarray:
     return inverse.ravel().astype(np.int64)
 
 
-def weld_vertices(vertices: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class WeldSettings:
+    """How far apart vertices may be and still be welded, judged at each vertex (see :func:`weld_tolerances`).
+
+    precision_rel : a vertex's position is trusted to this fraction of its largest coordinate (float32, as
+        Blender stores meshes, keeps about 6e-8; this allows some rounding by transforms on top).
+    edge_share : the tolerance never exceeds this share of the vertex's shortest edge, so distinct
+        vertices of a fine mesh are never merged.
+    """
+
+    precision_rel: float = 4e-6
+    edge_share: float = 0.01
+
+
+def weld_tolerances(vertices: np.ndarray, tris: np.ndarray, settings: WeldSettings | None = None) -> np.ndarray:
+    """(V,) weld tolerance of each vertex in metres, from its own coordinates and edges, never the scene's size.
+
+    ``precision_rel`` times the vertex's largest coordinate (or its shortest edge, near the origin), capped
+    at ``edge_share`` of its shortest edge with a length; a vertex on no such edge gets the first term.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array, metres.  tris : (T, 3) int array of vertex indices.
+    """
+    settings = settings or WeldSettings()
+    vertices = check_points(vertices)
+    tris = _check_tris(tris, len(vertices))
+    shortest = np.full(len(vertices), np.inf)
+    for k in range(3):
+        a, b = tris[:, k], tris[:, (k + 1) % 3]
+        length = np.linalg.norm(vertices[a] - vertices[b], axis=1)
+        has = length > 0.0
+        np.minimum.at(shortest, a[has], length[has])
+        np.minimum.at(shortest, b[has], length[has])
+    magnitude = np.abs(vertices).max(axis=1) if len(vertices) else np.zeros(0)
+    scale = np.maximum(magnitude, np.where(np.isfinite(shortest), shortest, 0.0))
+    return np.minimum(settings.precision_rel * scale, settings.edge_share * shortest)
+
+
+def _weld_roots(vertices: np.ndarray, tolerance: float) -> np.ndarray:
+    """(V,) a representative vertex of each vertex's weld group at one ``tolerance`` (see weld_vertices)."""
+    if tolerance == 0.0:
+        _, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
+        return first[inverse.ravel()]
+    scaled = vertices / tolerance
+    if np.abs(scaled).max() >= 2.0**60:
+        raise ValueError(f"tolerance {tolerance} is too small for coordinates of {np.abs(vertices).max()}")
+    fine = np.floor(scaled).astype(np.int64)  # cells of `tolerance`; each coarse grid is a union of them
+    fine_keys = _grid_keys(fine)
+    _, rep, fine_of = np.unique(fine_keys, return_index=True, return_inverse=True)
+    fine_of = fine_of.ravel()
+    fine_cells = fine[rep]
+    n_fine = len(rep)
+    us, vs = [], []
+    # (fine + shift) // 2 is the grid of 2*tolerance offset by shift / 2: each axis halved once per
+    # shift (0 or 1), then the eight grids' keys packed from those halves.
+    halves = [[(fine_cells[:, a] + s) // 2 for s in (0, 1)] for a in range(3)]
+    low = [h[0].min() for h in halves]
+    span = [int(h[1].max() - lo) + 1 for h, lo in zip(halves, low, strict=True)]
+    packable = float(span[0]) * float(span[1]) * float(span[2]) < _PACKABLE_CELLS
+    for shift in _HALF_CELL_SHIFTS:
+        hx, hy, hz = (halves[a][int(shift[a])] for a in range(3))
+        if packable:
+            coarse = ((hx - low[0]) * span[1] + (hy - low[1])) * span[2] + (hz - low[2])
+        else:
+            coarse = _grid_keys(np.stack([hx, hy, hz], axis=1))
+        _, coarse_of = np.unique(coarse, return_inverse=True)
+        coarse_of = coarse_of.ravel()
+        member = np.empty(coarse_of.max() + 1, dtype=np.int64)
+        member[coarse_of] = np.arange(n_fine)  # one fine cell per coarse cell; which one does not matter
+        us.append(np.arange(n_fine))
+        vs.append(member[coarse_of])
+    fine_root = union_find(n_fine, np.concatenate(us), np.concatenate(vs))
+    return rep[fine_root][fine_of]
+
+
+def _weld_levels(vertices: np.ndarray, tolerance: np.ndarray) -> np.ndarray:
+    """(V,) weld group representatives for per-vertex ``tolerance`` (V,) (see weld_vertices).
+
+    Every finer level's grid cells lie inside a cell of the coarsest level's grids, so groups only ever
+    split going finer: the coarsest grid runs over all vertices, the finer levels only over the vertices
+    it did not leave alone (on a welded mesh, just the seams).
+    """
+    n = len(vertices)
+    positive = tolerance > 0.0
+    level = np.full(n, np.iinfo(np.int64).min, dtype=np.int64)
+    level[positive] = np.floor(np.log2(tolerance[positive]) / 2.0).astype(np.int64)
+    # No finer than float64 resolves at the largest coordinate (a grid finer than that cannot be built):
+    # 2**-48 of it, far below any float32 mesh's precision.
+    finest = int(np.floor((math.log2(max(float(np.abs(vertices).max()), 1e-300)) - 48.0) / 2.0))
+    level[positive] = np.maximum(level[positive], finest)
+    roots = np.arange(n, dtype=np.int64)
+    if not positive.any():
+        return _weld_roots(vertices, 0.0)
+    top = _weld_roots(vertices, 4.0 ** int(level.max()))
+    crowded = np.flatnonzero(np.bincount(top, minlength=n)[top] > 1)
+    if crowded.size == 0:
+        return roots
+    sub, sub_level = vertices[crowded], level[crowded]
+    # Exact duplicates always merge; then one grid per level over the vertices reaching it.
+    us, vs = [np.arange(len(sub))], [_weld_roots(sub, 0.0)]
+    for lv in np.unique(sub_level[sub_level > np.iinfo(np.int64).min]).tolist():
+        members = np.flatnonzero(sub_level >= lv)
+        if len(members) > 1:
+            us.append(members)
+            vs.append(members[_weld_roots(sub[members], 4.0**lv)])
+    roots[crowded] = crowded[union_find(len(sub), np.concatenate(us), np.concatenate(vs))]
+    return roots
+
+
+def weld_vertices(vertices: np.ndarray, tolerance) -> tuple[np.ndarray, np.ndarray]:
     """Merge coincident vertices (UV seams of primitives, objects that share positions).
 
     Positions are snapped to a grid of ``tolerance`` cells; vertices are merged when they share a cell of
@@ -104,10 +218,14 @@ def weld_vertices(vertices: np.ndarray, tolerance: float) -> tuple[np.ndarray, n
     lie between them, and vertices in no common cell (more than ``2 * sqrt(3) * tolerance`` apart) only
     merge through a chain of close vertices. ``tolerance == 0`` merges exactly equal positions only.
 
+    A per-vertex ``tolerance`` (V,) (as from :func:`weld_tolerances`) is rounded down to a power of 4 and
+    each pair of vertices is judged at the smaller of their two: every level's grid runs over the vertices
+    whose tolerance reaches it, so a fine mesh is welded at its own precision beside a coarse one.
+
     Parameters
     ----------
     vertices : (V, 3) float array, metres.
-    tolerance : merge distance in metres, ``>= 0``.
+    tolerance : merge distance in metres, ``>= 0``: one for all vertices, or (V,) one per vertex.
 
     Returns
     -------
@@ -117,46 +235,15 @@ def weld_vertices(vertices: np.ndarray, tolerance: float) -> tuple[np.ndarray, n
         input position, so welded vertices stay on the surface).
     """
     vertices = check_points(vertices)
-    tolerance = float(tolerance)
-    if not np.isfinite(tolerance) or tolerance < 0.0:
-        raise ValueError(f"tolerance must be a finite distance >= 0, got {tolerance}")
+    tolerance = np.asarray(tolerance, dtype=np.float64)
     n = len(vertices)
+    if tolerance.ndim == 1 and tolerance.shape != (n,):
+        raise ValueError(f"tolerance must be a scalar or have shape ({n},), got {tolerance.shape}")
+    if tolerance.ndim > 1 or not np.all(np.isfinite(tolerance)) or np.any(tolerance < 0.0):
+        raise ValueError(f"tolerance must be finite distances >= 0, got {tolerance if tolerance.size < 8 else '...'}")
     if n == 0:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
-    if tolerance == 0.0:
-        _, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
-        roots = first[inverse.ravel()]
-    else:
-        scaled = vertices / tolerance
-        if np.abs(scaled).max() >= 2.0**60:
-            raise ValueError(f"tolerance {tolerance} is too small for coordinates of {np.abs(vertices).max()}")
-        fine = np.floor(scaled).astype(np.int64)  # cells of `tolerance`; each coarse grid is a union of them
-        fine_keys = _grid_keys(fine)
-        _, rep, fine_of = np.unique(fine_keys, return_index=True, return_inverse=True)
-        fine_of = fine_of.ravel()
-        fine_cells = fine[rep]
-        n_fine = len(rep)
-        us, vs = [], []
-        # (fine + shift) // 2 is the grid of 2*tolerance offset by shift / 2: each axis halved once per
-        # shift (0 or 1), then the eight grids' keys packed from those halves.
-        halves = [[(fine_cells[:, a] + s) // 2 for s in (0, 1)] for a in range(3)]
-        low = [h[0].min() for h in halves]
-        span = [int(h[1].max() - lo) + 1 for h, lo in zip(halves, low, strict=True)]
-        packable = float(span[0]) * float(span[1]) * float(span[2]) < _PACKABLE_CELLS
-        for shift in _HALF_CELL_SHIFTS:
-            hx, hy, hz = (halves[a][int(shift[a])] for a in range(3))
-            if packable:
-                coarse = ((hx - low[0]) * span[1] + (hy - low[1])) * span[2] + (hz - low[2])
-            else:
-                coarse = _grid_keys(np.stack([hx, hy, hz], axis=1))
-            _, coarse_of = np.unique(coarse, return_inverse=True)
-            coarse_of = coarse_of.ravel()
-            member = np.empty(coarse_of.max() + 1, dtype=np.int64)
-            member[coarse_of] = np.arange(n_fine)  # one fine cell per coarse cell; which one does not matter
-            us.append(np.arange(n_fine))
-            vs.append(member[coarse_of])
-        fine_root = union_find(n_fine, np.concatenate(us), np.concatenate(vs))
-        roots = fine_root[fine_of]
+    roots = _weld_roots(vertices, float(tolerance)) if tolerance.ndim == 0 else _weld_levels(vertices, tolerance)
     # Number the groups by their first input vertex.
     labels, n_groups = _compact(roots)
     first = np.full(n_groups, n, dtype=np.int64)
