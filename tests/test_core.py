@@ -343,7 +343,7 @@ def test_baked_quaternions_are_the_posed_rotations_and_interpolate_the_short_way
     on the same side (q and -q are one rotation; opposite signs would make a key interpolate the long way)."""
     from arachnid_addon.sim.pose import PoseMapper
 
-    _world, spider, records, _fig = walk(SCENES["cube_outside"], frames=120)
+    _world, spider, records, _fig = walk(SCENES["cube_outside"])  # over the edge and down: joints turn past half a turn
     mapper = PoseMapper(spider.skeleton, np.eye(4))
     locs, quats, eulers = mapper.bake(records)
     for f in (0, 37, 119):

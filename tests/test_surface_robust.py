@@ -121,3 +121,89 @@ def test_a_far_away_object_does_not_change_how_a_fine_floor_is_judged():
     ups = np.array([r.frame[:, 2] for r in records])
     assert np.abs(origins[:, 2]).max() < 0.01 * span and ups[:, 2].min() > 0.99, "the spider left the floor"
     assert np.linalg.norm(origins[-1] - goal) < 0.2 * span, f"ended {origins[-1]}, not at {goal}"
+
+
+# ---------------------------------------------------------------------------------------------- exact ties
+
+def _tie_starts() -> dict:
+    """Surfaces with a start exactly on a vertex many triangles share: (vertices, triangles, start) by name."""
+    sphere_v, sphere_t = scenes._uv_sphere(2.0)
+    cube_v, cube_t = scenes._box(np.array([1.5, 1.5, 1.5]))
+    terrain = scenes.noise_terrain(1.0, resolution=24)
+    centre = terrain.vertices[np.argmin(np.linalg.norm(terrain.vertices[:, :2], axis=1))]
+    return {"sphere_pole": (sphere_v, sphere_t, np.array([0.0, 0.0, 2.0])),
+            "cube_corner": (cube_v, cube_t, np.array([1.5, 1.5, 1.5])),
+            "grid_vertex": (terrain.vertices, terrain.triangles, centre)}
+
+
+def _wander_digest(world: World, start: np.ndarray) -> str:
+    """SHA-256 of every recorded number of a 2 s wander (span 1 m, speed 1 m/s, seed 1, 24 fps) from ``start``."""
+    import hashlib
+
+    spider = Spider(SpiderParams(span=1.0, speed=1.0, seed=1))
+    digest = hashlib.sha256()
+    for r in simulate(world, [spider], [start], 48, FPS)[0]:
+        for value in (r.origin, r.frame, r.angles, r.abdomen_pitch, r.palps, r.contact):
+            digest.update(np.ascontiguousarray(value).tobytes())
+    return digest.hexdigest()
+
+
+class _OtherTie:
+    """A BVH that answers every query with the highest-indexed of the triangles tied for it, as Blender's
+    BVH may do in another process (it returns any one of them)."""
+
+    def __init__(self, surface):
+        self.bvh, self.surface = surface.bvh, surface
+        self.find_nearest_range = self.bvh.find_nearest_range
+
+    def find_nearest(self, point, distance=None):
+        found = self.bvh.find_nearest(point) if distance is None else self.bvh.find_nearest(point, distance)
+        if found[0] is None:
+            return found
+        tied = [e for e in self.bvh.find_nearest_range(point, found[3] + 1e-6) if e[3] <= found[3] + 1e-7]
+        return max(tied, key=lambda e: e[2]) if tied else found
+
+    def ray_cast(self, origin, direction, distance=None):
+        from mathutils import Vector
+        from mathutils.geometry import intersect_ray_tri
+
+        found = self.bvh.ray_cast(origin, direction) if distance is None else \
+            self.bvh.ray_cast(origin, direction, distance)
+        if found[0] is None:
+            return found
+        best = found
+        for _co, normal, index, _d in self.bvh.find_nearest_range(found[0], 1e-6):
+            corners = [Vector(p) for p in self.surface.vertices[self.surface.triangles[index]].tolist()]
+            hit = intersect_ray_tri(*corners, direction, origin, False)
+            if hit is not None and abs((hit - origin).length - found[3]) <= 1e-7 and index > best[2]:
+                best = (hit, normal, index, (hit - origin).length)
+        return best
+
+
+@pytest.mark.parametrize("name", ["sphere_pole", "cube_corner", "grid_vertex"])
+def test_a_walk_does_not_depend_on_which_tied_triangle_the_bvh_returns(name):
+    """Started exactly on a vertex (the pole of a UV sphere, shared by 32 triangles; a cube's corner; a
+    grid vertex) and wandering on, the spider walks bit for bit the same whether the BVH answers each tied
+    query with the lowest- or the highest-indexed triangle (which one it returns differs between processes)."""
+    from arachnid_addon.sim.orientation import PolygonTracker
+    from arachnid_addon.sim.surface import Surface
+
+    vertices, triangles, start = _tie_starts()[name]
+    plain = World.build(vertices, triangles)
+    other = Surface(vertices, triangles, bvh=_OtherTie(plain.surface))
+    assert _wander_digest(World(other, PolygonTracker(other)), start) == _wander_digest(plain, start)
+
+
+def test_the_same_scene_walks_the_same_in_two_fresh_processes():
+    """Every recorded number of the three tied starts' wanders agrees between two new Python processes."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = ("import bpy\nfrom tests.test_surface_robust import _tie_starts, _wander_digest\n"
+              "from arachnid_addon.sim.spider import World\n"
+              "for v, t, s in _tie_starts().values():\n    print(_wander_digest(World.build(v, t), s))\n")
+    root = Path(__file__).resolve().parents[1]
+    runs = [subprocess.run([sys.executable, "-c", script], cwd=root, capture_output=True, text=True, timeout=300,
+                           check=True).stdout.split() for _ in range(2)]
+    assert len(runs[0]) == 3 and runs[0] == runs[1]

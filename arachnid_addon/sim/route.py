@@ -24,6 +24,7 @@ import numpy as np
 from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
+from .surface import TieBreaker
 from .topology import (
     WeldSettings,
     check_points,
@@ -126,6 +127,7 @@ class RouteGraph:
         self.bridge_triangle = np.zeros(0, dtype=np.int64)
         self.bridge_source = np.zeros(0, dtype=np.int64)
         self.bvh: BVHTree | None = None
+        self._ties: TieBreaker | None = None
         self.reach = 0.0
         self.settings = RouteSettings()
         self._centroid_ok = np.zeros(0, dtype=bool)
@@ -182,6 +184,7 @@ class RouteGraph:
         if bvh is None:
             bvh = BVHTree.FromPolygons(vertices.tolist(), tris.tolist(), all_triangles=True)
         graph.bvh = bvh
+        graph._ties = TieBreaker(vertices, tris, bvh)  # the start and goal triangles, whichever tie the BVH picks
 
         remap, welded = weld_vertices(vertices, weld_tolerances(vertices, tris, settings.weld))
         wt = remap[tris] if len(tris) else np.zeros((0, 3), dtype=np.int64)
@@ -266,7 +269,7 @@ class RouteGraph:
         point = _check_point(point, "point")
         if self.n_triangles == 0:
             return None
-        loc, _normal, index, _dist = self.bvh.find_nearest(Vector(point))
+        loc, _normal, index, _dist = self._ties.find_nearest(Vector(point))
         if loc is None:
             return None
         if not 0 <= index < self.n_triangles:
@@ -483,8 +486,9 @@ def _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings, poin
             if tri_ids.size == 0:
                 continue
             used, local = np.unique(tris[tri_ids], return_inverse=True)
-            tree = BVHTree.FromPolygons(vertices[used].tolist(), local.reshape(-1, 3).tolist(), all_triangles=True)
-            find = tree.find_nearest
+            local = local.reshape(-1, 3)
+            tree = BVHTree.FromPolygons(vertices[used].tolist(), local.tolist(), all_triangles=True)
+            find = TieBreaker(vertices[used], local, tree).find_nearest  # the bridge's triangle, whichever tie
             hit_v, hit_pos, hit_tri, hit_d = [], [], [], []
             for vert, p in zip(cand.tolist(), points[cand].tolist(), strict=True):
                 loc, _normal, index, dist = find(p, reach)
@@ -502,19 +506,22 @@ def _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings, poin
                 best_tri[hv] = tri_ids[np.asarray(hit_tri, dtype=np.int64)[better]]
     else:
         comp_of_tri = tri_comp.tolist()
+        ties = TieBreaker(vertices, tris, bvh)
         comp_of_vertex = point_labels.tolist()
         find_range = bvh.find_nearest_range
         cand = np.flatnonzero(on_tri)
         for vert, p in zip(cand.tolist(), points[cand].tolist(), strict=True):
             own = comp_of_vertex[vert]
-            found, found_d = None, reach
-            for loc, _normal, index, dist in find_range(p, reach):
-                if dist <= found_d and comp_of_tri[index] != own:
-                    found, found_d = (loc, index), dist
-            if found is not None:
-                best_d[vert] = found_d
-                best_pos[vert] = found[0][:]
-                best_tri[vert] = found[1]
+            near = [entry for entry in find_range(p, reach) if comp_of_tri[entry[2]] != own]
+            if near:
+                # Ties (a vertex over another piece's shared edge or vertex) go to the lowest triangle index,
+                # whichever order the BVH lists them in.
+                first = min(near, key=lambda e: e[3])
+                closest = first[3] + ties.tolerance(first[2])
+                loc, _normal, index, dist = min((e for e in near if e[3] <= closest), key=lambda e: e[2])
+                best_d[vert] = dist
+                best_pos[vert] = loc[:]
+                best_tri[vert] = index
     src = np.flatnonzero(best_tri >= 0)
     return src, best_pos[src], best_tri[src]
 

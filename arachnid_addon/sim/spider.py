@@ -743,7 +743,7 @@ def _abdomen_clear(world: World, spider: Spider, state: SpiderState, pitch: floa
             dy, dz = y - pivot_y, z - pivot_z
             point = origin + axes[1] * (pivot_y + c * dy - s * dz) + axes[2] * (pivot_z + s * dy + c * dz)
             world.surface.ray_count += 1
-            loc, face, _index, dist = world.surface.bvh.find_nearest(point, 2.0 * clearance)
+            loc, face, _index, dist = world.surface.ties.find_nearest(point, 2.0 * clearance)
             if loc is None:
                 continue
             # Inside when on the other side of the nearest face than the body centre, or too close.

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 from mathutils import Vector
 from mathutils.bvhtree import BVHTree
-from mathutils.geometry import intersect_point_line
+from mathutils.geometry import intersect_point_line, intersect_point_tri, intersect_ray_tri
 from mathutils.kdtree import KDTree
 
 
@@ -63,9 +63,112 @@ class SurfaceSettings:
 
     degenerate_rel : a triangle whose doubled area is at most this times its longest edge squared (a height
         under this share of that edge) has no area and is dropped.
+    tie_rel : BVH answers this close to a triangle's border, as a share of the triangle's longest edge plus
+        its largest coordinate (the BVH's float32 precision there), may be tied with a neighbour's (see
+        :class:`TieBreaker`).
     """
 
     degenerate_rel: float = 1e-12
+    tie_rel: float = 1e-6
+
+
+class TieBreaker:
+    """BVH queries whose answers do not depend on which of several exactly tied triangles the BVH returns.
+
+    Blender's BVH returns any one of the triangles tied for a query (all those sharing the vertex a
+    nearest-point query lands on, both sides of an edge a ray hits), and which one differs from one
+    process to the next. Wherever an answer lies within ``tie_rel`` of its triangle's border (one
+    containment test against the triangle shrunk by that much, cached per triangle: interior answers cost
+    nothing more), the triangles near the answer are gathered with a range query and the lowest-indexed of
+    those tied for it is answered instead: its own point, face normal and distance, computed from that
+    triangle alone. Ties between triangles that do not touch (a point exactly midway between a floor and
+    a ceiling, coplanar overlapping faces) are not resolved.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array, metres.  triangles : (T, 3) int array; BVH polygon ``i`` is ``triangles[i]``.
+    bvh : the BVH of exactly those triangles (``find_nearest``, ``ray_cast``, ``find_nearest_range``).
+    tie_rel : see :class:`SurfaceSettings`.
+    """
+
+    _CACHE = 200_000  # cached shrunk triangles, beyond which the cache starts again
+
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, bvh, tie_rel: float = 1e-6):
+        self.vertices = np.asarray(vertices, dtype=np.float64)
+        self.triangles = np.asarray(triangles, dtype=np.int64)
+        if self.triangles.ndim != 2 or self.triangles.shape[1] != 3:
+            raise ValueError(f"triangles must have shape (T, 3), got {self.triangles.shape}")
+        self.bvh = bvh
+        self.tie_rel = float(tie_rel)
+        self._inner: dict[int, tuple] = {}
+
+    def _shrunk(self, index: int) -> tuple:
+        """(a, b, c, tolerance): triangle ``index`` moved at least ``tolerance`` metres in from every edge."""
+        found = self._inner.get(index)
+        if found is None:
+            # Plain floats: a handful of numbers, where numpy's per-call cost would dominate.
+            (ax, ay, az), (bx, by, bz), (cx, cy, cz) = self.vertices[self.triangles[index]].tolist()
+            ux, uy, uz, vx, vy, vz = bx - ax, by - ay, bz - az, cx - ax, cy - ay, cz - az
+            longest = math.sqrt(max(ux * ux + uy * uy + uz * uz, vx * vx + vy * vy + vz * vz,
+                                    (cx - bx) ** 2 + (cy - by) ** 2 + (cz - bz) ** 2))
+            tol = self.tie_rel * (longest + max(abs(ax), abs(ay), abs(az), abs(bx), abs(by), abs(bz), abs(cx),
+                                                abs(cy), abs(cz)))
+            area2 = math.sqrt((uy * vz - uz * vy) ** 2 + (uz * vx - ux * vz) ** 2 + (ux * vy - uy * vx) ** 2)
+            lowest = area2 / max(longest, 1e-300)  # the smallest height
+            # Moving each corner a share f toward the centroid moves edge k in by f * h_k / 3.
+            f = min(1.0, 3.0 * tol / max(lowest, 1e-300))
+            mx, my, mz = (ax + bx + cx) / 3.0, (ay + by + cy) / 3.0, (az + bz + cz) / 3.0
+            if len(self._inner) > self._CACHE:
+                self._inner.clear()
+            found = self._inner[index] = (
+                Vector((ax + (mx - ax) * f, ay + (my - ay) * f, az + (mz - az) * f)),
+                Vector((bx + (mx - bx) * f, by + (my - by) * f, bz + (mz - bz) * f)),
+                Vector((cx + (mx - cx) * f, cy + (my - cy) * f, cz + (mz - cz) * f)), tol)
+        return found
+
+    def tolerance(self, index: int) -> float:
+        """Metres: how close to triangle ``index``'s border (or to its distance) answers count as tied."""
+        return self._shrunk(index)[3]
+
+    def find_nearest(self, point: Vector, distance: float | None = None) -> tuple:
+        """``BVHTree.find_nearest``'s (location, face normal, index, distance), or Nones; canonical among ties."""
+        found = self.bvh.find_nearest(point) if distance is None else self.bvh.find_nearest(point, distance)
+        loc = found[0]
+        if loc is None:
+            return found
+        a, b, c, tol = self._shrunk(found[2])
+        if intersect_point_tri(loc, a, b, c) is not None:
+            return found  # well inside its triangle: nothing else touches it there
+        near = self.bvh.find_nearest_range(point, found[3] + tol)
+        if not near:
+            return found
+        reach = min(entry[3] for entry in near) + tol
+        return min((entry for entry in near if entry[3] <= reach), key=lambda entry: entry[2])
+
+    def ray_cast(self, origin: Vector, direction: Vector, distance: float | None = None) -> tuple:
+        """``BVHTree.ray_cast``'s (location, face normal, index, distance), or Nones; canonical among ties
+        (the triangles touching the hit whose planes the ray meets at the same distance)."""
+        found = self.bvh.ray_cast(origin, direction) if distance is None else \
+            self.bvh.ray_cast(origin, direction, distance)
+        loc = found[0]
+        if loc is None:
+            return found
+        a, b, c, tol = self._shrunk(found[2])
+        if intersect_point_tri(loc, a, b, c) is not None:
+            return found
+        best = None
+        for _co, normal, index, _dist in self.bvh.find_nearest_range(loc, tol):
+            if best is not None and index > best[2]:
+                continue
+            corners = self.vertices[self.triangles[index]].tolist()
+            hit = intersect_ray_tri(Vector(corners[0]), Vector(corners[1]), Vector(corners[2]), direction, origin,
+                                    False)
+            if hit is None:
+                continue
+            dist = (hit - origin).length
+            if abs(dist - found[3]) <= tol:
+                best = (hit, normal, index, dist)
+        return found if best is None else best
 
 
 class Surface:
@@ -76,6 +179,10 @@ class Surface:
     vertices : (V, 3) float array, world space, metres.
     triangles : (T, 3) int array of vertex indices.
     settings : :class:`SurfaceSettings`, defaults when None.
+    bvh : a BVH of the triangles with area, in order (as ``BVHTree.FromPolygons``); built here when None.
+
+    Queries go through :class:`TieBreaker` (``ties``): no answer depends on which of several exactly tied
+    triangles the BVH happens to return.
 
     Attributes
     ----------
@@ -84,7 +191,8 @@ class Surface:
     extent : metres, the largest side of the bounding box (informative: no tolerance depends on it).
     """
 
-    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, settings: SurfaceSettings | None = None):
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, settings: SurfaceSettings | None = None,
+                 bvh=None):
         self.settings = settings = settings or SurfaceSettings()
         vertices = np.asarray(vertices, dtype=np.float64)
         triangles = np.asarray(triangles, dtype=np.int64)
@@ -117,7 +225,8 @@ class Surface:
             raise ValueError("the surface has no triangles with area")
         self.normals = cross[keep] / area2[keep, None]
         self.extent = extent
-        self.bvh = _bvh_from_arrays(vertices, self.triangles)
+        self.bvh = _bvh_from_arrays(vertices, self.triangles) if bvh is None else bvh
+        self.ties = TieBreaker(vertices, self.triangles, self.bvh, settings.tie_rel)
         self.ray_count = 0
 
     @property
@@ -140,20 +249,19 @@ class Surface:
         """
         self.ray_count += 1
         origin = Vector(origin)
-        return self._hit(self.bvh.ray_cast(origin, Vector(direction), distance), origin)
+        return self._hit(self.ties.ray_cast(origin, Vector(direction), distance), origin)
 
     def nearest(self, point, distance: float | None = None) -> Hit | None:
         """Nearest surface point to ``point`` (3,), within ``distance`` metres if given."""
         self.ray_count += 1
         point = Vector(point)
-        found = self.bvh.find_nearest(point) if distance is None else self.bvh.find_nearest(point, distance)
-        return self._hit(found, point)
+        return self._hit(self.ties.find_nearest(point, distance), point)
 
     def cast(self, origin: Vector, direction: Vector, distance: float) -> Hit | None:
         """:meth:`ray` on mathutils Vectors, for the per-leg hot paths: the Hit's point and normal are
         Vectors too (the normal is the BVH's single-precision face normal, turned to face ``origin``)."""
         self.ray_count += 1
-        loc, face, index, dist = self.bvh.ray_cast(origin, direction, distance)
+        loc, face, index, dist = self.ties.ray_cast(origin, direction, distance)
         if loc is None:
             return None
         return Hit(loc, face if (origin - loc).dot(face) >= 0.0 else -face, index, dist)
@@ -299,7 +407,7 @@ class Walker:
         radius = self.radius
         for _ in range(iterations):
             surface.ray_count += 1
-            loc, face, index, dist = surface.bvh.find_nearest(self.center, 2.0 * radius)
+            loc, face, index, dist = surface.ties.find_nearest(self.center, 2.0 * radius)
             if loc is None:
                 return
             offset = self.center - loc
@@ -331,9 +439,9 @@ class Walker:
         radius = self.radius
         surface.ray_count += 2
         if surface.bvh.ray_cast(self.center, d, distance + 1e-3 * radius)[0] is not None:
-            return False
+            return False  # (only whether it hits: which triangle does not matter)
         target = self.center + d * distance
-        loc, _normal, _index, dist = surface.bvh.find_nearest(target, 2.0 * radius + distance)
+        loc, _normal, _index, dist = surface.ties.find_nearest(target, 2.0 * radius + distance)
         if loc is None or abs(dist - radius) > 0.2 * radius:
             return False
         new_n = (target - loc) / dist
@@ -366,7 +474,7 @@ class Walker:
         sin_roll = math.sin(max_roll) if max_roll is not None else 2.0
         cos_roll = math.cos(max_roll) if max_roll is not None else -2.0
         center = self.center
-        ray_cast, find_nearest = surface.bvh.ray_cast, surface.bvh.find_nearest
+        ray_cast, find_nearest = surface.ties.ray_cast, surface.ties.find_nearest
         normals = surface.normals
         while remaining > 1e-12:
             step = min(step_len, remaining)
