@@ -937,10 +937,14 @@ def check_keys(rig, frames: tuple[int, int]) -> list[dict]:
                 break
         co = np.empty(2 * n, dtype=np.float32)
         fc.keyframe_points.foreach_get("co", co)
-        lo, hi = min(lo, float(co[0::2].min())), max(hi, float(co[0::2].max()))
+        lo = min(lo, float(co[0::2].min()))
+        if n > 1:  # a channel constant throughout is one key at the first frame (keys._fill_fcurve)
+            hi = max(hi, float(co[0::2].max()))
     failures = []
     if bad:
         failures.append({"kind": "nan", "detail": f"{rig.name}: {len(bad)} fcurves not finite, e.g. {bad[0]}"})
+    if hi == -math.inf:
+        hi = float(frames[1])  # nothing moved (speed 0, one frame): no channel shows the last frame
     if (lo, hi) != (float(frames[0]), float(frames[1])):
         failures.append({"kind": "frame_range", "detail": f"{rig.name}: keys span {lo:g}..{hi:g}, bake asked "
                                                           f"{frames[0]}..{frames[1]}"})
