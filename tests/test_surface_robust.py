@@ -207,3 +207,49 @@ def test_the_same_scene_walks_the_same_in_two_fresh_processes():
     runs = [subprocess.run([sys.executable, "-c", script], cwd=root, capture_output=True, text=True, timeout=300,
                            check=True).stdout.split() for _ in range(2)]
     assert len(runs[0]) == 3 and runs[0] == runs[1]
+
+
+# ---------------------------------------------------------------------------------------------- the parts
+
+def test_border_index_finds_the_exact_nearest_border_point_with_a_bounded_number_of_pieces():
+    """Against brute force over seeded random segments from 1 mm to 100 m long: the same nearest point and
+    distance within the radius (None beyond it), from at most 16 pieces per segment."""
+    from arachnid_addon.sim.surface import Borders
+
+    rng = np.random.default_rng(3)
+    starts = rng.uniform(-5.0, 5.0, (60, 3))
+    ends = starts + rng.normal(size=(60, 3)) * 10.0 ** rng.uniform(-3.0, 2.0, (60, 1))
+    borders = Borders(starts, ends, 0.05)
+    assert borders.n_pieces <= 16 * len(starts)
+    d = ends - starts
+    for point in rng.uniform(-6.0, 6.0, (300, 3)):
+        t = np.clip(np.einsum("ij,ij->i", point - starts, d) / np.einsum("ij,ij->i", d, d), 0.0, 1.0)
+        closest = starts + d * t[:, None]
+        gaps = np.linalg.norm(closest - point, axis=1)
+        radius = float(np.sort(gaps)[2])  # the third nearest segment is exactly at the radius
+        found = borders.nearest(point, radius)
+        assert found is not None
+        np.testing.assert_allclose(found[1], gaps.min(), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(np.array(found[0]), closest[np.argmin(gaps)], atol=1e-5)
+        assert borders.nearest(point, 0.999 * gaps.min()) is None
+
+
+def test_per_vertex_weld_tolerances_weld_a_fine_mesh_and_a_coarse_one_each_at_its_own_precision():
+    """Two vertices 1 um apart on a 5 mm grid stay apart; two 1 mm apart on a 10 km-away 100 m grid merge:
+    a single scene-wide tolerance cannot do both."""
+    from arachnid_addon.sim.topology import weld_tolerances, weld_vertices
+
+    def two_triangles(origin, size, gap):
+        """Two triangles side by side whose facing corners are ``gap`` apart (vertices 2 and 3)."""
+        corners = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 1, 0], [2, 0, 0], [2, 1, 0]]) * size
+        corners[3, 0] += gap
+        return corners + origin
+
+    vertices = np.concatenate([two_triangles((0.0, 0.0, 0.0), 0.005, 1e-6),
+                               two_triangles((1e4, 0.0, 0.0), 100.0, 1e-3)])
+    tris = np.array([[0, 1, 2], [3, 4, 5]])
+    tris = np.concatenate([tris, tris + 6])
+    remap, welded = weld_vertices(vertices, weld_tolerances(vertices, tris))
+    assert remap[2] != remap[3], "1 um on a 5 mm mesh is a real gap"
+    assert remap[8] == remap[9], "1 mm at 10 km is float32 rounding"
+    assert len(welded) == 11
