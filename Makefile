@@ -40,6 +40,7 @@ smoke42: $(VENV)/.ready $(VENV42)/.ready
 bench: $(VENV)/.ready
 	$(PY) tools/build_zip.py --out $(OUT)
 	$(PY) bench/run.py --out $(OUT)/bench
+	$(PY) bench/fuzz.py --cases 500 --seed 0 --out $(OUT)/fuzz
 
 clean:
 	rm -rf $(OUT)
