@@ -194,18 +194,61 @@ def test_a_walk_does_not_depend_on_which_tied_triangle_the_bvh_returns(name):
     assert _wander_digest(World(other, PolygonTracker(other)), start) == _wander_digest(plain, start)
 
 
-def test_the_same_scene_walks_the_same_in_two_fresh_processes():
-    """Every recorded number of the three tied starts' wanders agrees between two new Python processes."""
+@pytest.mark.parametrize("name", ["sphere_pole", "cube_corner", "grid_vertex"])
+def test_a_walk_does_not_depend_on_the_order_the_triangles_are_listed_in(name):
+    """The same triangles in another order, each starting from another corner (Blender lists a mesh's loop
+    triangles so, differently in every process), walk bit for bit the same."""
+    vertices, triangles, start = _tie_starts()[name]
+    rng = np.random.default_rng(7)
+    shuffled = np.roll(triangles[rng.permutation(len(triangles))], 1, axis=1)
+    assert _wander_digest(World.build(vertices, shuffled), start) == \
+        _wander_digest(World.build(vertices, triangles), start)
+
+
+_BLENDER_SPHERE = """
+import bpy
+import numpy as np
+from arachnid_addon.sim.spider import World
+from tests.test_surface_robust import _wander_digest
+
+bpy.ops.wm.read_homefile(use_empty=True)
+bpy.ops.mesh.primitive_uv_sphere_add(segments=48, ring_count=24, radius=2.0)
+mesh = bpy.context.active_object.data
+mesh.calc_loop_triangles()
+co = np.empty(3 * len(mesh.vertices))
+mesh.vertices.foreach_get("co", co)
+tri = np.empty(3 * len(mesh.loop_triangles), dtype=np.int64)
+mesh.loop_triangles.foreach_get("vertices", tri)
+co, tri = co.reshape(-1, 3), tri.reshape(-1, 3)
+print(_wander_digest(World.build(co, tri), co[np.argmax(co[:, 2])]))
+"""
+
+
+def _fresh_runs(script: str, runs: int) -> list[list[str]]:
+    """What ``script`` prints, split in words, in each of ``runs`` new Python processes (run from the repo)."""
     import subprocess
     import sys
     from pathlib import Path
 
+    root = Path(__file__).resolve().parents[1]
+    return [subprocess.run([sys.executable, "-c", script], cwd=root, capture_output=True, text=True, timeout=300,
+                           check=True).stdout.split() for _ in range(runs)]
+
+
+def test_a_blender_uv_sphere_walks_the_same_from_its_pole_in_every_fresh_process():
+    """Blender's UV sphere primitive, read as the bake reads a mesh (its loop triangles come out in another
+    order in each process), wandered on from the pole shared by 48 triangles: the same walk in three new
+    processes (before, the three nearly always all differed)."""
+    runs = _fresh_runs(_BLENDER_SPHERE, 3)
+    assert len(runs[0]) == 1 and runs[0] == runs[1] == runs[2]
+
+
+def test_the_same_scene_walks_the_same_in_two_fresh_processes():
+    """Every recorded number of the three tied starts' wanders agrees between two new Python processes."""
     script = ("import bpy\nfrom tests.test_surface_robust import _tie_starts, _wander_digest\n"
               "from arachnid_addon.sim.spider import World\n"
               "for v, t, s in _tie_starts().values():\n    print(_wander_digest(World.build(v, t), s))\n")
-    root = Path(__file__).resolve().parents[1]
-    runs = [subprocess.run([sys.executable, "-c", script], cwd=root, capture_output=True, text=True, timeout=300,
-                           check=True).stdout.split() for _ in range(2)]
+    runs = _fresh_runs(script, 2)
     assert len(runs[0]) == 3 and runs[0] == runs[1]
 
 

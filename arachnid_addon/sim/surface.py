@@ -171,6 +171,22 @@ class TieBreaker:
         return found if best is None else best
 
 
+def canonical_triangles(triangles: np.ndarray) -> np.ndarray:
+    """(T, 3) the triangles ``triangles`` (T, 3) in an order that depends only on which triangles they are.
+
+    Each triangle is turned to start at its smallest vertex index (its winding kept), and the triangles are
+    sorted. Blender lists a mesh's loop triangles in an order that differs from one process to the next
+    (the same triangles, differently ordered and started): the BVH, the normals' rounding and every tie
+    broken by triangle index would differ with it.
+    """
+    triangles = np.asarray(triangles, dtype=np.int64)
+    if len(triangles) == 0:
+        return triangles.reshape(0, 3)
+    start = np.argmin(triangles, axis=1)
+    turned = triangles[np.arange(len(triangles))[:, None], (start[:, None] + np.arange(3)) % 3]
+    return turned[np.lexsort((turned[:, 2], turned[:, 1], turned[:, 0]))]
+
+
 class Surface:
     """Triangles merged from all surface meshes, with a BVH and per-triangle normals.
 
@@ -179,14 +195,16 @@ class Surface:
     vertices : (V, 3) float array, world space, metres.
     triangles : (T, 3) int array of vertex indices.
     settings : :class:`SurfaceSettings`, defaults when None.
-    bvh : a BVH of the triangles with area, in order (as ``BVHTree.FromPolygons``); built here when None.
+    bvh : a BVH of ``canonical_triangles(triangles)`` with area, in that order (as ``BVHTree.FromPolygons``);
+        built here when None.
 
     Queries go through :class:`TieBreaker` (``ties``): no answer depends on which of several exactly tied
     triangles the BVH happens to return.
 
     Attributes
     ----------
-    vertices : (V, 3) float64 array.  triangles : (T', 3) int64 array, the triangles with area.
+    vertices : (V, 3) float64 array.  triangles : (T', 3) int64 array, the triangles with area, in
+        :func:`canonical_triangles` order (triangle indices refer to this array, not to the input).
     normals : (T', 3) unit face normals (winding order).  dropped : how many triangles had no area.
     extent : metres, the largest side of the bounding box (informative: no tolerance depends on it).
     """
@@ -204,6 +222,7 @@ class Surface:
             raise ValueError("vertices contain NaN or infinite coordinates")
         if triangles.size and (triangles.min() < 0 or triangles.max() >= len(vertices)):
             raise ValueError("triangles index vertices that do not exist")
+        triangles = canonical_triangles(triangles)
         a, b, c = (vertices[triangles[:, k]] for k in range(3))
         u, v = b - a, c - a
         cross = np.empty_like(u)  # u x v, component by component (np.cross is several times slower)
