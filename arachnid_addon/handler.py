@@ -18,8 +18,7 @@ from bpy.app.handlers import persistent
 
 from .operators import keys, posing, scene_io, session
 from .operators.scene_io import InputError
-from .sim.ik import IKSolver
-from .sim.spider import record, step_spiders
+from .sim.simulate import Simulation
 
 _MAX_CACHED_FRAMES = 20000
 CHECKPOINT_EVERY = 32
@@ -29,19 +28,17 @@ MAX_RECORDS = 2048
 
 
 class PreviewGroup:
-    """Spiders on one surface, simulated together (they keep their distance from each other), with states
-    at checkpoints (offsets from the scene's start frame that are multiples of ``CHECKPOINT_EVERY``), the
-    latest state, and a bounded cache of frame records."""
+    """Spiders on one surface, simulated together (they keep their distance from each other) by one
+    :class:`Simulation`, with states at checkpoints (offsets from the scene's start frame that are
+    multiples of ``CHECKPOINT_EVERY``), the latest state, and a bounded cache of frame records."""
 
     def __init__(self, prepared: list[session.Prepared]):
         self.prepared = prepared
-        self.spiders = [p.spider for p in prepared]
-        self.world = prepared[0].world
-        self.dt = 1.0 / prepared[0].key[3]
-        self.solver = IKSolver.concat([sp.solver for sp in self.spiders]) if len(prepared) > 1 else None
-        self.checkpoints = {0: [p.start.copy() for p in prepared]}
-        self.latest = (0, [p.start.copy() for p in prepared])
-        self.records: OrderedDict[int, list] = OrderedDict({0: [record(p.spider, p.start) for p in prepared]})
+        self.sim = Simulation(prepared[0].world, [p.spider for p in prepared], [p.start for p in prepared],
+                              prepared[0].key[3], keep=False)
+        self.checkpoints = {0: [st.copy() for st in self.sim.states]}
+        self.offset = 0  # the frame offset the simulation's states are at
+        self.records: OrderedDict[int, list] = OrderedDict({0: self.sim.latest})
 
     def records_at(self, offset: int):
         """The frame records of every spider ``offset`` frames after the start (negative: the start)."""
@@ -50,17 +47,16 @@ class PreviewGroup:
         if found is not None:
             self.records.move_to_end(offset)
             return found
-        known, states = self.latest
-        if known > offset:
-            known = max(k for k in self.checkpoints if k <= offset)
-            states = self.checkpoints[known]
-        states = [st.copy() for st in states]
-        for k in range(known + 1, offset + 1):
-            step_spiders(self.world, self.spiders, states, self.dt, solver=self.solver)
-            if k % CHECKPOINT_EVERY == 0 and k not in self.checkpoints:
-                self.checkpoints[k] = [st.copy() for st in states]
-        recs = [record(sp, st) for sp, st in zip(self.spiders, states, strict=True)]
-        self.latest = (offset, states)
+        sim = self.sim
+        if self.offset > offset:
+            self.offset = max(k for k in self.checkpoints if k <= offset)
+            sim.restore(self.checkpoints[self.offset])
+        recs = sim.latest
+        while self.offset < offset:
+            recs = sim.advance()
+            self.offset += 1
+            if self.offset % CHECKPOINT_EVERY == 0 and self.offset not in self.checkpoints:
+                self.checkpoints[self.offset] = [st.copy() for st in sim.states]
         self.records[offset] = recs
         while len(self.records) > MAX_RECORDS:
             self.records.popitem(last=False)

@@ -25,7 +25,8 @@ import numpy as np
 from mathutils import Vector
 
 from arachnid_addon.operators import scene_io
-from arachnid_addon.sim.spider import Spider, World, start_state
+from arachnid_addon.sim.model import Spider, start_state
+from arachnid_addon.sim.world import World
 from evaluation.metrics import check_issue_targets, to_recording, walk_figures
 from tests import scenes as test_scenes
 

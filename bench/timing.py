@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 from mathutils import Vector
 
+from arachnid_addon.sim.model import Spider, SpiderParams, start_state
 from arachnid_addon.sim.simulate import Simulation
-from arachnid_addon.sim.spider import Spider, SpiderParams, World, start_state
+from arachnid_addon.sim.world import World
 
 RAYS = 20_000
 

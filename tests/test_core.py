@@ -1,6 +1,5 @@
 """The simulation core on its own: the issue's walk figures on every scene, and each part's behaviour."""
 
-import copy
 
 import bpy  # noqa: F401  (mathutils needs bpy imported first)
 import numpy as np
@@ -9,11 +8,13 @@ import pytest
 from arachnid_addon.sim import gait as gait_mod
 from arachnid_addon.sim.behaviour import PauseSettings
 from arachnid_addon.sim.ik import IKSolver
+from arachnid_addon.sim.model import Spider, SpiderParams
 from arachnid_addon.sim.orientation import UpInterpolator
-from arachnid_addon.sim.simulate import simulate
+from arachnid_addon.sim.record import record
+from arachnid_addon.sim.simulate import Simulation, simulate
 from arachnid_addon.sim.skeleton import LEG_NAMES, NEIGHBOUR_PAIRS, build_skeleton
-from arachnid_addon.sim.spider import Spider, SpiderParams, World, record, start_state, step, step_spiders
 from arachnid_addon.sim.surface import Surface
+from arachnid_addon.sim.world import World
 from evaluation.metrics import check_issue_targets, to_recording, walk_figures
 from tests import scenes
 
@@ -118,14 +119,14 @@ def test_a_copied_state_continues_exactly_like_the_original():
     scene = SCENES["sphere_outside"]
     world = World.build(scene.vertices, scene.triangles)
     spider = Spider(SpiderParams(span=1.0, speed=1.0, target=tuple(scene.target)))
-    state = start_state(world, spider, scene.start)
+    sim = Simulation(world, [spider], [scene.start], FPS)
     for _ in range(20):
-        step(world, spider, state, 1 / FPS)
-    twin = state.copy()
+        sim.advance()
+    twin = Simulation(world, [spider], sim.states, FPS)
     for _ in range(20):
-        step(world, spider, state, 1 / FPS)
-        step(world, spider, twin, 1 / FPS)
-    np.testing.assert_array_equal(record(spider, state).leg_joints, record(spider, twin).leg_joints)
+        sim.advance()
+        twin.advance()
+    np.testing.assert_array_equal(sim.latest[0].leg_joints, twin.latest[0].leg_joints)
 
 
 def test_spiders_stepped_together_match_spiders_stepped_alone():
@@ -134,14 +135,14 @@ def test_spiders_stepped_together_match_spiders_stepped_alone():
     world = World.build(scene.vertices, scene.triangles)
     spiders = [Spider(SpiderParams(span=1.0, speed=1.0, seed=s)) for s in range(3)]
     starts = [scene.start + np.array([2.0 * k, 0.0, 0.0]) for k in range(3)]
-    together = [start_state(world, sp, p) for sp, p in zip(spiders, starts, strict=True)]
-    alone = [copy.deepcopy(s) for s in together]
+    together = Simulation(world, spiders, starts, FPS)
+    alone = [Simulation(world, [sp], [st], FPS) for sp, st in zip(spiders, together.states, strict=True)]
     for _ in range(30):
-        step_spiders(world, spiders, together, 1 / FPS)
-        for sp, st in zip(spiders, alone, strict=True):
-            step(world, sp, st, 1 / FPS)
-    for sp, a, b in zip(spiders, together, alone, strict=True):
-        np.testing.assert_allclose(record(sp, a).leg_joints, record(sp, b).leg_joints, atol=1e-9)
+        together.step()
+        for sim in alone:
+            sim.step()
+    for sp, a, b in zip(spiders, together.states, alone, strict=True):
+        np.testing.assert_allclose(record(sp, a).leg_joints, record(sp, b.states[0]).leg_joints, atol=1e-9)
 
 
 def test_gait_is_an_alternating_tetrapod_with_a_walking_duty_factor():

@@ -9,8 +9,9 @@ import bpy  # noqa: F401  (mathutils needs bpy imported first)
 import numpy as np
 import pytest
 
+from arachnid_addon.sim.model import Spider, SpiderParams, start_state
 from arachnid_addon.sim.simulate import simulate
-from arachnid_addon.sim.spider import Spider, SpiderParams, World, start_state
+from arachnid_addon.sim.world import World
 from tests import scenes
 
 FPS = 24.0
@@ -208,7 +209,7 @@ def test_a_walk_does_not_depend_on_the_order_the_triangles_are_listed_in(name):
 _BLENDER_SPHERE = """
 import bpy
 import numpy as np
-from arachnid_addon.sim.spider import World
+from arachnid_addon.sim.world import World
 from tests.test_surface_robust import _wander_digest
 
 bpy.ops.wm.read_homefile(use_empty=True)
@@ -246,7 +247,7 @@ def test_a_blender_uv_sphere_walks_the_same_from_its_pole_in_every_fresh_process
 def test_the_same_scene_walks_the_same_in_two_fresh_processes():
     """Every recorded number of the three tied starts' wanders agrees between two new Python processes."""
     script = ("import bpy\nfrom tests.test_surface_robust import _tie_starts, _wander_digest\n"
-              "from arachnid_addon.sim.spider import World\n"
+              "from arachnid_addon.sim.world import World\n"
               "for v, t, s in _tie_starts().values():\n    print(_wander_digest(World.build(v, t), s))\n")
     runs = _fresh_runs(script, 2)
     assert len(runs[0]) == 3 and runs[0] == runs[1]

@@ -13,8 +13,9 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 import bpy  # noqa: E402, F401  (mathutils needs bpy imported first)
 import numpy as np  # noqa: E402
 
+from arachnid_addon.sim.model import Spider, SpiderParams  # noqa: E402
 from arachnid_addon.sim.simulate import simulate  # noqa: E402
-from arachnid_addon.sim.spider import Spider, SpiderParams, World  # noqa: E402
+from arachnid_addon.sim.world import World  # noqa: E402
 from tests import scenes  # noqa: E402
 
 FPS = 24.0

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..sim.pose import EULER_BONES, POSED_BONES, QUAT_BONES, ROTATION_MODES, PoseMapper
+from ..sim.record import FrameRecord
 from ..sim.skeleton import LEG_NAMES
-from ..sim.spider import FrameRecord
 
 CONTACT_PROPS = tuple(f"contact_{leg}" for leg in LEG_NAMES)
 

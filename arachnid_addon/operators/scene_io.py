@@ -11,8 +11,8 @@ import math
 import numpy as np
 
 from ..sim.behaviour import PauseSettings
+from ..sim.model import SpiderParams
 from ..sim.skeleton import SPECIES
-from ..sim.spider import SpiderParams
 
 SPAN_RANGE_M = (1.0e-5, 1.0e4)
 """The leg spans (metres, after the rig's scale) a walk is simulated for."""

@@ -9,8 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..sim.model import Spider, SpiderState, start_state
 from ..sim.pose import PoseMapper
-from ..sim.spider import Spider, SpiderState, World, start_state
+from ..sim.world import World
 from . import scene_io
 from .scene_io import InputError
 

@@ -9,12 +9,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from mathutils import Quaternion, Vector
 from mathutils.geometry import intersect_ray_tri
 
+from .steering import tangent
 from .surface import Hit, Surface, clamp
+
+if TYPE_CHECKING:
+    from .model import Spider, SpiderState
+    from .world import World
 
 
 class PolygonTracker:
@@ -258,3 +264,49 @@ def body_frame(up, forward_hint, previous_forward) -> np.ndarray:
     Takes (3,) numpy arrays or Vectors.
     """
     return np.array(frame_axes(Vector(up), Vector(forward_hint), Vector(previous_forward))).T
+
+
+def orient_body(world: World, spider: Spider, state: SpiderState, dt: float, strain: float,
+                 speed: float) -> None:
+    """Orientation after the body moved: the sensed polygon, a wall ahead, interpolation, the body frame."""
+    p = spider.params
+    t = spider.tuning
+    walker = state.walker
+    up = state.up.current
+    center = walker.center
+    # On a face the polygon under the body is the target (the paper); rolling over an edge, where the
+    # polygon the sensor saw and the walker's normal part, the body follows the walker's rolling normal.
+    target = state.tracker_normal
+    rolling = target.dot(walker.normal) < math.cos(math.radians(t.sensor_trust_deg))
+    if rolling:
+        target = walker.normal
+    previous_forward = Vector(state.frame[:, 1])
+    heading = state.velocity / speed if speed > 1e-9 else previous_forward
+    wall = wall_ahead(world.surface, center, tangent(heading, up), up, t.wall_probe_ball * spider.ball)
+    if wall is not None:
+        closeness = clamp((t.wall_probe_ball * spider.ball - wall.distance) / (t.wall_ramp_ball * spider.ball),
+                          0.0, 1.0)
+        target = slerp_unit(target, Vector(wall.normal), 0.5 * closeness)
+    # Re-orientation waits for strained legs too (turning the body is what strains them at corners).
+    slow = 1.0 - t.strain_orient * strain
+    if rolling:
+        new_up = state.up.track(target, math.radians(t.up_turn_deg) * slow)
+    else:
+        state.up.set_target(target)
+        new_up = state.up.step(dt * slow, math.radians(t.up_turn_deg) * slow)
+    right, forward, _ = frame_axes(new_up, heading if speed > 0.05 * p.speed else previous_forward,
+                                   previous_forward)
+    # bound the heading change per step (believable turning, no flips)
+    f_old = tangent(previous_forward, new_up)
+    if f_old.length > 1e-6:
+        f_old.normalize()
+        ang = math.acos(clamp(f_old.dot(forward), -1.0, 1.0))
+        limit = math.radians(t.heading_turn_deg)
+        if ang > limit:
+            right, forward, _ = frame_axes(new_up, slerp_unit(f_old, forward, limit / ang), previous_forward)
+    turn = previous_forward.cross(forward)
+    state.yaw_rate = math.asin(clamp(turn.dot(new_up), -1.0, 1.0)) / dt if dt > 0 else 0.0
+    state.frame = np.array((right, forward, new_up)).T
+    # The body centre sits h above the ground under the walker's ball, along the body's up.
+    state.origin = np.array(center - spider.ball * new_up)
+    state.time += dt

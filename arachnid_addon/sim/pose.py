@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .record import FrameRecord
 from .skeleton import LEG_NAMES, SEGMENT_NAMES, Skeleton, hip_rotation
-from .spider import FrameRecord
 
 #: Bones whose rotation the simulation drives.
 POSED_BONES: tuple[str, ...] = (

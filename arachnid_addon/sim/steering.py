@@ -9,11 +9,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from mathutils import Quaternion, Vector
 
-from .surface import clamp
+from .route import PathFollower
+from .surface import clamp, norm3
+
+if TYPE_CHECKING:
+    from .model import Spider, SpiderState
+    from .world import World
 
 
 @dataclass(frozen=True)
@@ -107,3 +113,110 @@ def integrate(velocity: Vector, desired: Vector, normal: Vector, dt: float, spee
     if new_s > speed:
         new_v *= speed / new_s
     return tangent(new_v, normal)
+
+
+_ZERO = Vector((0.0, 0.0, 0.0))
+
+
+def desired_velocity(world: World, spider: Spider, state: SpiderState, dt: float, paused: bool) -> Vector:
+    p = spider.params
+    n = state.walker.normal
+    if p.target_path is not None:
+        _follow_moving_target(world, spider, state)
+    if paused or state.arrived:
+        return _ZERO.copy()
+    if p.target is not None:
+        if state.follower is None:
+            return _ZERO.copy()  # no route over the surface: stay put rather than walk through things
+        ground = state.walker.ground
+        here = np.array(ground)
+        ahead = state.follower.lookahead(here, p.steering.lookahead_share * spider.S)
+        remaining = state.follower.remaining(here)
+        if remaining <= p.steering.arrive_tolerance_share * spider.S:
+            state.arrived = True
+            return _ZERO.copy()
+        return arrive_velocity(tangent(Vector(ahead) - ground, n), remaining, p.speed, spider.S, p.steering)
+    state.wander_omega, turn = wander_turn(state.wander_omega, state.rng, dt, p.wander_size, p.wander_rate,
+                                           p.wander_bias)
+    desired = wander_velocity(state.wander_heading, n, turn, p.speed)
+    if desired.length < 1e-12:
+        desired = wander_velocity(Vector(state.frame[:, 1]), n, turn, p.speed)
+    desired = _contain(world, spider, state, desired, n)
+    desired = _leave_edge(state, desired, n)
+    state.wander_heading = desired / max(desired.length, 1e-12)
+    return desired
+
+
+def _follow_moving_target(world: World, spider: Spider, state: SpiderState) -> None:
+    """A moving target: once it is ``reroute_share`` S from where the route leads, route to where it is
+    now (at most every ``reroute_every`` steps; routing is an A* search). An arrived spider sets off again."""
+    t, path = spider.tuning, spider.params.target_path
+    if state.steps < state.next_reroute:
+        return
+    goal = np.asarray(path[min(state.steps + 1, len(path) - 1)], float)  # where it is on this step's frame
+    if state.route_goal is not None and norm3(goal - state.route_goal) <= t.reroute_share * spider.S:
+        return
+    state.next_reroute = state.steps + t.reroute_every
+    route = world.route(np.array(state.walker.ground), goal, t.route_reach_share * spider.S)
+    if route is not None:
+        state.follower, state.route_goal, state.arrived = PathFollower(route), goal, False
+
+
+def _leave_edge(state: SpiderState, desired: Vector, n: Vector) -> Vector:
+    """A wandering spider does not walk along a sharp edge astride it: heading along an edge it is
+    rolling over, it steps back onto the face its body stands on."""
+    face = state.up.current
+    toward = face - face.dot(n) * n  # tangent direction that rolls the walker back onto that face
+    lean = toward.length
+    speed = desired.length
+    if lean < 0.26 or speed < 1e-12:  # within 15 degrees of the face: not astride an edge
+        return desired
+    toward /= lean
+    heading = desired / speed
+    if abs(heading.dot(toward)) > 0.35:
+        return desired  # crossing the edge, not following it
+    steered = heading + 0.6 * toward
+    return steered / steered.length * speed
+
+
+def _contain(world: World, spider: Spider, state: SpiderState, desired: Vector, n: Vector) -> Vector:
+    """Reynolds' containment: a wandering spider turns back from an open border (a terrain's rim)
+    ahead of it instead of crawling over the edge onto the underside."""
+    ground = state.walker.ground
+    radius = 1.2 * spider.S
+    found = world.nearest_rim(ground, radius)
+    if found is None:
+        return desired
+    co, dist = found
+    away = tangent(ground - co, n)
+    length = away.length
+    if length < 1e-9:
+        return desired
+    away /= length
+    speed = desired.length
+    heading = desired / max(speed, 1e-12)
+    if heading.dot(away) > 0.3:
+        return desired  # already heading inward
+    weight = clamp((radius - dist) / (0.8 * radius), 0.0, 1.0)
+    steered = heading * (1.0 - weight) + away * weight
+    return steered / max(steered.length, 1e-12) * speed
+
+
+def crowd_push(spiders: list[Spider], states: list[SpiderState]) -> None:
+    """Reynolds' separation: each spider is pushed away from the others within its personal space.
+
+    Computed from everyone's position before anybody moves, so the order of the spiders does not matter.
+    ``crowd_push`` (3,) Vector is a direction scaled 0..1 per neighbour by closeness; steering adds it.
+    """
+    origins = np.array([st.origin for st in states])  # (N, 3)
+    spans = np.array([sp.S for sp in spiders])
+    share = np.array([sp.tuning.personal_space_share for sp in spiders])
+    d = origins[:, None, :] - origins[None, :, :]  # (N, N, 3): from each other spider to this one
+    dist = np.sqrt(np.einsum("ijk,ijk->ij", d, d))
+    space = share[:, None] * 0.5 * (spans[:, None] + spans[None, :])
+    near = (dist < space) & (dist > 1e-9)
+    np.fill_diagonal(near, False)
+    weight = np.where(near, (1.0 - dist / space) / np.where(near, dist, 1.0), 0.0)
+    push = np.einsum("ij,ijk->ik", weight, d)
+    for state, p in zip(states, push.tolist(), strict=True):
+        state.crowd_push = Vector(p)

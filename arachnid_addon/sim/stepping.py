@@ -6,11 +6,20 @@ World space, metres. Single points are mathutils Vectors inside (cheap for 3-vec
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-from mathutils import Vector
+from mathutils import Quaternion, Vector
 
-from .surface import Hit, Surface, Walker
+from . import gait as gait_mod
+from .leg_table import leg_table
+from .orientation import frame_axes
+from .surface import Hit, Surface, Walker, clamp
+
+if TYPE_CHECKING:
+    from .model import Spider, SpiderState
+    from .world import World
+
 
 _MAX_ROLL = math.radians(50.0)  # the foothold probe stops rolling over a convex edge past this
 _FLAT_COS = math.cos(math.radians(5.0))  # ground this flat under a whole stride is crossed in one probe step
@@ -161,3 +170,123 @@ def swing_point(start: np.ndarray, ctrl: np.ndarray, end: np.ndarray, t: np.ndar
     """
     u = (0.5 - 0.5 * np.cos(np.pi * np.clip(t, 0.0, 1.0)))[:, None]
     return (1 - u) ** 2 * start + 2 * u * (1 - u) * ctrl + u ** 2 * end
+
+
+def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
+                      dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gait timing, stride targets and swing paths of N spiders for one step (the IK comes after, batched):
+    the swing and reflex bookkeeping runs on (N, 8) arrays, the foothold search only for legs that lift.
+
+    Returns the feet (N, 8, 3), origins (N, 3) and body frames (N, 3, 3) it worked on, stacked, for the IK.
+    """
+    c = leg_table(spiders)
+    gaits = [st.gait for st in states]
+    # Feet must keep up with turning as well as travel: a turn on the spot moves them too.
+    foot_speed = np.array([st.velocity.length for st in states]) \
+        + np.abs([st.yaw_rate for st in states]) * c.turn_lever
+    speed_share = foot_speed / c.span
+    moving = (foot_speed > 0.05 * c.cruise) & (foot_speed > 1e-6)
+    table = c.gait
+    duty = gait_mod.duty_factor(table, speed_share)
+    freq = gait_mod.stride_frequency(table, np.maximum(speed_share, 1e-3))
+    freq = np.minimum(freq, (1.0 - duty) / table.min_swing_s)  # a swing must fit in its window of the cycle
+    # Feet land on frames: a swing lasts a whole number of steps, and the cycle is fitted to it so the
+    # duty factor stays what the gait asks for.
+    swing_s = np.clip((1.0 - duty) / freq, table.min_swing_s, table.max_swing_s)
+    swing_steps = np.maximum(2, np.round(swing_s / dt)).astype(np.int64)
+    freq = np.where(moving, (1.0 - duty) / (swing_steps * dt), freq)
+    phase = np.array([gs.phase for gs in gaits]) + np.where(moving, freq * dt, 0.0)
+    for gs, ph in zip(gaits, phase.tolist(), strict=True):
+        gs.phase = ph
+    offsets = gait_mod.phase_offsets_many(table.wave, duty)
+    stride_len = np.where(moving, foot_speed / freq, 0.0)
+    lag = (np.maximum(c.drift_stride * stride_len, c.drift_min) + c.drift_slack)[:, None]
+    swinging = np.array([g.swinging for g in gaits])
+    feet = np.array([st.feet for st in states])
+    # Swinging feet move along their arcs; landed feet plant.
+    if swinging.any():
+        swing_t = np.array([g.swing_t for g in gaits])
+        swing_time = np.array([g.swing_time for g in gaits])
+        swing_end = np.array([st.swing_end for st in states])
+        swing_t[swinging] += dt / swing_time[swinging]
+        feet[swinging] = swing_point(np.array([st.swing_start for st in states])[swinging],
+                                     np.array([st.swing_ctrl for st in states])[swinging], swing_end[swinging],
+                                     swing_t[swinging])
+        landed = swinging & (swing_t >= 1.0 - 1e-9)
+        feet[landed] = swing_end[landed]
+        swinging &= ~landed
+        for k, (state, g) in enumerate(zip(states, gaits, strict=True)):
+            g.swing_t[:] = swing_t[k]
+            g.swinging[:] = swinging[k]
+            state.feet[:] = feet[k]
+            if landed[k].any():
+                state.foot_normals[landed[k]] = state.swing_end_normal[landed[k]]
+    # Reflex: planted feet near the end of their reach, or far behind where they should be.
+    origins = np.array([st.origin for st in states])
+    frames = np.array([st.frame for st in states])
+    frames_t = frames.transpose(0, 2, 1)
+    hips_world = origins[:, None, :] + np.matmul(c.hips, frames_t)
+    to_hip = feet - hips_world
+    dist = np.sqrt(np.einsum("nij,nij->ni", to_hip, to_hip))
+    stretch = dist / c.reach
+    to_neutral = feet - (origins[:, None, :] + np.matmul(c.neutral, frames_t))
+    drift = np.sqrt(np.einsum("nij,nij->ni", to_neutral, to_neutral))
+    blocked = np.array([st.leg_blocked for st in states])
+    residual = np.array([st.residual for st in states])
+    reflex = ~swinging & (blocked | (dist > c.reflex_reach) | (residual > c.miss_reflex) | (drift > lag))
+    reflex &= moving[:, None] | (drift > c.drift_still)
+    urgent = (blocked | (residual > c.miss_urgent)) & ~swinging
+    done_cycle = np.array([g.done_cycle for g in gaits])
+    lift = gait_mod.legs_to_lift_many(phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent)
+    for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
+        state.stretch = stretch[k]
+        state.gait.done_cycle[:] = done_cycle[k]
+        if lift[k].any():
+            _lift_legs(world, spider, state, np.flatnonzero(lift[k]), hips_world[k], dt, bool(moving[k]),
+                       float(duty[k]), float(freq[k]), int(swing_steps[k]))
+    return feet, origins, frames
+
+
+def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarray, hips_world: np.ndarray,
+               dt: float, moving: bool, duty: float, freq: float, swing_steps: int) -> None:
+    """Start the swings of ``legs``: a foothold ahead for each, and the arc to it (hips_world (8, 3))."""
+    t, g = spider.tuning, state.gait
+    reach = spider.reach
+    swing_time = swing_steps * dt
+    stance_time = duty / freq if moving else 0.0
+    lead = state.velocity * (swing_time + 0.5 * stance_time)
+    future_origin = Vector(state.origin) + lead
+    up, forward = Vector(state.frame[:, 2]), Vector(state.frame[:, 1])
+    # Turning: aim where the neutral foot will be once the body has turned on.
+    yaw = clamp(state.yaw_rate * (swing_time + 0.5 * stance_time), -0.6, 0.6)
+    right_f, forward_f, up_f = frame_axes(up, Quaternion(up, yaw) @ forward, forward)
+    surface, walker = world.surface, state.walker
+    for leg in legs.tolist():
+        nx, ny, nz = spider.neutral_rows[leg]
+        hx, hy, hz = spider.hip_rows[leg]
+        offset = right_f * nx + forward_f * ny + up_f * nz + lead
+        hip_now = Vector(hips_world[leg])
+        hip_future = future_origin + right_f * hx + forward_f * hy + up_f * hz
+        # The prediction is a straight line: at a wall it can end inside the geometry. Then judge the
+        # foothold from the hip as it is now (it is always on the spider's side).
+        ahead = hip_future - hip_now
+        ahead_len = ahead.length
+        if ahead_len > 1e-9 and surface.ray(hip_now, ahead / ahead_len, ahead_len) is not None:
+            hip_future = hip_now
+        hit = find_foothold(surface, walker.ground, walker.normal, offset, hip_future, t.reach_land * reach[leg],
+                            spider.probe_radius)
+        if hit is None:
+            continue
+        foot = state.feet[leg]
+        if (hit.point - Vector(foot)).length < 0.01 * spider.S:
+            continue  # already there: no step needed
+        g.swinging[leg] = True
+        g.swing_t[leg] = 0.0
+        g.swing_time[leg] = swing_time
+        state.swing_start[leg] = foot
+        state.swing_end[leg] = hit.point
+        state.swing_end_normal[leg] = hit.normal
+        height = spider.step_height * (1.0 if moving else 0.6)
+        n_start = state.foot_normals[leg] if Vector(state.foot_normals[leg]).dot(up) > -0.5 else up
+        state.swing_ctrl[leg] = swing_control(surface, foot, hit.point, n_start, hit.normal, height, hip_now,
+                                              edge_height=0.5 * t.step_height_share * spider.S)

@@ -1,0 +1,68 @@
+"""The abdomen phase of a step: the bend at the pedicel from the front/back feet elevation (the paper),
+bent dorsally further where its underside would touch the surface."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+from mathutils import Vector
+
+from .skeleton import BACK_LEGS, FRONT_LEGS
+
+if TYPE_CHECKING:
+    from .model import Spider, SpiderState
+    from .world import World
+
+
+def bend_abdomens(world: World, spiders: list[Spider], states: list[SpiderState], feet: np.ndarray,
+                  frames: np.ndarray) -> None:
+    """Body details after the IK: the abdomen bend from the front/back feet elevation difference, then
+    bent up further where its underside would touch the surface (a low-slung abdomen at a concave corner).
+
+    feet : (N, 8, 3) world, metres; frames : (N, 3, 3) body frames of the N ``states``.
+    """
+    # Mean of the front feet minus mean of the back feet, in the body frame (y forward, z up).
+    rel = (feet[:, FRONT_LEGS].sum(axis=1) - feet[:, BACK_LEGS].sum(axis=1)) * 0.25
+    dy = np.einsum("ni,ni->n", rel, frames[:, :, 1])
+    dz = np.einsum("ni,ni->n", rel, frames[:, :, 2])
+    # Pitch of the line from the back feet to the front feet, in the body's sagittal plane.
+    elevation = np.arctan2(dz, np.maximum(dy, 1e-6))
+    # Positive pitch bends the abdomen ventrally. Following the back feet over a crest bends it up (up to
+    # about 30 degrees); in a concave corner it may only droop a little, or it would touch the floor.
+    target = np.clip(0.8 * elevation, -0.5, 0.12).tolist()
+    for spider, state, goal in zip(spiders, states, target, strict=True):
+        state.abdomen_pitch = _abdomen_clear(world, spider, state,
+                                             state.abdomen_pitch + (goal - state.abdomen_pitch) * 0.35)
+
+
+def _abdomen_clear(world: World, spider: Spider, state: SpiderState, pitch: float) -> float:
+    """``pitch`` (radians), or bent dorsally (more negative) in steps until the abdomen's underside is
+    ``abdomen_clearance_share`` S clear of the surface: two BVH queries on open ground."""
+    t = spider.tuning
+    clearance = t.abdomen_clearance_share * spider.S
+    origin, frame = Vector(state.origin), state.frame
+    axes = Vector(frame[:, 0]), Vector(frame[:, 1]), Vector(frame[:, 2])
+    centre = origin + axes[2] * spider.h
+    pivot_y, pivot_z = spider.skeleton.pedicel_y, spider.h
+    for _ in range(t.abdomen_clear_steps + 1):
+        c, s = math.cos(pitch), math.sin(pitch)
+        clear = True
+        for _x, y, z in spider.abdomen_underside:
+            # The point bent about the pedicel's X axis, in world space.
+            dy, dz = y - pivot_y, z - pivot_z
+            point = origin + axes[1] * (pivot_y + c * dy - s * dz) + axes[2] * (pivot_z + s * dy + c * dz)
+            world.surface.ray_count += 1
+            loc, face, _index, dist = world.surface.ties.find_nearest(point, 2.0 * clearance)
+            if loc is None:
+                continue
+            # Inside when on the other side of the nearest face than the body centre, or too close.
+            inside = (point - loc).dot(face) * (centre - loc).dot(face) < 0.0
+            if inside or dist < clearance:
+                clear = False
+                break
+        if clear:
+            return pitch
+        pitch -= t.abdomen_clear_step_rad
+    return pitch

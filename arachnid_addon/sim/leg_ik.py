@@ -1,0 +1,141 @@
+"""The leg IK phase of a step: every leg of every spider solved in one batch toward its foot target,
+feet out of reach drawn toward the hip, feet kept outside the surface, knees lifted out of edges, and the
+residual the gait and the body's strain see."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .ik import IKSolver
+from .leg_table import leg_table
+from .skeleton import N_LEGS
+from .surface import Surface, norm3
+
+if TYPE_CHECKING:
+    from .model import Spider, SpiderState
+    from .world import World
+
+
+def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], solver: IKSolver,
+               feet: np.ndarray, origins: np.ndarray, frames: np.ndarray, iterations: int = 8) -> None:
+    """Solve every leg toward its foot target and store the angles (N*8, 7) and residuals in the states.
+
+    feet : (N, 8, 3) world, metres; origins (N, 3); frames (N, 3, 3) body frames (columns right, forward, up).
+    """
+    angles = np.concatenate([s.angles for s in states])
+    targets = np.matmul(feet - origins[:, None, :], frames).reshape(-1, 3)  # feet in each body frame
+    wanted = targets.copy()
+    # A foot left out of reach is drawn toward its hip (so the leg lifts clear instead of diving through
+    # the surface) until the gait's reflex steps it.
+    reach = 0.985 * solver.reach
+    rel = targets - solver.hips
+    dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+    far = dist > reach
+    if far.any():
+        targets[far] = solver.hips[far] + rel[far] * (reach[far] / dist[far])[:, None]
+    angles, residual = solver.solve(angles, targets, iterations=iterations)
+    angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual)
+    angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual)
+    # The residual the gait and the strain see: how far each foot is from where it should be, not from
+    # the eased target the solver was given (the two differ only where the target was moved).
+    moved = np.flatnonzero((targets != wanted).any(axis=1))
+    if moved.size:
+        off = solver.joints(moved, angles[moved])[:, -1] - wanted[moved]
+        residual[moved] = np.sqrt(np.einsum("ij,ij->i", off, off))
+    for k, state in enumerate(states):
+        state.angles = angles[k * N_LEGS:(k + 1) * N_LEGS]
+        state.residual = residual[k * N_LEGS:(k + 1) * N_LEGS]
+
+
+def _first_crossing(surface: Surface, chain: np.ndarray, first: int, last: int):
+    """The first bone of a leg chain (K, 3) world, between points ``first`` and ``last``, that passes
+    through the surface: (index of the bone's end point, Hit), or None."""
+    for j in range(first, last):
+        seg = chain[j + 1] - chain[j]
+        length = norm3(seg)
+        if length > 1e-12:
+            hit = surface.ray(chain[j], seg / length, length)
+            if hit is not None:
+                return j + 1, hit
+    return None
+
+
+def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, targets, residual):
+    """Legs that missed their target may have pushed the foot through the surface: re-aim those just
+    outside the point where the distal leg meets the surface and solve them again (up to three rays per
+    missing leg and round; a second round catches a foot the first re-aim left just short)."""
+    c = leg_table(spiders)
+    scale = np.repeat(c.span, N_LEGS)
+    candidates = np.flatnonzero(residual.reshape(len(states), N_LEGS) > c.edge_miss)
+    for _round in range(2):
+        if candidates.size == 0:
+            break
+        joints = solver.joints(candidates, angles[candidates])
+        redo = []
+        for row, leg in enumerate(candidates.tolist()):
+            state = states[leg // N_LEGS]
+            crossing = _first_crossing(world.surface, state.origin + joints[row] @ state.frame.T, 2, 5)
+            if crossing is not None:
+                # The distal leg passes through the surface: aim the foot just outside where it does.
+                hit = crossing[1]
+                outside = hit.point + hit.normal * (0.01 * scale[leg])
+                targets[leg] = (outside - state.origin) @ state.frame
+                redo.append(leg)
+        if not redo:
+            break
+        mask = np.zeros(len(angles), dtype=bool)
+        mask[redo] = True
+        sub = solver.subset(mask)
+        angles[mask], residual[mask] = sub.solve(angles[mask], targets[mask], iterations=6, restart=False)
+        candidates = np.asarray(redo)
+    return angles, residual
+
+
+def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, angles, targets, residual):
+    """Planted legs whose bones pass through the surface (a knee dipping into an edge): lift the joint
+    out, keeping the foot where it is, and mark the leg so the gait steps it next (a reflex).
+
+    Only legs at risk are tested (a foot on a surface turned away from the body, or a missed target): on
+    open ground this costs nothing; at an edge it is up to four rays per leg.
+    """
+    fix_rows, fix_joint, fix_target = [], [], []
+    # Planted legs on a face turned away from the body, or that missed their target; swinging legs
+    # bound for such a face (their knee can dip into the corner on the way). All spiders at once.
+    ups = np.array([st.frame[:, 2] for st in states])[:, None, :]  # (N, 1, 3)
+    swinging = np.array([st.gait.swinging for st in states])
+    normals = np.where(swinging[:, :, None], np.array([st.swing_end_normal for st in states]),
+                       np.array([st.foot_normals for st in states]))
+    c = leg_table(spiders)
+    for state in states:
+        state.leg_blocked[:] = False
+    risky = (np.einsum("nlk,nlk->nl", normals, ups) < c.edge_check_dot) \
+        | (residual.reshape(len(states), N_LEGS) > c.edge_miss)
+    for k in np.flatnonzero(risky.any(axis=1)).tolist():
+        spider, state = spiders[k], states[k]
+        t = spider.tuning
+        legs = np.flatnonzero(risky[k])
+        rows = k * N_LEGS + legs
+        world_joints = state.origin + solver.joints(rows, angles[rows]) @ state.frame.T
+        for row, leg in enumerate(legs.tolist()):
+            crossing = _first_crossing(world.surface, world_joints[row], 1, 4)  # coxa tip to tibia tip
+            if crossing is not None:
+                joint, hit = crossing
+                state.leg_blocked[leg] = not swinging[k, leg]
+                lifted = hit.point + hit.normal * (t.knee_clearance_share * spider.S)
+                fix_rows.append(k * N_LEGS + leg)
+                fix_joint.append(joint)
+                fix_target.append((lifted - state.origin) @ state.frame)
+    if fix_rows:
+        mask = np.zeros(len(angles), dtype=bool)
+        mask[fix_rows] = True
+        order = np.argsort(fix_rows)
+        sub = solver.subset(mask)
+        new, res = sub.clear_joint(angles[mask], targets[mask], np.asarray(fix_joint)[order],
+                                   np.asarray(fix_target)[order])
+        slack = np.repeat([sp.tuning.knee_fix_slack_share * sp.S for sp in spiders], N_LEGS)
+        keep = res <= residual[mask] + slack[mask]
+        idx = np.flatnonzero(mask)[keep]
+        angles[idx], residual[idx] = new[keep], res[keep]
+    return angles, residual

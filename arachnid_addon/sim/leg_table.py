@@ -1,0 +1,70 @@
+"""The spiders' unchanging per-leg numbers, stacked over spiders, for the array-wide tests of the legs
+phase, the leg IK and the body's strain (cached for the last list of spiders stepped together)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from . import gait as gait_mod
+
+if TYPE_CHECKING:
+    from .model import Spider
+
+
+@dataclass
+class LegTable:
+    """The spiders' unchanging per-leg numbers, stacked: hips and neutral feet (N, 8, 3) body frame, metres;
+    reach (N, 8) metres; and the tuning thresholds (N, 1) in metres, for array-wide tests."""
+
+    spiders: list
+    hips: np.ndarray
+    neutral: np.ndarray
+    reach: np.ndarray
+    reflex_reach: np.ndarray
+    miss_reflex: np.ndarray
+    miss_urgent: np.ndarray
+    drift_still: np.ndarray
+    strain_start: np.ndarray
+    strain_span: np.ndarray
+    miss_strain: np.ndarray
+    edge_check_dot: np.ndarray
+    edge_miss: np.ndarray
+    gait: gait_mod.GaitTable
+    span: np.ndarray  # (N,) S, metres
+    cruise: np.ndarray  # (N,) cruising speed, m/s
+    turn_lever: np.ndarray  # (N,) turn_rate_foot_share * S, metres
+    drift_stride: np.ndarray  # (N,) and the other drift allowances (see SpiderTuning), metres
+    drift_min: np.ndarray
+    drift_slack: np.ndarray
+
+
+_cache: list[LegTable] = []
+
+
+def leg_table(spiders: list[Spider]) -> LegTable:
+    cached = _cache[0] if _cache else None
+    if cached is not None and len(cached.spiders) == len(spiders) and all(
+            a is b for a, b in zip(cached.spiders, spiders, strict=True)):
+        return cached
+
+    def col(f):
+        return np.array([[f(sp)] for sp in spiders])
+
+    consts = LegTable(
+        list(spiders), np.array([sp.skeleton.hips for sp in spiders]),
+        np.array([sp.skeleton.neutral_feet for sp in spiders]), np.array([sp.reach for sp in spiders]),
+        np.array([sp.tuning.reach_reflex * sp.reach for sp in spiders]),
+        col(lambda sp: sp.tuning.miss_reflex_share * sp.S), col(lambda sp: sp.tuning.miss_urgent_share * sp.S),
+        col(lambda sp: sp.tuning.drift_still_share * sp.S), col(lambda sp: sp.tuning.strain_start),
+        col(lambda sp: sp.tuning.strain_span), col(lambda sp: sp.tuning.miss_strain_share * sp.S),
+        col(lambda sp: sp.tuning.edge_check_dot), col(lambda sp: sp.tuning.edge_miss_share * sp.S),
+        gait_mod.GaitTable.of([sp.gait_settings for sp in spiders], [sp.params.stride for sp in spiders]),
+        *(np.array([f(sp) for sp in spiders], dtype=float) for f in (
+            lambda sp: sp.S, lambda sp: max(sp.params.speed, 1e-6), lambda sp: sp.tuning.turn_rate_foot_share * sp.S,
+            lambda sp: sp.tuning.drift_stride, lambda sp: sp.tuning.drift_min_share * sp.S,
+            lambda sp: sp.tuning.drift_slack_share * sp.S)))
+    _cache[:] = [consts]
+    return consts

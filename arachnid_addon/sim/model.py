@@ -1,0 +1,287 @@
+"""A spider's model: its tuning numbers, settings, unchanging parts (skeleton, IK solver, sizes), the state
+that changes from frame to frame, and its placement on the surface at the start.
+
+``SpiderState`` holds everything that changes, and is copyable with ``copy.deepcopy`` (the preview keeps
+copies at checkpoints so that frame N always looks the same).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from mathutils import Vector
+
+from . import gait as gait_mod
+from .behaviour import PauseSettings, PauseState
+from .ik import IKSolver
+from .orientation import UpInterpolator, body_frame
+from .route import PathFollower
+from .skeleton import N_LEGS, Skeleton, build_skeleton
+from .steering import SteeringSettings
+from .stepping import find_foothold
+from .surface import Walker
+
+if TYPE_CHECKING:
+    from .world import World
+
+
+@dataclass(frozen=True)
+class SpiderTuning:
+    """The numbers behind the walk's judgement calls. Lengths are shares of the leg span S.
+
+    ball_share : radius of the ball the body rides on (its concave-corner look-ahead), S.
+    step_height_share : swing lift at step height 1, S.  probe_share : foothold probe radius, S.
+    route_reach_share : gap the route may bridge between separate objects, S.
+    reach_land / reach_reflex : a foothold must lie within this share of the leg's reach; a planted foot
+        beyond ``reach_reflex`` steps at once.
+    miss_reflex_share / miss_urgent_share : a foot this far from where it should be steps at once /
+        steps even beside a swinging neighbour, S.
+    drift_stride / drift_min_share / drift_slack_share / drift_still_share : a planted foot that lags its
+        neutral place by more than max(drift_stride * stride, drift_min) + drift_slack steps; when
+        standing still, beyond drift_still.
+    strain_start / strain_span : legs stretched past ``strain_start`` of their reach start to strain
+        the body (fully at start + span); miss_strain_share : a miss of this many S strains fully.
+    strain_speed / strain_turn / strain_orient : how much full strain slows travel, turning and
+        re-orientation (shares).
+    turn_rate_foot_share : lever arm (S) that turns the body's yaw rate into foot speed.
+    up_turn_deg / heading_turn_deg : most the body's up / heading turns per step, degrees.
+    sense_every : steps between polygon-sensor rays (the paper's "every set number of steps").
+    sensor_trust_deg : the polygon normal is the target while within this angle of the walker's normal;
+        beyond it the walker is rolling over an edge and the body tracks the walker's normal directly.
+    wall_probe_ball / wall_ramp_ball : the forward probe's length, and the distance over which a wall
+        ahead takes over the up target, in ball radii.
+    edge_check_dot : feet on faces whose normal is this far (cosine) from the body's up are checked
+        for legs passing through an edge.  edge_miss_share : or feet missing their target by this, S.
+    knee_clearance_share : how far outside the surface a lifted joint is aimed, S.
+    knee_fix_slack_share : a knee lifted out of the surface may move its foot off target by up to this, S.
+    personal_space_share / crowd_push_gain : spiders keep this far apart (S, between their centres) and
+        steer away from a neighbour inside it with up to this many cruising speeds.
+    reroute_share / reroute_every : a moving target is followed by a new route once it is this far (S)
+        from where the current route leads, checked every this many steps.
+    abdomen_clearance_share / abdomen_clear_step_rad / abdomen_clear_steps : the abdomen's underside keeps
+        this far (S) from the surface, bending dorsally in steps of this many radians, at most this many.
+    """
+
+    ball_share: float = 0.28
+    step_height_share: float = 0.09
+    probe_share: float = 0.05
+    route_reach_share: float = 0.3
+    reach_land: float = 0.84
+    reach_reflex: float = 0.88
+    miss_reflex_share: float = 0.01
+    miss_urgent_share: float = 0.04
+    drift_stride: float = 0.75
+    drift_min_share: float = 0.12
+    drift_slack_share: float = 0.08
+    drift_still_share: float = 0.16
+    strain_start: float = 0.82
+    strain_span: float = 0.12
+    miss_strain_share: float = 0.02
+    strain_speed: float = 0.6
+    strain_turn: float = 0.85
+    strain_orient: float = 0.7
+    turn_rate_foot_share: float = 0.45
+    up_turn_deg: float = 12.0
+    heading_turn_deg: float = 6.0
+    sense_every: int = 3
+    sensor_trust_deg: float = 10.0
+    wall_probe_ball: float = 1.6
+    wall_ramp_ball: float = 0.9
+    edge_check_dot: float = 0.9
+    edge_miss_share: float = 0.004
+    knee_clearance_share: float = 0.03
+    knee_fix_slack_share: float = 0.02
+    personal_space_share: float = 1.0
+    crowd_push_gain: float = 3.0
+    reroute_share: float = 0.25
+    reroute_every: int = 6
+    abdomen_clearance_share: float = 0.008
+    abdomen_clear_step_rad: float = 0.06
+    abdomen_clear_steps: int = 10
+
+
+@dataclass(frozen=True)
+class SpiderParams:
+    """A spider's settings (the Blender shell fills these from ``rig.arachnid``).
+
+    span : leg span S, metres.  speed : cruising speed, m/s.  seed : random seed.
+    target : (3,) world point to travel to, or None to wander.
+    target_path : a moving target: its (3,) world position after each step, index 0 at the start (the last
+        one holds after the end); ``target`` is then its first. None: the target stays at ``target``.
+    wander_size : radians; wander_rate : displacements per second; wander_bias : rad/s manual turn.
+    stride, step_height, body_height : multipliers of the species' natural values.
+    orient_interp : LINEAR, COSINE or SMOOTH; orient_time : seconds for a 45° re-orientation.
+    """
+
+    span: float = 0.25
+    species: str = "huntsman"
+    speed: float = 0.25
+    seed: int = 0
+    target: tuple[float, float, float] | None = None
+    target_path: tuple[tuple[float, float, float], ...] | None = None
+    wander_size: float = 0.35
+    wander_rate: float = 2.0
+    wander_bias: float = 0.0
+    gait: str = "TETRAPOD"
+    stride: float = 1.0
+    step_height: float = 1.0
+    body_height: float = 1.0
+    pause: PauseSettings = field(default_factory=PauseSettings)
+    orient_interp: str = "SMOOTH"
+    orient_time: float = 0.2
+    steering: SteeringSettings = field(default_factory=SteeringSettings)
+    gait_settings: gait_mod.GaitSettings | None = None
+    tuning: SpiderTuning = field(default_factory=SpiderTuning)
+
+
+@dataclass
+class SpiderState:
+    """Everything about one spider that changes from frame to frame (world space, metres, seconds).
+
+    The body's single vectors (velocity, headings, normals) are mathutils Vectors; per-leg data, the
+    frame and the origin are numpy arrays.
+    """
+
+    time: float
+    walker: Walker
+    velocity: Vector  # (3,) m/s
+    up: UpInterpolator
+    frame: np.ndarray  # (3, 3) body rotation, columns right / forward / up
+    origin: np.ndarray  # (3,) the point under the body on the surface: the rig's root bone
+    tracker_tri: int
+    tracker_normal: Vector  # (3,) normal of the polygon under the body, from the last sensing
+    wander_heading: Vector  # (3,) unit, where wandering heads; carried over edges with the body
+    wander_omega: float  # rad/s, the wander heading's current turn rate
+    gait: gait_mod.GaitState
+    feet: np.ndarray  # (8, 3) foot targets (planted: where they landed)
+    foot_normals: np.ndarray  # (8, 3)
+    swing_start: np.ndarray
+    swing_ctrl: np.ndarray
+    swing_end: np.ndarray
+    swing_end_normal: np.ndarray
+    angles: np.ndarray  # (8, 7) joint angles, radians
+    residual: np.ndarray  # (8,) IK residual, metres
+    abdomen_pitch: float
+    pause: PauseState
+    rng: np.random.Generator
+    steps: int = 0
+    leg_blocked: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS, dtype=bool))  # bones through a surface
+    crowd_push: Vector = field(default_factory=lambda: Vector((0.0, 0.0, 0.0)))  # separation from others
+    stretch: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS))  # foot-hip distance / reach
+    yaw_rate: float = 0.0  # rad/s about the body up, signed (counter-clockwise seen from above)
+    arrived: bool = False
+    follower: object | None = None
+    route_found: bool = False
+    route_goal: np.ndarray | None = None  # (3,) where the current route leads (a moving target moves on)
+    next_reroute: int = 0  # the step from which a moving target may be routed to again
+
+    @property
+    def contact(self) -> np.ndarray:
+        """(8,) bool, True while a foot is planted."""
+        return ~self.gait.swinging
+
+    def copy(self) -> SpiderState:
+        return copy.deepcopy(self)
+
+
+class Spider:
+    """A spider's unchanging parts: its parameters, skeleton, IK solver and derived sizes."""
+
+    def __init__(self, params: SpiderParams):
+        self.params = params
+        base = build_skeleton(params.span, params.species)
+        self.skeleton = scaled_height(base, params.body_height)
+        self.solver = IKSolver(self.skeleton)
+        S = params.span
+        self.S = S
+        self.h = self.skeleton.body_height
+        # The body rides on a ball of this radius rolling over the surface: concave corners are sensed
+        # early enough for the whole body to turn without touching the wall.
+        t = self.tuning = params.tuning
+        self.ball = max(t.ball_share * S, 1.2 * self.h)
+        self.gait_settings = params.gait_settings or gait_mod.GaitSettings(pattern=params.gait)
+        self.step_height = t.step_height_share * S * params.step_height
+        self.probe_radius = t.probe_share * S
+        self.reach = self.skeleton.reach  # (8,) metres
+        # Per-leg body-frame rows as Python floats, for the per-leg foothold search.
+        self.neutral_rows = self.skeleton.neutral_feet.tolist()
+        self.hip_rows = self.skeleton.hips.tolist()
+        # The abdomen's two lowest body points (its underside, rear): the first to touch a floor.
+        points = self.skeleton.body_points()
+        abdomen = points[points[:, 1] < self.skeleton.pedicel_y]
+        self.abdomen_underside = abdomen[np.argsort(abdomen[:, 2])[:2]].tolist()
+
+
+def scaled_height(skel: Skeleton, factor: float) -> Skeleton:
+    if abs(factor - 1.0) < 1e-9:
+        return skel
+    # A different body height is the same skeleton with hips raised or lowered and the rest pose re-solved.
+    skel = copy.deepcopy(skel)
+    dz = skel.body_height * (factor - 1.0)
+    skel.body_height *= factor
+    skel.hips = skel.hips + np.array([0.0, 0.0, dz])
+    solver = IKSolver(skel)
+    skel.rest_angles, _ = solver.solve(skel.rest_angles, skel.neutral_feet, iterations=60)
+    from .skeleton import _rest_bones
+
+    skel.bones = _rest_bones(skel)
+    return skel
+
+
+def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.ndarray | None = None,
+                up_hint: np.ndarray | None = None) -> SpiderState:
+    """The spider standing on the surface point nearest ``position``, oriented to that surface.
+
+    ``forward`` (3,) is the preferred heading (projected onto the surface), ``up_hint`` which side of a
+    surface to stand on when ``position`` lies exactly on it.
+    """
+    surface = world.surface
+    position = np.asarray(position, float)
+    walker = Walker.drop(surface, position, spider.ball, up_hint)
+    up = walker.normal.copy()
+    fwd = Vector(forward if forward is not None else (0.0, 1.0, 0.0))
+    frame = body_frame(up, fwd, up.cross(_X) + up.cross(_Y))
+    origin = np.array(walker.center - spider.ball * up)  # the body centre is h above this
+    skel = spider.skeleton
+    feet = np.empty((N_LEGS, 3))
+    normals = np.empty((N_LEGS, 3))
+    hips_world = origin + skel.hips @ frame.T
+    for leg in range(N_LEGS):
+        offset = frame @ skel.neutral_feet[leg]
+        hit = find_foothold(surface, walker.ground, up, offset, hips_world[leg], 0.97 * skel.reach[leg],
+                            spider.probe_radius)
+        if hit is None:
+            hit = surface.nearest(origin + offset)
+        feet[leg] = hit.point
+        normals[leg] = hit.normal
+    rng = np.random.default_rng(spider.params.seed)
+    state = SpiderState(
+        time=0.0, walker=walker, velocity=Vector((0.0, 0.0, 0.0)),
+        up=UpInterpolator.at(up, spider.params.orient_interp, spider.params.orient_time),
+        frame=frame, origin=origin, tracker_tri=-1, tracker_normal=up.copy(), wander_heading=Vector(frame[:, 1]),
+        wander_omega=0.0, gait=gait_mod.GaitState(),
+        feet=feet, foot_normals=normals, swing_start=feet.copy(), swing_ctrl=feet.copy(), swing_end=feet.copy(),
+        swing_end_normal=normals.copy(), angles=skel.rest_angles.copy(), residual=np.zeros(N_LEGS),
+        abdomen_pitch=0.0, pause=PauseState(), rng=rng,
+    )
+    if spider.params.target is not None:
+        path = world.route(np.array(walker.ground), np.asarray(spider.params.target, float),
+                           spider.tuning.route_reach_share * spider.S)
+        state.route_found = path is not None
+        if path is not None:
+            state.follower = PathFollower(path)
+            state.route_goal = np.asarray(spider.params.target, float)
+    local = _to_body(state, feet)
+    state.angles, state.residual = spider.solver.solve(state.angles, local, iterations=30)
+    return state
+
+
+_X, _Y = Vector((1.0, 0.0, 0.0)), Vector((0.0, 1.0, 0.0))
+
+
+def _to_body(state: SpiderState, points: np.ndarray) -> np.ndarray:
+    """World points (N, 3) into the body frame of ``state``."""
+    return (points - state.origin) @ state.frame
