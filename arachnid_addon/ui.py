@@ -2,8 +2,7 @@
 
 import bpy
 
-from . import handler
-from .operators import keys, scene_io
+from .blender import keys, preview, scene_io
 
 
 class ARACHNID_PT_spider(bpy.types.Panel):
@@ -60,7 +59,7 @@ class ARACHNID_PT_spider(bpy.types.Panel):
         box.prop(s, "orient_interp")
         box.prop(s, "orient_time")
         layout.prop(s, "preview")
-        error = handler.errors.get(handler.cache_id(rig))
+        error = preview.errors.get(preview.cache_id(rig))
         if error:
             layout.label(text=error, icon="ERROR")
         row = layout.row(align=True)

@@ -24,7 +24,7 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from arachnid_addon.operators import scene_io
+from arachnid_addon.blender import scene_io
 from arachnid_addon.sim.model import Spider, start_state
 from arachnid_addon.sim.world import World
 from evaluation.metrics import check_issue_targets, to_recording, walk_figures
@@ -194,7 +194,7 @@ def run_case(case: Case, cfg, out: pathlib.Path, render: bool, fps: int, after_r
     bake_times, rays = [], [ray["seconds"]]
     for repeat in range(3 if case.kind == "crowd" else 1):
         if repeat:
-            _addon_module("operators.session").clear_worlds()
+            _addon_module("blender.session").clear_worlds()
             rays.append(timing.ray_cost(world.surface.bvh, verts, repeats=2)["seconds"])
         t0 = time.perf_counter()
         baked = bpy.ops.arachnid.bake(frame_start=1, frame_end=n_frames)

@@ -132,7 +132,7 @@ def test_a_duplicated_spider_walks_on_its_own(addon):
 def test_the_preview_cache_stays_bounded_while_scrubbing(addon):
     bpy.ops.mesh.primitive_plane_add(size=30.0)
     rig = add_spider(location=(0.0, 0.0, 0.0), pause=False)
-    handler = sys.modules[addon + ".arachnid_addon.handler"]
+    handler = sys.modules[addon + ".arachnid_addon.blender.preview"]
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 1, 4000
     scene.frame_set(2)

@@ -15,14 +15,14 @@ import pytest
 from numpy.testing import assert_allclose
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-KEYS_PATH = ROOT / "arachnid_addon" / "operators" / "keys.py"
+KEYS_PATH = ROOT / "arachnid_addon" / "blender" / "keys.py"
 VENV42_PYTHON = ROOT / ".venv42" / "bin" / "python"
 
 
 def _load_keys():
-    """``arachnid_addon.operators.keys``; loaded from its file if the package cannot be imported yet."""
+    """``arachnid_addon.blender.keys``; loaded from its file if the package cannot be imported yet."""
     try:
-        return importlib.import_module("arachnid_addon.operators.keys")
+        return importlib.import_module("arachnid_addon.blender.keys")
     except ImportError:
         spec = importlib.util.spec_from_file_location("arachnid_keys_under_test", KEYS_PATH)
         module = importlib.util.module_from_spec(spec)

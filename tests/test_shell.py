@@ -267,7 +267,7 @@ def test_rendering_an_unbaked_spider_renders_the_previewed_pose(room_scene, tmp_
 
 def test_baked_rig_matches_the_simulation_bone_for_bone(addon):
     """Every baked bone, the abdomen bend included, is where the core simulation put it."""
-    from arachnid_addon.operators import session
+    from arachnid_addon.blender import session
     from arachnid_addon.sim.simulate import simulate
     from evaluation import readback
 
@@ -359,7 +359,7 @@ def test_preview_goes_on_for_the_other_spiders_when_one_cannot_walk(addon):
     scene.frame_set(1)
     scene.frame_set(30)
     assert np.abs(np.array(good.pose.bones["root"].location)).max() > 0.02, "the good spider did not walk"
-    handler = sys.modules[addon + ".arachnid_addon.handler"]
+    handler = sys.modules[addon + ".arachnid_addon.blender.preview"]
     assert "from the nearest surface" in handler.errors[handler.cache_id(stray)]
 
 
@@ -449,7 +449,7 @@ def test_a_keyframed_target_is_chased_and_the_preview_agrees(addon):
 def test_target_path_matches_blender_frame_by_frame_and_follows_key_edits(addon):
     """The sampled path of a keyframed target (here riding on a spinning, keyframed parent) is where Blender
     puts it on each frame; editing a key changes it; an unanimated target has none."""
-    from arachnid_addon.operators import scene_io
+    from arachnid_addon.blender import scene_io
 
     scene = bpy.context.scene
     still = bpy.data.objects.new("Still", None)

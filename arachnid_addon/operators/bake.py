@@ -12,9 +12,9 @@ import bpy
 import numpy as np
 from bpy.props import IntProperty
 
+from ..blender import keys, posing, scene_io, session
+from ..blender.scene_io import InputError
 from ..sim.simulate import Simulation
-from . import keys, posing, scene_io, session
-from .scene_io import InputError
 
 
 def _frame_range(op, scene) -> tuple[int, int]:
@@ -47,12 +47,12 @@ def _simulations(context, rigs, start: int, end: int):
     prepared = [session.prepare(scene, view_layer, depsgraph, rig, (start, end)) for rig in rigs]
     # Spiders the live preview walks on the same surfaces take part too (not written): spiders keep their
     # distance from each other, so the bake must see the same crowd as the preview did.
-    surfaces = {p.key[0] for p in prepared}
+    surfaces = {p.key.surface for p in prepared}
     for other in scene.objects:
         if other in rigs or not scene_io.is_spider(other) or not other.arachnid.preview or keys.is_baked(other):
             continue
         try:
-            if session.prepare_key(scene, view_layer, other)[0] in surfaces:
+            if session.prepare_key(scene, view_layer, other).surface in surfaces:
                 ghost = session.prepare(scene, view_layer, depsgraph, other, (start, end))
                 ghost.write = False
                 prepared.append(ghost)
@@ -60,9 +60,9 @@ def _simulations(context, rigs, start: int, end: int):
             continue  # a spider that cannot walk there is not part of the crowd
     fps = scene_io.scene_fps(scene)
     # Spiders on the same surface are simulated together (one IK batch for all their legs).
-    groups: dict[tuple, list] = {}
+    groups: dict[session.SurfaceKey, list] = {}
     for p in prepared:
-        groups.setdefault(p.key[0], []).append(p)
+        groups.setdefault(p.key.surface, []).append(p)
     return [(group, Simulation(group[0].world, [p.spider for p in group], [p.start for p in group], fps))
             for group in groups.values()]
 

@@ -6,28 +6,50 @@ Shared by the bake operator and the live preview, so both start from exactly the
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from ..sim.model import Spider, SpiderState, start_state
+from ..sim.model import Spider, SpiderParams, SpiderState, start_state
 from ..sim.pose import PoseMapper
 from ..sim.world import World
 from . import scene_io
 from .scene_io import InputError
 
-#: Bumped whenever a non-spider mesh changes geometry or moves (see handler.on_depsgraph_update).
+#: Bumped whenever a surface object changes geometry or moves (see the handlers in ``handler``).
 GEOMETRY_REVISION = [0]
 _worlds: dict[tuple, World] = {}
 _MAX_WORLDS = 4
 
 
-def surface_key(objects) -> tuple:
+class SurfaceKey(NamedTuple):
+    """A fingerprint of a surface: the geometry revision, and its objects' names and world transforms."""
+
+    revision: int
+    objects: tuple[tuple[str, tuple[float, ...]], ...]
+
+
+@dataclass(frozen=True)
+class SimKey:
+    """Everything a simulation of one rig depends on (two equal keys give the same walk)."""
+
+    surface: SurfaceKey
+    params: SpiderParams
+    placement: tuple[float, ...]  # the rig's world matrix, row by row, rounded
+    fps: float
+    frame_start: int
+
+
+def _rounded(matrix) -> tuple[float, ...]:
+    return tuple(round(v, 7) for row in matrix for v in row)
+
+
+def surface_key(objects) -> SurfaceKey:
     """A fingerprint of the surface: its objects, their transforms and the geometry revision."""
-    return (GEOMETRY_REVISION[0],) + tuple(
-        (o.name, tuple(round(v, 7) for row in o.matrix_world for v in row)) for o in objects)
+    return SurfaceKey(GEOMETRY_REVISION[0], tuple((o.name, _rounded(o.matrix_world)) for o in objects))
 
 
-def world_for(depsgraph, objects) -> tuple[World, tuple]:
+def world_for(depsgraph, objects) -> tuple[World, SurfaceKey]:
     """The simulation world of these surface objects, rebuilt only when their geometry changed."""
     key = surface_key(objects)
     world = _worlds.get(key)
@@ -99,11 +121,11 @@ class Prepared:
     spider: Spider
     start: SpiderState
     mapper: PoseMapper
-    key: tuple
+    key: SimKey
     write: bool = True  # False for spiders that only take part in a bake (others keep their distance)
 
 
-def prepare_key(scene, view_layer, rig, frames: tuple[int, int] | None = None) -> tuple:
+def prepare_key(scene, view_layer, rig, frames: tuple[int, int] | None = None) -> SimKey:
     """What a simulation of ``rig`` depends on: settings (a keyframed target's path over ``frames``, the
     scene's range by default), surface, rig placement, frame rate, start frame.
 
@@ -112,11 +134,11 @@ def prepare_key(scene, view_layer, rig, frames: tuple[int, int] | None = None) -
     return _key_and_surface(scene, view_layer, rig, frames)[0]
 
 
-def _key_and_surface(scene, view_layer, rig, frames=None) -> tuple[tuple, list]:
+def _key_and_surface(scene, view_layer, rig, frames=None) -> tuple[SimKey, list]:
     params = scene_io.spider_params(rig, scene, frames)
     objects = scene_io.surface_objects(scene, view_layer, rig)
-    key = (surface_key(objects), params, tuple(round(v, 7) for row in rig.matrix_world for v in row),
-           scene_io.scene_fps(scene), scene.frame_start)
+    key = SimKey(surface_key(objects), params, _rounded(rig.matrix_world), scene_io.scene_fps(scene),
+                 scene.frame_start)
     return key, objects
 
 
@@ -124,7 +146,7 @@ def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = 
     """Validate ``rig``'s settings and surface and build its start state for a simulation of ``frames``
     (first, last; default the scene's range); raises InputError on bad input."""
     key, objects = _key_and_surface(scene, view_layer, rig, frames)
-    params = key[1]
+    params = key.params
     world, _skey = world_for(depsgraph, objects)
     origin, forward, up = scene_io.rig_start(rig)
     near = world.surface.nearest(origin)
