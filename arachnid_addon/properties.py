@@ -17,10 +17,6 @@ INTERP_ITEMS = (
 SPECIES_ITEMS = tuple((key, key.title(), f"Proportions of a {key} spider") for key in SPECIES)
 
 
-def _is_mesh(_self, obj):
-    return obj.type == "MESH"
-
-
 class ArachnidSettings(bpy.types.PropertyGroup):
     """Everything Arachnid needs to simulate one spider rig."""
 

@@ -22,6 +22,20 @@ ATOL = 1e-5  # bone matrices are stored as float32
 # --- the body mesh (pure numpy) ---------------------------------------------------------------------------
 
 
+def _loop_total(mesh):
+    """(F,) int: corners per face of a BodyMesh."""
+    return np.diff(np.append(mesh.loop_start, len(mesh.loops)))
+
+
+def _faces(mesh):
+    ends = np.append(mesh.loop_start[1:], len(mesh.loops))
+    return [tuple(mesh.loops[a:b].tolist()) for a, b in zip(mesh.loop_start, ends, strict=True)]
+
+
+def _bone_vertices(mesh, bone):
+    return np.flatnonzero(mesh.vertex_bone == mesh.bone_names.index(bone))
+
+
 def _directed_edges(mesh):
     """(L, 2) every face edge as (from, to) in the face's corner order."""
     nxt = np.arange(1, len(mesh.loops) + 1)
@@ -49,8 +63,8 @@ def _face_volumes(mesh):
     v = mesh.vertices
     first = v[mesh.loops[mesh.loop_start]]
     out = np.zeros(len(mesh.loop_start))
-    for k in range(1, mesh.loop_total.max() - 1):
-        has = mesh.loop_total > k + 1
+    for k in range(1, _loop_total(mesh).max() - 1):
+        has = _loop_total(mesh) > k + 1
         b = v[mesh.loops[mesh.loop_start[has] + k]]
         c = v[mesh.loops[mesh.loop_start[has] + k + 1]]
         out[has] += np.einsum("ij,ij->i", first[has], np.cross(b, c)) / 6.0
@@ -70,14 +84,14 @@ def test_mesh_layout(skeleton_and_mesh):
     assert mesh.vertices.shape == (n_verts, 3) and 1000 < n_verts < 20000
     assert mesh.vertex_bone.shape == mesh.shade.shape == (n_verts,)
     assert mesh.face_material.shape == (n_faces,)
-    assert set(np.unique(mesh.loop_total)) <= {3, 4}
-    assert mesh.loop_total.sum() == len(mesh.loops)
+    assert set(np.unique(_loop_total(mesh))) <= {3, 4}
+    assert _loop_total(mesh).sum() == len(mesh.loops)
     assert mesh.loops.min() >= 0 and mesh.loops.max() == n_verts - 1
     assert mesh.bone_names == tuple(b.name for b in skeleton.bones)
     assert mesh.vertex_bone.min() >= 0 and mesh.vertex_bone.max() < len(skeleton.bones)
     assert set(np.unique(mesh.face_material)) == {0, MATERIAL_EYES}
     assert np.all((mesh.shade >= 0) & (mesh.shade <= 1))
-    assert len(mesh.faces()) == n_faces and mesh.faces()[0] == tuple(mesh.loops[: mesh.loop_total[0]])
+    assert len(_faces(mesh)) == n_faces and _faces(mesh)[0] == tuple(mesh.loops[: _loop_total(mesh)[0]])
     owners = {mesh.bone_names[i] for i in np.unique(mesh.vertex_bone)}
     expected = {"thorax", "abdomen", "chelicera.L", "chelicera.R", "palp.L", "palp.R", "palp_tip.L", "palp_tip.R"}
     expected |= {f"{leg}.{seg}" for leg in LEG_NAMES for seg in SEGMENT_NAMES}
@@ -111,19 +125,19 @@ def test_mesh_follows_the_skeleton(skeleton_and_mesh):
     for leg in LEG_NAMES:
         for seg in SEGMENT_NAMES:
             bone = bones[f"{leg}.{seg}"]
-            pts = mesh.vertices[mesh.bone_vertices(bone.name)]
+            pts = mesh.vertices[_bone_vertices(mesh, bone.name)]
             axis = (bone.tail - bone.head) / np.linalg.norm(bone.tail - bone.head)
             along = (pts - bone.head) @ axis
             radial = np.linalg.norm(pts - bone.head - along[:, None] * axis, axis=1)
             length = np.linalg.norm(bone.tail - bone.head)
             assert along.min() < 0.05 * length and along.max() > 0.95 * length  # head to tail
             assert radial.max() < 0.03 * S  # a slim tube around the bone (spines included)
-        tip = mesh.vertices[mesh.bone_vertices(f"{leg}.tarsus")]
+        tip = mesh.vertices[_bone_vertices(mesh, f"{leg}.tarsus")]
         assert tip[:, 2].min() > -0.005 * S  # the feet stand on the ground, barely touching it
     # The body shells match the skeleton's semi-axes.
-    body = mesh.vertices[mesh.bone_vertices("thorax")]
+    body = mesh.vertices[_bone_vertices(mesh, "thorax")]
     assert_allclose(body[:, 1].max(), skeleton.cephalothorax[0], rtol=0.05)
-    abdomen = mesh.vertices[mesh.bone_vertices("abdomen")]
+    abdomen = mesh.vertices[_bone_vertices(mesh, "abdomen")]
     assert_allclose(abdomen[:, 1].min(), bones["abdomen"].tail[1], atol=1e-9)
     assert abdomen[:, 2].min() > 0.2 * skeleton.body_height  # off the ground
 

@@ -43,6 +43,12 @@ ON_SURFACE = 1e-6  # metres; the BVH stores float32
 
 # ---------------------------------------------------------------------------------------------- meshes
 
+def path_length(polyline) -> float:
+    """Arclength in metres of a polyline (K, 3)."""
+    polyline = np.asarray(polyline, dtype=float)
+    return float(np.linalg.norm(np.diff(polyline, axis=0), axis=1).sum()) if len(polyline) > 1 else 0.0
+
+
 def box(lo=(0.0, 0.0, 0.0), hi=(1.0, 1.0, 1.0), inward=False):
     """An axis-aligned box as Blender's cube primitive: 4 vertices per face (24), 2 triangles per face (12)."""
     lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
@@ -156,16 +162,6 @@ def test_vertex_triangles_matches_brute_force():
         assert tri_ids[offsets[v]:offsets[v + 1]].tolist() == expected
 
 
-def test_triangle_rings_matches_brute_force():
-    tris = grid_tris(9, 9)
-    offsets, tri_ids = topology.vertex_triangles(tris, 81)
-    tri = 40
-    assert topology.triangle_rings(tri, offsets, tri_ids, tris, 0).tolist() == [tri]
-    found = {tri}
-    for rings in (1, 2, 3):
-        verts = set(tris[sorted(found)].ravel().tolist())
-        found |= {t for t in range(len(tris)) if verts & set(tris[t].tolist())}
-        assert topology.triangle_rings(tri, offsets, tri_ids, tris, rings).tolist() == sorted(found)
 
 
 def test_connected_components_floor_and_box():
@@ -226,7 +222,7 @@ def test_cube_top_to_bottom_follows_the_surface():
     assert line is not None and line.ndim == 2 and line.shape[1] == 3
     assert_allclose(line[0], [0.5, 0.5, 1.0], atol=1e-6)
     assert_allclose(line[-1], [0.5, 0.5, 0.0], atol=1e-6)
-    length = route.path_length(line)
+    length = path_length(line)
     assert 2.0 - 1e-6 <= length <= 2.0 * 1.25
     assert np.all(surface_distance(bvh, line) < ON_SURFACE)
     assert np.all(surface_distance(bvh, along(line)) < ON_SURFACE)  # segments run on the faces, not inside
@@ -250,9 +246,9 @@ def test_unsmoothed_route_is_the_graph_shortest_path():
         for k in range(graph.indptr[n], graph.indptr[n + 1]):
             heapq.heappush(heap, (d + graph.weights[k], int(graph.indices[k])))
     expected = min(best[int(n)] + np.linalg.norm(graph.positions[n] - g_point) for n in graph.triangle_nodes(g_tri))
-    assert route.path_length(line) == pytest.approx(expected, rel=1e-9)
+    assert path_length(line) == pytest.approx(expected, rel=1e-9)
     smoothed = graph.path(start, goal)
-    assert route.path_length(smoothed) <= route.path_length(line) + 1e-12
+    assert path_length(smoothed) <= path_length(line) + 1e-12
 
 
 def test_sphere_pole_to_pole_close_to_half_circumference():
@@ -261,7 +257,7 @@ def test_sphere_pole_to_pole_close_to_half_circumference():
     assert graph.n_vertices == 16 * 32 - 32 + 2  # seam and poles welded
     line = graph.path(np.array([0.0, 0.0, 3.0]), np.array([0.0, 0.0, -3.0]))
     assert line is not None
-    length = route.path_length(line)
+    length = path_length(line)
     assert math.pi * 2.0 * 0.97 <= length <= math.pi * 2.0 * 1.25
     assert np.all(surface_distance(bvh, line) < ON_SURFACE)
     assert np.all(surface_distance(bvh, along(line)) < ON_SURFACE)
@@ -283,7 +279,7 @@ def test_floor_to_box_top_climbs_the_side():
     assert not strictly_inside(samples, lo, hi).any()
     assert np.all(surface_distance(bvh, samples) < ON_SURFACE)  # the corners touch the floor: no air gap
     flat = math.dist((4.0, 3.0), (0.5, 0.5))  # to the nearest box corner, then up and across the top
-    assert flat <= route.path_length(line) <= 1.25 * (flat + 1.0 + math.dist((0.5, 0.5), (0.1, 0.0)))
+    assert flat <= path_length(line) <= 1.25 * (flat + 1.0 + math.dist((0.5, 0.5), (0.1, 0.0)))
     # The floor is two triangles: the smoothed route goes straight to the box, not via a far floor corner.
     assert np.all(np.abs(line[:, :2]) <= 4.0 + 1e-9)
 
@@ -315,12 +311,12 @@ def test_many_objects_use_the_global_tree_and_agree_with_per_object_trees():
     graph, bvh = graph_of(verts, tris, reach=0.03)  # 70 pieces: range queries on the whole BVH
     line = graph.path(start, goal)
     assert line is not None
-    assert route.path_length(line) >= 0.12 * 69
-    assert route.path_length(line) <= 1.25 * (0.12 * 69 + 0.1)
+    assert path_length(line) >= 0.12 * 69
+    assert path_length(line) <= 1.25 * (0.12 * 69 + 0.1)
     per_object, _ = graph_of(verts, tris, reach=0.03, per_component_trees_max=100)
     assert per_object.n_bridges == graph.n_bridges
     assert_array_equal(np.sort(per_object.bridge_source), np.sort(graph.bridge_source))
-    assert route.path_length(per_object.path(start, goal)) == pytest.approx(route.path_length(line), rel=1e-6)
+    assert path_length(per_object.path(start, goal)) == pytest.approx(path_length(line), rel=1e-6)
     assert RouteGraph.build(verts, tris, bvh, 0.01).path(start, goal) is None
 
 
@@ -332,7 +328,7 @@ def test_room_floor_to_ceiling_goes_up_a_wall():
     line = graph.path(start, goal)
     assert line is not None
     geodesic = math.hypot(2.0, 1.5 + 2.5 + 1.5)  # over the y = 0 wall, unfolded
-    assert geodesic - 1e-6 <= route.path_length(line) <= 1.25 * geodesic
+    assert geodesic - 1e-6 <= path_length(line) <= 1.25 * geodesic
     samples = along(line)
     assert np.all(surface_distance(bvh, np.concatenate([line, samples])) < ON_SURFACE)
     assert np.all(np.all((samples >= -1e-9) & (samples <= np.asarray(hi) + 1e-9), axis=1))
@@ -346,7 +342,7 @@ def test_degenerate_triangles_do_not_break_routes():
     graph, bvh = graph_of(collinear, tris)
     line = graph.path(np.array([0.5, 0.5, 1.2]), np.array([0.5, 0.5, -0.2]))
     assert line is not None and np.all(np.isfinite(line))
-    assert route.path_length(line) <= 2.5
+    assert path_length(line) <= 2.5
     assert np.all(surface_distance(bvh, line) < ON_SURFACE)
 
 
@@ -400,7 +396,7 @@ def test_follower_advances_monotonically_and_never_skips_the_loop():
     # Each query moves at most a window ahead, so reaching the far end takes a few.
     remaining = [follower.remaining(np.array([0.0, 0.1, 0.0])) for _ in range(3)]
     assert remaining == pytest.approx([0.1, 0.0, 0.0], abs=1e-9)
-    assert follower.finished
+    assert follower.progress >= follower.total
 
 
 def test_follower_without_window_and_deepcopy():

@@ -22,7 +22,6 @@ from .skeleton import LEG_NAMES, SEGMENT_NAMES, Skeleton
 
 MATERIAL_BODY = 0
 MATERIAL_EYES = 1
-MATERIAL_BANDS = 2
 """Reserved for darker bands as separate faces; this mesh paints bands into :attr:`BodyMesh.shade` instead."""
 
 
@@ -101,20 +100,6 @@ class BodyMesh:
     face_material: np.ndarray
     shade: np.ndarray
     bone_names: tuple[str, ...] = field(default_factory=tuple)
-
-    @property
-    def loop_total(self) -> np.ndarray:
-        """(F,) int: corners per face (3 or 4)."""
-        return np.diff(np.append(self.loop_start, len(self.loops)))
-
-    def faces(self) -> list[tuple[int, ...]]:
-        """The faces as tuples of vertex indices (the layout ``Mesh.from_pydata`` takes)."""
-        ends = np.append(self.loop_start[1:], len(self.loops))
-        return [tuple(self.loops[a:b].tolist()) for a, b in zip(self.loop_start, ends, strict=True)]
-
-    def bone_vertices(self, bone: str) -> np.ndarray:
-        """(K,) int indices of the vertices that follow ``bone`` (empty if it owns none)."""
-        return np.flatnonzero(self.vertex_bone == self.bone_names.index(bone))
 
 
 class _Builder:

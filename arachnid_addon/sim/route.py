@@ -35,7 +35,7 @@ from .topology import (
     weld_vertices,
 )
 
-__all__ = ["PathFollower", "RouteGraph", "RouteSettings", "path_length"]
+__all__ = ["PathFollower", "RouteGraph", "RouteSettings"]
 
 
 @dataclass(frozen=True)
@@ -75,13 +75,6 @@ class RouteSettings:
     steiner_per_edge_max: int = 8
     steiner_budget: int = 50_000
 
-
-def path_length(polyline: np.ndarray) -> float:
-    """Arclength in metres of a polyline (K, 3); 0 for fewer than two points."""
-    polyline = check_points(polyline, "polyline", rows="K")
-    if len(polyline) < 2:
-        return 0.0
-    return float(np.linalg.norm(np.diff(polyline, axis=0), axis=1).sum())
 
 
 def _check_point(point, name: str) -> np.ndarray:
@@ -258,10 +251,6 @@ class RouteGraph:
         np.cumsum(np.bincount(b_tri, minlength=n_t), out=graph._bridge_offsets[1:])
         return graph
 
-    @property
-    def n_nodes(self) -> int:
-        return len(self.positions)
-
     # ------------------------------------------------------------------ queries
 
     def nearest(self, point: np.ndarray) -> tuple[np.ndarray, int] | None:
@@ -321,17 +310,6 @@ class RouteGraph:
         if smooth and len(polyline) > 2:
             polyline = self._smooth(polyline)
         return polyline
-
-    @staticmethod
-    def path_length(polyline: np.ndarray) -> float:
-        """Arclength in metres of a polyline (K, 3)."""
-        return path_length(polyline)
-
-    def on_surface(self, point: np.ndarray) -> bool:
-        """Whether ``point`` (3,) lies on the surface, within the float32 tolerance of the BVH."""
-        point = _check_point(point, "point")
-        loc = self.bvh.find_nearest(Vector(point), self._tolerance(point[None]))[0]
-        return loc is not None
 
     # ------------------------------------------------------------------ internals
 
@@ -680,11 +658,6 @@ class PathFollower:
     def total(self) -> float:
         """Arclength of the whole route, metres."""
         return float(self._cumulative[-1])
-
-    @property
-    def finished(self) -> bool:
-        """Whether the progress has reached the end of the route."""
-        return self.progress >= self.total
 
     def point_at(self, s: float) -> np.ndarray:
         """The polyline point (3,) at arclength ``s`` metres, clamped to the route."""

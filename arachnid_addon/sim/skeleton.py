@@ -23,7 +23,6 @@ import numpy as np
 LEG_NAMES: tuple[str, ...] = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
 SEGMENT_NAMES: tuple[str, ...] = ("coxa", "femur", "patella", "tibia", "tarsus")
 N_LEGS = 8
-N_JOINTS = 7
 FRONT_LEGS = np.array([0, 1, 4, 5])
 BACK_LEGS = np.array([2, 3, 6, 7])
 #: Neighbouring legs, which should not swing at once: same side adjacent, and left/right pairs.

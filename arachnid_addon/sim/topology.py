@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["connected_components", "csr_gather", "triangle_rings", "union_find", "vertex_triangles", "weld_tolerances",
+__all__ = ["connected_components", "csr_gather", "union_find", "vertex_triangles", "weld_tolerances",
            "weld_vertices", "WeldSettings"]
 
 # The eight grids offset by half a cell along each combination of axes used by ``weld_vertices``.
@@ -293,44 +293,6 @@ def csr_gather(offsets: np.ndarray, values: np.ndarray, rows: np.ndarray) -> np.
     return values[index]
 
 
-def triangle_rings(tri: int, offsets: np.ndarray, tri_ids: np.ndarray, tris: np.ndarray, rings: int) -> np.ndarray:
-    """Triangles within ``rings`` vertex rings of triangle ``tri`` (the paper's polygon connectivity map).
-
-    Ring 0 is the triangle itself; ring ``k + 1`` adds every triangle sharing a vertex with ring ``k``.
-
-    Parameters
-    ----------
-    tri : triangle index in ``[0, T)``.
-    offsets, tri_ids : the vertex→triangle map of ``tris`` from :func:`vertex_triangles`.
-    tris : (T, 3) int array of (welded) vertex indices.
-    rings : number of rings, ``>= 0``.
-
-    Returns
-    -------
-    (K,) int64 array of distinct triangle indices, ascending, including ``tri``.
-    """
-    tris = np.asarray(tris)
-    if tris.ndim != 2 or tris.shape[1] != 3:
-        raise ValueError(f"tris must have shape (T, 3), got {tris.shape}")
-    tri = int(tri)
-    if not 0 <= tri < len(tris):
-        raise ValueError(f"triangle {tri} is outside [0, {len(tris)})")
-    if int(rings) < 0:
-        raise ValueError(f"rings must be >= 0, got {rings}")
-    found = np.array([tri], dtype=np.int64)
-    frontier = found
-    seen_vertices = np.zeros(0, dtype=np.int64)
-    for _ in range(int(rings)):
-        verts = np.setdiff1d(np.unique(tris[frontier]), seen_vertices, assume_unique=True)
-        if verts.size == 0:
-            break
-        seen_vertices = np.union1d(seen_vertices, verts)
-        reached = np.unique(csr_gather(offsets, tri_ids, verts))
-        frontier = np.setdiff1d(reached, found, assume_unique=True)
-        if frontier.size == 0:
-            break
-        found = np.union1d(found, frontier)
-    return found.astype(np.int64, copy=False)
 
 
 def connected_components(tris: np.ndarray, n_vertices: int) -> tuple[np.ndarray, int]:
