@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from arachnid_addon.sim.skeleton import LEG_NAMES, NEIGHBOUR_PAIRS
+from arachnid_addon.sim.skeleton import leg_layout
 
 if TYPE_CHECKING:
     from mathutils.bvhtree import BVHTree
@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 #: Tilt limit of the ``tilt_share_30`` figure, degrees.
 TILT_LIMIT_DEG = 30.0
 #: Foot tip index in a leg's joint chain ``(hip, 4 inner joints, foot)``.
-FOOT = 5
+FOOT = -1
 
 
 @dataclass(frozen=True)
@@ -94,9 +94,10 @@ class Recording:
         Unit thorax +Y (forward) per frame.
     body_points : (F, P, 3) float array
         Points on the body surface (thorax front, abdomen tip, abdomen underside ...); P may be 0.
-    leg_joints : (F, 8, 6, 3) float array
-        Per leg ``L1..L4, R1..R4``: the hip, the 4 inner joints and the foot tip (the chain of 5 bones).
-    contact : (F, 8) bool array
+    leg_joints : (F, L, K, 3) float array
+        Per leg (``L1..L4, R1..R4`` for a spider: L = 8): the hip, the inner joints and the foot tip, a chain
+        of K - 1 bones (K = 6 for a spider's five bones).
+    contact : (F, L) bool array
         Foot planted, per the simulation.
     span : float
         Leg span S in metres.
@@ -132,12 +133,13 @@ class Recording:
         if n == 0:
             raise ValueError("a recording needs at least one frame")
         for name, tail in (("body_up", (3,)), ("body_forward", (3,)), ("body_points", (None, 3)),
-                           ("leg_joints", (8, 6, 3))):
+                           ("leg_joints", (None, None, 3))):
             if len(floats(name, tail)) != n:
                 raise ValueError(f"{name} has {len(getattr(self, name))} frames, body_center has {n}")
         contact = np.asarray(self.contact, dtype=bool)
-        if contact.shape != (n, 8):
-            raise ValueError(f"contact must have shape ({n}, 8), got {contact.shape}")
+        legs = np.shape(self.leg_joints)[1]
+        if contact.shape != (n, legs):
+            raise ValueError(f"contact must have shape ({n}, {legs}), got {contact.shape}")
         self.contact = contact
         if self.target is not None:
             target = np.asarray(self.target, dtype=np.float64)
@@ -356,11 +358,12 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
         * ``max_turn_deg`` : largest frame-to-frame rotation of the body frame (from up and forward).
         * ``max_jump_S`` : largest frame-to-frame body-centre move.
         * ``any_nan`` : bool, NaN or inf in any input array. NaN frames are left out of the other figures.
-        * ``duty_factor`` : list of 8 shares of frames planted, ``L1..L4, R1..R4``; ``duty_by_leg`` the same
+        * ``duty_factor`` : list of L shares of frames planted (``L1..L4, R1..R4`` for a spider);
+          ``duty_by_leg`` the same
           keyed by leg name.
         * ``max_swinging`` : int, most legs swinging at once; ``mean_swinging`` its mean.
         * ``neighbour_swing_frames`` : int, frames where two neighbouring legs swing together
-          (``skeleton.NEIGHBOUR_PAIRS``: same side adjacent and left/right pairs).
+          (``skeleton.LegLayout.neighbour_pairs``: same side adjacent and left/right pairs).
     """
     rec = _as_recording(rec)
     cfg = settings or MetricSettings()
@@ -381,8 +384,9 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
         fig["frames_to_reach"] = int(within[0]) if within.size else None
 
     # Feet on the surface.
+    n_legs, n_points = rec.leg_joints.shape[1:3]
     feet = rec.leg_joints[:, :, FOOT]
-    foot_gap = surface_distance(bvh, feet.reshape(-1, 3)).reshape(n, 8) / span
+    foot_gap = surface_distance(bvh, feet.reshape(-1, 3)).reshape(n, n_legs) / span
     touching = (foot_gap <= cfg.contact_gap_spans).sum(axis=1)
     fig["contact4_share"] = float(np.mean(touching >= 4))
     fig["contact3_share"] = float(np.mean(touching >= 3))
@@ -402,13 +406,13 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
         fig["slip_ratio"] = 0.0 if foot_speed <= 1e-9 else float("inf")
 
     # Penetration: legs as chains centre -> hip -> ... -> foot, body points straight off the centre.
-    legs = np.concatenate([np.broadcast_to(centre[:, None, None], (n, 8, 1, 3)), rec.leg_joints], axis=2)
-    legs = legs.reshape(n * 8, 7, 3)
+    legs = np.concatenate([np.broadcast_to(centre[:, None, None], (n, n_legs, 1, 3)), rec.leg_joints], axis=2)
+    legs = legs.reshape(n * n_legs, n_points + 1, 3)
     inside, through = _chain_crossings(bvh, legs, eps)
-    leg_depth = _depths(bvh, legs, inside).reshape(n, 8, 6) / span
+    leg_depth = _depths(bvh, legs, inside).reshape(n, n_legs, n_points) / span
     fig["max_foot_depth_S"] = _nanmax(leg_depth[:, :, FOOT])
     fig["joint_inside_share"] = float(np.mean((leg_depth[:, :, :FOOT] > cfg.joint_tol_spans).any(axis=(1, 2))))
-    fig["bone_through_share"] = float(np.mean(through.reshape(n, 8 * 6).any(axis=1)))
+    fig["bone_through_share"] = float(np.mean(through.reshape(n, n_legs * n_points).any(axis=1)))
     n_body = rec.body_points.shape[1]
     if n_body:
         body = np.stack([np.broadcast_to(centre[:, None], rec.body_points.shape), rec.body_points], axis=2)
@@ -449,11 +453,12 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
     swinging = ~rec.contact
     duty = rec.contact.mean(axis=0)
     fig["duty_factor"] = [float(d) for d in duty]
-    fig["duty_by_leg"] = {name: float(d) for name, d in zip(LEG_NAMES, duty, strict=True)}
+    legs = leg_layout(rec.contact.shape[1] // 2)
+    fig["duty_by_leg"] = {name: float(d) for name, d in zip(legs.names, duty, strict=True)}
     n_swing = swinging.sum(axis=1)
     fig["max_swinging"] = int(n_swing.max())
     fig["mean_swinging"] = float(n_swing.mean())
-    pairs = np.array(NEIGHBOUR_PAIRS)
+    pairs = np.array(legs.neighbour_pairs)
     fig["neighbour_swing_frames"] = int((swinging[:, pairs[:, 0]] & swinging[:, pairs[:, 1]]).any(axis=1).sum())
     return fig
 

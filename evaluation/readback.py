@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from arachnid_addon.sim.skeleton import LEG_NAMES, SEGMENT_NAMES, SPECIES, build_skeleton
+from arachnid_addon.sim.skeleton import SPECIES, build_skeleton
 from evaluation.metrics import Recording
 
 
@@ -35,6 +35,7 @@ class RigReader:
         self.on_abdomen = pts[:, 1] < skel.pedicel_y
         bones = rig.data.bones
         self.rest_inv = {n: np.linalg.inv(np.array(bones[n].matrix_local)) for n in ("thorax", "abdomen")}
+        self.legs, self.segments = skel.legs.names, skel.segment_names
         self.span = span * float(np.cbrt(abs(np.linalg.det(np.array(rig.matrix_world)[:3, :3]))))
         self.frames: dict[str, list] = {k: [] for k in ("centre", "up", "forward", "body", "joints", "contact")}
 
@@ -53,12 +54,12 @@ class RigReader:
         body_a = (self.points @ (abdomen @ self.rest_inv["abdomen"]).T)[:, :3]
         out["body"].append(np.where(self.on_abdomen[:, None], body_a, body_t))
         legs = []
-        for name in LEG_NAMES:
-            chain = [np.array(pose[f"{name}.{seg}"].head) for seg in SEGMENT_NAMES]
-            chain.append(np.array(pose[f"{name}.tarsus"].tail))
+        for name in self.legs:
+            chain = [np.array(pose[f"{name}.{seg}"].head) for seg in self.segments]
+            chain.append(np.array(pose[f"{name}.{self.segments[-1]}"].tail))
             legs.append((np.c_[np.array(chain), np.ones(len(chain))] @ mw.T)[:, :3])
         out["joints"].append(legs)
-        out["contact"].append([float(rig.get(f"contact_{name}", 1.0)) > 0.5 for name in LEG_NAMES])
+        out["contact"].append([float(rig.get(f"contact_{name}", 1.0)) > 0.5 for name in self.legs])
 
     def recording(self, fps: float, target=None) -> Recording:
         f = self.frames

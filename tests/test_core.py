@@ -12,7 +12,7 @@ from arachnid_addon.sim.model import Spider, SpiderParams
 from arachnid_addon.sim.orientation import UpInterpolator
 from arachnid_addon.sim.record import record
 from arachnid_addon.sim.simulate import Simulation, simulate
-from arachnid_addon.sim.skeleton import LEG_NAMES, NEIGHBOUR_PAIRS, build_skeleton
+from arachnid_addon.sim.skeleton import SPIDER_LEGS, build_skeleton
 from arachnid_addon.sim.surface import Surface
 from arachnid_addon.sim.world import World
 from evaluation.metrics import check_issue_targets, to_recording, walk_figures
@@ -152,16 +152,16 @@ def test_gait_is_an_alternating_tetrapod_with_a_walking_duty_factor():
     assert np.all((duty > 0.63) & (duty < 0.73)), f"duty factors {duty.round(2)} (a walk: about 0.68)"
     assert fig["neighbour_swing_frames"] == 0, "neighbouring legs swung together"
     swing = ~contact
-    set_a = [LEG_NAMES.index(n) for n in ("L1", "R2", "L3", "R4")]
-    set_b = [LEG_NAMES.index(n) for n in ("R1", "L2", "R3", "L4")]
+    set_a = [SPIDER_LEGS.names.index(n) for n in ("L1", "R2", "L3", "R4")]
+    set_b = [SPIDER_LEGS.names.index(n) for n in ("R1", "L2", "R3", "L4")]
     # Legs of one set swing in the same half cycle; the two sets never overlap.
     assert not (swing[:, set_a].any(axis=1) & swing[:, set_b].any(axis=1)).all()
     overlap = (swing[:, set_a].any(axis=1) & swing[:, set_b].any(axis=1)).mean()
     assert overlap < 0.05, f"the two tetrapods are in the air together in {overlap:.0%} of frames"
     assert 2.2 < swing.sum(axis=1).mean() < 2.9, "legs in the air on average (biology: about 2.56)"
     # Back-to-front wave within a set: the back leg lifts before the front one.
-    lift = np.flatnonzero(swing[1:, LEG_NAMES.index("R4")] & ~swing[:-1, LEG_NAMES.index("R4")])[0]
-    front = np.flatnonzero(swing[lift:, LEG_NAMES.index("L1")])[0] + lift
+    lift = np.flatnonzero(swing[1:, SPIDER_LEGS.names.index("R4")] & ~swing[:-1, SPIDER_LEGS.names.index("R4")])[0]
+    front = np.flatnonzero(swing[lift:, SPIDER_LEGS.names.index("L1")])[0] + lift
     assert front > lift
 
 
@@ -173,7 +173,7 @@ def test_wave_gait_steps_back_to_front_along_each_side():
     assert fig["slip_ratio"] <= 0.10
     assert contact[24:].mean() > 0.75
     for side in ("L", "R"):
-        legs = [LEG_NAMES.index(f"{side}{k}") for k in (4, 3, 2, 1)]
+        legs = [SPIDER_LEGS.names.index(f"{side}{k}") for k in (4, 3, 2, 1)]
         lifts = [legs.index(leg) for f in range(24, len(contact)) for leg in legs
                  if contact[f - 1, leg] and not contact[f, leg]]
         in_order = np.mean([(b - a) % 4 == 1 for a, b in zip(lifts, lifts[1:], strict=False)])
@@ -235,7 +235,7 @@ def test_skeleton_has_huntsman_proportions():
     assert span / body == pytest.approx(4.0, rel=0.15)
     assert np.all(np.abs(feet[:, 0]) > 0.5 * np.abs(feet[:, 1]).min()), "legs should splay sideways"
     names = [b.name for b in skel.bones]
-    for leg in LEG_NAMES:
+    for leg in SPIDER_LEGS.names:
         assert [n for n in names if n.startswith(leg + ".")][-1] == f"{leg}.tarsus"
     with pytest.raises(ValueError, match="species"):
         build_skeleton(0.25, "tarantula-of-doom")
@@ -307,8 +307,8 @@ def test_surface_refuses_bad_input_and_drops_degenerate_triangles():
 
 
 def test_neighbour_pairs_cover_both_sides():
-    assert len(NEIGHBOUR_PAIRS) == 10
-    assert (0, 4) in NEIGHBOUR_PAIRS and (2, 3) in NEIGHBOUR_PAIRS
+    assert len(SPIDER_LEGS.neighbour_pairs) == 10
+    assert (0, 4) in SPIDER_LEGS.neighbour_pairs and (2, 3) in SPIDER_LEGS.neighbour_pairs
 
 
 def test_ik_lifts_a_knee_without_moving_the_foot():
@@ -395,3 +395,35 @@ def test_polygon_sensor_answers_from_the_connectivity_map_and_falls_back_to_the_
     hit, scanned = world.tracker.sense(np.array([edge_x + 0.05, 0.0, top + 0.05]), up, np.array([0.0, 1.0, 0.0]),
                                        -1, 0.3)
     assert scanned and hit is not None
+
+
+def test_the_core_walks_any_number_of_legs_and_bones():
+    """Nothing in the core assumes eight legs of five bones: a made-up six-legged creature with four bones a
+    leg walks the plane with an alternating tripod (L1 R2 L3 / R1 L2 R3) and its feet planted."""
+    import dataclasses
+
+    from arachnid_addon.sim.skeleton import SPECIES
+
+    six = dataclasses.replace(
+        SPECIES["huntsman"], name="six", leg_lengths=(0.62, 0.66, 0.68), splay_deg=(45.0, 90.0, 135.0),
+        segment_shares=(0.1, 0.34, 0.3, 0.26), segment_names=("coxa", "femur", "tibia", "tarsus"),
+        comfort_deg=(10.0, 30.0, -80.0, -30.0), hinge_half_range_deg=(12.0, 14.0, 14.0),
+        hinge_limits_deg=((-35.0, 85.0), (-105.0, 25.0), (-80.0, 35.0)))
+    skel = build_skeleton(1.0, six)
+    assert skel.n_legs == 6 and skel.lengths.shape == (6, 4) and skel.rest_angles.shape == (6, 6)
+    scene = SCENES["plane"]
+    world = World.build(scene.vertices, scene.triangles)
+    spider = Spider(SpiderParams(span=1.0, speed=1.0, seed=2, species=six, pause=PauseSettings(enabled=False)))
+    records = Simulation(world, [spider], [scene.start], FPS)
+    for _ in range(144):
+        records.advance()
+    frames = records.records[0]
+    fig = walk_figures(to_recording(frames, 1.0, FPS), world.surface.bvh)
+    assert fig["slip_ratio"] <= 0.10 and fig["max_foot_depth_S"] <= 0.02, fig
+    assert np.linalg.norm(frames[-1].origin - frames[0].origin) > 2.0, "it did not walk"
+    swing = ~np.array([r.contact for r in frames])[24:]
+    names = skel.legs.names
+    tripod_a, tripod_b = [names.index(n) for n in ("L1", "R2", "L3")], [names.index(n) for n in ("R1", "L2", "R3")]
+    both = swing[:, tripod_a].any(axis=1) & swing[:, tripod_b].any(axis=1)
+    assert both.mean() < 0.1, f"the two tripods swung together in {both.mean():.0%} of frames"
+    assert swing.any(axis=0).all(), "some leg never stepped"

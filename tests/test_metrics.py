@@ -288,7 +288,7 @@ def test_other_objects_with_the_same_fields_are_accepted(plane_bvh, clean):
 def test_bad_shapes_are_named():
     rec = make_walk(frames=10)
     with pytest.raises(ValueError, match="leg_joints"):
-        _with(rec, leg_joints=rec.leg_joints[:, :, :5])
+        _with(rec, leg_joints=rec.leg_joints[..., :2])  # points need three coordinates (any number of legs, bones)
     with pytest.raises(ValueError, match="contact"):
         _with(rec, contact=rec.contact[:, :4])
     with pytest.raises(ValueError, match="frames"):

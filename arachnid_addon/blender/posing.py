@@ -4,38 +4,46 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..sim.pose import EULER_BONES, POSED_BONES, QUAT_BONES, ROTATION_MODES, PoseMapper
+from ..sim.pose import PoseMapper, RigBones, rig_bones
 from ..sim.record import FrameRecord
-from ..sim.skeleton import LEG_NAMES
+from ..sim.skeleton import LegLayout, build_skeleton
 
-CONTACT_PROPS = tuple(f"contact_{leg}" for leg in LEG_NAMES)
+
+def contact_props(legs: LegLayout) -> tuple[str, ...]:
+    """The custom properties that carry foot contact, one per leg: ``contact_L1`` ..."""
+    return tuple(f"contact_{leg}" for leg in legs.names)
+
+
+def bones_of(rig) -> RigBones:
+    """The bones the walk drives on ``rig``, from its species (no simulation needed)."""
+    return rig_bones(build_skeleton(rig.arachnid.span, rig.arachnid.species))
 
 
 def apply_pose(rig, mapper: PoseMapper, rec: FrameRecord) -> None:
     """Pose ``rig``'s bones (and its contact properties, if present) as in frame ``rec``."""
     loc, quats, eulers = mapper.channels(rec)
-    bones = rig.pose.bones
+    bones, names = rig.pose.bones, mapper.bones
     root = bones.get("root")
     if root is not None:
         root.location = loc
-    for name, q in zip(QUAT_BONES, quats, strict=True):
+    for name, q in zip(names.quat, quats, strict=True):
         pb = bones.get(name)
         if pb is not None:
             pb.rotation_mode = "QUATERNION"
             pb.rotation_quaternion = q
-    for name, e in zip(EULER_BONES, eulers, strict=True):
+    for name, e in zip(names.euler, eulers, strict=True):
         pb = bones.get(name)
         if pb is not None:
-            pb.rotation_mode = ROTATION_MODES[name]
+            pb.rotation_mode = names.rotation_modes[name]
             pb.rotation_euler = e
-    for prop, value in zip(CONTACT_PROPS, rec.contact, strict=True):
+    for prop, value in zip(contact_props(mapper.skeleton.legs), rec.contact, strict=True):
         if prop in rig:
             rig[prop] = float(value)
 
 
-def set_rotation_modes(rig) -> None:
+def set_rotation_modes(rig, bones: RigBones) -> None:
     """Give each driven pose bone the rotation mode its channels are written in."""
-    for name, mode in ROTATION_MODES.items():
+    for name, mode in bones.rotation_modes.items():
         pb = rig.pose.bones.get(name)
         if pb is not None and pb.rotation_mode != mode:
             pb.rotation_mode = mode
@@ -43,7 +51,7 @@ def set_rotation_modes(rig) -> None:
 
 def reset_pose(rig) -> None:
     """Put every bone driven by Arachnid back to its rest pose."""
-    for name in POSED_BONES:
+    for name in bones_of(rig).posed:
         pb = rig.pose.bones.get(name)
         if pb is not None:
             pb.rotation_quaternion = (1.0, 0.0, 0.0, 0.0)
@@ -55,14 +63,14 @@ def bake_channels(mapper: PoseMapper, records: list[FrameRecord]) -> list[tuple[
     """Keyframe channels ``(data_path, index, values (F,))`` for the bones and contact properties."""
     locs, quats, eulers = mapper.bake(records)
     channels = [('pose.bones["root"].location', i, locs[:, i]) for i in range(3)]
-    for b, name in enumerate(QUAT_BONES):
+    for b, name in enumerate(mapper.bones.quat):
         for i in range(4):
             channels.append((f'pose.bones["{name}"].rotation_quaternion', i, quats[:, b, i]))
-    for b, name in enumerate(EULER_BONES):
+    for b, name in enumerate(mapper.bones.euler):
         for i in range(3):
             channels.append((f'pose.bones["{name}"].rotation_euler', i, eulers[:, b, i]))
     contact = np.array([r.contact for r in records], dtype=float)
-    for k, prop in enumerate(CONTACT_PROPS):
+    for k, prop in enumerate(contact_props(mapper.skeleton.legs)):
         channels.append((f'["{prop}"]', 0, contact[:, k]))
     return channels
 
@@ -70,13 +78,14 @@ def bake_channels(mapper: PoseMapper, records: list[FrameRecord]) -> list[tuple[
 def rig_problem(rig) -> str | None:
     """Why ``rig`` cannot be keyed: bones the walk drives are gone (the rig was edited), or a ``contact_*``
     property of the user's holds something that is not a number; else None."""
+    skeleton = build_skeleton(rig.arachnid.span, rig.arachnid.species)
     bones = rig.pose.bones
-    missing = [name for name in POSED_BONES if bones.get(name) is None]
+    missing = [name for name in rig_bones(skeleton).posed if bones.get(name) is None]
     if missing:
         shown = ", ".join(missing[:4]) + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
         return (f"{rig.name} lacks the bone{'s' * (len(missing) > 1)} {shown} that the walk drives; "
                 "restore them (undo the edit) or add a new spider")
-    for prop in CONTACT_PROPS:
+    for prop in contact_props(skeleton.legs):
         if prop in rig and (isinstance(rig[prop], bool) or not isinstance(rig[prop], int | float)):
             return (f"{rig.name}'s custom property '{prop}' is not a number, so the bake cannot key foot "
                     "contact into it; rename or remove it")

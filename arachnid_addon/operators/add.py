@@ -15,7 +15,7 @@ from bpy.props import EnumProperty, FloatProperty
 
 from ..properties import SPECIES_ITEMS
 from ..sim.body_mesh import BodyMesh, build_body_mesh
-from ..sim.pose import ROTATION_MODES
+from ..sim.pose import rig_bones
 from ..sim.skeleton import Skeleton, build_skeleton
 
 MATERIAL_OWNER_KEY = "arachnid_material"
@@ -96,8 +96,9 @@ def _add_armature(context, collection: bpy.types.Collection, skeleton: Skeleton)
         collection.objects.link(rig)
         scene_collection.objects.unlink(rig)
 
+    modes = rig_bones(skeleton).rotation_modes
     for pose_bone in rig.pose.bones:
-        pose_bone.rotation_mode = ROTATION_MODES.get(pose_bone.name, 'QUATERNION')
+        pose_bone.rotation_mode = modes.get(pose_bone.name, 'QUATERNION')
     return rig
 
 

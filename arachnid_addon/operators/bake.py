@@ -77,8 +77,9 @@ def _write(context, start: int, sims) -> int:
                 continue
             rig = scene.objects[p.rig_name]
             frames = np.arange(start, start + len(records), dtype=np.float64)
-            keys.write_bake(rig, posing.bake_channels(p.mapper, records), frames, new_props=posing.CONTACT_PROPS)
-            posing.set_rotation_modes(rig)  # a rig from an older version may have other modes
+            keys.write_bake(rig, posing.bake_channels(p.mapper, records), frames,
+                            new_props=posing.contact_props(p.spider.skeleton.legs))
+            posing.set_rotation_modes(rig, p.mapper.bones)  # a rig from an older version may have other modes
             count += 1
     return count
 

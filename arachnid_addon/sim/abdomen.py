@@ -9,8 +9,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 from mathutils import Vector
 
-from .skeleton import BACK_LEGS, FRONT_LEGS
-
 if TYPE_CHECKING:
     from .model import Spider, SpiderState
     from .world import World
@@ -24,7 +22,8 @@ def bend_abdomens(world: World, spiders: list[Spider], states: list[SpiderState]
     feet : (N, 8, 3) world, metres; frames : (N, 3, 3) body frames of the N ``states``.
     """
     # Mean of the front feet minus mean of the back feet, in the body frame (y forward, z up).
-    rel = (feet[:, FRONT_LEGS].sum(axis=1) - feet[:, BACK_LEGS].sum(axis=1)) * 0.25
+    legs = spiders[0].skeleton.legs  # one layout for all spiders stepped together (see leg_table)
+    rel = (feet[:, legs.front].sum(axis=1) - feet[:, legs.back].sum(axis=1)) / len(legs.front)
     dy = np.einsum("ni,ni->n", rel, frames[:, :, 1])
     dz = np.einsum("ni,ni->n", rel, frames[:, :, 2])
     # Pitch of the line from the back feet to the front feet, in the body's sagittal plane.

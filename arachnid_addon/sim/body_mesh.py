@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .skeleton import LEG_NAMES, SEGMENT_NAMES, Skeleton
+from .skeleton import Skeleton
 
 MATERIAL_BODY = 0
 MATERIAL_EYES = 1
@@ -415,11 +415,12 @@ def _add_legs(out: _Builder, skeleton: Skeleton, bones: dict, style: BodyStyle) 
     reach = skeleton.reach
     thickness = np.sqrt(reach / reach.mean())
     feature = _feature_size(skeleton)
-    for leg, leg_name in enumerate(LEG_NAMES):
-        for seg, seg_name in enumerate(SEGMENT_NAMES):
+    segment_names = skeleton.segment_names
+    for leg, leg_name in enumerate(skeleton.legs.names):
+        for seg, seg_name in enumerate(segment_names):
             bone = bones[f"{leg_name}.{seg_name}"]
             r0, r1 = (r * skeleton.span * thickness[leg] for r in style.leg_radii[seg])
-            is_tip = seg == len(SEGMENT_NAMES) - 1
+            is_tip = seg == len(segment_names) - 1
             shell, t = _tube(bone.head, bone.tail, bone.z_axis, r0, r1, style, tip_inside=is_tip)
             shade = 0.36 + 0.15 * _mottle(shell[0], feature)
             if seg_name in ("femur", "tibia"):

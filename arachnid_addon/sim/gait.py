@@ -1,26 +1,19 @@
-"""When each leg steps: octopod gait patterns as phase offsets, and the per-leg swing/stance state machine.
+"""When each leg steps: gait patterns as phase offsets, and the per-leg swing/stance state machine.
 
 Each leg follows a shared cycle phase (0..1) shifted by its pattern offset; its swing window is the first
 ``1 - duty`` of its own cycle. A leg lifts only while no neighbouring leg is in the air, and a reflex lifts
-it early when its foot is about to leave its reach. Legs are ordered L1..L4, R1..R4.
+it early when its foot is about to leave its reach. The patterns come from the leg layout (see
+``skeleton.LegLayout``): alternating sets (the tetrapod of eight legs, the tripod of six: legs of one set are
+every other pair, alternating sides) and a metachronal wave, back to front on each side.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from .skeleton import N_LEGS, NEIGHBOUR_PAIRS
-
-#: Tetrapod sets (Barth): A = L1 R2 L3 R4, B = R1 L2 R3 L4, half a cycle apart.
-TETRAPOD_SET_B = np.array([0, 1, 0, 1, 1, 0, 1, 0], dtype=float)
-#: Position of each leg in its set's back-to-front wave (back leg lifts first).
-WAVE_RANK = np.array([3, 2, 1, 0, 3, 2, 1, 0], dtype=float)
-
-NEIGHBOURS = np.zeros((N_LEGS, N_LEGS), dtype=bool)
-for _a, _b in NEIGHBOUR_PAIRS:
-    NEIGHBOURS[_a, _b] = NEIGHBOURS[_b, _a] = True
+from .skeleton import LegLayout
 
 
 @dataclass(frozen=True)
@@ -63,9 +56,13 @@ class GaitTable:
     max_frequency_hz: np.ndarray
     min_swing_s: np.ndarray
     max_swing_s: np.ndarray
+    set_b: np.ndarray  # (L,) 1 for the legs of the second alternating set (R1 L2 R3 L4 for a spider)
+    wave_rank: np.ndarray  # (L,) place of each leg in its side's back-to-front wave (the back pair is 0)
+    wave_offsets: np.ndarray  # (L,) offsets of the WAVE pattern, cycles
+    neighbours: np.ndarray  # (L, L) bool, legs that should not swing together
 
     @classmethod
-    def of(cls, settings: list[GaitSettings], stride_scales) -> GaitTable:
+    def of(cls, settings: list[GaitSettings], stride_scales, legs: LegLayout) -> GaitTable:
         for g in settings:
             if g.pattern not in PATTERNS:
                 raise ValueError(f"unknown gait pattern {g.pattern!r}; known: {', '.join(PATTERNS)}")
@@ -73,9 +70,18 @@ class GaitTable:
         def col(name):
             return np.array([getattr(g, name) for g in settings], dtype=float)
 
+        n = legs.n_pairs
+        rank = (n - 1 - legs.pair).astype(float)
+        neighbours = np.zeros((legs.n_legs, legs.n_legs), dtype=bool)
+        for a, b in legs.neighbour_pairs:
+            neighbours[a, b] = neighbours[b, a] = True
+        # The wave: on each side the back leg first, the legs 1/n of a cycle apart, the right side half a
+        # cycle after the left.
+        wave_offsets = ((1.0 / n) * rank + 0.5 * legs.side.astype(float)) % 1.0
         return cls(np.array([g.pattern == "WAVE" for g in settings]), col("stride_share") * np.asarray(stride_scales),
                    col("walk_speed_share"), col("run_speed_share"), col("duty_walk"), col("duty_run"),
-                   col("min_frequency_hz"), col("max_frequency_hz"), col("min_swing_s"), col("max_swing_s"))
+                   col("min_frequency_hz"), col("max_frequency_hz"), col("min_swing_s"), col("max_swing_s"),
+                   ((legs.pair + legs.side) % 2).astype(float), rank, wave_offsets, neighbours)
 
 
 PATTERNS = ("TETRAPOD", "WAVE")
@@ -105,22 +111,19 @@ def stride_frequency(settings: GaitSettings | GaitTable, speed_share, stride_sca
     return np.clip(speed_share / stride, settings.min_frequency_hz, settings.max_frequency_hz)
 
 
-#: Each leg's offset in the wave gait: on each side L4, L3, L2, L1 a quarter cycle apart, the right side
-#: half a cycle after the left.
-_WAVE_OFFSETS = (0.25 * WAVE_RANK + 0.5 * np.array([0, 0, 0, 0, 1, 1, 1, 1], dtype=float)) % 1.0
+def phase_offsets_many(table: GaitTable, duty: np.ndarray) -> np.ndarray:
+    """(N, L) phase offsets of the legs' swing windows, in cycles, for N spiders' patterns and duty factors.
 
-
-def phase_offsets_many(wave: np.ndarray, duty: np.ndarray) -> np.ndarray:
-    """(N, 8) phase offsets of the legs' swing windows, in cycles, for N spiders' patterns and duty factors.
-
-    TETRAPOD: the two sets half a cycle apart, each a back-to-front wave with a lag that keeps
-    neighbouring legs' swings apart. WAVE (``wave`` True): a metachronal wave, L4 to L1 a quarter cycle
-    apart on each side, the right side half a cycle after the left.
+    Alternating sets (TETRAPOD): the two sets half a cycle apart, each a back-to-front wave with a lag that
+    keeps neighbouring legs' swings apart. WAVE (``table.wave`` True): a metachronal wave, back to front a
+    1/n cycle apart on each side (L4 to L1 a quarter cycle apart for a spider), the right side half a cycle
+    after the left.
     """
-    # Small enough that a set's four swings fit in its half cycle: the two tetrapods do not overlap.
-    lag = np.clip((0.5 - (1.0 - duty) - 0.02) / 3.0, 0.0, 0.05)
-    tetrapod = (0.5 * TETRAPOD_SET_B + lag[:, None] * WAVE_RANK) % 1.0
-    return np.where(wave[:, None], _WAVE_OFFSETS, tetrapod)
+    # Small enough that a set's swings fit in its half cycle: the two sets do not overlap.
+    steps = max(int(table.wave_rank.max()), 1)
+    lag = np.clip((0.5 - (1.0 - duty) - 0.02) / float(steps), 0.0, 0.05)
+    alternating = (0.5 * table.set_b + lag[:, None] * table.wave_rank) % 1.0
+    return np.where(table.wave[:, None], table.wave_offsets, alternating)
 
 
 @dataclass
@@ -128,34 +131,42 @@ class GaitState:
     """Per-leg stepping state.
 
     phase : shared cycle phase, cycles (grows without bound).
-    swinging : (8,) bool.  swing_t : (8,) swing progress 0..1.  swing_time : (8,) seconds of the swing.
-    done_cycle : (8,) int, the last cycle in which each leg has stepped (or skipped).
+    swinging : (L,) bool.  swing_t : (L,) swing progress 0..1.  swing_time : (L,) seconds of the swing.
+    done_cycle : (L,) int, the last cycle in which each leg has stepped (or skipped).
     """
 
-    phase: float = 0.0
-    swinging: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS, dtype=bool))
-    swing_t: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS))
-    swing_time: np.ndarray = field(default_factory=lambda: np.full(N_LEGS, 0.2))
-    done_cycle: np.ndarray = field(default_factory=lambda: np.full(N_LEGS, -1, dtype=np.int64))
+    phase: float
+    swinging: np.ndarray
+    swing_t: np.ndarray
+    swing_time: np.ndarray
+    done_cycle: np.ndarray
+
+    @classmethod
+    def for_legs(cls, n_legs: int) -> GaitState:
+        """All ``n_legs`` feet planted, at the start of the cycle."""
+        return cls(0.0, np.zeros(n_legs, dtype=bool), np.zeros(n_legs), np.full(n_legs, 0.2),
+                   np.full(n_legs, -1, dtype=np.int64))
 
 
-def legs_to_lift_many(phase: np.ndarray, done_cycle: np.ndarray, swinging: np.ndarray, offsets: np.ndarray,
-                      duty: np.ndarray, moving: np.ndarray, reflex: np.ndarray, urgent: np.ndarray) -> np.ndarray:
+def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarray, swinging: np.ndarray,
+                      offsets: np.ndarray, duty: np.ndarray, moving: np.ndarray, reflex: np.ndarray,
+                      urgent: np.ndarray) -> np.ndarray:
     """Which planted legs of N spiders start a swing now.
 
     Parameters
     ----------
+    table : the spiders' gait table (its leg neighbours and wave ranks).
     phase, duty : (N,) shared cycle phases (cycles) and duty factors.  moving : (N,) bool, the body
-        travels (the cycle runs).  offsets : (N, 8) phase offsets, cycles.
-    done_cycle : (N, 8) int, the last cycle each leg has stepped (or skipped) in; updated in place.
-    swinging : (N, 8) bool.  reflex : (N, 8) bool, legs whose foot must be moved now (about to leave
+        travels (the cycle runs).  offsets : (N, L) phase offsets, cycles.
+    done_cycle : (N, L) int, the last cycle each leg has stepped (or skipped) in; updated in place.
+    swinging : (N, L) bool.  reflex : (N, L) bool, legs whose foot must be moved now (about to leave
         reach), even off-cycle.  urgent : (N, 8) bool, reflex legs that lift even while a neighbour is in
         the air (a leg whose bones pass through the surface: a visible fault worse than two neighbours
-        swinging together).
+        swinging together). (N, L) bool.
 
     Returns
     -------
-    (N, 8) bool. At most one of any neighbouring pair is in the air afterwards; back legs go first.
+    (N, L) bool. At most one of any neighbouring pair is in the air afterwards; back legs go first.
     """
     leg_phase = phase[:, None] - offsets
     cycle = np.floor(leg_phase).astype(np.int64)
@@ -175,14 +186,14 @@ def legs_to_lift_many(phase: np.ndarray, done_cycle: np.ndarray, swinging: np.nd
     waiting = reflex_r & ~swinging[rows]
     # Reflex first, then by how far into the window a leg is; ties: back legs first. The legs are visited
     # in that order, one rank at a time for all spiders.
-    urgency = np.where(reflex_r, 10.0, 0.0) + frac[rows] + 0.001 * (3 - WAVE_RANK)
+    urgency = np.where(reflex_r, 10.0, 0.0) + frac[rows] + 0.001 * (table.wave_rank.max() - table.wave_rank)
     # Legs that do not want to lift change nothing: only the wanted ones are visited (sorted last here).
     order = np.argsort(np.where(want, -urgency, np.inf), axis=1)
     picked = np.zeros_like(want)
     at = np.arange(len(rows))
     for rank in range(int(want.sum(axis=1).max())):
         leg = order[:, rank]
-        near = NEIGHBOURS[leg]  # (M, 8)
+        near = table.neighbours[leg]  # (M, L)
         # A leg that must step soon has priority: its neighbours do not start a routine swing meanwhile.
         held = (airborne & near).any(axis=1) | (~reflex_r[at, leg] & (waiting & near).any(axis=1))
         go = want[at, leg] & (~held | urgent_r[at, leg])

@@ -1,7 +1,8 @@
 """Differential inverse kinematics for the legs: damped least squares on the position-only Jacobian.
 
 A spider walks on the tips of its legs, so only the foot position matters (the "half Jacobian" the paper
-planned, 3 x 7 per leg). All legs (of all spiders) are solved together as one batch of N legs.
+planned, 3 x (B + 2) per leg: 3 x 7 for a spider's five bones). All legs (of all spiders) are solved
+together as one batch of N legs.
 Hard joint limits clamp the angles; comfort springs, projected into the Jacobian's null space, pull
 joints back into their comfortable range without moving the foot.
 """
@@ -64,8 +65,8 @@ class IKSolver:
 
     Parameters
     ----------
-    hips : (N, 3) hip positions, metres.  mounts : (N, 3, 3) leg base frames.  lengths : (N, 5) metres.
-    joint_min, joint_max, comfort_min, comfort_max : (N, 7) radians.
+    hips : (N, 3) hip positions, metres.  mounts : (N, 3, 3) leg base frames.  lengths : (N, B) metres
+    (B bones a leg).  joint_min, joint_max, comfort_min, comfort_max : (N, B + 2) radians.
     """
 
     def __init__(self, skeleton=None, *, hips=None, mounts=None, lengths=None, joint_min=None, joint_max=None,
@@ -101,7 +102,7 @@ class IKSolver:
                    settings=solvers[0].settings)
 
     def joints(self, rows: np.ndarray, angles: np.ndarray) -> np.ndarray:
-        """(K, 6, 3) hip, four inner joints and foot of legs ``rows`` (K,) at ``angles`` (K, 7), body frame.
+        """(K, B + 1, 3) hip, inner joints and foot of legs ``rows`` (K,) at ``angles`` (K, B + 2), body frame.
 
         The same as ``skeleton.leg_fk`` in closed form (cheaper: it runs at edges every step).
         """
@@ -111,32 +112,28 @@ class IKSolver:
         ca, sa, cb, sb, cc, sc = c[:, 0:1], s[:, 0:1], c[:, 1:2], s[:, 1:2], c[:, 2:3], s[:, 2:3]
         ey = (my * ca - mx * sa) * cb + mz * sb
         ez = (mx * ca + my * sa) * sc + ((mx * sa - my * ca) * sb + mz * cb) * cc
-        cum = np.zeros((len(rows), 5))
-        cum[:, 1:] = np.cumsum(angles[:, 3:7], axis=1)
         lengths = self.lengths[rows]
-        out = np.empty((len(rows), 6, 3))
+        cum = np.zeros((len(rows), lengths.shape[1]))
+        cum[:, 1:] = np.cumsum(angles[:, 3:], axis=1)
+        out = np.empty((len(rows), lengths.shape[1] + 1, 3))
         out[:, 0] = self.hips[rows]
         along = np.cumsum(lengths * np.cos(cum), axis=1)[:, :, None]
         up = np.cumsum(lengths * np.sin(cum), axis=1)[:, :, None]
         out[:, 1:] = self.hips[rows][:, None, :] + along * ey[:, None, :] + up * ez[:, None, :]
         return out
 
-    def foot(self, angles: np.ndarray) -> np.ndarray:
-        """(N, 3) foot tips for joint angles (N, 7), body frame, metres."""
-        return self.joints(np.arange(len(angles)), angles)[:, -1]
-
     def solve(self, angles: np.ndarray, targets: np.ndarray, iterations: int = 8, restart: bool = True):
         """Move the feet toward ``targets``.
 
         Parameters
         ----------
-        angles : (N, 7) starting joint angles, radians (warm start: last frame's solution).
+        angles : (N, B + 2) starting joint angles, radians (warm start: last frame's solution).
         targets : (N, 3) foot targets in each leg's body frame, metres.
         iterations : most iterations; stops early once every leg is within tolerance.
 
         Returns
         -------
-        angles : (N, 7) radians, inside the hard limits.
+        angles : (N, B + 2) radians, inside the hard limits.
         residual : (N,) distance from foot to target after solving, metres.
 
         A leg left far from its target (stuck against its limits in a folded pose) is solved again from
@@ -154,26 +151,27 @@ class IKSolver:
         lam2 = self._lambda2[:, None, None] * np.eye(3)
         lengths = self.lengths
         goal = targets - self.hips
-        J = np.empty((n, 3, 7))
+        bones = lengths.shape[1]
+        J = np.empty((n, 3, bones + 2))
         # The angles whose cosines and sines the chain needs: the three hip angles, then the leg plane's
         # cumulative hinge angles (0 for the coxa, which lies along the plane's Y).
-        ang = np.zeros((n, 8))
+        ang = np.zeros((n, bones + 3))
         axes = np.empty((n, 3, 3))  # columns: the three hip axes in the body frame
         axes[:, :, 0] = mz
         active = np.ones(n, dtype=bool)
         residual = None
         for it in range(iterations + 1):
             ang[:, :3] = theta[:, :3]
-            np.cumsum(theta[:, 3:7], axis=1, out=ang[:, 4:])
+            np.cumsum(theta[:, 3:], axis=1, out=ang[:, 4:])
             c, s = np.cos(ang), np.sin(ang)
             ca, sa, cb, sb, cc, sc = c[:, 0:1], s[:, 0:1], c[:, 1:2], s[:, 1:2], c[:, 2:3], s[:, 2:3]
             # Columns of mount @ Rz(yaw) @ Rx(pitch) @ Ry(roll), in closed form (see skeleton.hip_rotation).
             pitch_axis = mx * ca + my * sa
             ey = (my * ca - mx * sa) * cb + mz * sb
             ez = pitch_axis * sc + ((mx * sa - my * ca) * sb + mz * cb) * cc
-            chain_y = np.cumsum(lengths * c[:, 3:], axis=1)  # joints 1..5 in the leg plane
+            chain_y = np.cumsum(lengths * c[:, 3:], axis=1)  # joints 1..B in the leg plane
             chain_z = np.cumsum(lengths * s[:, 3:], axis=1)
-            tip_y, tip_z = chain_y[:, 4:5], chain_z[:, 4:5]
+            tip_y, tip_z = chain_y[:, -1:], chain_z[:, -1:]
             rel = tip_y * ey + tip_z * ez
             err = goal - rel
             previous, residual = residual, np.sqrt(np.einsum("ij,ij->i", err, err))
@@ -191,8 +189,8 @@ class IKSolver:
             J[:, 0, 0:3] = a1 * r2 - a2 * r1
             J[:, 1, 0:3] = a2 * r0 - a0 * r2
             J[:, 2, 0:3] = a0 * r1 - a1 * r0
-            dy, dz = tip_y - chain_y[:, 0:4], tip_z - chain_z[:, 0:4]  # (N, 4) from each hinge to the tip
-            J[:, :, 3:7] = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
+            dy, dz = tip_y - chain_y[:, :-1], tip_z - chain_z[:, :-1]  # (N, B - 1) from each hinge to the tip
+            J[:, :, 3:] = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
             # Damped least squares toward the target, with the comfort spring in the task's null space:
             # step = J^T (J J^T + l^2)^-1 (err - J spring) + spring. (A contiguous J^T: numpy's batched
             # matmul is three times slower on a transposed view.)
@@ -226,43 +224,44 @@ class IKSolver:
 
         Parameters
         ----------
-        angles : (N, 7) radians.  foot_targets : (N, 3) metres, body frame.
+        angles : (N, B + 2) radians.  foot_targets : (N, 3) metres, body frame.
         joint : (N,) int, which chain point to move: 2 (knee: femur tip), 3 or 4 (the joints below it).
         joint_targets : (N, 3) where that joint should go, metres, body frame.
 
         Returns
         -------
-        angles : (N, 7) inside the hard limits.  residual : (N,) foot distance to its target, metres.
+        angles : (N, B + 2) inside the hard limits.  residual : (N,) foot distance to its target, metres.
         """
         theta = np.clip(np.array(angles, float), self.joint_min, self.joint_max)
         n = theta.shape[0]
         rows = np.arange(n)
         mx, my, mz = self.mounts[:, :, 0], self.mounts[:, :, 1], self.mounts[:, :, 2]
         lam2 = (self._lambda2[:, None, None] * np.eye(6))
-        cum = np.zeros((n, 5))
-        J = np.zeros((n, 6, 7))
+        bones = self.lengths.shape[1]
+        cum = np.zeros((n, bones))
+        J = np.zeros((n, 6, bones + 2))
         for _ in range(iterations):
             c, s = np.cos(theta[:, :3]), np.sin(theta[:, :3])
             ca, sa, cb, sb, cc, sc = c[:, 0:1], s[:, 0:1], c[:, 1:2], s[:, 1:2], c[:, 2:3], s[:, 2:3]
             pitch_axis = mx * ca + my * sa
             ey = (my * ca - mx * sa) * cb + mz * sb
             ez = pitch_axis * sc + ((mx * sa - my * ca) * sb + mz * cb) * cc
-            cum[:, 1:] = np.cumsum(theta[:, 3:7], axis=1)
-            py = np.cumsum(self.lengths * np.cos(cum), axis=1)  # chain points 1..5 in the leg plane
+            cum[:, 1:] = np.cumsum(theta[:, 3:], axis=1)
+            py = np.cumsum(self.lengths * np.cos(cum), axis=1)  # chain points 1..B in the leg plane
             pz = np.cumsum(self.lengths * np.sin(cum), axis=1)
             for task, (ty, tz, target, w) in enumerate((
-                    (py[:, 4:5], pz[:, 4:5], foot_targets, 1.0),
+                    (py[:, -1:], pz[:, -1:], foot_targets, 1.0),
                     (py[rows, joint - 1][:, None], pz[rows, joint - 1][:, None], joint_targets, weight))):
                 rel = ty * ey + tz * ez
                 J[:, 3 * task:3 * task + 3, 0] = _cross(mz, rel) * w
                 J[:, 3 * task:3 * task + 3, 1] = _cross(pitch_axis, rel) * w
                 J[:, 3 * task:3 * task + 3, 2] = _cross(ey, rel) * w
-                dy, dz = ty - py[:, 0:4], tz - pz[:, 0:4]
+                dy, dz = ty - py[:, :-1], tz - pz[:, :-1]
                 # hinges distal to the moved point do not move it
-                distal = np.arange(4)[None, :] >= (4 if task == 0 else joint[:, None] - 1)
+                distal = np.arange(bones - 1)[None, :] >= (bones - 1 if task == 0 else joint[:, None] - 1)
                 dy, dz = np.where(distal, 0.0, dy), np.where(distal, 0.0, dz)
                 hinge = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
-                J[:, 3 * task:3 * task + 3, 3:7] = hinge * w
+                J[:, 3 * task:3 * task + 3, 3:] = hinge * w
                 err = (target - self.hips - rel) * w
                 if task == 0:
                     foot_err = err
@@ -271,9 +270,9 @@ class IKSolver:
             # Task priority: the foot first; the joint only through the foot task's null space.
             J1, J2 = J[:, :3], J[:, 3:]
             J1t = np.transpose(J1, (0, 2, 1))
-            pinv1 = J1t @ np.linalg.inv(J1 @ J1t + lam2[:, :3, :3])  # (N, 7, 3)
+            pinv1 = J1t @ np.linalg.inv(J1 @ J1t + lam2[:, :3, :3])  # (N, B + 2, 3)
             step1 = np.einsum("nij,nj->ni", pinv1, foot_err)
-            null = np.eye(7) - pinv1 @ J1
+            null = np.eye(bones + 2) - pinv1 @ J1
             J2n = J2 @ null
             J2nt = np.transpose(J2n, (0, 2, 1))
             rest = joint_err - np.einsum("nij,nj->ni", J2, step1)

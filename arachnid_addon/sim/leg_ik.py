@@ -10,7 +10,6 @@ import numpy as np
 
 from .ik import IKSolver
 from .leg_table import leg_table
-from .skeleton import N_LEGS
 from .surface import Surface, norm3
 
 if TYPE_CHECKING:
@@ -44,9 +43,10 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     if moved.size:
         off = solver.joints(moved, angles[moved])[:, -1] - wanted[moved]
         residual[moved] = np.sqrt(np.einsum("ij,ij->i", off, off))
+    n = leg_table(spiders).legs.n_legs
     for k, state in enumerate(states):
-        state.angles = angles[k * N_LEGS:(k + 1) * N_LEGS]
-        state.residual = residual[k * N_LEGS:(k + 1) * N_LEGS]
+        state.angles = angles[k * n:(k + 1) * n]
+        state.residual = residual[k * n:(k + 1) * n]
 
 
 def _first_crossing(surface: Surface, chain: np.ndarray, first: int, last: int):
@@ -67,16 +67,18 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
     outside the point where the distal leg meets the surface and solve them again (up to three rays per
     missing leg and round; a second round catches a foot the first re-aim left just short)."""
     c = leg_table(spiders)
-    scale = np.repeat(c.span, N_LEGS)
-    candidates = np.flatnonzero(residual.reshape(len(states), N_LEGS) > c.edge_miss)
+    n = c.legs.n_legs
+    scale = np.repeat(c.span, n)
+    candidates = np.flatnonzero(residual.reshape(len(states), n) > c.edge_miss)
     for _round in range(2):
         if candidates.size == 0:
             break
         joints = solver.joints(candidates, angles[candidates])
         redo = []
         for row, leg in enumerate(candidates.tolist()):
-            state = states[leg // N_LEGS]
-            crossing = _first_crossing(world.surface, state.origin + joints[row] @ state.frame.T, 2, 5)
+            state = states[leg // n]
+            crossing = _first_crossing(world.surface, state.origin + joints[row] @ state.frame.T, 2,
+                                       joints.shape[1] - 1)  # from the femur's tip to the foot
             if crossing is not None:
                 # The distal leg passes through the surface: aim the foot just outside where it does.
                 hit = crossing[1]
@@ -108,23 +110,25 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
     normals = np.where(swinging[:, :, None], np.array([st.swing_end_normal for st in states]),
                        np.array([st.foot_normals for st in states]))
     c = leg_table(spiders)
+    n = c.legs.n_legs
     for state in states:
         state.leg_blocked[:] = False
     risky = (np.einsum("nlk,nlk->nl", normals, ups) < c.edge_check_dot) \
-        | (residual.reshape(len(states), N_LEGS) > c.edge_miss)
+        | (residual.reshape(len(states), n) > c.edge_miss)
     for k in np.flatnonzero(risky.any(axis=1)).tolist():
         spider, state = spiders[k], states[k]
         t = spider.tuning
         legs = np.flatnonzero(risky[k])
-        rows = k * N_LEGS + legs
+        rows = k * n + legs
         world_joints = state.origin + solver.joints(rows, angles[rows]) @ state.frame.T
         for row, leg in enumerate(legs.tolist()):
-            crossing = _first_crossing(world.surface, world_joints[row], 1, 4)  # coxa tip to tibia tip
+            # From the coxa's tip to the last joint above the foot (the tibia's tip for a spider).
+            crossing = _first_crossing(world.surface, world_joints[row], 1, world_joints.shape[1] - 2)
             if crossing is not None:
                 joint, hit = crossing
                 state.leg_blocked[leg] = not swinging[k, leg]
                 lifted = hit.point + hit.normal * (t.knee_clearance_share * spider.S)
-                fix_rows.append(k * N_LEGS + leg)
+                fix_rows.append(k * n + leg)
                 fix_joint.append(joint)
                 fix_target.append((lifted - state.origin) @ state.frame)
     if fix_rows:
@@ -134,7 +138,7 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         sub = solver.subset(mask)
         new, res = sub.clear_joint(angles[mask], targets[mask], np.asarray(fix_joint)[order],
                                    np.asarray(fix_target)[order])
-        slack = np.repeat([sp.tuning.knee_fix_slack_share * sp.S for sp in spiders], N_LEGS)
+        slack = np.repeat([sp.tuning.knee_fix_slack_share * sp.S for sp in spiders], n)
         keep = res <= residual[mask] + slack[mask]
         idx = np.flatnonzero(mask)[keep]
         angles[idx], residual[idx] = new[keep], res[keep]

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import gait as gait_mod
+from .skeleton import LegLayout
 
 if TYPE_CHECKING:
     from .model import Spider
@@ -16,10 +17,12 @@ if TYPE_CHECKING:
 
 @dataclass
 class LegTable:
-    """The spiders' unchanging per-leg numbers, stacked: hips and neutral feet (N, 8, 3) body frame, metres;
-    reach (N, 8) metres; and the tuning thresholds (N, 1) in metres, for array-wide tests."""
+    """The spiders' unchanging per-leg numbers, stacked: hips and neutral feet (N, L, 3) body frame, metres;
+    reach (N, L) metres; and the tuning thresholds (N, 1) in metres, for array-wide tests. All the spiders
+    of one table have the same leg layout (``legs``; L = ``n_legs``)."""
 
     spiders: list
+    legs: LegLayout
     hips: np.ndarray
     neutral: np.ndarray
     reach: np.ndarray
@@ -45,6 +48,10 @@ _cache: list[LegTable] = []
 
 
 def leg_table(spiders: list[Spider]) -> LegTable:
+    """The table of ``spiders`` (the cached one when they are the same spiders as last time).
+
+    Raises ValueError when their leg layouts differ (such spiders are stepped in separate simulations).
+    """
     cached = _cache[0] if _cache else None
     if cached is not None and len(cached.spiders) == len(spiders) and all(
             a is b for a, b in zip(cached.spiders, spiders, strict=True)):
@@ -53,15 +60,19 @@ def leg_table(spiders: list[Spider]) -> LegTable:
     def col(f):
         return np.array([[f(sp)] for sp in spiders])
 
+    legs = spiders[0].skeleton.legs
+    if any(sp.skeleton.legs.names != legs.names for sp in spiders):
+        raise ValueError("spiders stepped together must have the same legs; got "
+                         + ", ".join(sorted({"/".join(sp.skeleton.legs.names) for sp in spiders})))
     consts = LegTable(
-        list(spiders), np.array([sp.skeleton.hips for sp in spiders]),
+        list(spiders), legs, np.array([sp.skeleton.hips for sp in spiders]),
         np.array([sp.skeleton.neutral_feet for sp in spiders]), np.array([sp.reach for sp in spiders]),
         np.array([sp.tuning.reach_reflex * sp.reach for sp in spiders]),
         col(lambda sp: sp.tuning.miss_reflex_share * sp.S), col(lambda sp: sp.tuning.miss_urgent_share * sp.S),
         col(lambda sp: sp.tuning.drift_still_share * sp.S), col(lambda sp: sp.tuning.strain_start),
         col(lambda sp: sp.tuning.strain_span), col(lambda sp: sp.tuning.miss_strain_share * sp.S),
         col(lambda sp: sp.tuning.edge_check_dot), col(lambda sp: sp.tuning.edge_miss_share * sp.S),
-        gait_mod.GaitTable.of([sp.gait_settings for sp in spiders], [sp.params.stride for sp in spiders]),
+        gait_mod.GaitTable.of([sp.gait_settings for sp in spiders], [sp.params.stride for sp in spiders], legs),
         *(np.array([f(sp) for sp in spiders], dtype=float) for f in (
             lambda sp: sp.S, lambda sp: max(sp.params.speed, 1e-6), lambda sp: sp.tuning.turn_rate_foot_share * sp.S,
             lambda sp: sp.tuning.drift_stride, lambda sp: sp.tuning.drift_min_share * sp.S,

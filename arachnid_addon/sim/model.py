@@ -19,7 +19,7 @@ from .behaviour import PauseSettings, PauseState
 from .ik import IKSolver
 from .orientation import UpInterpolator, body_frame
 from .route import PathFollower
-from .skeleton import N_LEGS, Skeleton, build_skeleton
+from .skeleton import Skeleton, build_skeleton
 from .steering import SteeringSettings
 from .stepping import find_foothold
 from .surface import Walker
@@ -156,21 +156,21 @@ class SpiderState:
     wander_heading: Vector  # (3,) unit, where wandering heads; carried over edges with the body
     wander_omega: float  # rad/s, the wander heading's current turn rate
     gait: gait_mod.GaitState
-    feet: np.ndarray  # (8, 3) foot targets (planted: where they landed)
-    foot_normals: np.ndarray  # (8, 3)
+    feet: np.ndarray  # (L, 3) foot targets (planted: where they landed); L legs (see skeleton.LegLayout)
+    foot_normals: np.ndarray  # (L, 3)
     swing_start: np.ndarray
     swing_ctrl: np.ndarray
     swing_end: np.ndarray
     swing_end_normal: np.ndarray
-    angles: np.ndarray  # (8, 7) joint angles, radians
-    residual: np.ndarray  # (8,) IK residual, metres
+    angles: np.ndarray  # (L, B + 2) joint angles, radians (B bones a leg)
+    residual: np.ndarray  # (L,) IK residual, metres
     abdomen_pitch: float
     pause: PauseState
     rng: np.random.Generator
     steps: int = 0
-    leg_blocked: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS, dtype=bool))  # bones through a surface
+    leg_blocked: np.ndarray | None = None  # (L,) bool, bones through a surface (set by start_state)
     crowd_push: Vector = field(default_factory=lambda: Vector((0.0, 0.0, 0.0)))  # separation from others
-    stretch: np.ndarray = field(default_factory=lambda: np.zeros(N_LEGS))  # foot-hip distance / reach
+    stretch: np.ndarray | None = None  # (L,) foot-hip distance / reach (set by start_state)
     yaw_rate: float = 0.0  # rad/s about the body up, signed (counter-clockwise seen from above)
     arrived: bool = False
     follower: object | None = None
@@ -180,7 +180,7 @@ class SpiderState:
 
     @property
     def contact(self) -> np.ndarray:
-        """(8,) bool, True while a foot is planted."""
+        """(L,) bool, True while a foot is planted."""
         return ~self.gait.swinging
 
     def copy(self) -> SpiderState:
@@ -205,7 +205,7 @@ class Spider:
         self.gait_settings = params.gait_settings or gait_mod.GaitSettings(pattern=params.gait)
         self.step_height = t.step_height_share * S * params.step_height
         self.probe_radius = t.probe_share * S
-        self.reach = self.skeleton.reach  # (8,) metres
+        self.reach = self.skeleton.reach  # (L,) metres
         # Per-leg body-frame rows as Python floats, for the per-leg foothold search.
         self.neutral_rows = self.skeleton.neutral_feet.tolist()
         self.hip_rows = self.skeleton.hips.tolist()
@@ -246,10 +246,11 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
     frame = body_frame(up, fwd, up.cross(_X) + up.cross(_Y))
     origin = np.array(walker.center - spider.ball * up)  # the body centre is h above this
     skel = spider.skeleton
-    feet = np.empty((N_LEGS, 3))
-    normals = np.empty((N_LEGS, 3))
+    n_legs = skel.n_legs
+    feet = np.empty((n_legs, 3))
+    normals = np.empty((n_legs, 3))
     hips_world = origin + skel.hips @ frame.T
-    for leg in range(N_LEGS):
+    for leg in range(n_legs):
         offset = frame @ skel.neutral_feet[leg]
         hit = find_foothold(surface, walker.ground, up, offset, hips_world[leg], 0.97 * skel.reach[leg],
                             spider.probe_radius)
@@ -262,10 +263,11 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
         time=0.0, walker=walker, velocity=Vector((0.0, 0.0, 0.0)),
         up=UpInterpolator.at(up, spider.params.orient_interp, spider.params.orient_time),
         frame=frame, origin=origin, tracker_tri=-1, tracker_normal=up.copy(), wander_heading=Vector(frame[:, 1]),
-        wander_omega=0.0, gait=gait_mod.GaitState(),
+        wander_omega=0.0, gait=gait_mod.GaitState.for_legs(n_legs),
         feet=feet, foot_normals=normals, swing_start=feet.copy(), swing_ctrl=feet.copy(), swing_end=feet.copy(),
-        swing_end_normal=normals.copy(), angles=skel.rest_angles.copy(), residual=np.zeros(N_LEGS),
-        abdomen_pitch=0.0, pause=PauseState(), rng=rng,
+        swing_end_normal=normals.copy(), angles=skel.rest_angles.copy(), residual=np.zeros(n_legs),
+        abdomen_pitch=0.0, pause=PauseState(), rng=rng, leg_blocked=np.zeros(n_legs, dtype=bool),
+        stretch=np.zeros(n_legs),
     )
     if spider.params.target is not None:
         path = world.route(np.array(walker.ground), np.asarray(spider.params.target, float),

@@ -9,25 +9,39 @@ armature space, so the rig object itself stays where the user put it.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .record import FrameRecord
-from .skeleton import LEG_NAMES, SEGMENT_NAMES, Skeleton, hip_rotation
+from .skeleton import Skeleton, hip_rotation
 
-#: Bones whose rotation the simulation drives.
-POSED_BONES: tuple[str, ...] = (
-    "root", "abdomen", "palp.L", "palp.R", "chelicera.L", "chelicera.R",
-    *(f"{leg}.{seg}" for leg in LEG_NAMES for seg in SEGMENT_NAMES),
-)
-_HINGES = tuple(f"{leg}.{seg}" for leg in LEG_NAMES for seg in SEGMENT_NAMES[1:])
-#: Quaternion-posed bones, in channel order.
-QUAT_BONES: tuple[str, ...] = ("root", *(f"{leg}.{SEGMENT_NAMES[0]}" for leg in LEG_NAMES))
-#: Euler-posed bones, in channel order: the abdomen, palps and chelicerae, then each leg's four hinges.
-EULER_BONES: tuple[str, ...] = ("abdomen", "palp.L", "palp.R", "chelicera.L", "chelicera.R", *_HINGES)
-#: Blender's rotation mode of every posed bone. A palp pitches about X after it yaws about Z: in Blender's
-#: 'ZYX' order Z is applied first.
-ROTATION_MODES: dict[str, str] = {**{b: "QUATERNION" for b in QUAT_BONES},
-                                  **{b: "XYZ" for b in EULER_BONES}, "palp.L": "ZYX", "palp.R": "ZYX"}
+
+@dataclass(frozen=True)
+class RigBones:
+    """The bones of a rig that the simulation poses, by name, in channel order.
+
+    posed : every driven bone.  quat : quaternion-posed bones (the root, then each leg's hip bone).
+    euler : Euler-posed bones (the abdomen, palps and chelicerae, then each leg's hinges, hip to foot).
+    rotation_modes : Blender's rotation mode of every posed bone. A palp pitches about X after it yaws
+        about Z: in Blender's 'ZYX' order Z is applied first.
+    """
+
+    posed: tuple[str, ...]
+    quat: tuple[str, ...]
+    euler: tuple[str, ...]
+    rotation_modes: dict[str, str]
+
+
+def rig_bones(skeleton: Skeleton) -> RigBones:
+    """The posed bones of the rig generated from ``skeleton`` (its legs and their bones by name)."""
+    legs, segs = skeleton.legs.names, skeleton.segment_names
+    head = ("abdomen", "palp.L", "palp.R", "chelicera.L", "chelicera.R")
+    quat = ("root", *(f"{leg}.{segs[0]}" for leg in legs))
+    euler = (*head, *(f"{leg}.{seg}" for leg in legs for seg in segs[1:]))
+    posed = ("root", *head, *(f"{leg}.{seg}" for leg in legs for seg in segs))
+    modes = {**{b: "QUATERNION" for b in quat}, **{b: "XYZ" for b in euler}, "palp.L": "ZYX", "palp.R": "ZYX"}
+    return RigBones(posed, quat, euler, modes)
 
 
 def matrix_to_quaternion(m: np.ndarray) -> np.ndarray:
@@ -67,40 +81,43 @@ class PoseMapper:
 
     def __init__(self, skeleton: Skeleton, rig_matrix: np.ndarray):
         self.skeleton = skeleton
+        self.bones = rig_bones(skeleton)
         m = np.asarray(rig_matrix, float)
         self.scale = float(np.cbrt(abs(np.linalg.det(m[:3, :3]))))
         self.rotation = m[:3, :3] / self.scale
         self.translation = m[:3, 3]
-        self.coxa_rest = hip_rotation(skeleton.mounts, skeleton.rest_angles)  # (8, 3, 3)
+        self.coxa_rest = hip_rotation(skeleton.mounts, skeleton.rest_angles)  # (L, 3, 3)
 
     def channels(self, rec: FrameRecord) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One frame: root location (3,) in armature space, quaternions (len(QUAT_BONES), 4) and Euler
-        angles (len(EULER_BONES), 3) radians."""
+        """One frame: root location (3,) in armature space, quaternions (len(bones.quat), 4) and Euler
+        angles (len(bones.euler), 3) radians."""
         locs, quats, eulers = self.bake([rec], continuous=False)
         return locs[0], quats[0], eulers[0]
 
     def bake(self, records: list[FrameRecord], continuous: bool = True):
-        """Root locations (F, 3), quaternions (F, len(QUAT_BONES), 4) and Euler angles (F, len(EULER_BONES),
+        """Root locations (F, 3), quaternions (F, len(bones.quat), 4) and Euler angles (F, len(bones.euler),
         3) radians for a run of frames; ``continuous``: quaternion signs kept continuous in time."""
         n = len(records)
         origins = np.array([r.origin for r in records])
         frames = np.array([r.frame for r in records])
-        angles = np.array([r.angles for r in records])  # (F, 8, 7)
+        angles = np.array([r.angles for r in records])  # (F, L, B + 2)
+        n_legs, n_joints = angles.shape[1:]
         pitch = np.array([r.abdomen_pitch for r in records])
         palps = np.array([r.palps for r in records])  # (F, 2, 2)
         locs = (origins - self.translation) @ self.rotation / self.scale
-        quats = np.empty((n, len(QUAT_BONES), 4))
+        quats = np.empty((n, len(self.bones.quat), 4))
         quats[:, 0] = matrix_to_quaternion(np.einsum("ji,fjk->fik", self.rotation, frames))
         skel = self.skeleton
         mounts = np.tile(skel.mounts, (n, 1, 1))
         rest_t = np.tile(np.transpose(self.coxa_rest, (0, 2, 1)), (n, 1, 1))
-        quats[:, 1:] = matrix_to_quaternion(rest_t @ hip_rotation(mounts, angles.reshape(-1, 7))).reshape(n, 8, 4)
-        eulers = np.zeros((n, len(EULER_BONES), 3))
+        hips = hip_rotation(mounts, angles.reshape(-1, n_joints))
+        quats[:, 1:] = matrix_to_quaternion(rest_t @ hips).reshape(n, n_legs, 4)
+        eulers = np.zeros((n, len(self.bones.euler), 3))
         # The abdomen bone points backward, so its local X is the body's -X: the sign flips.
         eulers[:, 0, 0] = -pitch
         eulers[:, 1:3, 0], eulers[:, 1:3, 2] = palps[..., 0], palps[..., 1]
         eulers[:, 3:5, 0] = -0.5 * palps[..., 0]
-        eulers[:, 5:, 0] = (angles[..., 3:7] - skel.rest_angles[None, :, 3:7]).reshape(n, -1)
+        eulers[:, 5:, 0] = (angles[..., 3:] - skel.rest_angles[None, :, 3:]).reshape(n, -1)
         # q and -q are the same rotation; keep neighbours on the same side so keys interpolate the short way.
         # Frame f is flipped when an odd number of the sign changes up to it flip: a running product.
         if continuous and n > 1:

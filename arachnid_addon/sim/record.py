@@ -16,9 +16,9 @@ if TYPE_CHECKING:
 class FrameRecord:
     """What one frame of a spider looks like, world space: enough to pose a rig or measure a walk.
 
-    origin (3,), frame (3, 3), angles (8, 7) radians, abdomen_pitch radians, palps (2, 2) radians and
-    contact (8,) bool are stored; the world-space body centre, body points (P, 3) and leg joints
-    (8, 6, 3) are computed on first use (the bake does not need them, the measurements do).
+    origin (3,), frame (3, 3), angles (L, B + 2) radians, abdomen_pitch radians, palps (2, 2) radians and
+    contact (L,) bool are stored; the world-space body centre, body points (P, 3) and leg joints
+    (L, B + 1, 3) are computed on first use (the bake does not need them, the measurements do).
     """
 
     __slots__ = ("skeleton", "origin", "frame", "angles", "abdomen_pitch", "palps", "contact", "_joints",

@@ -5,7 +5,8 @@ Conventions, used throughout ``sim``:
 * The **body frame** has its origin on the surface under the cephalothorax centre, +X to the spider's
   right, +Y forward, +Z dorsal (away from the surface). It is also the rig's armature space.
 * Lengths are in metres; angles in radians; rotation matrices act on column vectors.
-* Legs are ordered ``L1..L4, R1..R4`` (index 0..7); 1 is the front leg.
+* Legs are ordered left front to back, then right front to back (``L1..L4, R1..R4`` for a spider,
+  index 0..7; see :class:`LegLayout`); the skeleton says how many.
 * A leg has a 3-DOF ball joint at the hip (yaw about the leg frame's Z, pitch about X, roll about Y)
   and four hinges about the leg plane's X axis, joining five bones: coxa, femur, patella, tibia,
   tarsus. Joint vector per leg, shape ``(7,)``: ``[yaw, pitch, roll, femur, patella, tibia, tarsus]``;
@@ -20,15 +21,53 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-LEG_NAMES: tuple[str, ...] = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
 SEGMENT_NAMES: tuple[str, ...] = ("coxa", "femur", "patella", "tibia", "tarsus")
-N_LEGS = 8
-FRONT_LEGS = np.array([0, 1, 4, 5])
-BACK_LEGS = np.array([2, 3, 6, 7])
-#: Neighbouring legs, which should not swing at once: same side adjacent, and left/right pairs.
-NEIGHBOUR_PAIRS: tuple[tuple[int, int], ...] = (
-    (0, 1), (1, 2), (2, 3), (4, 5), (5, 6), (6, 7), (0, 4), (1, 5), (2, 6), (3, 7),
-)
+"""The bones of a generated spider's leg, hip to foot."""
+
+
+@dataclass(frozen=True)
+class LegLayout:
+    """How a creature's legs are arranged and named: left legs front to back, then right legs front to
+    back (``L1..Ln, R1..Rn``; 1 is the front pair).
+
+    n_pairs : number of left/right pairs.  names : (2 n_pairs,) leg names.
+    side : (L,) 0 for a left leg, 1 for a right one.  pair : (L,) 0 for the front pair .. n_pairs - 1.
+    front, back : indices of the legs of the front half and of the back half of the pairs (the middle pair
+        of an odd count is in neither).
+    neighbour_pairs : legs that should not swing at once: same-side neighbours, and left/right partners.
+    """
+
+    n_pairs: int
+    names: tuple[str, ...]
+    side: np.ndarray
+    pair: np.ndarray
+    front: np.ndarray
+    back: np.ndarray
+    neighbour_pairs: tuple[tuple[int, int], ...]
+
+    @property
+    def n_legs(self) -> int:
+        return 2 * self.n_pairs
+
+
+def leg_layout(n_pairs: int) -> LegLayout:
+    """The layout of ``n_pairs`` leg pairs (see :class:`LegLayout`)."""
+    if n_pairs < 1:
+        raise ValueError(f"a creature needs at least one pair of legs, got {n_pairs}")
+    n = int(n_pairs)
+    legs = np.arange(2 * n)
+    side, pair = legs // n, legs % n
+    half = n // 2
+    same_side = [(s * n + j, s * n + j + 1) for s in (0, 1) for j in range(n - 1)]
+    partners = [(j, n + j) for j in range(n)]
+    return LegLayout(
+        n_pairs=n, names=tuple(f"{'LR'[s]}{j + 1}" for s, j in zip(side, pair, strict=True)), side=side,
+        pair=pair, front=legs[pair < half], back=legs[pair >= n - half],
+        neighbour_pairs=tuple(same_side + partners))
+
+
+SPIDER_LEGS = leg_layout(4)
+"""The eight legs of the generated spiders."""
 
 
 @dataclass(frozen=True)
@@ -41,14 +80,18 @@ class Species:
         Cephalothorax plus abdomen length, in S (huntsman: about a quarter).
     cephalothorax_share : float
         Fraction of the body length taken by the cephalothorax.
-    leg_lengths : tuple of 4 floats
-        Length of legs 1..4 (sum of the five bones), in S.
-    segment_shares : tuple of 5 floats
-        Coxa, femur, patella, tibia, tarsus as fractions of the leg length (sum 1).
-    splay_deg : tuple of 4 floats
-        Rest direction of legs 1..4 seen from above, degrees from forward (laterigrade: sideways).
-    comfort_deg : tuple of 5 floats
-        The comfortable hip pitch and the four hinge angles (degrees) that shape the standing leg.
+    leg_lengths : tuple of P floats
+        Length of the legs of pairs 1..P (sum of their bones), in S: P pairs of legs (4 for a spider).
+    segment_shares : tuple of B floats
+        The bones of a leg, hip to foot, as fractions of the leg length (sum 1): B bones (5 for a spider:
+        coxa, femur, patella, tibia, tarsus, named by ``segment_names``).
+    splay_deg : tuple of P floats
+        Rest direction of the legs of pairs 1..P seen from above, degrees from forward (laterigrade: sideways).
+    comfort_deg : tuple of B floats
+        The comfortable hip pitch and the B - 1 hinge angles (degrees) that shape the standing leg.
+    hip_half_range_deg, hinge_half_range_deg : the comfortable range either side of the comfort pose, per
+        hip angle (yaw, pitch, roll) and per hinge (B - 1), degrees.
+    hip_limits_deg, hinge_limits_deg : the hard limits (low, high) per hip angle and per hinge, degrees.
     top_speed_spans : float
         The fastest cruising speed, in leg spans per second, at which the walk holds every figure on every
         test scene (faster settings are capped to it).
@@ -61,7 +104,24 @@ class Species:
     segment_shares: tuple[float, float, float, float, float] = (0.07, 0.28, 0.12, 0.27, 0.26)
     splay_deg: tuple[float, float, float, float] = (38.0, 78.0, 112.0, 146.0)
     comfort_deg: tuple[float, float, float, float, float] = (10.0, 30.0, -5.0, -75.0, -30.0)
+    segment_names: tuple[str, ...] = SEGMENT_NAMES
+    hip_half_range_deg: tuple[float, float, float] = (14.0, 10.0, 4.0)
+    hinge_half_range_deg: tuple[float, ...] = (12.0, 12.0, 14.0, 14.0)
+    hip_limits_deg: tuple[tuple[float, float], ...] = ((-55.0, 55.0), (-45.0, 70.0), (-20.0, 20.0))
+    hinge_limits_deg: tuple[tuple[float, float], ...] = ((-35.0, 85.0), (-70.0, 35.0), (-105.0, 25.0), (-80.0, 35.0))
     top_speed_spans: float = 1.5
+
+    def check(self) -> None:
+        """Raises ValueError when the per-pair or per-bone tuples do not agree in length."""
+        pairs, bones = len(self.leg_lengths), len(self.segment_shares)
+        if len(self.splay_deg) != pairs or pairs < 1:
+            raise ValueError(f"{self.name}: {pairs} leg lengths but {len(self.splay_deg)} splay angles")
+        per_bone = {"segment_names": len(self.segment_names), "comfort_deg": len(self.comfort_deg),
+                    "hinge_half_range_deg + 1": len(self.hinge_half_range_deg) + 1,
+                    "hinge_limits_deg + 1": len(self.hinge_limits_deg) + 1}
+        wrong = {k: v for k, v in per_bone.items() if v != bones}
+        if bones < 2 or wrong:
+            raise ValueError(f"{self.name}: {bones} bones a leg (segment_shares) but {wrong}")
 
 
 SPECIES: dict[str, Species] = {
@@ -116,10 +176,18 @@ class Skeleton:
         Foot tips of the rest pose in the body frame, metres (z = 0).
     bones : list of BoneSpec
         Every bone in parent-before-child order.
+    legs : LegLayout
+        How many legs there are and how they are named and paired (L below: its ``n_legs``).
+    segment_names : tuple of str
+        The names of a leg's bones, hip to foot (B below: their number).
+
+    The arrays above are shown for the spider's eight legs of five bones: in general (8, ...) is (L, ...),
+    the (8, 5) lengths are (L, B) and the (8, 7) joint vectors (L, B + 2).
     """
 
     species: Species
     span: float
+    legs: LegLayout
     body_height: float
     hips: np.ndarray
     mounts: np.ndarray
@@ -136,8 +204,16 @@ class Skeleton:
     bones: list[BoneSpec] = field(default_factory=list)
 
     @property
+    def n_legs(self) -> int:
+        return self.legs.n_legs
+
+    @property
+    def segment_names(self) -> tuple[str, ...]:
+        return self.species.segment_names
+
+    @property
     def reach(self) -> np.ndarray:
-        """(8,) the fully stretched leg length, metres."""
+        """(L,) the fully stretched leg length, metres."""
         return self.lengths.sum(axis=1)
 
     def body_points(self) -> np.ndarray:
@@ -191,22 +267,22 @@ def hip_rotation(mounts: np.ndarray, angles: np.ndarray) -> np.ndarray:
 
 
 def planar_chain(lengths: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """Joint positions of the five-bone chain in the coxa frame's Y-Z plane.
+    """Joint positions of the B-bone chain in the coxa frame's Y-Z plane.
 
     Parameters
     ----------
-    lengths : (N, 5) bone lengths, metres.
-    angles : (N, 7) joint angles, radians (the four hinges are used).
+    lengths : (N, B) bone lengths, metres (B = 5 for a spider).
+    angles : (N, B + 2) joint angles, radians (the B - 1 hinges are used).
 
     Returns
     -------
-    (N, 6, 2) ndarray: (y, z) of the hip, the four inner joints and the foot tip.
+    (N, B + 1, 2) ndarray: (y, z) of the hip, the inner joints and the foot tip.
     """
-    n = lengths.shape[0]
-    cum = np.zeros((n, 5))
-    cum[:, 1:] = np.cumsum(angles[:, 3:7], axis=1)
+    n, bones = lengths.shape
+    cum = np.zeros((n, bones))
+    cum[:, 1:] = np.cumsum(angles[:, 3:], axis=1)
     seg = lengths[:, :, None] * np.stack([np.cos(cum), np.sin(cum)], -1)
-    out = np.zeros((n, 6, 2))
+    out = np.zeros((n, bones + 1, 2))
     out[:, 1:] = np.cumsum(seg, axis=1)
     return out
 
@@ -216,19 +292,18 @@ def leg_fk(hips: np.ndarray, mounts: np.ndarray, lengths: np.ndarray, angles: np
 
     Parameters
     ----------
-    hips : (N, 3) hip positions, metres.  mounts : (N, 3, 3).  lengths : (N, 5).  angles : (N, 7) radians.
+    hips : (N, 3) hip positions, metres.  mounts : (N, 3, 3).  lengths : (N, B).  angles : (N, B + 2) radians.
 
     Returns
     -------
-    joints : (N, 6, 3) hip, four inner joints and foot tip, metres.
-    frames : (N, 5, 3, 3) rotation of each bone (columns: bone X, Y along the bone, Z).
+    joints : (N, B + 1, 3) hip, inner joints and foot tip, metres.
+    frames : (N, B, 3, 3) rotation of each bone (columns: bone X, Y along the bone, Z).
     """
     R1 = hip_rotation(mounts, angles)
     planar = planar_chain(lengths, angles)
     joints = hips[:, None, :] + planar[..., 0, None] * R1[:, None, :, 1] + planar[..., 1, None] * R1[:, None, :, 2]
-    n = angles.shape[0]
-    cum = np.zeros((n, 5))
-    cum[:, 1:] = np.cumsum(angles[:, 3:7], axis=1)
+    cum = np.zeros(lengths.shape)
+    cum[:, 1:] = np.cumsum(angles[:, 3:], axis=1)
     frames = R1[:, None] @ _rot_x(cum)
     return joints, frames
 
@@ -255,6 +330,7 @@ def build_skeleton(span: float = 0.25, species: Species | str = "huntsman") -> S
         species = SPECIES[species]
     if not span > 0:
         raise ValueError(f"span must be positive, got {span!r}")
+    species.check()
     S = float(span)
     body = species.body_length * S
     ct_len = body * species.cephalothorax_share
@@ -263,7 +339,9 @@ def build_skeleton(span: float = 0.25, species: Species | str = "huntsman") -> S
     abdomen = (0.5 * ab_len, 0.36 * ab_len, 0.30 * ab_len)
     pedicel_y = -0.5 * ct_len
 
-    side_left = np.array([True] * 4 + [False] * 4)
+    legs = leg_layout(len(species.leg_lengths))
+    n_legs = legs.n_legs
+    side_left = legs.side == 0
     splay = np.deg2rad(np.tile(species.splay_deg, 2))
     mounts = _mount_frames(splay, side_left)
     # Hips on an ellipse slightly inside the cephalothorax outline.
@@ -273,26 +351,26 @@ def build_skeleton(span: float = 0.25, species: Species | str = "huntsman") -> S
     lengths = leg_len[:, None] * np.asarray(species.segment_shares)[None, :]
 
     comfort = np.deg2rad(np.array([0.0, *species.comfort_deg[:1], 0.0, *species.comfort_deg[1:]]))
-    comfort = np.tile(comfort, (N_LEGS, 1))
-    half_range = np.deg2rad(np.array([14.0, 10.0, 4.0, 12.0, 12.0, 14.0, 14.0]))
-    limit_lo = np.deg2rad(np.array([-55.0, -45.0, -20.0, -35.0, -70.0, -105.0, -80.0]))
-    limit_hi = np.deg2rad(np.array([55.0, 70.0, 20.0, 85.0, 35.0, 25.0, 35.0]))
+    comfort = np.tile(comfort, (n_legs, 1))
+    half_range = np.deg2rad(np.array([*species.hip_half_range_deg, *species.hinge_half_range_deg]))
+    limits = np.array([*species.hip_limits_deg, *species.hinge_limits_deg])
+    limit_lo, limit_hi = np.deg2rad(limits[:, 0]), np.deg2rad(limits[:, 1])
     comfort_min = comfort - half_range
     comfort_max = comfort + half_range
-    joint_min = np.minimum(np.tile(limit_lo, (N_LEGS, 1)), comfort_min)
-    joint_max = np.maximum(np.tile(limit_hi, (N_LEGS, 1)), comfort_max)
+    joint_min = np.minimum(np.tile(limit_lo, (n_legs, 1)), comfort_min)
+    joint_max = np.maximum(np.tile(limit_hi, (n_legs, 1)), comfort_max)
 
     # Hip height: the mean drop of the comfortable legs, so the body sits naturally.
-    zero_hips = np.zeros((N_LEGS, 3))
+    zero_hips = np.zeros((n_legs, 3))
     joints, _ = leg_fk(zero_hips, mounts, lengths, comfort)
     body_height = float(-joints[:, -1, 2].mean())
-    hips = np.stack([hx, hy, np.full(N_LEGS, body_height)], -1)
+    hips = np.stack([hx, hy, np.full(n_legs, body_height)], -1)
     joints, _ = leg_fk(hips, mounts, lengths, comfort)
     neutral = joints[:, -1].copy()
     neutral[:, 2] = 0.0
 
     skel = Skeleton(
-        species=species, span=S, body_height=body_height, hips=hips, mounts=mounts, lengths=lengths,
+        species=species, span=S, legs=legs, body_height=body_height, hips=hips, mounts=mounts, lengths=lengths,
         joint_min=joint_min, joint_max=joint_max, comfort_min=comfort_min, comfort_max=comfort_max,
         rest_angles=comfort.copy(), neutral_feet=neutral, cephalothorax=cephalothorax, abdomen=abdomen,
         pedicel_y=pedicel_y,
@@ -330,9 +408,9 @@ def _rest_bones(skel: Skeleton) -> list[BoneSpec]:
         bones.append(BoneSpec(f"palp.{side}", "head", pbase, mid, up))
         bones.append(BoneSpec(f"palp_tip.{side}", f"palp.{side}", mid, tip, up))
     joints, frames = leg_fk(skel.hips, skel.mounts, skel.lengths, skel.rest_angles)
-    for leg, name in enumerate(LEG_NAMES):
+    for leg, name in enumerate(skel.legs.names):
         parent = "thorax"
-        for seg, seg_name in enumerate(SEGMENT_NAMES):
+        for seg, seg_name in enumerate(skel.segment_names):
             bone = f"{name}.{seg_name}"
             bones.append(BoneSpec(bone, parent, joints[leg, seg].copy(), joints[leg, seg + 1].copy(),
                                   frames[leg, seg, :, 2].copy()))

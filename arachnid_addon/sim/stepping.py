@@ -198,7 +198,7 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
     phase = np.array([gs.phase for gs in gaits]) + np.where(moving, freq * dt, 0.0)
     for gs, ph in zip(gaits, phase.tolist(), strict=True):
         gs.phase = ph
-    offsets = gait_mod.phase_offsets_many(table.wave, duty)
+    offsets = gait_mod.phase_offsets_many(table, duty)
     stride_len = np.where(moving, foot_speed / freq, 0.0)
     lag = (np.maximum(c.drift_stride * stride_len, c.drift_min) + c.drift_slack)[:, None]
     swinging = np.array([g.swinging for g in gaits])
@@ -237,7 +237,7 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
     reflex &= moving[:, None] | (drift > c.drift_still)
     urgent = (blocked | (residual > c.miss_urgent)) & ~swinging
     done_cycle = np.array([g.done_cycle for g in gaits])
-    lift = gait_mod.legs_to_lift_many(phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent)
+    lift = gait_mod.legs_to_lift_many(table, phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent)
     for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
         state.stretch = stretch[k]
         state.gait.done_cycle[:] = done_cycle[k]
