@@ -14,7 +14,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from arachnid_addon.sim.body_mesh import MATERIAL_EYES, build_body_mesh
-from arachnid_addon.sim.skeleton import LEG_NAMES, SEGMENT_NAMES, SPECIES, build_skeleton
+from arachnid_addon.sim.skeleton import SEGMENT_NAMES, SPECIES, SPIDER_LEGS, build_skeleton
 
 ATOL = 1e-5  # bone matrices are stored as float32
 
@@ -94,7 +94,7 @@ def test_mesh_layout(skeleton_and_mesh):
     assert len(_faces(mesh)) == n_faces and _faces(mesh)[0] == tuple(mesh.loops[: _loop_total(mesh)[0]])
     owners = {mesh.bone_names[i] for i in np.unique(mesh.vertex_bone)}
     expected = {"thorax", "abdomen", "chelicera.L", "chelicera.R", "palp.L", "palp.R", "palp_tip.L", "palp_tip.R"}
-    expected |= {f"{leg}.{seg}" for leg in LEG_NAMES for seg in SEGMENT_NAMES}
+    expected |= {f"{leg}.{seg}" for leg in SPIDER_LEGS.names for seg in SEGMENT_NAMES}
     assert owners == expected
 
 
@@ -122,7 +122,7 @@ def test_mesh_follows_the_skeleton(skeleton_and_mesh):
     skeleton, mesh = skeleton_and_mesh
     S = skeleton.span
     bones = {b.name: b for b in skeleton.bones}
-    for leg in LEG_NAMES:
+    for leg in SPIDER_LEGS.names:
         for seg in SEGMENT_NAMES:
             bone = bones[f"{leg}.{seg}"]
             pts = mesh.vertices[_bone_vertices(mesh, bone.name)]
@@ -227,7 +227,7 @@ def test_bones_follow_the_interface_and_the_skeleton(scene):
     bones = rig.data.bones
     names = set(bones.keys())
     assert {"thorax", "abdomen"} <= names
-    for leg in LEG_NAMES:
+    for leg in SPIDER_LEGS.names:
         chain = [b for b in bones if b.name.startswith(f"{leg}.")]
         assert len(chain) == 5
         last = [b for b in chain if not any(c.name.startswith(f"{leg}.") for c in b.children)]
