@@ -16,14 +16,15 @@ def arachnid_frame_change(scene, depsgraph=None):
 
 @persistent
 def arachnid_frame_change_post(scene, depsgraph=None):
-    """A mesh edited through the data API is evaluated by the next frame change, which tells no depsgraph
-    update handler: a changed unanimated surface mesh here renews the preview (and the bake's surface)."""
+    """A mesh edited or an object moved by a script is evaluated by the next frame change, which tells no
+    depsgraph update handler (and the frame-change-pre handler saw it unevaluated): a changed unanimated
+    surface object here renews the preview (and the bake's surface)."""
     if depsgraph is None:
         return
     for update in depsgraph.updates:
         obj = getattr(update.id, "original", update.id)
-        if isinstance(obj, bpy.types.Object) and obj.type == "MESH" and update.is_updated_geometry \
-                and scene_io.spider_of(obj) is None and not session.moves_by_itself(obj):
+        if isinstance(obj, bpy.types.Object) and scene_io.is_surface_source(obj) \
+                and (update.is_updated_geometry or update.is_updated_transform) and not session.moves_by_itself(obj):
             session.GEOMETRY_REVISION[0] += 1
             if not preview.busy():
                 preview.pose_spiders(scene)

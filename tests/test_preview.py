@@ -138,12 +138,6 @@ def test_the_preview_follows_a_moved_floor(addon):
     _move_floor_and_look(update=True)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "A surface moved by a script (floor.location = ...) and then one scene.frame_set: the preview still walks "
-    "on the floor where it was. The frame_change_pre handler reads floor.matrix_world before the depsgraph "
-    "has evaluated the move, so the surface key is unchanged and the cached walk is shown; "
-    "frame_change_post renews only on geometry updates, not transform ones. The next frame change is right; "
-    "in the UI the viewport evaluates the move at once, so only scripts (and farms) see the stale frame"))
 def test_the_preview_follows_a_floor_moved_by_a_script_at_the_next_frame_change(addon):
     _move_floor_and_look(update=False)
 
@@ -182,16 +176,11 @@ def test_feet_stay_on_the_floor_at_another_body_height(addon, body_height):
     walk = _baked_walk(body_height)
     feet_z = walk.leg_joints[:, :, -1, 2]
     assert walk.contact.mean() > 0.5
-    assert np.abs(feet_z[walk.contact]).max() < 0.005, "planted feet are off the floor"
+    assert np.abs(feet_z[walk.contact]).max() < 0.001, "planted feet are off the floor"
     assert feet_z.min() > -0.005, "a foot went through the floor"
     assert np.ptp(walk.body_center[:, 0]) + np.ptp(walk.body_center[:, 1]) > 0.1, "the spider did not walk"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Body Height is simulated (the simulation's body rides body_height x the natural height, its hips raised "
-    "or lowered) but not shown: the rig's root bone is keyed at the surface point and its thorax keeps its "
-    "rest height, so the baked and previewed body stands at the natural height (0.0250 m for a 0.25 m "
-    "spider) at 0.7, 1.0 and 1.3 alike, and the feet miss the floor by ~1.7 mm instead of ~0.01 mm"))
 @pytest.mark.parametrize("body_height", [0.7, 1.3])
 def test_the_body_stands_lower_or_higher_with_body_height(addon, body_height):
     natural = _baked_walk(1.0).body_center[:, 2].mean()

@@ -160,5 +160,5 @@ def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = 
     if params.target is not None and not state.route_found:
         raise InputError(f"{rig.name} cannot reach its target {rig.arachnid.target.name} over the surface "
                          "(no route: is the target near a surface the spider can walk to?)")
-    mapper = PoseMapper(spider.skeleton, np.array(rig.matrix_world, dtype=np.float64))
+    mapper = PoseMapper(spider.skeleton, np.array(rig.matrix_world, dtype=np.float64), rest=spider.rig_skeleton)
     return Prepared(rig.name, world, spider, state, mapper, key)

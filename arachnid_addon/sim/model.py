@@ -193,6 +193,7 @@ class Spider:
     def __init__(self, params: SpiderParams):
         self.params = params
         base = build_skeleton(params.span, params.species)
+        self.rig_skeleton = base  # the skeleton a generated rig is built from (its rest pose)
         self.skeleton = scaled_height(base, params.body_height)
         self.solver = IKSolver(self.skeleton)
         S = params.span

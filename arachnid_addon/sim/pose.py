@@ -77,16 +77,21 @@ class PoseMapper:
     ----------
     skeleton : the simulated skeleton (world-size, metres).
     rig_matrix : (4, 4) the rig object's world matrix (rotation and uniform scale, no shear).
+    rest : the skeleton the rig's bones were built from, world-size (default ``skeleton``). With another
+        Body Height the simulated hips stand higher or lower than the rig's: the root bone is raised by the
+        difference, and rotations are taken from the rig's own rest pose.
     """
 
-    def __init__(self, skeleton: Skeleton, rig_matrix: np.ndarray):
+    def __init__(self, skeleton: Skeleton, rig_matrix: np.ndarray, rest: Skeleton | None = None):
         self.skeleton = skeleton
+        self.rest = rest = skeleton if rest is None else rest
+        self.lift = skeleton.body_height - rest.body_height  # metres along the body's up
         self.bones = rig_bones(skeleton)
         m = np.asarray(rig_matrix, float)
         self.scale = float(np.cbrt(abs(np.linalg.det(m[:3, :3]))))
         self.rotation = m[:3, :3] / self.scale
         self.translation = m[:3, 3]
-        self.coxa_rest = hip_rotation(skeleton.mounts, skeleton.rest_angles)  # (L, 3, 3)
+        self.coxa_rest = hip_rotation(rest.mounts, rest.rest_angles)  # (L, 3, 3)
 
     def channels(self, rec: FrameRecord) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One frame: root location (3,) in armature space, quaternions (len(bones.quat), 4) and Euler
@@ -104,6 +109,8 @@ class PoseMapper:
         n_legs, n_joints = angles.shape[1:]
         pitch = np.array([r.abdomen_pitch for r in records])
         palps = np.array([r.palps for r in records])  # (F, 2, 2)
+        if self.lift:
+            origins = origins + frames[:, :, 2] * self.lift
         locs = (origins - self.translation) @ self.rotation / self.scale
         quats = np.empty((n, len(self.bones.quat), 4))
         quats[:, 0] = matrix_to_quaternion(np.einsum("ji,fjk->fik", self.rotation, frames))
@@ -117,7 +124,7 @@ class PoseMapper:
         eulers[:, 0, 0] = -pitch
         eulers[:, 1:3, 0], eulers[:, 1:3, 2] = palps[..., 0], palps[..., 1]
         eulers[:, 3:5, 0] = -0.5 * palps[..., 0]
-        eulers[:, 5:, 0] = (angles[..., 3:] - skel.rest_angles[None, :, 3:]).reshape(n, -1)
+        eulers[:, 5:, 0] = (angles[..., 3:] - self.rest.rest_angles[None, :, 3:]).reshape(n, -1)
         # q and -q are the same rotation; keep neighbours on the same side so keys interpolate the short way.
         # Frame f is flipped when an odd number of the sign changes up to it flip: a running product.
         if continuous and n > 1:
