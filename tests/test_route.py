@@ -21,10 +21,12 @@ SIM_DIR = ROOT / "arachnid_addon" / "sim"
 
 
 def _load_sim():
-    """``arachnid_addon.sim``'s ``topology`` and ``route``; loaded from their files if the package cannot be."""
+    """``arachnid_addon.sim``'s ``topology``, ``route`` and ``path_follow``; loaded from their files if the
+    package cannot be."""
     try:
         return (importlib.import_module("arachnid_addon.sim.topology"),
-                importlib.import_module("arachnid_addon.sim.route"))
+                importlib.import_module("arachnid_addon.sim.route"),
+                importlib.import_module("arachnid_addon.sim.path_follow"))
     except ImportError:
         name = "arachnid_sim_under_test"
         spec = importlib.util.spec_from_file_location(name, SIM_DIR / "__init__.py",
@@ -32,11 +34,12 @@ def _load_sim():
         package = importlib.util.module_from_spec(spec)
         sys.modules[name] = package
         spec.loader.exec_module(package)
-        return importlib.import_module(f"{name}.topology"), importlib.import_module(f"{name}.route")
+        return (importlib.import_module(f"{name}.topology"), importlib.import_module(f"{name}.route"),
+                importlib.import_module(f"{name}.path_follow"))
 
 
-topology, route = _load_sim()
-RouteGraph, RouteSettings, PathFollower = route.RouteGraph, route.RouteSettings, route.PathFollower
+topology, route, path_follow = _load_sim()
+RouteGraph, RouteSettings, PathFollower = route.RouteGraph, route.RouteSettings, path_follow.PathFollower
 
 ON_SURFACE = 1e-6  # metres; the BVH stores float32
 

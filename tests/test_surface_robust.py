@@ -258,7 +258,7 @@ def test_the_same_scene_walks_the_same_in_two_fresh_processes():
 def test_border_index_finds_the_exact_nearest_border_point_with_a_bounded_number_of_pieces():
     """Against brute force over seeded random segments from 1 mm to 100 m long: the same nearest point and
     distance within the radius (None beyond it), from at most 16 pieces per segment."""
-    from arachnid_addon.sim.surface import Borders
+    from arachnid_addon.sim.borders import Borders
 
     rng = np.random.default_rng(3)
     starts = rng.uniform(-5.0, 5.0, (60, 3))

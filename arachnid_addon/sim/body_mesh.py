@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .mesh_shapes import Shell, bone_frame, cone, lathe, mottle, smoothstep, sphere, tube_profile
 from .skeleton import Skeleton
 
 MATERIAL_BODY = 0
@@ -138,161 +139,18 @@ class _Builder:
         )
 
 
-def _lathe(origin: np.ndarray, frame: np.ndarray, s: np.ndarray, rx: np.ndarray, rz_top: np.ndarray,
-           rz_bottom: np.ndarray, sides: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A closed shell swept along a frame's Y axis: a pole, rings, a pole.
-
-    Ring ``k`` is the curve ``x = rx cos t``, ``z = sin t (A + B sin t)`` at ``y = s[k]`` (local frame),
-    with ``A + B = rz_top`` and ``A - B = rz_bottom``: an ellipse whose upper and lower halves may differ,
-    still smooth at the sides.
-
-    Parameters
-    ----------
-    origin : (3,) position of the local origin.
-    frame : (3, 3) right-handed rotation; its columns are the local X, Y (the sweep axis), Z.
-    s : (K,) increasing axial positions; ``s[0]`` and ``s[-1]`` are the poles (their radii are ignored).
-    rx, rz_top, rz_bottom : (K,) semi-axes of each ring, metres.
-    sides : vertices per ring.
-
-    Returns
-    -------
-    vertices : (2 + (K - 2) sides, 3).  loops : (4 (K - 3) sides + 6 sides,).  loop_start : (faces,).
-    """
-    s, rx, rz_top, rz_bottom = (np.asarray(a, float) for a in (s, rx, rz_top, rz_bottom))
-    if s.ndim != 1 or len(s) < 3 or not (rx.shape == rz_top.shape == rz_bottom.shape == s.shape):
-        raise ValueError(f"need matching (K>=3,) profiles, got shapes {s.shape} {rx.shape} {rz_top.shape}")
-    t = 2.0 * np.pi * np.arange(sides) / sides
-    c, sn = np.cos(t), np.sin(t)
-    a = 0.5 * (rz_top + rz_bottom)[1:-1, None]
-    b = 0.5 * (rz_top - rz_bottom)[1:-1, None]
-    local = np.stack([rx[1:-1, None] * c, np.broadcast_to(s[1:-1, None], (len(s) - 2, sides)),
-                      sn * (a + b * sn)], -1).reshape(-1, 3)
-    poles = np.array([[0.0, s[0], 0.0], [0.0, s[-1], 0.0]])
-    local = np.concatenate([poles[:1], local, poles[1:]])
-    verts = origin + local @ frame.T
-
-    n_rings = len(s) - 2
-    ring = 1 + np.arange(n_rings)[:, None] * sides + np.arange(sides)[None, :]  # (rings, sides)
-    nxt = np.roll(ring, -1, axis=1)
-    last = 1 + n_rings * sides
-    fan0 = np.stack([np.zeros(sides, int), ring[0], nxt[0]], -1)
-    quads = np.stack([ring[:-1], ring[1:], nxt[1:], nxt[:-1]], -1).reshape(-1, 4)
-    fan1 = np.stack([ring[-1], np.full(sides, last), nxt[-1]], -1)
-    loops = np.concatenate([fan0.ravel(), quads.ravel(), fan1.ravel()])
-    starts = np.concatenate([3 * np.arange(sides), 3 * sides + 4 * np.arange(len(quads)),
-                             3 * sides + 4 * len(quads) + 3 * np.arange(sides)])
-    return verts, loops, starts
 
 
-def _bone_frame(head: np.ndarray, tail: np.ndarray, z_axis: np.ndarray) -> np.ndarray:
-    """(3, 3) the bone's rest rotation: Y along head->tail, Z toward ``z_axis``, X = Y x Z."""
-    y = tail - head
-    y = y / np.linalg.norm(y)
-    z = z_axis - np.dot(z_axis, y) * y
-    if np.linalg.norm(z) < 1e-9:  # z_axis along the bone: any perpendicular will do
-        z = np.cross(y, [1.0, 0.0, 0.0] if abs(y[0]) < 0.9 else [0.0, 1.0, 0.0])
-    z = z / np.linalg.norm(z)
-    return np.stack([np.cross(y, z), y, z], -1)
 
 
-def _tube_profile(length: float, r0: float, r1: float, cap_rings: int, bulge: float,
-                  tip_inside: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Axial positions, radii and normalised position t in [0, 1] of a capsule-like tapered tube.
-
-    The tube runs from 0 to ``length`` along its axis with a hemispherical cap at each end, centred on
-    the joint (so neighbouring bones overlap in a ball joint whatever the angle between them). With
-    ``tip_inside`` the distal cap ends at ``length`` instead (a foot or palp tip).
-    """
-    u = np.array([0.0, 0.07, 0.2, 0.4, 0.6, 0.8, 0.93, 1.0])
-
-    def radius(x):
-        swell = np.exp(-(x / 0.12) ** 2) + np.exp(-((1.0 - x) / 0.12) ** 2)
-        return (r0 + (r1 - r0) * x) * (1.0 + bulge * swell)
-
-    re0, re1 = radius(0.0), radius(1.0)
-    end = length - re1 if tip_inside else length
-    end = max(end, 0.5 * length)
-    alpha = 0.5 * np.pi * np.arange(cap_rings + 1) / (cap_rings + 1)  # pole .. just before the equator
-    s = np.concatenate([-re0 * np.cos(alpha), u * end, end + re1 * np.cos(alpha[::-1])])
-    r = np.concatenate([re0 * np.sin(alpha), radius(u), re1 * np.sin(alpha[::-1])])
-    t = np.clip(s / length, 0.0, 1.0)
-    return s, r, t
 
 
-def _mottle(points: np.ndarray, scale: float) -> np.ndarray:
-    """(N,) smooth pseudo-random values in about [-1, 1] at ``points`` (N, 3); ``scale`` is the feature size, m.
-
-    A fixed sum of plane waves: deterministic, the same for every spider of a species and size.
-    """
-    rng = np.random.default_rng(20240611)
-    dirs = rng.normal(size=(12, 3))
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    freq = rng.uniform(0.6, 1.6, size=12) * 2.0 * np.pi / scale
-    phase = rng.uniform(0, 2 * np.pi, size=12)
-    waves = np.sin(points @ (dirs * freq[:, None]).T + phase)
-    return waves.sum(axis=1) / np.sqrt(12 / 2.0) / 1.6
 
 
-def _smoothstep(e0: float, e1: float, x: np.ndarray) -> np.ndarray:
-    t = np.clip((x - e0) / (e1 - e0), 0.0, 1.0)
-    return t * t * (3.0 - 2.0 * t)
 
 
-class _Shell:
-    """A body shell (cephalothorax or abdomen) as a function of (psi, theta): psi 0 rear pole .. pi front."""
-
-    def __init__(self, center: np.ndarray, a: float, b: float, c_top: float, c_bottom: float,
-                 front_blunt: float, rear_blunt: float, width_slope: float):
-        self.center, self.a, self.b = center, a, b
-        self.c_top, self.c_bottom = c_top, c_bottom
-        self.front_blunt, self.rear_blunt, self.width_slope = front_blunt, rear_blunt, width_slope
-
-    def profile(self, psi: np.ndarray):
-        """Axial position, semi-axes (x, z top, z bottom) of the ring at polar angle ``psi``."""
-        u = -np.cos(psi)
-        power = np.where(u > 0, 1.0 - self.front_blunt * u, 1.0 + self.rear_blunt * u)
-        rho = np.sin(psi) ** power
-        w = 1.0 + self.width_slope * u
-        return self.a * u, self.b * rho * w, self.c_top * rho, self.c_bottom * rho
-
-    def mesh(self, sides: int, rings: int):
-        psi = np.pi * np.arange(rings + 1) / rings
-        s, rx, zt, zb = self.profile(psi)
-        return _lathe(self.center, np.eye(3), s, rx, zt, zb, sides)
-
-    def front_psi(self, rho: float) -> float:
-        """The polar angle in the front half where the normalised ring radius is ``rho`` (0 at the front pole)."""
-        psi = np.linspace(0.5 * np.pi, np.pi, 512)
-        u = -np.cos(psi)
-        ring = np.sin(psi) ** (1.0 - self.front_blunt * u)
-        return float(np.interp(rho, ring[::-1], psi[::-1]))
-
-    def point(self, psi: float, theta: float) -> tuple[np.ndarray, np.ndarray]:
-        """A surface point and its outward unit normal."""
-
-        def at(p, t):
-            s, rx, zt, zb = self.profile(np.asarray(p))
-            a, b = 0.5 * (zt + zb), 0.5 * (zt - zb)
-            return self.center + np.array([rx * np.cos(t), s, np.sin(t) * (a + b * np.sin(t))])
-
-        h = 1e-5
-        p = at(psi, theta)
-        d_psi = at(psi + h, theta) - at(psi - h, theta)
-        d_theta = at(psi, theta + h) - at(psi, theta - h)
-        n = np.cross(d_psi, d_theta)
-        n /= np.linalg.norm(n)
-        if np.dot(n, p - self.center) < 0:
-            n = -n
-        return p, n
 
 
-def _sphere(center: np.ndarray, radius: float, sides: int, rings: int, axis: np.ndarray):
-    """A UV sphere with its poles along ``axis``."""
-    y = axis / np.linalg.norm(axis)
-    frame = _bone_frame(np.zeros(3), y, np.array([0.0, 0.0, 1.0]) if abs(y[2]) < 0.9 else np.array([1.0, 0, 0]))
-    psi = np.pi * np.arange(rings + 1) / rings
-    r = radius * np.sin(psi)
-    return _lathe(center, frame, -radius * np.cos(psi), r, r, r, sides)
 
 
 def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyMesh:
@@ -325,10 +183,10 @@ def _feature_size(skeleton: Skeleton) -> float:
     return 0.02 * skeleton.span
 
 
-def _add_cephalothorax(out: _Builder, skeleton: Skeleton, style: BodyStyle) -> _Shell:
+def _add_cephalothorax(out: _Builder, skeleton: Skeleton, style: BodyStyle) -> Shell:
     """Low and round, blunt in front where the eyes sit, flatter underneath (the sternum)."""
     a, b, c = skeleton.cephalothorax
-    carapace = _Shell(np.array([0.0, 0.0, skeleton.body_height]), a, b, 0.85 * c, 0.75 * c,
+    carapace = Shell(np.array([0.0, 0.0, skeleton.body_height]), a, b, 0.85 * c, 0.75 * c,
                       front_blunt=0.35, rear_blunt=0.1, width_slope=-0.04)
     verts, loops, starts = carapace.mesh(style.body_sides, style.body_rings)
     rel = verts - carapace.center
@@ -336,10 +194,10 @@ def _add_cephalothorax(out: _Builder, skeleton: Skeleton, style: BodyStyle) -> _
     # Dark striae radiating from the fovea, a paler margin and sternum.
     fy = u + 0.25
     angle, dist = np.arctan2(fx, fy), np.hypot(fx, fy)
-    striae = 0.25 * np.clip(np.cos(8 * angle), 0, 1) ** 2 * _smoothstep(0.15, 0.35, dist) * (fz > 0)
+    striae = 0.25 * np.clip(np.cos(8 * angle), 0, 1) ** 2 * smoothstep(0.15, 0.35, dist) * (fz > 0)
     fovea = 0.35 * np.exp(-((fx / 0.06) ** 2 + (fy / 0.14) ** 2))
-    margin = -0.2 * _smoothstep(0.55, 0.8, np.hypot(fx, u)) * _smoothstep(-0.2, 0.4, fz)
-    shade = 0.36 + striae + fovea + margin + 0.12 * _mottle(verts, _feature_size(skeleton)) - 0.15 * (fz < -0.2)
+    margin = -0.2 * smoothstep(0.55, 0.8, np.hypot(fx, u)) * smoothstep(-0.2, 0.4, fz)
+    shade = 0.36 + striae + fovea + margin + 0.12 * mottle(verts, _feature_size(skeleton)) - 0.15 * (fz < -0.2)
     out.add((verts, loops, starts), "thorax", MATERIAL_BODY, shade)
     return carapace
 
@@ -351,7 +209,7 @@ _EYES: tuple[tuple[float, float, float], ...] = (
 )
 
 
-def _add_eyes(out: _Builder, carapace: _Shell, skeleton: Skeleton, style: BodyStyle) -> None:
+def _add_eyes(out: _Builder, carapace: Shell, skeleton: Skeleton, style: BodyStyle) -> None:
     """Eight glossy spheres, a third sunk into the carapace (bone "thorax": the eyes sit on the carapace)."""
     r_eye = style.eye_radius * skeleton.cephalothorax[0]
     for ex, ez, size in _EYES:
@@ -360,7 +218,7 @@ def _add_eyes(out: _Builder, carapace: _Shell, skeleton: Skeleton, style: BodySt
             rho, theta = float(np.hypot(ex, ez)), float(np.arctan2(ez, sign * ex))
             p, n = carapace.point(carapace.front_psi(rho), theta)
             r = r_eye * size
-            out.add(_sphere(p - 0.3 * r * n, r, style.eye_sides, style.eye_rings, n), "thorax", MATERIAL_EYES, 1.0)
+            out.add(sphere(p - 0.3 * r * n, r, style.eye_sides, style.eye_rings, n), "thorax", MATERIAL_EYES, 1.0)
 
 
 def _add_abdomen(out: _Builder, skeleton: Skeleton, bone, style: BodyStyle) -> None:
@@ -368,16 +226,16 @@ def _add_abdomen(out: _Builder, skeleton: Skeleton, bone, style: BodyStyle) -> N
     a, b, c = skeleton.abdomen
     a_mesh = 1.04 * a
     center = bone.tail + np.array([0.0, a_mesh, 0.0])
-    belly = _Shell(center, a_mesh, b, 0.8 * c, 0.85 * c, front_blunt=0.05, rear_blunt=0.05, width_slope=-0.06)
+    belly = Shell(center, a_mesh, b, 0.8 * c, 0.85 * c, front_blunt=0.05, rear_blunt=0.05, width_slope=-0.06)
     verts, loops, starts = belly.mesh(style.body_sides, style.body_rings)
     rel = verts - center
     u, fx, fz = rel[:, 1] / a_mesh, rel[:, 0] / b, rel[:, 2] / c
     # The dorsal folium: a dark median band with chevrons, a paler heart mark, a pale belly.
-    half_width = 0.28 + 0.08 * np.cos(7.0 * np.pi * (u + 1.0) / 2.0) * _smoothstep(-0.9, 0.2, -u) - 0.1 * u
-    folium = 0.4 * _smoothstep(0.06, -0.04, np.abs(fx) - half_width) * _smoothstep(0.1, 0.5, fz)
-    heart = 0.15 * _smoothstep(0.06, 0.0, np.abs(fx) - 0.07) * (u > 0.1) * (fz > 0.3)
-    belly_shade = -0.2 * _smoothstep(0.0, -0.5, fz)
-    shade = 0.32 + folium - heart + belly_shade + 0.15 * _mottle(verts, _feature_size(skeleton))
+    half_width = 0.28 + 0.08 * np.cos(7.0 * np.pi * (u + 1.0) / 2.0) * smoothstep(-0.9, 0.2, -u) - 0.1 * u
+    folium = 0.4 * smoothstep(0.06, -0.04, np.abs(fx) - half_width) * smoothstep(0.1, 0.5, fz)
+    heart = 0.15 * smoothstep(0.06, 0.0, np.abs(fx) - 0.07) * (u > 0.1) * (fz > 0.3)
+    belly_shade = -0.2 * smoothstep(0.0, -0.5, fz)
+    shade = 0.32 + folium - heart + belly_shade + 0.15 * mottle(verts, _feature_size(skeleton))
     out.add((verts, loops, starts), bone.name, MATERIAL_BODY, shade)
     # Spinnerets: two short cones under the rear tip, ending at the bone's tail.
     for sign in (-1.0, 1.0):
@@ -397,7 +255,7 @@ def _add_mouthparts(out: _Builder, skeleton: Skeleton, bones: dict, style: BodyS
         axis = (bone.tail - bone.head) / np.linalg.norm(bone.tail - bone.head)
         shell, _ = _tube(bone.head - 1.6 * r_ch * axis, bone.tail, bone.z_axis, r_ch,
                          style.chelicera_taper * r_ch, style)
-        out.add(shell, bone.name, MATERIAL_BODY, 0.7 + 0.1 * _mottle(shell[0], feature))
+        out.add(shell, bone.name, MATERIAL_BODY, 0.7 + 0.1 * mottle(shell[0], feature))
         fang_dir = np.array([-sign * 0.8, -0.35, -0.5])
         fang_tip = bone.tail + 1.3 * r_ch * fang_dir / np.linalg.norm(fang_dir)
         shell, _ = _tube(bone.tail, fang_tip, bone.z_axis, 0.32 * r_ch, 0.08 * r_ch, style, tip_inside=True)
@@ -407,7 +265,7 @@ def _add_mouthparts(out: _Builder, skeleton: Skeleton, bones: dict, style: BodyS
                                     (f"palp_tip.{side}", style.palp_radii[1], True)):
             palp = bones[name]
             shell, _ = _tube(palp.head, palp.tail, palp.z_axis, r0 * S, r1 * S, style, tip_inside=tip)
-            out.add(shell, name, MATERIAL_BODY, 0.45 + 0.1 * _mottle(shell[0], feature))
+            out.add(shell, name, MATERIAL_BODY, 0.45 + 0.1 * mottle(shell[0], feature))
 
 
 def _add_legs(out: _Builder, skeleton: Skeleton, bones: dict, style: BodyStyle) -> None:
@@ -422,13 +280,13 @@ def _add_legs(out: _Builder, skeleton: Skeleton, bones: dict, style: BodyStyle) 
             r0, r1 = (r * skeleton.span * thickness[leg] for r in style.leg_radii[seg])
             is_tip = seg == len(segment_names) - 1
             shell, t = _tube(bone.head, bone.tail, bone.z_axis, r0, r1, style, tip_inside=is_tip)
-            shade = 0.36 + 0.15 * _mottle(shell[0], feature)
+            shade = 0.36 + 0.15 * mottle(shell[0], feature)
             if seg_name in ("femur", "tibia"):
                 shade = shade + 0.28 * np.exp(-((t - 0.78) / 0.08) ** 2)
             if seg_name == "patella":
                 shade = shade + 0.12
             if is_tip:
-                shade = shade + 0.45 * _smoothstep(0.55, 0.95, t)
+                shade = shade + 0.45 * smoothstep(0.55, 0.95, t)
             out.add(shell, bone.name, MATERIAL_BODY, shade)
             for spine in _spines(bone, _SPINES.get(seg_name, ()), r0, r1):
                 out.add(spine, bone.name, MATERIAL_BODY, 0.85)
@@ -445,7 +303,7 @@ _SPINES: dict[str, tuple[tuple[float, float], ...]] = {
 
 def _spines(bone, layout: tuple[tuple[float, float], ...], r0: float, r1: float):
     """Short cones standing out of a leg bone of radius ``r0``..``r1`` and leaning 55 degrees distally."""
-    x, y, z = _bone_frame(bone.head, bone.tail, np.asarray(bone.z_axis, float)).T
+    x, y, z = bone_frame(bone.head, bone.tail, np.asarray(bone.z_axis, float)).T
     length = float(np.linalg.norm(bone.tail - bone.head))
     lean = np.radians(55.0)
     for t, angle in layout:
@@ -453,16 +311,9 @@ def _spines(bone, layout: tuple[tuple[float, float], ...], r0: float, r1: float)
         radial = np.cos(angle) * z + np.sin(angle) * x
         base = bone.head + t * length * y + 0.7 * radius * radial
         tip = base + 1.6 * radius * (radial * np.cos(lean) + y * np.sin(lean))
-        yield _cone(base, tip, radial, 0.16 * radius, sides=5)
+        yield cone(base, tip, radial, 0.16 * radius, sides=5)
 
 
-def _cone(base: np.ndarray, tip: np.ndarray, z_axis: np.ndarray, radius: float, sides: int):
-    """A slender closed cone (two rings) from a rounded ``base`` to a point at ``tip``."""
-    frame = _bone_frame(base, tip, z_axis)
-    length = float(np.linalg.norm(tip - base))
-    s = np.array([-0.5 * radius, 0.0, 0.45 * length, length])
-    r = np.array([0.0, radius, 0.5 * radius, 0.0])
-    return _lathe(base, frame, s, r, r, r, sides)
 
 
 def _tube(head: np.ndarray, tail: np.ndarray, z_axis: np.ndarray, r0: float, r1: float, style: BodyStyle,
@@ -471,8 +322,8 @@ def _tube(head: np.ndarray, tail: np.ndarray, z_axis: np.ndarray, r0: float, r1:
 
     Returns the shell ``(vertices, loops, loop_start)`` and each vertex's position along the bone, (V,) in [0, 1].
     """
-    frame = _bone_frame(head, tail, np.asarray(z_axis, float))
+    frame = bone_frame(head, tail, np.asarray(z_axis, float))
     length = float(np.linalg.norm(tail - head))
-    s, r, t = _tube_profile(length, r0, r1, style.leg_cap_rings, style.joint_bulge, tip_inside)
-    shell = _lathe(head, frame, s, r, r, r, style.leg_sides)
+    s, r, t = tube_profile(length, r0, r1, style.leg_cap_rings, style.joint_bulge, tip_inside)
+    shell = lathe(head, frame, s, r, r, r, style.leg_sides)
     return shell, np.concatenate([[t[0]], np.repeat(t[1:-1], style.leg_sides), [t[-1]]])

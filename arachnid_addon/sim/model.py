@@ -18,11 +18,11 @@ from . import gait as gait_mod
 from .behaviour import PauseSettings, PauseState
 from .ik import IKSolver
 from .orientation import UpInterpolator, body_frame
-from .route import PathFollower
+from .path_follow import PathFollower
 from .skeleton import Skeleton, build_skeleton
 from .steering import SteeringSettings
 from .stepping import find_foothold
-from .surface import Walker
+from .walker import Walker
 
 if TYPE_CHECKING:
     from .world import World

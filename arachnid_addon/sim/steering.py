@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from mathutils import Quaternion, Vector
 
-from .route import PathFollower
+from .path_follow import PathFollower
 from .surface import clamp, norm3
 
 if TYPE_CHECKING:

@@ -14,7 +14,8 @@ from mathutils import Quaternion, Vector
 from . import gait as gait_mod
 from .leg_table import leg_table
 from .orientation import frame_axes
-from .surface import Hit, Surface, Walker, clamp
+from .surface import Hit, Surface, clamp
+from .walker import Walker
 
 if TYPE_CHECKING:
     from .model import Spider, SpiderState

@@ -20,6 +20,16 @@ _HALF_CELL_SHIFTS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in
 _PACKABLE_CELLS = 2**62  # grid keys are packed into one int64 while the grid has fewer cells than this
 
 
+def check_point(point, name: str) -> np.ndarray:
+    """``point`` as a finite (3,) float array; raises ValueError naming ``name`` otherwise."""
+    point = np.asarray(point, dtype=np.float64)
+    if point.shape != (3,):
+        raise ValueError(f"{name} must have shape (3,), got {point.shape}")
+    if not np.all(np.isfinite(point)):
+        raise ValueError(f"{name} has NaN or infinite coordinates")
+    return point
+
+
 def check_points(points, name: str = "vertices", rows: str = "V") -> np.ndarray:
     """``points`` as a (``rows``, 3) float64 array of finite coordinates, or a ValueError naming ``name``."""
     points = np.asarray(points, dtype=np.float64)

@@ -8,9 +8,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from mathutils import Vector
 
+from .borders import Borders
 from .orientation import PolygonTracker
 from .route import RouteGraph
-from .surface import Borders, Surface
+from .surface import Surface
 from .topology import boundary_edges
 
 
