@@ -111,6 +111,31 @@ def stride_frequency(settings: GaitSettings | GaitTable, speed_share, stride_sca
     return np.clip(speed_share / stride, settings.min_frequency_hz, settings.max_frequency_hz)
 
 
+def time_step(table: GaitTable, foot_speed: np.ndarray, span: np.ndarray, cruise: np.ndarray, phase: np.ndarray,
+              dt: float):
+    """One step of N spiders' gait timing.
+
+    foot_speed : (N,) how fast the feet must move (travel plus turning), m/s.  span, cruise : (N,) leg span
+    (m) and cruising speed (m/s).  phase : (N,) the cycle phases, cycles.  dt : seconds.
+
+    Returns ``(moving, duty, freq, swing_steps, phase, offsets)``: (N,) bool whether the cycle runs, (N,)
+    duty factors, (N,) stride frequencies (Hz), (N,) int steps a swing lasts, (N,) the phases after the
+    step, and (N, L) the legs' phase offsets.
+    """
+    speed_share = foot_speed / span
+    moving = (foot_speed > 0.05 * cruise) & (foot_speed > 1e-6)
+    duty = duty_factor(table, speed_share)
+    freq = stride_frequency(table, np.maximum(speed_share, 1e-3))
+    freq = np.minimum(freq, (1.0 - duty) / table.min_swing_s)  # a swing must fit in its window of the cycle
+    # Feet land on frames: a swing lasts a whole number of steps, and the cycle is fitted to it so the
+    # duty factor stays what the gait asks for.
+    swing_s = np.clip((1.0 - duty) / freq, table.min_swing_s, table.max_swing_s)
+    swing_steps = np.maximum(2, np.round(swing_s / dt)).astype(np.int64)
+    freq = np.where(moving, (1.0 - duty) / (swing_steps * dt), freq)
+    phase = phase + np.where(moving, freq * dt, 0.0)
+    return moving, duty, freq, swing_steps, phase, phase_offsets_many(table, duty)
+
+
 def phase_offsets_many(table: GaitTable, duty: np.ndarray) -> np.ndarray:
     """(N, L) phase offsets of the legs' swing windows, in cycles, for N spiders' patterns and duty factors.
 

@@ -30,23 +30,7 @@ def build_route_graph(vertices: np.ndarray, tris: np.ndarray, bvh: BVHTree | Non
     The graph.
     """
     settings = settings or RouteSettings()
-    vertices = np.asarray(vertices, dtype=np.float64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise ValueError(f"vertices must have shape (V, 3), got {vertices.shape}")
-    if not np.all(np.isfinite(vertices)):
-        raise ValueError("vertices contain NaN or infinite coordinates")
-    tris = np.asarray(tris)
-    if tris.ndim != 2 or tris.shape[1] != 3:
-        raise ValueError(f"tris must have shape (T, 3), got {tris.shape}")
-    if tris.size and not np.issubdtype(tris.dtype, np.integer):
-        raise ValueError(f"tris must hold integer vertex indices, got dtype {tris.dtype}")
-    tris = tris.astype(np.int64, copy=False)
-    if tris.size and (tris.min() < 0 or tris.max() >= len(vertices)):
-        raise ValueError(f"tris index vertices outside [0, {len(vertices)})")
-    reach = float(reach)
-    if not np.isfinite(reach) or reach < 0.0:
-        raise ValueError(f"reach must be a finite distance >= 0, got {reach}")
-
+    vertices, tris, reach = _checked(vertices, tris, reach)
     graph = RouteGraph()
     graph.settings = settings
     graph.reach = reach
@@ -63,16 +47,9 @@ def build_route_graph(vertices: np.ndarray, tris: np.ndarray, bvh: BVHTree | Non
 
     # Triangle edges, each once.
     corners = [vertices[tris[:, k]] for k in range(3)]
-    double_area = np.linalg.norm(np.cross(corners[1] - corners[0], corners[2] - corners[0]), axis=1)
-    longest = np.max([np.linalg.norm(corners[k] - corners[k - 1], axis=1) for k in range(3)], axis=0) \
-        if len(tris) else np.zeros(0)
-    ok = double_area > settings.area_epsilon_rel * longest**2
-    ok &= (wt[:, 0] != wt[:, 1]) & (wt[:, 1] != wt[:, 2]) & (wt[:, 2] != wt[:, 0])
+    ok = _with_area(corners, wt, settings)
     graph._centroid_ok = ok
-    pairs = np.concatenate([wt[:, [0, 1]], wt[:, [1, 2]], wt[:, [2, 0]]])
-    lo, hi = pairs.min(axis=1), pairs.max(axis=1)
-    keys = np.unique((lo * n_w + hi)[lo != hi])
-    edge_u, edge_v = keys // max(n_w, 1), keys % max(n_w, 1)
+    keys, edge_u, edge_v = _edges(wt, n_w)
     lengths = np.linalg.norm(welded[edge_u] - welded[edge_v], axis=1)
     median_edge = float(np.median(lengths)) if len(lengths) else 0.0
     graph._smooth_step = settings.smooth_step_rel * median_edge
@@ -94,17 +71,11 @@ def build_route_graph(vertices: np.ndarray, tris: np.ndarray, bvh: BVHTree | Non
     cv = wt[good].ravel()
     cw = np.linalg.norm(centroids[good].repeat(3, axis=0) - welded[cv], axis=1)
 
-    # Bridges between separate pieces.
-    b_src, b_pos, b_tri = _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings)
-    if len(s_pos):
-        # Steiner points bridge too: a box's long bottom edge touches the floor all along, not only at
-        # its corners, so a route can climb its side anywhere.
-        s_labels = labels[edge_u[np.repeat(np.arange(len(s_count)), s_count)]]
-        sb_src, sb_pos, sb_tri = _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings,
-                                               points=s_pos, point_labels=s_labels)
-        b_src = np.concatenate([b_src, s_base + sb_src])
-        b_pos = np.concatenate([b_pos, sb_pos])
-        b_tri = np.concatenate([b_tri, sb_tri])
+    # Bridges between separate pieces: from vertices, and from Steiner points (a box's long bottom edge
+    # touches the floor all along, not only at its corners, so a route can climb its side anywhere).
+    s_labels = labels[edge_u[np.repeat(np.arange(len(s_count)), s_count)]]
+    b_src, b_pos, b_tri = _all_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings, s_pos, s_labels,
+                                       s_base)
     n_b = len(b_src)
     graph.n_bridges = n_b
     graph.bridge_source, graph.bridge_triangle = b_src, b_tri
@@ -126,6 +97,58 @@ def build_route_graph(vertices: np.ndarray, tris: np.ndarray, bvh: BVHTree | Non
     graph._bridge_offsets = np.zeros(n_t + 1, dtype=np.int64)
     np.cumsum(np.bincount(b_tri, minlength=n_t), out=graph._bridge_offsets[1:])
     return graph
+
+
+def _checked(vertices, tris, reach) -> tuple[np.ndarray, np.ndarray, float]:
+    """The mesh as (V, 3) float64 vertices and (T, 3) int64 triangles, and ``reach`` as a float; raises
+    ValueError naming the bad input."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"vertices must have shape (V, 3), got {vertices.shape}")
+    if not np.all(np.isfinite(vertices)):
+        raise ValueError("vertices contain NaN or infinite coordinates")
+    tris = np.asarray(tris)
+    if tris.ndim != 2 or tris.shape[1] != 3:
+        raise ValueError(f"tris must have shape (T, 3), got {tris.shape}")
+    if tris.size and not np.issubdtype(tris.dtype, np.integer):
+        raise ValueError(f"tris must hold integer vertex indices, got dtype {tris.dtype}")
+    tris = tris.astype(np.int64, copy=False)
+    if tris.size and (tris.min() < 0 or tris.max() >= len(vertices)):
+        raise ValueError(f"tris index vertices outside [0, {len(vertices)})")
+    reach = float(reach)
+    if not np.isfinite(reach) or reach < 0.0:
+        raise ValueError(f"reach must be a finite distance >= 0, got {reach}")
+    return vertices, tris, reach
+
+
+def _with_area(corners, wt: np.ndarray, settings: RouteSettings) -> np.ndarray:
+    """(T,) bool: triangles with area (judged against their own longest edge) and three welded corners."""
+    double_area = np.linalg.norm(np.cross(corners[1] - corners[0], corners[2] - corners[0]), axis=1)
+    longest = np.max([np.linalg.norm(corners[k] - corners[k - 1], axis=1) for k in range(3)], axis=0) \
+        if len(wt) else np.zeros(0)
+    ok = double_area > settings.area_epsilon_rel * longest**2
+    return ok & (wt[:, 0] != wt[:, 1]) & (wt[:, 1] != wt[:, 2]) & (wt[:, 2] != wt[:, 0])
+
+
+def _edges(wt: np.ndarray, n_w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The welded triangles' edges, each once: sorted keys ``lo * n_w + hi`` (E,), and their ends (E,)."""
+    pairs = np.concatenate([wt[:, [0, 1]], wt[:, [1, 2]], wt[:, [2, 0]]])
+    lo, hi = pairs.min(axis=1), pairs.max(axis=1)
+    keys = np.unique((lo * n_w + hi)[lo != hi])
+    return keys, keys // max(n_w, 1), keys % max(n_w, 1)
+
+
+def _all_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings, s_pos, s_labels, s_base):
+    """The bridge points from vertices and from Steiner points (node ``s_base + k``): sources (B,), positions
+    (B, 3), triangles (B,)."""
+    b_src, b_pos, b_tri = _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings)
+    if len(s_pos):
+        sb_src, sb_pos, sb_tri = _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings,
+                                               points=s_pos, point_labels=s_labels)
+        b_src = np.concatenate([b_src, s_base + sb_src])
+        b_pos = np.concatenate([b_pos, sb_pos])
+        b_tri = np.concatenate([b_tri, sb_tri])
+    return b_src, b_pos, b_tri
 
 
 def _csr(n: int, u: np.ndarray, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -173,55 +173,52 @@ def swing_point(start: np.ndarray, ctrl: np.ndarray, end: np.ndarray, t: np.ndar
     return (1 - u) ** 2 * start + 2 * u * (1 - u) * ctrl + u ** 2 * end
 
 
-def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
-                      dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Gait timing, stride targets and swing paths of N spiders for one step (the IK comes after, batched):
-    the swing and reflex bookkeeping runs on (N, 8) arrays, the foothold search only for legs that lift.
+def _move_swings(states: list[SpiderState], feet: np.ndarray, swinging: np.ndarray, dt: float) -> None:
+    """Swinging feet move along their arcs, and land (plant) at the arc's end; ``feet`` (N, L, 3) and
+    ``swinging`` (N, L) are updated in place, and so are the states."""
+    gaits = [st.gait for st in states]
+    swing_t = np.array([g.swing_t for g in gaits])
+    swing_time = np.array([g.swing_time for g in gaits])
+    swing_end = np.array([st.swing_end for st in states])
+    swing_t[swinging] += dt / swing_time[swinging]
+    feet[swinging] = swing_point(np.array([st.swing_start for st in states])[swinging],
+                                 np.array([st.swing_ctrl for st in states])[swinging], swing_end[swinging],
+                                 swing_t[swinging])
+    landed = swinging & (swing_t >= 1.0 - 1e-9)
+    feet[landed] = swing_end[landed]
+    swinging &= ~landed
+    for k, (state, g) in enumerate(zip(states, gaits, strict=True)):
+        g.swing_t[:] = swing_t[k]
+        g.swinging[:] = swinging[k]
+        state.feet[:] = feet[k]
+        if landed[k].any():
+            state.foot_normals[landed[k]] = state.swing_end_normal[landed[k]]
 
-    Returns the feet (N, 8, 3), origins (N, 3) and body frames (N, 3, 3) it worked on, stacked, for the IK.
+
+def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
+                 dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The legs phase of N spiders for one step (the IK comes after, batched): gait timing, swings moved on
+    and landed, reflexes, and new swings started (a foothold ahead and the arc to it). The bookkeeping runs
+    on (N, L) arrays, the foothold search only for legs that lift.
+
+    Returns the feet (N, L, 3), origins (N, 3) and body frames (N, 3, 3) it worked on, stacked, for the IK.
     """
     c = leg_table(spiders)
     gaits = [st.gait for st in states]
     # Feet must keep up with turning as well as travel: a turn on the spot moves them too.
     foot_speed = np.array([st.velocity.length for st in states]) \
         + np.abs([st.yaw_rate for st in states]) * c.turn_lever
-    speed_share = foot_speed / c.span
-    moving = (foot_speed > 0.05 * c.cruise) & (foot_speed > 1e-6)
     table = c.gait
-    duty = gait_mod.duty_factor(table, speed_share)
-    freq = gait_mod.stride_frequency(table, np.maximum(speed_share, 1e-3))
-    freq = np.minimum(freq, (1.0 - duty) / table.min_swing_s)  # a swing must fit in its window of the cycle
-    # Feet land on frames: a swing lasts a whole number of steps, and the cycle is fitted to it so the
-    # duty factor stays what the gait asks for.
-    swing_s = np.clip((1.0 - duty) / freq, table.min_swing_s, table.max_swing_s)
-    swing_steps = np.maximum(2, np.round(swing_s / dt)).astype(np.int64)
-    freq = np.where(moving, (1.0 - duty) / (swing_steps * dt), freq)
-    phase = np.array([gs.phase for gs in gaits]) + np.where(moving, freq * dt, 0.0)
+    moving, duty, freq, swing_steps, phase, offsets = gait_mod.time_step(
+        table, foot_speed, c.span, c.cruise, np.array([gs.phase for gs in gaits]), dt)
     for gs, ph in zip(gaits, phase.tolist(), strict=True):
         gs.phase = ph
-    offsets = gait_mod.phase_offsets_many(table, duty)
     stride_len = np.where(moving, foot_speed / freq, 0.0)
     lag = (np.maximum(c.drift_stride * stride_len, c.drift_min) + c.drift_slack)[:, None]
     swinging = np.array([g.swinging for g in gaits])
     feet = np.array([st.feet for st in states])
-    # Swinging feet move along their arcs; landed feet plant.
     if swinging.any():
-        swing_t = np.array([g.swing_t for g in gaits])
-        swing_time = np.array([g.swing_time for g in gaits])
-        swing_end = np.array([st.swing_end for st in states])
-        swing_t[swinging] += dt / swing_time[swinging]
-        feet[swinging] = swing_point(np.array([st.swing_start for st in states])[swinging],
-                                     np.array([st.swing_ctrl for st in states])[swinging], swing_end[swinging],
-                                     swing_t[swinging])
-        landed = swinging & (swing_t >= 1.0 - 1e-9)
-        feet[landed] = swing_end[landed]
-        swinging &= ~landed
-        for k, (state, g) in enumerate(zip(states, gaits, strict=True)):
-            g.swing_t[:] = swing_t[k]
-            g.swinging[:] = swinging[k]
-            state.feet[:] = feet[k]
-            if landed[k].any():
-                state.foot_normals[landed[k]] = state.swing_end_normal[landed[k]]
+        _move_swings(states, feet, swinging, dt)
     # Reflex: planted feet near the end of their reach, or far behind where they should be.
     origins = np.array([st.origin for st in states])
     frames = np.array([st.frame for st in states])
