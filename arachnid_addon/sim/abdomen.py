@@ -4,10 +4,28 @@ bent dorsally further where its underside would touch the surface."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 from mathutils import Vector
+
+
+@dataclass(frozen=True)
+class AbdomenSettings:
+    """The abdomen's bend.
+
+    elevation_gain : bend per radian of the front feet's elevation over the back feet's.
+    ventral_max_rad / dorsal_max_rad : the most it bends down (a concave corner: it would touch the floor)
+        and up (following the back feet over a crest, about 30 degrees).
+    ease : share of the way to the wanted bend it moves per step.
+    """
+
+    elevation_gain: float = 0.8
+    ventral_max_rad: float = 0.12
+    dorsal_max_rad: float = 0.5
+    ease: float = 0.35
+
 
 if TYPE_CHECKING:
     from .model import Spider, SpiderState
@@ -30,10 +48,13 @@ def bend_abdomens(world: World, spiders: list[Spider], states: list[SpiderState]
     elevation = np.arctan2(dz, np.maximum(dy, 1e-6))
     # Positive pitch bends the abdomen ventrally. Following the back feet over a crest bends it up (up to
     # about 30 degrees); in a concave corner it may only droop a little, or it would touch the floor.
-    target = np.clip(0.8 * elevation, -0.5, 0.12).tolist()
+    a = [sp.params.abdomen for sp in spiders]
+    target = np.clip(np.array([x.elevation_gain for x in a]) * elevation, -np.array([x.dorsal_max_rad for x in a]),
+                     np.array([x.ventral_max_rad for x in a])).tolist()
     for spider, state, goal in zip(spiders, states, target, strict=True):
+        ease = spider.params.abdomen.ease
         state.abdomen_pitch = _abdomen_clear(world, spider, state,
-                                             state.abdomen_pitch + (goal - state.abdomen_pitch) * 0.35)
+                                             state.abdomen_pitch + (goal - state.abdomen_pitch) * ease)
 
 
 def _abdomen_clear(world: World, spider: Spider, state: SpiderState, pitch: float) -> float:

@@ -64,7 +64,7 @@ def _move_body(world: World, spider: Spider, state: SpiderState, dt: float, stra
     ``strain`` (0..1) is how close the legs are to leaving their reach: the body waits for them.
     """
     p = spider.params
-    walking = state.velocity.length > 0.2 * p.speed
+    walking = state.velocity.length > spider.tuning.walking_share * p.speed
     paused = pause_step(state.pause, p.pause, state.rng, dt, walking)
     desired = desired_velocity(world, spider, state, dt, paused)
     walker = state.walker

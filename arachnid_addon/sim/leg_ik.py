@@ -28,7 +28,7 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     wanted = targets.copy()
     # A foot left out of reach is drawn toward its hip (so the leg lifts clear instead of diving through
     # the surface) until the gait's reflex steps it.
-    reach = 0.985 * solver.reach
+    reach = np.repeat([sp.tuning.reach_clamp for sp in spiders], len(states[0].feet)) * solver.reach
     rel = targets - solver.hips
     dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
     far = dist > reach
@@ -82,7 +82,7 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
             if crossing is not None:
                 # The distal leg passes through the surface: aim the foot just outside where it does.
                 hit = crossing[1]
-                outside = hit.point + hit.normal * (0.01 * scale[leg])
+                outside = hit.point + hit.normal * (spiders[leg // n].tuning.outside_margin_share * scale[leg])
                 targets[leg] = (outside - state.origin) @ state.frame
                 redo.append(leg)
         if not redo:

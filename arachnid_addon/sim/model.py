@@ -15,6 +15,7 @@ import numpy as np
 from mathutils import Vector
 
 from . import gait as gait_mod
+from .abdomen import AbdomenSettings
 from .behaviour import PauseSettings, PauseState
 from .ik import IKSolver
 from .orientation import UpInterpolator, body_frame
@@ -63,6 +64,16 @@ class SpiderTuning:
         from where the current route leads, checked every this many steps.
     abdomen_clearance_share / abdomen_clear_step_rad / abdomen_clear_steps : the abdomen's underside keeps
         this far (S) from the surface, bending dorsally in steps of this many radians, at most this many.
+    ball_height_ratio : the body's ball is at least this many body heights in radius.
+    start_reach / start_ik_iterations : at the start, feet are placed within this share of each leg's reach
+        and the legs solved with this many IK iterations.
+    reach_clamp : a foot target beyond this share of its leg's reach is drawn toward the hip.
+    outside_margin_share : a foot pushed through the surface is re-aimed this far outside it, S.
+    turn_lead_max_rad : a turning body's footholds lead its heading by at most this angle, radians.
+    settled_share : a new foothold this close (S) to the planted foot needs no step.
+    standing_step_height : feet stepping while the body stands lift this share of the step height.
+    walking_share : a body faster than this share of the cruising speed is walking (it may pause).
+    heading_speed_share : faster than this share of the cruising speed, the body faces where it goes.
     """
 
     ball_share: float = 0.28
@@ -101,6 +112,16 @@ class SpiderTuning:
     abdomen_clearance_share: float = 0.008
     abdomen_clear_step_rad: float = 0.06
     abdomen_clear_steps: int = 10
+    ball_height_ratio: float = 1.2
+    start_reach: float = 0.97
+    start_ik_iterations: int = 30
+    reach_clamp: float = 0.985
+    outside_margin_share: float = 0.01
+    turn_lead_max_rad: float = 0.6
+    settled_share: float = 0.01
+    standing_step_height: float = 0.6
+    walking_share: float = 0.2
+    heading_speed_share: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -133,6 +154,7 @@ class SpiderParams:
     orient_interp: str = "SMOOTH"
     orient_time: float = 0.2
     steering: SteeringSettings = field(default_factory=SteeringSettings)
+    abdomen: AbdomenSettings = field(default_factory=AbdomenSettings)
     gait_settings: gait_mod.GaitSettings | None = None
     tuning: SpiderTuning = field(default_factory=SpiderTuning)
 
@@ -202,7 +224,7 @@ class Spider:
         # The body rides on a ball of this radius rolling over the surface: concave corners are sensed
         # early enough for the whole body to turn without touching the wall.
         t = self.tuning = params.tuning
-        self.ball = max(t.ball_share * S, 1.2 * self.h)
+        self.ball = max(t.ball_share * S, t.ball_height_ratio * self.h)
         self.gait_settings = params.gait_settings or gait_mod.GaitSettings(pattern=params.gait)
         self.step_height = t.step_height_share * S * params.step_height
         self.probe_radius = t.probe_share * S
@@ -253,8 +275,8 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
     hips_world = origin + skel.hips @ frame.T
     for leg in range(n_legs):
         offset = frame @ skel.neutral_feet[leg]
-        hit = find_foothold(surface, walker.ground, up, offset, hips_world[leg], 0.97 * skel.reach[leg],
-                            spider.probe_radius)
+        hit = find_foothold(surface, walker.ground, up, offset, hips_world[leg],
+                            spider.tuning.start_reach * skel.reach[leg], spider.probe_radius)
         if hit is None:
             hit = surface.nearest(origin + offset)
         feet[leg] = hit.point
@@ -278,7 +300,8 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
             state.follower = PathFollower(path)
             state.route_goal = np.asarray(spider.params.target, float)
     local = _to_body(state, feet)
-    state.angles, state.residual = spider.solver.solve(state.angles, local, iterations=30)
+    state.angles, state.residual = spider.solver.solve(state.angles, local,
+                                                       iterations=spider.tuning.start_ik_iterations)
     return state
 
 

@@ -294,7 +294,7 @@ def orient_body(world: World, spider: Spider, state: SpiderState, dt: float, str
     else:
         state.up.set_target(target)
         new_up = state.up.step(dt * slow, math.radians(t.up_turn_deg) * slow)
-    right, forward, _ = frame_axes(new_up, heading if speed > 0.05 * p.speed else previous_forward,
+    right, forward, _ = frame_axes(new_up, heading if speed > t.heading_speed_share * p.speed else previous_forward,
                                    previous_forward)
     # bound the heading change per step (believable turning, no flips)
     f_old = tangent(previous_forward, new_up)

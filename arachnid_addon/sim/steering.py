@@ -31,6 +31,13 @@ class SteeringSettings:
     arrive_radius_share : distance (S) over which the spider slows down before its target.
     arrive_tolerance_share : distance (S) to the target at which it stops.
     lookahead_share : how far ahead (S) on its route the spider aims.
+    edge_lean_sin : a wandering body whose up is tipped more than this (sine of the angle, about 15 degrees)
+        from the face under it is astride an edge.  edge_cross_cos : heading within this cosine of straight
+        across the edge counts as crossing it, not following it.  edge_return_gain : how strongly one
+        following an edge steers back onto its face (share of its heading).
+    contain_radius_share : open borders (S) within which a wandering spider turns back.
+    contain_inward_cos : headings this far (cosine) toward the inside need no turn.
+    contain_ramp_share : the turn reaches full strength over this share of the radius.
     """
 
     accel_share: float = 4.0
@@ -38,6 +45,12 @@ class SteeringSettings:
     arrive_radius_share: float = 0.6
     arrive_tolerance_share: float = 0.12
     lookahead_share: float = 0.45
+    edge_lean_sin: float = 0.26
+    edge_cross_cos: float = 0.35
+    edge_return_gain: float = 0.6
+    contain_radius_share: float = 1.2
+    contain_inward_cos: float = 0.3
+    contain_ramp_share: float = 0.8
 
 
 def tangent(v: Vector, normal: Vector) -> Vector:
@@ -142,7 +155,7 @@ def desired_velocity(world: World, spider: Spider, state: SpiderState, dt: float
     if desired.length < 1e-12:
         desired = wander_velocity(Vector(state.frame[:, 1]), n, turn, p.speed)
     desired = _contain(world, spider, state, desired, n)
-    desired = _leave_edge(state, desired, n)
+    desired = _leave_edge(state, desired, n, p.steering)
     state.wander_heading = desired / max(desired.length, 1e-12)
     return desired
 
@@ -162,20 +175,20 @@ def _follow_moving_target(world: World, spider: Spider, state: SpiderState) -> N
         state.follower, state.route_goal, state.arrived = PathFollower(route), goal, False
 
 
-def _leave_edge(state: SpiderState, desired: Vector, n: Vector) -> Vector:
+def _leave_edge(state: SpiderState, desired: Vector, n: Vector, settings: SteeringSettings) -> Vector:
     """A wandering spider does not walk along a sharp edge astride it: heading along an edge it is
     rolling over, it steps back onto the face its body stands on."""
     face = state.up.current
     toward = face - face.dot(n) * n  # tangent direction that rolls the walker back onto that face
     lean = toward.length
     speed = desired.length
-    if lean < 0.26 or speed < 1e-12:  # within 15 degrees of the face: not astride an edge
+    if lean < settings.edge_lean_sin or speed < 1e-12:  # within 15 degrees of the face: not astride an edge
         return desired
     toward /= lean
     heading = desired / speed
-    if abs(heading.dot(toward)) > 0.35:
+    if abs(heading.dot(toward)) > settings.edge_cross_cos:
         return desired  # crossing the edge, not following it
-    steered = heading + 0.6 * toward
+    steered = heading + settings.edge_return_gain * toward
     return steered / steered.length * speed
 
 
@@ -183,7 +196,8 @@ def _contain(world: World, spider: Spider, state: SpiderState, desired: Vector, 
     """Reynolds' containment: a wandering spider turns back from an open border (a terrain's rim)
     ahead of it instead of crawling over the edge onto the underside."""
     ground = state.walker.ground
-    radius = 1.2 * spider.S
+    settings = spider.params.steering
+    radius = settings.contain_radius_share * spider.S
     found = world.nearest_rim(ground, radius)
     if found is None:
         return desired
@@ -195,9 +209,9 @@ def _contain(world: World, spider: Spider, state: SpiderState, desired: Vector, 
     away /= length
     speed = desired.length
     heading = desired / max(speed, 1e-12)
-    if heading.dot(away) > 0.3:
+    if heading.dot(away) > settings.contain_inward_cos:
         return desired  # already heading inward
-    weight = clamp((radius - dist) / (0.8 * radius), 0.0, 1.0)
+    weight = clamp((radius - dist) / (settings.contain_ramp_share * radius), 0.0, 1.0)
     steered = heading * (1.0 - weight) + away * weight
     return steered / max(steered.length, 1e-12) * speed
 

@@ -256,7 +256,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
     future_origin = Vector(state.origin) + lead
     up, forward = Vector(state.frame[:, 2]), Vector(state.frame[:, 1])
     # Turning: aim where the neutral foot will be once the body has turned on.
-    yaw = clamp(state.yaw_rate * (swing_time + 0.5 * stance_time), -0.6, 0.6)
+    yaw = clamp(state.yaw_rate * (swing_time + 0.5 * stance_time), -t.turn_lead_max_rad, t.turn_lead_max_rad)
     right_f, forward_f, up_f = frame_axes(up, Quaternion(up, yaw) @ forward, forward)
     surface, walker = world.surface, state.walker
     for leg in legs.tolist():
@@ -276,7 +276,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         if hit is None:
             continue
         foot = state.feet[leg]
-        if (hit.point - Vector(foot)).length < 0.01 * spider.S:
+        if (hit.point - Vector(foot)).length < t.settled_share * spider.S:
             continue  # already there: no step needed
         g.swinging[leg] = True
         g.swing_t[leg] = 0.0
@@ -284,7 +284,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         state.swing_start[leg] = foot
         state.swing_end[leg] = hit.point
         state.swing_end_normal[leg] = hit.normal
-        height = spider.step_height * (1.0 if moving else 0.6)
+        height = spider.step_height * (1.0 if moving else t.standing_step_height)
         n_start = state.foot_normals[leg] if Vector(state.foot_normals[leg]).dot(up) > -0.5 else up
         state.swing_ctrl[leg] = swing_control(surface, foot, hit.point, n_start, hit.normal, height, hip_now,
                                               edge_height=0.5 * t.step_height_share * spider.S)
