@@ -22,10 +22,16 @@ class GaitSettings:
 
     stride_share : natural stride length (foot travel per cycle) at a walk, in leg spans S.
     walk_speed_share : the walking speed, in S per second, up to which the duty factor is ``duty_walk``.
-    duty_walk, duty_run : duty factor at a walk and at ``run_speed_share`` (S/s) and above.
+    duty_walk, duty_run : duty factor at a walk and at ``run_speed_share`` (S/s) and above (TETRAPOD).
     min_frequency_hz, max_frequency_hz : stride frequency bounds.
     min_swing_s, max_swing_s : shortest and longest swing, seconds (a slow walk lengthens the stance,
         not the swing).
+    duty_wave_walk, duty_wave_run : the WAVE pattern's duty factors at a walk and a run.
+    moving_share : feet slower than this share of the cruising speed do not run the cycle.
+    window_extra, window_max : a leg may lift up to this share of a cycle after its swing window opens,
+        and never later than this share into its cycle.
+    set_gap : share of a cycle kept free between the two alternating sets' swings.
+    lag_max : the largest lag between neighbouring legs' swings in a set's wave, cycles.
     """
 
     pattern: str = "TETRAPOD"
@@ -38,6 +44,13 @@ class GaitSettings:
     max_frequency_hz: float = 8.0
     min_swing_s: float = 0.09
     max_swing_s: float = 0.16
+    duty_wave_walk: float = 0.86
+    duty_wave_run: float = 0.80
+    moving_share: float = 0.05
+    window_extra: float = 0.15
+    window_max: float = 0.6
+    set_gap: float = 0.02
+    lag_max: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -56,6 +69,13 @@ class GaitTable:
     max_frequency_hz: np.ndarray
     min_swing_s: np.ndarray
     max_swing_s: np.ndarray
+    duty_wave_walk: np.ndarray
+    duty_wave_run: np.ndarray
+    moving_share: np.ndarray
+    window_extra: np.ndarray
+    window_max: np.ndarray
+    set_gap: np.ndarray
+    lag_max: np.ndarray
     set_b: np.ndarray  # (L,) 1 for the legs of the second alternating set (R1 L2 R3 L4 for a spider)
     wave_rank: np.ndarray  # (L,) place of each leg in its side's back-to-front wave (the back pair is 0)
     wave_offsets: np.ndarray  # (L,) offsets of the WAVE pattern, cycles
@@ -81,6 +101,8 @@ class GaitTable:
         return cls(np.array([g.pattern == "WAVE" for g in settings]), col("stride_share") * np.asarray(stride_scales),
                    col("walk_speed_share"), col("run_speed_share"), col("duty_walk"), col("duty_run"),
                    col("min_frequency_hz"), col("max_frequency_hz"), col("min_swing_s"), col("max_swing_s"),
+                   col("duty_wave_walk"), col("duty_wave_run"), col("moving_share"), col("window_extra"),
+                   col("window_max"), col("set_gap"), col("lag_max"),
                    ((legs.pair + legs.side) % 2).astype(float), rank, wave_offsets, neighbours)
 
 
@@ -93,10 +115,12 @@ def duty_factor(settings: GaitSettings | GaitTable, speed_share):
     For a :class:`GaitTable`, ``speed_share`` and the result are (N,).
     """
     if isinstance(settings, GaitSettings):
-        lo, hi = (0.80, 0.86) if settings.pattern == "WAVE" else (settings.duty_run, settings.duty_walk)
+        wave = settings.pattern == "WAVE"
+        lo = settings.duty_wave_run if wave else settings.duty_run
+        hi = settings.duty_wave_walk if wave else settings.duty_walk
     else:
-        lo = np.where(settings.wave, 0.80, settings.duty_run)
-        hi = np.where(settings.wave, 0.86, settings.duty_walk)
+        lo = np.where(settings.wave, settings.duty_wave_run, settings.duty_run)
+        hi = np.where(settings.wave, settings.duty_wave_walk, settings.duty_walk)
     span = np.maximum(settings.run_speed_share - settings.walk_speed_share, 1e-6)
     t = np.clip((speed_share - settings.walk_speed_share) / span, 0.0, 1.0)
     return hi + (lo - hi) * t
@@ -123,7 +147,7 @@ def time_step(table: GaitTable, foot_speed: np.ndarray, span: np.ndarray, cruise
     step, and (N, L) the legs' phase offsets.
     """
     speed_share = foot_speed / span
-    moving = (foot_speed > 0.05 * cruise) & (foot_speed > 1e-6)
+    moving = (foot_speed > table.moving_share * cruise) & (foot_speed > 1e-6)
     duty = duty_factor(table, speed_share)
     freq = stride_frequency(table, np.maximum(speed_share, 1e-3))
     freq = np.minimum(freq, (1.0 - duty) / table.min_swing_s)  # a swing must fit in its window of the cycle
@@ -146,7 +170,7 @@ def phase_offsets_many(table: GaitTable, duty: np.ndarray) -> np.ndarray:
     """
     # Small enough that a set's swings fit in its half cycle: the two sets do not overlap.
     steps = max(int(table.wave_rank.max()), 1)
-    lag = np.clip((0.5 - (1.0 - duty) - 0.02) / float(steps), 0.0, 0.05)
+    lag = np.clip((0.5 - (1.0 - duty) - table.set_gap) / float(steps), 0.0, table.lag_max)
     alternating = (0.5 * table.set_b + lag[:, None] * table.wave_rank) % 1.0
     return np.where(table.wave[:, None], table.wave_offsets, alternating)
 
@@ -196,7 +220,7 @@ def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarra
     leg_phase = phase[:, None] - offsets
     cycle = np.floor(leg_phase).astype(np.int64)
     frac = leg_phase - cycle
-    window = frac < np.minimum(1.0 - duty + 0.15, 0.6)[:, None]
+    window = frac < np.minimum(1.0 - duty + table.window_extra, table.window_max)[:, None]
     fresh = cycle > done_cycle
     due = moving[:, None] & window & fresh
     want = (due | reflex) & ~swinging
