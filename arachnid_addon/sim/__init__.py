@@ -1,0 +1,18 @@
+"""The simulation core, pure numpy + mathutils (no ``bpy``). A map, in the order one frame runs
+(``simulate.Simulation.step``):
+
+- ``world`` (the surface and what is built on it once: ``surface``, ``borders``, ``orientation``'s polygon
+  sensor, ``route``/``route_build``), ``model`` (a spider's settings, parts and state, and its start
+  placement), ``leg_table`` (per-leg numbers of the spiders stepped together);
+- separation and steering: ``steering`` (behaviours, the point mass), ``behaviour`` (pause and twitch),
+  ``path_follow`` (progress along a route);
+- bodies: ``body`` (travel on the surface-following ``walker``, sensing), ``orientation`` (the body frame);
+- legs: ``gait`` (timing and the neighbour rule), ``stepping`` (footholds, swing arcs, reflexes);
+- leg IK: ``leg_ik`` (the batch, feet kept outside, knees out of edges) on ``ik`` (the solver) and
+  ``skeleton`` (the creature as data: legs, bones, limits, forward kinematics);
+- abdomen: ``abdomen``; then ``record`` (what one frame looks like) and ``pose`` (a frame as pose channels);
+- the rig's render mesh: ``body_mesh`` from ``mesh_shapes``; ``topology`` (welding, connectivity).
+
+Conventions: world space in metres, angles in radians, times in seconds, quaternions ``(w, x, y, z)``;
+legs ordered left front to back, then right front to back (``skeleton.LegLayout``).
+"""

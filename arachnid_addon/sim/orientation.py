@@ -1,5 +1,6 @@
-"""Keeping the body parallel to the surface: the paper's polygon sensor, a forward wall probe, and the
-interpolated re-orientation that restarts toward each new target.
+"""Keeping the body parallel to the surface: the paper's polygon sensor, a forward wall probe, the
+interpolated re-orientation that restarts toward each new target, and each step's orientation control
+(``orient_body``: the target up from the sensed polygon, a wall ahead or the rolling walker, then the frame).
 
 Single vectors (up, headings, the sensor's rays) are mathutils Vectors; world space; angles radians;
 times seconds.

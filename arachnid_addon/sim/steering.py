@@ -1,7 +1,9 @@
 """Reynolds steering on a point mass in the surface's tangent plane, integrated with forward Euler.
 
-Behaviours return a desired velocity (3,) m/s; the vehicle turns it into a bounded steering force, and
-the force into a new velocity. Everything is projected onto the plane of the surface normal. Vectors are
+Behaviours return a desired velocity (3,) m/s (``desired_velocity``: wander with containment at open
+borders and no walking astride edges, arrive along a route, a moving target followed; ``crowd_push``:
+separation from other spiders); the vehicle turns it into a bounded steering force, and the force into a
+new velocity. Everything is projected onto the plane of the surface normal. Vectors are
 mathutils ``Vector``s (single 3-vectors: numpy's per-call overhead would dominate).
 """
 

@@ -1,4 +1,5 @@
-"""Where a foot lands and how it gets there: stride targets on the real topography, and swing arcs.
+"""Where a foot lands and how it gets there: stride targets on the real topography and swing arcs, and the
+legs phase of a step (``advance_legs``: gait timing, swings moved on, reflexes, new swings started).
 
 World space, metres. Single points are mathutils Vectors inside (cheap for 3-vectors); inputs may be numpy.
 """
