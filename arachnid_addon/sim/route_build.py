@@ -185,60 +185,75 @@ def _find_bridges(vertices, tris, wt, welded, labels, bvh, reach, settings, poin
     best_pos = np.zeros((len(points), 3))
     best_tri = np.full(len(points), -1, dtype=np.int64)
 
+    best = (best_d, best_pos, best_tri)
     if len(comps) <= settings.per_component_trees_max:
-        corners = vertices[tris]
-        tri_low, tri_high = corners.min(axis=1), corners.max(axis=1)
-        for comp in comps.tolist():
-            tri_ids = np.flatnonzero(tri_comp == comp)
-            low, high = tri_low[tri_ids].min(axis=0) - reach, tri_high[tri_ids].max(axis=0) + reach
-            cand = np.flatnonzero(on_tri & (point_labels != comp) & np.all((points >= low) & (points <= high), axis=1))
-            if cand.size == 0:
-                continue
-            # Only this piece's triangles near the candidates go into its tree (a small box on a large
-            # terrain needs the terrain around the box, not all of it).
-            near_low, near_high = points[cand].min(axis=0) - reach, points[cand].max(axis=0) + reach
-            tri_ids = tri_ids[np.all((tri_high[tri_ids] >= near_low) & (tri_low[tri_ids] <= near_high), axis=1)]
-            if tri_ids.size == 0:
-                continue
-            used, local = np.unique(tris[tri_ids], return_inverse=True)
-            local = local.reshape(-1, 3)
-            tree = BVHTree.FromPolygons(vertices[used].tolist(), local.tolist(), all_triangles=True)
-            find = TieBreaker(vertices[used], local, tree).find_nearest  # the bridge's triangle, whichever tie
-            hit_v, hit_pos, hit_tri, hit_d = [], [], [], []
-            for vert, p in zip(cand.tolist(), points[cand].tolist(), strict=True):
-                loc, _normal, index, dist = find(p, reach)
-                if loc is not None:
-                    hit_v.append(vert)
-                    hit_pos.append(loc[:])
-                    hit_tri.append(index)
-                    hit_d.append(dist)
-            if hit_v:
-                hv, hd = np.asarray(hit_v, dtype=np.int64), np.asarray(hit_d)
-                better = hd < best_d[hv]
-                hv = hv[better]
-                best_d[hv] = hd[better]
-                best_pos[hv] = np.asarray(hit_pos)[better]
-                best_tri[hv] = tri_ids[np.asarray(hit_tri, dtype=np.int64)[better]]
+        _bridges_per_piece(vertices, tris, tri_comp, comps, points, point_labels, on_tri, reach, best)
     else:
-        comp_of_tri = tri_comp.tolist()
-        ties = TieBreaker(vertices, tris, bvh)
-        comp_of_vertex = point_labels.tolist()
-        find_range = bvh.find_nearest_range
-        cand = np.flatnonzero(on_tri)
-        for vert, p in zip(cand.tolist(), points[cand].tolist(), strict=True):
-            own = comp_of_vertex[vert]
-            near = [entry for entry in find_range(p, reach) if comp_of_tri[entry[2]] != own]
-            if near:
-                # Ties (a vertex over another piece's shared edge or vertex) go to the lowest triangle index,
-                # whichever order the BVH lists them in.
-                first = min(near, key=lambda e: e[3])
-                closest = first[3] + ties.tolerance(first[2])
-                loc, _normal, index, dist = min((e for e in near if e[3] <= closest), key=lambda e: e[2])
-                best_d[vert] = dist
-                best_pos[vert] = loc[:]
-                best_tri[vert] = index
+        _bridges_whole(vertices, tris, bvh, tri_comp, points, point_labels, on_tri, reach, best)
     src = np.flatnonzero(best_tri >= 0)
     return src, best_pos[src], best_tri[src]
+
+
+def _bridges_per_piece(vertices, tris, tri_comp, comps, points, point_labels, on_tri, reach, best) -> None:
+    """Bridges found with one small BVH per piece, of its triangles near the candidate points (few pieces).
+    ``best`` (distances (P,), positions (P, 3), triangles (P,)) is updated in place."""
+    best_d, best_pos, best_tri = best
+    corners = vertices[tris]
+    tri_low, tri_high = corners.min(axis=1), corners.max(axis=1)
+    for comp in comps.tolist():
+        tri_ids = np.flatnonzero(tri_comp == comp)
+        low, high = tri_low[tri_ids].min(axis=0) - reach, tri_high[tri_ids].max(axis=0) + reach
+        cand = np.flatnonzero(on_tri & (point_labels != comp) & np.all((points >= low) & (points <= high), axis=1))
+        if cand.size == 0:
+            continue
+        # Only this piece's triangles near the candidates go into its tree (a small box on a large
+        # terrain needs the terrain around the box, not all of it).
+        near_low, near_high = points[cand].min(axis=0) - reach, points[cand].max(axis=0) + reach
+        tri_ids = tri_ids[np.all((tri_high[tri_ids] >= near_low) & (tri_low[tri_ids] <= near_high), axis=1)]
+        if tri_ids.size == 0:
+            continue
+        used, local = np.unique(tris[tri_ids], return_inverse=True)
+        local = local.reshape(-1, 3)
+        tree = BVHTree.FromPolygons(vertices[used].tolist(), local.tolist(), all_triangles=True)
+        find = TieBreaker(vertices[used], local, tree).find_nearest  # the bridge's triangle, whichever tie
+        hit_v, hit_pos, hit_tri, hit_d = [], [], [], []
+        for vert, p in zip(cand.tolist(), points[cand].tolist(), strict=True):
+            loc, _normal, index, dist = find(p, reach)
+            if loc is not None:
+                hit_v.append(vert)
+                hit_pos.append(loc[:])
+                hit_tri.append(index)
+                hit_d.append(dist)
+        if hit_v:
+            hv, hd = np.asarray(hit_v, dtype=np.int64), np.asarray(hit_d)
+            better = hd < best_d[hv]
+            hv = hv[better]
+            best_d[hv] = hd[better]
+            best_pos[hv] = np.asarray(hit_pos)[better]
+            best_tri[hv] = tri_ids[np.asarray(hit_tri, dtype=np.int64)[better]]
+
+
+def _bridges_whole(vertices, tris, bvh, tri_comp, points, point_labels, on_tri, reach, best) -> None:
+    """Bridges found with range queries on the whole surface's BVH (many pieces); ``best`` as in
+    :func:`_bridges_per_piece`."""
+    best_d, best_pos, best_tri = best
+    comp_of_tri = tri_comp.tolist()
+    ties = TieBreaker(vertices, tris, bvh)
+    comp_of_vertex = point_labels.tolist()
+    find_range = bvh.find_nearest_range
+    cand = np.flatnonzero(on_tri)
+    for vert, p in zip(cand.tolist(), points[cand].tolist(), strict=True):
+        own = comp_of_vertex[vert]
+        near = [entry for entry in find_range(p, reach) if comp_of_tri[entry[2]] != own]
+        if near:
+            # Ties (a vertex over another piece's shared edge or vertex) go to the lowest triangle index,
+            # whichever order the BVH lists them in.
+            first = min(near, key=lambda e: e[3])
+            closest = first[3] + ties.tolerance(first[2])
+            loc, _normal, index, dist = min((e for e in near if e[3] <= closest), key=lambda e: e[2])
+            best_d[vert] = dist
+            best_pos[vert] = loc[:]
+            best_tri[vert] = index
 
 
 def _triangle_edges(wt: np.ndarray, keys: np.ndarray, n_w: int) -> np.ndarray:
