@@ -1,7 +1,15 @@
 """The spider's settings, ``rig.arachnid``: a PropertyGroup on the armature object."""
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
 
 from .sim.skeleton import SPECIES
 
@@ -17,6 +25,13 @@ INTERP_ITEMS = (
 SPECIES_ITEMS = tuple((key, key.title(), f"Proportions of a {key} spider") for key in SPECIES)
 
 
+class ArachnidLeg(bpy.types.PropertyGroup):
+    """One leg of a walker rig: its name (``L1`` ...) and the first and last bones of its chain."""
+
+    root_bone: StringProperty(name="Root Bone", description="First bone of the leg (at the hip)")
+    tip_bone: StringProperty(name="Tip Bone", description="Last bone of the leg; its tail is the foot tip")
+
+
 class ArachnidSettings(bpy.types.PropertyGroup):
     """Everything Arachnid needs to simulate one spider rig."""
 
@@ -26,6 +41,9 @@ class ArachnidSettings(bpy.types.PropertyGroup):
                           description="Body proportions the rig was built with")
     span: FloatProperty(name="Leg Span", default=0.25, min=1e-4, soft_min=0.01, soft_max=2.0, subtype="DISTANCE",
                         unit="LENGTH", description="Tip-to-tip leg span of the rig at object scale 1")
+    legs: CollectionProperty(type=ArachnidLeg, name="Legs",
+                             description="The legs, left front to back then right front to back")
+    body_bone: StringProperty(name="Body Bone", default="thorax", description="The bone that carries the body")
     rig_uid: StringProperty(name="Rig UID", default="", options={"HIDDEN"},
                             description="Identifies this rig's bake and preview cache")
 
@@ -75,7 +93,7 @@ class ArachnidSettings(bpy.types.PropertyGroup):
                           description="Pose the rig from the simulation as the timeline plays (until baked)")
 
 
-classes = (ArachnidSettings,)
+classes = (ArachnidLeg, ArachnidSettings)
 
 
 def register() -> None:

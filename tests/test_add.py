@@ -356,3 +356,18 @@ def test_undo_removes_the_spider(scene):
         pytest.skip("bpy runs in background mode, which keeps no undo stack (ed.undo never polls)")
     bpy.ops.ed.undo()
     assert not _objects("ARMATURE") and not _objects("MESH")
+
+
+def test_the_rig_lists_its_legs_and_body_bone_for_scripts(scene):
+    """``rig.arachnid.legs`` (INTERFACE): one item per leg, left front to back then right, with the first and
+    last bone of its chain (the last bone's tail is the foot tip); ``body_bone`` is the body's bone."""
+    assert bpy.ops.arachnid.spider_add(span=0.3) == {"FINISHED"}
+    rig = bpy.context.active_object
+    s = rig.arachnid
+    assert [leg.name for leg in s.legs] == ["L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4"]
+    assert s.body_bone == "thorax" and s.body_bone in rig.data.bones
+    skel = build_skeleton(0.3, "huntsman")
+    for k, leg in enumerate(s.legs):
+        assert rig.data.bones[leg.root_bone].parent.name == s.body_bone
+        tip = np.array(rig.data.bones[leg.tip_bone].tail_local)
+        np.testing.assert_allclose(tip, skel.neutral_feet[k], atol=1e-4)  # the rest pose is solved to 2e-4 S

@@ -58,6 +58,11 @@ class ARACHNID_OT_spider_add(bpy.types.Operator):
         settings.species = self.species
         settings.span = self.span
         settings.rig_uid = uuid.uuid4().hex
+        settings.body_bone = "thorax"
+        first, last = skeleton.segment_names[0], skeleton.segment_names[-1]
+        for name in skeleton.legs.names:
+            leg = settings.legs.add()
+            leg.name, leg.root_bone, leg.tip_bone = name, f"{name}.{first}", f"{name}.{last}"
 
         body = _add_body(collection, rig, build_body_mesh(skeleton), skeleton.span)
         if rig.name in context.view_layer.objects:  # not when the active collection is excluded
