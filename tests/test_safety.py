@@ -265,3 +265,24 @@ def test_a_rig_carried_by_an_animated_parent_is_refused(addon, capfd):
     assert bpy.ops.arachnid.bake(frame_start=1, frame_end=6) == {"CANCELLED"}
     assert "carried" in "".join(capfd.readouterr()).lower()
     assert snapshot_scene() == before
+
+
+def test_a_linked_duplicate_never_changes_the_original_bake(baked, capfd):
+    """Alt+D shares the bake's action: baking the duplicate is refused (it would rewrite the original's walk)
+    and clearing it only unassigns it from the duplicate."""
+    rig = baked
+    action = rig.animation_data.action
+    paths = {(fc.data_path, fc.array_index) for fc in _fcurves(rig)}
+    bpy.ops.object.duplicate(linked=True)
+    twin = bpy.context.active_object
+    assert twin != rig and twin.animation_data.action == action
+    select_only(twin)
+    twin.arachnid.seed = 11
+    before = snapshot_scene()
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=12) == {"CANCELLED"}
+    assert "single-user" in "".join(capfd.readouterr()).lower()
+    assert snapshot_scene() == before
+    assert bpy.ops.arachnid.bake_clear() == {"FINISHED"}
+    assert twin.animation_data is None or twin.animation_data.action is None
+    assert rig.animation_data.action == action
+    assert {(fc.data_path, fc.array_index) for fc in _fcurves(rig)} == paths, "the original bake was changed"

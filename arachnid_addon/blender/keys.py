@@ -53,6 +53,18 @@ def owns(obj: bpy.types.Object, action: bpy.types.Action | None) -> bool:
     return pointer == action
 
 
+def sharers(obj: bpy.types.Object, action: bpy.types.Action) -> list[str]:
+    """The other objects that play ``action`` or hold it as their bake (a linked duplicate, Alt+D)."""
+    out = []
+    for other in bpy.data.objects:
+        if other == obj:
+            continue
+        anim = other.animation_data
+        if (anim is not None and anim.action == action) or other.get(ACTION_KEY) == action:
+            out.append(other.name)
+    return sorted(out)
+
+
 def _written(action: bpy.types.Action) -> list[tuple[str, int]]:
     """The channels the add-on wrote into ``action`` (its :data:`CHANNELS_KEY` list)."""
     text = action.get(CHANNELS_KEY)
@@ -97,6 +109,12 @@ def bake_conflict(obj: bpy.types.Object) -> str | None:
                     "before baking")
         return (f"'{obj.name}' already has the action '{anim.action.name}', which Arachnid did not create; "
                 "unassign it (or push it down to the NLA) before baking")
+    if anim.action is not None:
+        others = sharers(obj, anim.action)
+        if others:
+            return (f"'{obj.name}' shares its bake '{anim.action.name}' with {', '.join(others)} (a linked "
+                    "duplicate): baking would change theirs too. Make it single-user first (Object > Relations "
+                    "> Make Single User > Object Animation)")
     return None
 
 
@@ -313,7 +331,8 @@ def clear_bake(obj: bpy.types.Object) -> bool:
     whether there was a bake.
 
     The user's channels in the add-on's action stay (the action stays assigned while any are left); an action
-    the add-on did not make for ``obj`` is never touched. ``animation_data`` is cleared too when nothing is
+    the add-on did not make for ``obj`` is never touched, and one shared with other objects (a linked
+    duplicate) is only unassigned from ``obj``. ``animation_data`` is cleared too when nothing is
     left in it (no action, drivers or NLA tracks).
 
     Raises
@@ -329,6 +348,13 @@ def clear_bake(obj: bpy.types.Object) -> bool:
     action = anim.action
     if not owns(obj, action) or not _written(action):
         return False
+    if sharers(obj, action):
+        # A linked duplicate's bake is the other rigs' too: this rig only stops playing it.
+        anim.action = None
+        del obj[ACTION_KEY]
+        if not anim.drivers and not anim.nla_tracks:
+            obj.animation_data_clear()
+        return True
     fcurves = _fcurves_of(obj, action)
     if fcurves is not None:
         _remove_channels(fcurves, _written(action))
