@@ -18,21 +18,35 @@ def arachnid_frame_change(scene, depsgraph=None):
 def arachnid_frame_change_post(scene, depsgraph=None):
     """A mesh edited or an object moved by a script is evaluated by the next frame change, which tells no
     depsgraph update handler (and the frame-change-pre handler saw it unevaluated): a changed unanimated
-    surface object here renews the preview (and the bake's surface)."""
+    surface object here renews the preview (and the bake's surface). An object updated by two frame changes
+    in a row changes by itself (through a dependency): it is time-dependent from then on, not renewed."""
     if depsgraph is None:
         return
+    _frame_changes[0] += 1
+    changed = False
     for update in depsgraph.updates:
         obj = getattr(update.id, "original", update.id)
-        if isinstance(obj, bpy.types.Object) and scene_io.is_surface_source(obj) \
-                and (update.is_updated_geometry or update.is_updated_transform) and not session.moves_by_itself(obj):
-            session.GEOMETRY_REVISION[0] += 1
-            if not preview.busy():
-                preview.pose_spiders(scene)
-            return
+        if not (isinstance(obj, bpy.types.Object) and scene_io.is_surface_source(obj)
+                and (update.is_updated_geometry or update.is_updated_transform)) or session.moves_by_itself(obj):
+            continue
+        if _last_update.get(obj.name) == _frame_changes[0] - 1:
+            session.SELF_UPDATING.add(obj.name)
+        else:
+            changed = True
+        _last_update[obj.name] = _frame_changes[0]
+    if changed:
+        session.GEOMETRY_REVISION[0] += 1
+        if not preview.busy():
+            preview.pose_spiders(scene)
+
+
+_frame_changes = [0]  # frame-change-post calls so far
+_last_update: dict[str, int] = {}  # object name -> the frame change that last updated it (see above)
 
 
 @persistent
 def arachnid_depsgraph_update(scene, depsgraph):
+    _last_update.clear()  # the user edited something: the next frame change's updates may be that edit
     for update in depsgraph.updates:
         obj = getattr(update.id, "original", update.id)
         if isinstance(obj, bpy.types.Object) and scene_io.is_surface_source(obj) \

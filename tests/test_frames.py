@@ -149,3 +149,57 @@ def test_the_preview_cache_stays_bounded_while_scrubbing(addon):
         rig.arachnid.seed = k + 1
         scene.frame_set(5 + k)
     assert len(handler._groups) == 1
+
+
+def _shape_keyed_floor():
+    """A floor raised 0.1 m by a shape key keyed from 0 at frame 1 to 1 at frame 50 (it deforms by itself)."""
+    bpy.ops.mesh.primitive_plane_add(size=3.0)
+    floor = bpy.context.active_object
+    floor.shape_key_add(name="Basis")
+    up = floor.shape_key_add(name="Up")
+    for point in up.data:
+        point.co.z += 0.1
+    up.value = 0.0
+    up.keyframe_insert("value", frame=1)
+    up.value = 1.0
+    up.keyframe_insert("value", frame=50)
+    return floor
+
+
+def test_a_bake_reads_a_deforming_floor_at_its_own_first_frame_whatever_the_preview_cached(addon):
+    _shape_keyed_floor()
+    rig = add_spider(location=(0.0, 0.0, 0.1), pause=False)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 60
+    for frame in (1, 2, 50):  # the preview reads the floor at frame 1, where it is low
+        scene.frame_set(frame)
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=50, frame_end=55) == {"FINISHED"}
+    scene.frame_set(52)
+    legs = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
+    planted = [(rig.matrix_world @ rig.pose.bones[f"{leg}.tarsus"].tail).z for leg in legs if rig[f"contact_{leg}"] > 0.5]
+    assert len(planted) >= 4
+    np.testing.assert_allclose(planted, 0.1, atol=0.003, err_msg="the bake walked on the floor of another frame")
+
+
+def test_a_floor_deformed_through_a_dependency_is_not_rebuilt_every_frame(addon):
+    """A Displace modifier whose texture coordinates follow a keyed empty changes the floor on every frame
+    with nobody editing it: the preview must not rebuild and re-simulate from the start on every frame."""
+    mover = bpy.data.objects.new("Mover", None)
+    bpy.context.scene.collection.objects.link(mover)
+    mover.keyframe_insert("location", frame=1)
+    mover.location.x = 1.0
+    mover.keyframe_insert("location", frame=60)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=10, y_subdivisions=10, size=3.0)
+    floor = bpy.context.active_object
+    displace = floor.modifiers.new("Wobble", "DISPLACE")
+    displace.texture = bpy.data.textures.new("Clouds", "CLOUDS")
+    displace.texture_coords, displace.texture_coords_object, displace.strength = "OBJECT", mover, 0.0
+    add_spider(location=(0.0, 0.0, 0.0), pause=False)
+    session = sys.modules[addon + ".arachnid_addon.blender.session"]
+    scene = bpy.context.scene
+    scene.frame_set(1)
+    before = session.GEOMETRY_REVISION[0]
+    for frame in range(2, 40):
+        scene.frame_set(frame)
+    assert session.GEOMETRY_REVISION[0] - before <= 2, "the preview's surface was renewed on every frame"

@@ -23,10 +23,12 @@ _MAX_WORLDS = 4
 
 
 class SurfaceKey(NamedTuple):
-    """A fingerprint of a surface: the geometry revision, and its objects' names and world transforms."""
+    """A fingerprint of a surface: the geometry revision, its objects' names and world transforms, and the
+    frame it was read at when some of it moves or deforms by itself (None when nothing does)."""
 
     revision: int
     objects: tuple[tuple[str, tuple[float, ...]], ...]
+    frame: int | None = None
 
 
 @dataclass(frozen=True)
@@ -44,14 +46,18 @@ def _rounded(matrix) -> tuple[float, ...]:
     return tuple(round(v, 7) for row in matrix for v in row)
 
 
-def surface_key(objects) -> SurfaceKey:
-    """A fingerprint of the surface: its objects, their transforms and the geometry revision."""
-    return SurfaceKey(GEOMETRY_REVISION[0], tuple((o.name, _rounded(o.matrix_world)) for o in objects))
+def surface_key(objects, frame: int) -> SurfaceKey:
+    """A fingerprint of the surface as read at ``frame``: its objects, their transforms, the geometry
+    revision, and the frame when some object moves or deforms by itself."""
+    moving = any(moves_by_itself(o) for o in objects)
+    return SurfaceKey(GEOMETRY_REVISION[0], tuple((o.name, _rounded(o.matrix_world)) for o in objects),
+                      frame if moving else None)
 
 
-def world_for(depsgraph, objects) -> tuple[World, SurfaceKey]:
-    """The simulation world of these surface objects, rebuilt only when their geometry changed."""
-    key = surface_key(objects)
+def world_for(depsgraph, objects, frame: int) -> tuple[World, SurfaceKey]:
+    """The simulation world of these surface objects as they are at ``frame`` (the scene is evaluated
+    there), rebuilt only when their geometry changed."""
+    key = surface_key(objects, frame)
     world = _worlds.get(key)
     if world is None:
         verts, tris = scene_io.read_surface(depsgraph, objects)
@@ -69,6 +75,10 @@ def clear_worlds() -> None:
     _worlds.clear()
 
 
+#: Objects seen updated by two frame changes in a row with nobody editing them (deformed through a
+#: dependency: a Displace driven by an animated empty, a Shrinkwrap onto a moving target): time-dependent.
+SELF_UPDATING: set[str] = set()
+
 #: Modifiers whose result may change from frame to frame by themselves.
 _TIME_MODIFIERS = {"WAVE", "NODES", "OCEAN", "DYNAMIC_PAINT", "CLOTH", "SOFT_BODY", "FLUID", "EXPLODE",
                    "PARTICLE_SYSTEM", "MESH_CACHE", "MESH_SEQUENCE_CACHE", "ARMATURE", "HOOK", "SURFACE_DEFORM",
@@ -79,6 +89,8 @@ def moves_by_itself(obj) -> bool:
     """Whether ``obj`` may move or deform over time with nobody editing it: keys, drivers, NLA, constraints,
     a parent that does, or time-dependent modifiers (a conservative guess)."""
     while obj is not None:
+        if obj.name in SELF_UPDATING:
+            return True
         anim = obj.animation_data
         if anim is not None and (anim.action is not None or len(anim.drivers) or len(anim.nla_tracks)):
             return True
@@ -137,8 +149,8 @@ def prepare_key(scene, view_layer, rig, frames: tuple[int, int] | None = None) -
 def _key_and_surface(scene, view_layer, rig, frames=None) -> tuple[SimKey, list]:
     params = scene_io.spider_params(rig, scene, frames)
     objects = scene_io.surface_objects(scene, view_layer, rig)
-    key = SimKey(surface_key(objects), params, _rounded(rig.matrix_world), scene_io.scene_fps(scene),
-                 scene.frame_start)
+    key = SimKey(surface_key(objects, scene.frame_current), params, _rounded(rig.matrix_world),
+                 scene_io.scene_fps(scene), scene.frame_start)
     return key, objects
 
 
@@ -147,7 +159,7 @@ def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = 
     (first, last; default the scene's range); raises InputError on bad input."""
     key, objects = _key_and_surface(scene, view_layer, rig, frames)
     params = key.params
-    world, _skey = world_for(depsgraph, objects)
+    world, _skey = world_for(depsgraph, objects, scene.frame_current)
     origin, forward, up = scene_io.rig_start(rig)
     near = world.surface.nearest(origin)
     limit = 2.0 * params.span
