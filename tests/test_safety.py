@@ -47,13 +47,15 @@ def _location_at(rig, frame):
     return tuple(rig.location)
 
 
-def test_rebake_and_clear_keep_the_users_own_keys_in_the_bakes_action(baked):
+def test_rebake_and_clear_keep_the_users_own_keys_in_the_bakes_action(baked, capfd):
     rig = baked
     _user_location_keys(rig)
     action = rig.animation_data.action
     assert action.get("arachnid_bake") is not None, "Blender keyed into the bake's action"
     rig.arachnid.seed = 4
+    capfd.readouterr()
     assert bpy.ops.arachnid.bake(frame_start=1, frame_end=12) == {"FINISHED"}
+    assert "walk moves with it" in "".join(capfd.readouterr()), "the report did not warn that the rig is keyed"
     paths = {(fc.data_path, fc.array_index) for fc in _fcurves(rig)}
     assert ("location", 2) in paths, "re-bake removed the user's location keys"
     np.testing.assert_allclose(_location_at(rig, 12), (0.0, 0.0, 0.01), atol=1e-6)
@@ -286,3 +288,43 @@ def test_a_linked_duplicate_never_changes_the_original_bake(baked, capfd):
     assert twin.animation_data is None or twin.animation_data.action is None
     assert rig.animation_data.action == action
     assert {(fc.data_path, fc.array_index) for fc in _fcurves(rig)} == paths, "the original bake was changed"
+
+
+def test_a_modal_bake_that_finds_a_rig_changed_when_it_ends_writes_nothing(addon):
+    """The modal bake keeps the UI live: a rig given an action of the user's while it ran makes the bake
+    write no rig at all (not the ones before it)."""
+    import sys
+    import time
+    from types import SimpleNamespace
+
+    add_floor()
+    first = add_spider(location=(-0.4, 0.0, 0.0))
+    second = add_spider(location=(0.4, 0.0, 0.0))
+    select_only(first, second)
+    op_class = bpy.types.ARACHNID_OT_bake
+    bake_module = sys.modules[op_class.__module__]
+
+    class Driven:
+        frame_start, frame_end = 1, 6
+        properties = SimpleNamespace(is_property_set=lambda name: True)
+        modal, _stop, _finish = op_class.modal, op_class._stop, op_class._finish
+
+        def __init__(self):
+            self.reports = []
+            _rigs, self._start, self._end, self._sims = bake_module._prepare_all(self, bpy.context)
+            self._frame, self._t0, self._timer = 0, time.perf_counter(), None
+            bpy.context.window_manager.progress_begin(0, self._end - self._start)
+
+        def report(self, kind, message):
+            self.reports.append((kind, message))
+
+    op = Driven()
+    mine = bpy.data.actions.new("MyOwnAction")
+    later = max((first, second), key=lambda r: r.name)
+    later.animation_data_create().action = mine
+    while (result := op.modal(bpy.context, SimpleNamespace(type="TIMER"))) == {"RUNNING_MODAL"}:
+        pass
+    assert result == {"CANCELLED"} and "nothing was written" in op.reports[-1][1]
+    earlier = first if later is second else second
+    assert earlier.animation_data is None or earlier.animation_data.action is None, "one rig was baked"
+    assert later.animation_data.action == mine

@@ -244,6 +244,14 @@ def _remove_channels(fcurves, channels) -> None:
             fcurves.remove(fcurve)
 
 
+def check_bake(obj: bpy.types.Object, channels, frames, new_props=()) -> None:
+    """Raises ValueError when :func:`write_bake` with these arguments would refuse; changes nothing."""
+    conflict = bake_conflict(obj)
+    if conflict:
+        raise ValueError(conflict)
+    _check_inputs(obj, channels, frames, new_props)
+
+
 def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None = None,
                new_props=()) -> bpy.types.Action:
     """Key ``channels`` of ``obj`` at ``frames`` in the action the add-on owns for ``obj`` and assign it.

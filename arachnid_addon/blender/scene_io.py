@@ -254,7 +254,7 @@ def _near_origin(name: str, point, span: float) -> None:
 _TRANSFORM_PATHS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale")
 
 
-def _transform_fcurves(obj) -> list:
+def transform_fcurves(obj) -> list:
     """The fcurves of ``obj``'s own action that move it (layered actions on 4.4+, legacy on 4.2)."""
     anim = obj.animation_data
     action = anim.action if anim is not None else None
@@ -300,7 +300,7 @@ def target_path(obj, first: int, last: int) -> tuple | None:
     """
     chain, o = [], obj
     while o is not None:
-        chain.append((o, _transform_fcurves(o)))
+        chain.append((o, transform_fcurves(o)))
         o = o.parent if o.parent_type == "OBJECT" else None
     if not any(fcurves for _o, fcurves in chain):
         return None

@@ -129,6 +129,7 @@ class Prepared:
     """A spider ready to simulate: its world, model, start state and pose mapping."""
 
     rig_name: str
+    rig_id: int  # the rig's session_uid: it is found again even if renamed meanwhile (a modal bake)
     world: World
     spider: Spider
     start: SpiderState
@@ -173,4 +174,4 @@ def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = 
         raise InputError(f"{rig.name} cannot reach its target {rig.arachnid.target.name} over the surface "
                          "(no route: is the target near a surface the spider can walk to?)")
     mapper = PoseMapper(spider.skeleton, np.array(rig.matrix_world, dtype=np.float64), rest=spider.rig_skeleton)
-    return Prepared(rig.name, world, spider, state, mapper, key)
+    return Prepared(rig.name, rig.session_uid, world, spider, state, mapper, key)

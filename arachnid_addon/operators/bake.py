@@ -68,20 +68,44 @@ def _simulations(context, rigs, start: int, end: int):
 
 
 def _write(context, start: int, sims) -> int:
-    """Write the simulated frames as keyframes; returns the number of rigs baked."""
-    scene = context.scene
-    count = 0
+    """Write the simulated frames as keyframes; returns the number of rigs baked.
+
+    Every rig is checked again before any is written (a modal bake leaves the UI live: a rig may have been
+    deleted, renamed, given an action or edited meanwhile), so a refusal leaves every rig as it was.
+    """
+    objects = {obj.session_uid: obj for obj in context.scene.objects}
+    jobs = []
     for group, sim in sims:
         for p, records in zip(group, sim.records, strict=True):
             if not p.write:
                 continue
-            rig = scene.objects[p.rig_name]
+            rig = objects.get(p.rig_id)
+            if rig is None:
+                raise InputError(f"{p.rig_name} was deleted during the bake; nothing was written")
+            problem = keys.bake_conflict(rig) or scene_io.linked_problem(rig) or posing.rig_problem(rig)
+            if problem:
+                raise InputError(f"{problem} (changed during the bake; nothing was written)")
             frames = np.arange(start, start + len(records), dtype=np.float64)
-            keys.write_bake(rig, posing.bake_channels(p.mapper, records), frames,
-                            new_props=posing.contact_props(p.spider.skeleton.legs))
-            posing.set_rotation_modes(rig, p.mapper.bones)  # a rig from an older version may have other modes
-            count += 1
-    return count
+            channels = posing.bake_channels(p.mapper, records)
+            new_props = posing.contact_props(p.spider.skeleton.legs)
+            keys.check_bake(rig, channels, frames, new_props)
+            jobs.append((rig, p, channels, frames, new_props))
+    for rig, p, channels, frames, new_props in jobs:
+        keys.write_bake(rig, channels, frames, new_props=new_props)
+        posing.set_rotation_modes(rig, p.mapper.bones)  # a rig from an older version may have other modes
+    return len(jobs)
+
+
+def _object_keyed(scene, sims) -> list[str]:
+    """A note per baked rig whose own object transform is keyed (it moves, and the walk with it)."""
+    notes = []
+    for group, _sim in sims:
+        for p in group:
+            rig = scene.objects.get(p.rig_name)
+            if p.write and rig is not None and scene_io.transform_fcurves(rig):
+                notes.append(f"{rig.name}'s own location, rotation or scale is keyed: the walk moves with it and "
+                             "its feet slide; remove those keys for a walk planted on the surface")
+    return notes
 
 
 def _capped_speeds(scene, sims) -> list[str]:
@@ -140,8 +164,8 @@ class ARACHNID_OT_bake(bpy.types.Operator):
         context.scene.frame_set(context.scene.frame_current)
         message = (f"Baked {count} spider{'s' * (count != 1)} over frames {start}-{end} "
                    f"in {time.perf_counter() - t0:.1f} s")
-        capped = _capped_speeds(context.scene, sims)
-        self.report({"WARNING"} if capped else {"INFO"}, "; ".join([message, *capped]))
+        notes = _capped_speeds(context.scene, sims) + _object_keyed(context.scene, sims)
+        self.report({"WARNING"} if notes else {"INFO"}, "; ".join([message, *notes]))
         return {"FINISHED"}
 
     def invoke(self, context, event):
