@@ -47,6 +47,7 @@ _last_update: dict[str, int] = {}  # object name -> the frame change that last u
 @persistent
 def arachnid_depsgraph_update(scene, depsgraph):
     _last_update.clear()  # the user edited something: the next frame change's updates may be that edit
+    preview.unique_uids(scene)  # a rig duplicated with Shift+D copied its rig_uid
     for update in depsgraph.updates:
         obj = getattr(update.id, "original", update.id)
         if isinstance(obj, bpy.types.Object) and scene_io.is_surface_source(obj) \
@@ -60,7 +61,20 @@ def arachnid_load_post(*_args):
     preview.clear_caches()
 
 
+@persistent
+def arachnid_render_init(*_args):
+    preview.rendering[0] = True  # the preview does not jump frames under a render
+
+
+@persistent
+def arachnid_render_end(*_args):
+    preview.rendering[0] = False
+
+
 _HANDLERS = (
+    (bpy.app.handlers.render_init, arachnid_render_init),
+    (bpy.app.handlers.render_complete, arachnid_render_end),
+    (bpy.app.handlers.render_cancel, arachnid_render_end),
     (bpy.app.handlers.frame_change_pre, arachnid_frame_change),
     (bpy.app.handlers.frame_change_post, arachnid_frame_change_post),
     (bpy.app.handlers.depsgraph_update_post, arachnid_depsgraph_update),

@@ -137,11 +137,16 @@ def test_the_preview_cache_stays_bounded_while_scrubbing(addon):
     scene.frame_start, scene.frame_end = 1, 4000
     scene.frame_set(2)
     first = pose_snapshot(rig)
-    for frame in range(3, 3000, 3):
-        scene.frame_set(frame)
+    handler.MAX_RECORDS, keep = 200, handler.MAX_RECORDS  # so that scrubbing 3000 frames evicts frame 2's record
+    try:
+        for frame in range(3, 3000, 3):
+            scene.frame_set(frame)
+        assert all(1 not in cached[1].records for cached in handler._groups.values()), "frame 2 was not evicted"
+    finally:
+        handler.MAX_RECORDS = keep
     for gid in list(handler._groups):
         group = handler._groups[gid][1]
-        assert len(group.records) <= handler.MAX_RECORDS
+        assert len(group.records) <= 200
         assert len(group.checkpoints) <= 3000 // handler.CHECKPOINT_EVERY + 1
     scene.frame_set(2)  # evicted long ago: recomputed from the checkpoint before it, the same pose
     np.testing.assert_allclose(pose_snapshot(rig), first, atol=1e-9)
@@ -203,3 +208,32 @@ def test_a_floor_deformed_through_a_dependency_is_not_rebuilt_every_frame(addon)
     for frame in range(2, 40):
         scene.frame_set(frame)
     assert session.GEOMETRY_REVISION[0] - before <= 2, "the preview's surface was renewed on every frame"
+
+
+def test_rendering_an_animation_does_not_jump_frames(addon, tmp_path):
+    """While a render runs, the preview reads the scene where it is (no jumps to the start frame that other
+    handlers would see)."""
+    _floor_keyed()  # a time-dependent surface: outside renders the preview jumps to the start frame to read it
+    add_spider(location=(0.0, 0.0, 0.0), pause=False)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 3
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = 1
+    scene.render.resolution_x = scene.render.resolution_y = 16
+    scene.render.filepath = str(tmp_path / "frame_")
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    seen = []
+
+    def spy(scene, _depsgraph=None):
+        seen.append(scene.frame_current)
+
+    bpy.app.handlers.frame_change_pre.append(spy)
+    try:
+        bpy.ops.render.render(animation=True)
+    finally:
+        bpy.app.handlers.frame_change_pre.remove(spy)
+    # The render visits 1, 2, 3 (then Blender puts the scene back at its frame); before, each rendered frame
+    # was preceded by a jump to frame 1: 1, 1, 2, 1, 2, 3, ...
+    assert seen[:3] == [1, 2, 3], f"frames seen during the render: {seen}"

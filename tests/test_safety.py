@@ -191,13 +191,11 @@ def test_speed_is_capped_at_the_species_top_speed_whatever_the_size(addon, capfd
     assert np.median(step[24:]) >= 0.5 * expected, "the spider did not walk at its speed"
 
 
-@pytest.mark.parametrize("value", [float("nan")])  # an infinite one is stored as the largest float: capped
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])  # Blender stores inf as the largest float
 def test_a_speed_that_is_not_a_number_is_refused(addon, capfd, value):
     add_floor()
     rig = add_spider(location=(0.0, 0.0, 0.0))
     rig.arachnid.speed = value
-    if np.isfinite(rig.arachnid.speed):
-        pytest.skip(f"Blender stored {value} as {rig.arachnid.speed}")
     select_only(rig)
     before = snapshot_scene()
     assert bpy.ops.arachnid.bake(frame_start=1, frame_end=6) == {"CANCELLED"}

@@ -72,7 +72,7 @@ def cache_id(rig) -> int:
     return rig.session_uid
 
 
-def _unique_uids(scene) -> None:
+def unique_uids(scene) -> None:
     """Every spider rig keeps its own ``rig_uid``: a duplicate (Shift+D copies the setting) gets a new one."""
     seen = {}
     for obj in sorted((o for o in scene.objects if scene_io.is_spider(o)), key=lambda o: o.session_uid):
@@ -144,6 +144,7 @@ def previewed_rigs(scene) -> list:
             if scene_io.is_spider(obj) and obj.arachnid.preview and not keys.is_baked(obj)]
 
 
+rendering = [False]  # between render_init and render_complete/cancel (set by the handlers)
 _busy = [False]  # inside pose_spiders (its frame jumps to the start frame call the handlers again)
 
 
@@ -161,11 +162,10 @@ def pose_spiders(scene, depsgraph=None) -> None:
         return
     _busy[0] = True
     try:
-        _unique_uids(scene)
         view_layer = bpy.context.view_layer if bpy.context.view_layer is not None else scene.view_layers[0]
         # Read the scene as the bake does, at the start frame; jump there only when something the walk
         # reads moves over time (and never while rendering).
-        jump = not bpy.app.is_job_running("RENDER") and any(
+        jump = not rendering[0] and not bpy.app.is_job_running("RENDER") and any(
             session.time_dependent(scene, view_layer, rig) for rig in rigs)
         with scene_io.at_frame(scene, scene.frame_start, evaluate=True) if jump else contextlib.nullcontext():
             if jump:

@@ -14,6 +14,8 @@ from ..sim.behaviour import PauseSettings
 from ..sim.model import SpiderParams
 from ..sim.skeleton import SPECIES
 
+MAX_SPEED = 1.0e6
+"""m/s; a Speed above this is taken for an infinite one (Blender stores infinity as the largest float)."""
 SPAN_RANGE_M = (1.0e-5, 1.0e4)
 """The leg spans (metres, after the rig's scale) a walk is simulated for."""
 FAR_FROM_ORIGIN_SPANS = 1.0e4
@@ -219,8 +221,8 @@ def speed_limit(rig) -> tuple[float, float, bool]:
     """``rig``'s cruising speed (m/s) as walked, its species' top speed at its size (m/s), and whether the
     setting was above the top speed (then it is capped to it). Raises InputError for a non-finite speed."""
     s = rig.arachnid
-    if not math.isfinite(s.speed):
-        raise InputError(f"{rig.name}: Speed is not a finite number; set a speed in metres per second")
+    if not math.isfinite(s.speed) or s.speed > MAX_SPEED:  # Blender stores an infinite speed as 3.4e38
+        raise InputError(f"{rig.name}: Speed is not a finite number of metres per second; set a speed")
     top = SPECIES[s.species].top_speed_spans * s.span * rig_scale(rig)
     return min(s.speed, top), top, s.speed > top
 

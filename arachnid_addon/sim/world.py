@@ -14,6 +14,9 @@ from .route import RouteGraph
 from .surface import Surface
 from .topology import boundary_edges
 
+MAX_GRAPHS = 4
+"""Route graphs (and border indices) kept per world, one per bridge reach (spider size)."""
+
 
 @dataclass
 class World:
@@ -40,6 +43,8 @@ class World:
         key = float(f"{radius:.4g}")  # spans read from Blender's single-precision settings differ in the 8th digit
         borders = self.rims.get(key, self.rims)
         if borders is self.rims:
+            if len(self.rims) >= MAX_GRAPHS:
+                self.rims.pop(next(iter(self.rims)))
             tris, welded = self.tracker.welded  # the connectivity map the tracker already built
             rim = boundary_edges(tris)
             borders = self.rims[key] = Borders(welded[rim[:, 0]], welded[rim[:, 1]], key) if len(rim) else None
@@ -54,6 +59,8 @@ class World:
         key = float(f"{reach:.4g}")
         graph = self.route_graphs.get(key)
         if graph is None:
+            if len(self.route_graphs) >= MAX_GRAPHS:  # a span slider dragged in the preview: keep the latest
+                self.route_graphs.pop(next(iter(self.route_graphs)))
             graph = self.route_graphs[key] = RouteGraph.build(self.surface.vertices, self.surface.triangles,
                                                               self.surface.bvh, key)
         return graph.path(start, goal)
