@@ -182,7 +182,8 @@ def test_a_bake_reads_a_deforming_floor_at_its_own_first_frame_whatever_the_prev
     assert bpy.ops.arachnid.bake(frame_start=50, frame_end=55) == {"FINISHED"}
     scene.frame_set(52)
     legs = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
-    planted = [(rig.matrix_world @ rig.pose.bones[f"{leg}.tarsus"].tail).z for leg in legs if rig[f"contact_{leg}"] > 0.5]
+    planted = [(rig.matrix_world @ rig.pose.bones[f"{leg}.tarsus"].tail).z
+               for leg in legs if rig[f"contact_{leg}"] > 0.5]
     assert len(planted) >= 4
     np.testing.assert_allclose(planted, 0.1, atol=0.003, err_msg="the bake walked on the floor of another frame")
 
