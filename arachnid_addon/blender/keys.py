@@ -170,7 +170,7 @@ def _check_inputs(obj: bpy.types.Object, channels, frames,
     return frames, checked
 
 
-def _fcurves_of(obj: bpy.types.Object, action: bpy.types.Action):
+def fcurves_of(obj: bpy.types.Object, action: bpy.types.Action):
     """The fcurve collection of ``action`` that animates ``obj`` (its slot's channelbag on 4.4+), or None."""
     if not _uses_slots(action):
         return action.fcurves
@@ -197,7 +197,7 @@ def _new_fcurve_factory(action: bpy.types.Action, obj: bpy.types.Object):
             return action.fcurves.new(data_path, index=index, action_group=group)
 
         return new_legacy, None
-    fcurves = _fcurves_of(obj, action)
+    fcurves = fcurves_of(obj, action)
     slot = None
     if fcurves is None:
         slot = action.slots.new(id_type='OBJECT', name=obj.name)
@@ -303,7 +303,7 @@ def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None 
             action[OWNER_KEY] = obj.name
         else:
             # Everything was validated: the old bake's channels go, the user's stay.
-            fcurves = _fcurves_of(obj, action)
+            fcurves = fcurves_of(obj, action)
             if fcurves is not None:
                 _remove_channels(fcurves, _written(action) + [(path, index) for path, index, _v in checked])
         new_fcurve, slot = _new_fcurve_factory(action, obj)
@@ -363,7 +363,7 @@ def clear_bake(obj: bpy.types.Object) -> bool:
         if not anim.drivers and not anim.nla_tracks:
             obj.animation_data_clear()
         return True
-    fcurves = _fcurves_of(obj, action)
+    fcurves = fcurves_of(obj, action)
     if fcurves is not None:
         _remove_channels(fcurves, _written(action))
     action[CHANNELS_KEY] = ""

@@ -13,6 +13,7 @@ import numpy as np
 from ..sim.behaviour import PauseSettings
 from ..sim.model import SpiderParams
 from ..sim.skeleton import SPECIES
+from . import keys
 
 MAX_SPEED = 1.0e6
 """m/s; a Speed above this is taken for an infinite one (Blender stores infinity as the largest float)."""
@@ -260,17 +261,8 @@ def transform_fcurves(obj) -> list:
     """The fcurves of ``obj``'s own action that move it (layered actions on 4.4+, legacy on 4.2)."""
     anim = obj.animation_data
     action = anim.action if anim is not None else None
-    if action is None:
-        return []
-    if hasattr(action, "layers"):
-        from bpy_extras import anim_utils
-
-        slot = getattr(anim, "action_slot", None)
-        bag = anim_utils.action_get_channelbag_for_slot(action, slot) if slot is not None else None
-        fcurves = bag.fcurves if bag is not None else []
-    else:
-        fcurves = action.fcurves
-    return [fc for fc in fcurves if fc.data_path in _TRANSFORM_PATHS and not fc.mute]
+    fcurves = keys.fcurves_of(obj, action) if action is not None else None
+    return [fc for fc in fcurves or () if fc.data_path in _TRANSFORM_PATHS and not fc.mute]
 
 
 def _local_matrix_at(obj, fcurves, frame: float):

@@ -209,7 +209,7 @@ def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarra
         travels (the cycle runs).  offsets : (N, L) phase offsets, cycles.
     done_cycle : (N, L) int, the last cycle each leg has stepped (or skipped) in; updated in place.
     swinging : (N, L) bool.  reflex : (N, L) bool, legs whose foot must be moved now (about to leave
-        reach), even off-cycle.  urgent : (N, 8) bool, reflex legs that lift even while a neighbour is in
+        reach), even off-cycle.  urgent : (N, L) bool, reflex legs that lift even while a neighbour is in
         the air (a leg whose bones pass through the surface: a visible fault worse than two neighbours
         swinging together). (N, L) bool.
 

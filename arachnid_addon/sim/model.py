@@ -20,7 +20,7 @@ from .behaviour import PauseSettings, PauseState
 from .ik import IKSolver
 from .orientation import UpInterpolator, body_frame
 from .path_follow import PathFollower
-from .skeleton import Skeleton, build_skeleton
+from .skeleton import Skeleton, build_skeleton, settle_rest_pose
 from .steering import SteeringSettings
 from .stepping import find_foothold
 from .walker import Walker
@@ -246,12 +246,7 @@ def scaled_height(skel: Skeleton, factor: float) -> Skeleton:
     dz = skel.body_height * (factor - 1.0)
     skel.body_height *= factor
     skel.hips = skel.hips + np.array([0.0, 0.0, dz])
-    solver = IKSolver(skel)
-    skel.rest_angles, _ = solver.solve(skel.rest_angles, skel.neutral_feet, iterations=60)
-    from .skeleton import _rest_bones
-
-    skel.bones = _rest_bones(skel)
-    return skel
+    return settle_rest_pose(skel, skel.rest_angles)
 
 
 def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.ndarray | None = None,

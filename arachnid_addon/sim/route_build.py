@@ -8,7 +8,15 @@ from mathutils.bvhtree import BVHTree
 
 from .route import RouteGraph, RouteSettings
 from .surface import TieBreaker
-from .topology import connected_components, csr_gather, union_find, weld_tolerances, weld_vertices
+from .topology import (
+    check_points,
+    check_tris,
+    connected_components,
+    csr_gather,
+    union_find,
+    weld_tolerances,
+    weld_vertices,
+)
 
 
 def build_route_graph(vertices: np.ndarray, tris: np.ndarray, bvh: BVHTree | None = None, reach: float = 0.0,
@@ -102,19 +110,8 @@ def build_route_graph(vertices: np.ndarray, tris: np.ndarray, bvh: BVHTree | Non
 def _checked(vertices, tris, reach) -> tuple[np.ndarray, np.ndarray, float]:
     """The mesh as (V, 3) float64 vertices and (T, 3) int64 triangles, and ``reach`` as a float; raises
     ValueError naming the bad input."""
-    vertices = np.asarray(vertices, dtype=np.float64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise ValueError(f"vertices must have shape (V, 3), got {vertices.shape}")
-    if not np.all(np.isfinite(vertices)):
-        raise ValueError("vertices contain NaN or infinite coordinates")
-    tris = np.asarray(tris)
-    if tris.ndim != 2 or tris.shape[1] != 3:
-        raise ValueError(f"tris must have shape (T, 3), got {tris.shape}")
-    if tris.size and not np.issubdtype(tris.dtype, np.integer):
-        raise ValueError(f"tris must hold integer vertex indices, got dtype {tris.dtype}")
-    tris = tris.astype(np.int64, copy=False)
-    if tris.size and (tris.min() < 0 or tris.max() >= len(vertices)):
-        raise ValueError(f"tris index vertices outside [0, {len(vertices)})")
+    vertices = check_points(vertices)
+    tris = check_tris(tris, len(vertices))
     reach = float(reach)
     if not np.isfinite(reach) or reach < 0.0:
         raise ValueError(f"reach must be a finite distance >= 0, got {reach}")

@@ -375,11 +375,19 @@ def build_skeleton(span: float = 0.25, species: Species | str = "huntsman") -> S
         rest_angles=comfort.copy(), neutral_feet=neutral, cephalothorax=cephalothorax, abdomen=abdomen,
         pedicel_y=pedicel_y,
     )
+    return settle_rest_pose(skel, comfort.copy())
+
+
+REST_IK_ITERATIONS = 60
+"""IK iterations that solve the rest pose (every foot on the ground plane z = 0)."""
+
+
+def settle_rest_pose(skel: Skeleton, start: np.ndarray) -> Skeleton:
+    """``skel`` with its rest angles solved from ``start`` (L, B + 2) to put every foot on its neutral
+    place on the ground, and its rest bones built from them (changes ``skel`` and returns it)."""
     from .ik import IKSolver  # local import: ik depends on this module
 
-    solver = IKSolver(skel)
-    rest, _ = solver.solve(comfort.copy(), neutral, iterations=60)
-    skel.rest_angles = rest
+    skel.rest_angles, _ = IKSolver(skel).solve(start, skel.neutral_feet, iterations=REST_IK_ITERATIONS)
     skel.bones = _rest_bones(skel)
     return skel
 

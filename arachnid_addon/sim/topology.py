@@ -40,7 +40,7 @@ def check_points(points, name: str = "vertices", rows: str = "V") -> np.ndarray:
     return points
 
 
-def _check_tris(tris, n_vertices: int, name: str = "tris") -> np.ndarray:
+def check_tris(tris, n_vertices: int, name: str = "tris") -> np.ndarray:
     tris = np.asarray(tris)
     if tris.ndim != 2 or tris.shape[1] != 3:
         raise ValueError(f"{name} must have shape (T, 3), got {tris.shape}")
@@ -135,7 +135,7 @@ def weld_tolerances(vertices: np.ndarray, tris: np.ndarray, settings: WeldSettin
     """
     settings = settings or WeldSettings()
     vertices = check_points(vertices)
-    tris = _check_tris(tris, len(vertices))
+    tris = check_tris(tris, len(vertices))
     shortest = np.full(len(vertices), np.inf)
     for k in range(3):
         a, b = tris[:, k], tris[:, (k + 1) % 3]
@@ -281,7 +281,7 @@ def vertex_triangles(tris: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.
     n_vertices = int(n_vertices)
     if n_vertices < 0:
         raise ValueError(f"n_vertices must be >= 0, got {n_vertices}")
-    tris = _check_tris(tris, n_vertices)
+    tris = check_tris(tris, n_vertices)
     flat = tris.ravel()
     order = np.argsort(flat, kind="stable")
     counts = np.bincount(flat, minlength=n_vertices)
@@ -322,7 +322,7 @@ def connected_components(tris: np.ndarray, n_vertices: int) -> tuple[np.ndarray,
     n_vertices = int(n_vertices)
     if n_vertices < 0:
         raise ValueError(f"n_vertices must be >= 0, got {n_vertices}")
-    tris = _check_tris(tris, n_vertices)
+    tris = check_tris(tris, n_vertices)
     u = np.concatenate([tris[:, 0], tris[:, 1]])
     v = np.concatenate([tris[:, 1], tris[:, 2]])
     return _compact(union_find(n_vertices, u, v))
