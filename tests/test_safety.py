@@ -5,7 +5,7 @@ import bpy
 import numpy as np
 import pytest
 
-from tests.test_shell import add_spider, select_only, snapshot_scene
+from tests.test_shell import add_spider, driven_bake, select_only, snapshot_scene
 
 FLOOR = 3.0
 
@@ -291,31 +291,13 @@ def test_a_linked_duplicate_never_changes_the_original_bake(baked, capfd):
 def test_a_modal_bake_that_finds_a_rig_changed_when_it_ends_writes_nothing(addon):
     """The modal bake keeps the UI live: a rig given an action of the user's while it ran makes the bake
     write no rig at all (not the ones before it)."""
-    import sys
-    import time
     from types import SimpleNamespace
 
     add_floor()
     first = add_spider(location=(-0.4, 0.0, 0.0))
     second = add_spider(location=(0.4, 0.0, 0.0))
     select_only(first, second)
-    op_class = bpy.types.ARACHNID_OT_bake
-    bake_module = sys.modules[op_class.__module__]
-
-    class Driven:
-        frame_start, frame_end = 1, 6
-        properties = SimpleNamespace(is_property_set=lambda name: True)
-        modal, _stop, _finish = op_class.modal, op_class._stop, op_class._finish
-
-        def __init__(self):
-            self.reports = []
-            _rigs, self._start, self._end, self._sims = bake_module._prepare_all(self, bpy.context)
-            self._frame, self._t0, self._timer = 0, time.perf_counter(), None
-            bpy.context.window_manager.progress_begin(0, self._end - self._start)
-
-        def report(self, kind, message):
-            self.reports.append((kind, message))
-
+    Driven = driven_bake(1, 6)
     op = Driven()
     mine = bpy.data.actions.new("MyOwnAction")
     later = max((first, second), key=lambda r: r.name)

@@ -363,22 +363,21 @@ def test_preview_goes_on_for_the_other_spiders_when_one_cannot_walk(addon):
     assert "from the nearest surface" in handler.errors[handler.cache_id(stray)]
 
 
-def test_modal_bake_runs_in_slices_and_esc_leaves_the_scene_as_it_was(room_scene):
-    """The bake invoked from the UI runs as a modal operator in ~50 ms slices. Headless there is no window to
-    deliver its timer and Esc events, so the operator's own modal method is driven with them here."""
+def driven_bake(frame_start: int, frame_end: int):
+    """A stand-in for the modal bake operator: the operator's own modal methods and state, without a window
+    (headless there is none to deliver its timer and Esc events). Instantiating it prepares the bake."""
     import time
     from types import SimpleNamespace
 
-    _coll, rig, _target = room_scene
     op_class = bpy.types.ARACHNID_OT_bake
     bake_module = sys.modules[op_class.__module__]
 
-    class Driven:  # the operator's state and methods, without a window
-        frame_start, frame_end = 1, 240
+    class Driven:
         properties = SimpleNamespace(is_property_set=lambda name: True)
         modal, _stop, _finish = op_class.modal, op_class._stop, op_class._finish
 
         def __init__(self):
+            self.frame_start, self.frame_end = frame_start, frame_end
             self.reports = []
             _rigs, self._start, self._end, self._sims = bake_module._prepare_all(self, bpy.context)
             self._frame, self._t0, self._timer = 0, time.perf_counter(), None
@@ -387,6 +386,16 @@ def test_modal_bake_runs_in_slices_and_esc_leaves_the_scene_as_it_was(room_scene
         def report(self, kind, message):
             self.reports.append((kind, message))
 
+    return Driven
+
+
+def test_modal_bake_runs_in_slices_and_esc_leaves_the_scene_as_it_was(room_scene):
+    """The bake invoked from the UI runs as a modal operator in ~50 ms slices. Headless there is no window to
+    deliver its timer and Esc events, so the operator's own modal method is driven with them here."""
+    from types import SimpleNamespace
+
+    _coll, rig, _target = room_scene
+    Driven = driven_bake(1, 240)
     timer, esc = SimpleNamespace(type="TIMER"), SimpleNamespace(type="ESC")
     actions_before = set(bpy.data.actions.keys())
     op = Driven()
