@@ -6,7 +6,7 @@ import numpy as np
 
 from ..sim.pose import PoseMapper, RigBones, rig_bones
 from ..sim.record import FrameRecord
-from ..sim.skeleton import LegLayout, build_skeleton
+from ..sim.skeleton import SPECIES, LegLayout, leg_layout
 
 
 def contact_props(legs: LegLayout) -> tuple[str, ...]:
@@ -14,9 +14,14 @@ def contact_props(legs: LegLayout) -> tuple[str, ...]:
     return tuple(f"contact_{leg}" for leg in legs.names)
 
 
+def legs_of(rig) -> LegLayout:
+    """The legs of ``rig``'s species (no skeleton built)."""
+    return leg_layout(len(SPECIES[rig.arachnid.species].leg_lengths))
+
+
 def bones_of(rig) -> RigBones:
-    """The bones the walk drives on ``rig``, from its species (no simulation needed)."""
-    return rig_bones(build_skeleton(rig.arachnid.span, rig.arachnid.species))
+    """The bones the walk drives on ``rig``, from its species (no skeleton built)."""
+    return rig_bones(legs_of(rig), SPECIES[rig.arachnid.species].segment_names)
 
 
 def apply_pose(rig, mapper: PoseMapper, rec: FrameRecord) -> None:
@@ -78,14 +83,13 @@ def bake_channels(mapper: PoseMapper, records: list[FrameRecord]) -> list[tuple[
 def rig_problem(rig) -> str | None:
     """Why ``rig`` cannot be keyed: bones the walk drives are gone (the rig was edited), or a ``contact_*``
     property of the user's holds something that is not a number; else None."""
-    skeleton = build_skeleton(rig.arachnid.span, rig.arachnid.species)
     bones = rig.pose.bones
-    missing = [name for name in rig_bones(skeleton).posed if bones.get(name) is None]
+    missing = [name for name in bones_of(rig).posed if bones.get(name) is None]
     if missing:
         shown = ", ".join(missing[:4]) + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
         return (f"{rig.name} lacks the bone{'s' * (len(missing) > 1)} {shown} that the walk drives; "
                 "restore them (undo the edit) or add a new spider")
-    for prop in contact_props(skeleton.legs):
+    for prop in contact_props(legs_of(rig)):
         if prop in rig and (isinstance(rig[prop], bool) or not isinstance(rig[prop], int | float)):
             return (f"{rig.name}'s custom property '{prop}' is not a number, so the bake cannot key foot "
                     "contact into it; rename or remove it")

@@ -101,7 +101,7 @@ def _add_armature(context, collection: bpy.types.Collection, skeleton: Skeleton)
         collection.objects.link(rig)
         scene_collection.objects.unlink(rig)
 
-    modes = rig_bones(skeleton).rotation_modes
+    modes = rig_bones(skeleton.legs, skeleton.segment_names).rotation_modes
     for pose_bone in rig.pose.bones:
         pose_bone.rotation_mode = modes.get(pose_bone.name, 'QUATERNION')
     return rig

@@ -24,6 +24,8 @@ class IKSettings:
     tolerance_share : residual (share of the leg length) under which a leg counts as solved.
     stall_ratio : a leg whose residual fell by less than this factor in an iteration stops (it is stuck
         against a limit or out of reach; more iterations would not move it).
+    restart_share / restart_iterations : a leg left farther than this share of its length from its target
+        is solved again from the comfortable pose, with at least this many iterations.
     """
 
     damping_share: float = 0.03
@@ -31,6 +33,40 @@ class IKSettings:
     max_step_rad: float = 0.35
     tolerance_share: float = 2e-4
     stall_ratio: float = 0.98
+    restart_share: float = 0.03
+    restart_iterations: int = 10
+
+
+def _fill_jacobian(J: np.ndarray, axes: np.ndarray, ey: np.ndarray, ez: np.ndarray, rel: np.ndarray,
+                   chain_y: np.ndarray, chain_z: np.ndarray) -> None:
+    """The foot's position Jacobian (N, 3, B + 2) into ``J``: each hip axis (``axes`` (N, 3, 3), columns yaw
+    about the mount's Z, pitch, roll) crossed with the foot ``rel`` (N, 3); each hinge's column from the
+    leg plane's axes ``ey``, ``ez`` (N, 3) and the chain points (N, B) in that plane."""
+    a0, a1, a2 = axes[:, 0], axes[:, 1], axes[:, 2]
+    r0, r1, r2 = rel[:, 0:1], rel[:, 1:2], rel[:, 2:3]
+    J[:, 0, 0:3] = a1 * r2 - a2 * r1
+    J[:, 1, 0:3] = a2 * r0 - a0 * r2
+    J[:, 2, 0:3] = a0 * r1 - a1 * r0
+    tip_y, tip_z = chain_y[:, -1:], chain_z[:, -1:]
+    dy, dz = tip_y - chain_y[:, :-1], tip_z - chain_z[:, :-1]  # (N, B - 1) from each hinge to the tip
+    J[:, :, 3:] = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
+
+
+def _priority_step(J: np.ndarray, lam2: np.ndarray, foot_err: np.ndarray, joint_err: np.ndarray) -> np.ndarray:
+    """(N, B + 2) joint step of a two-task damped least squares with priorities: the foot first (rows 0..2
+    of ``J`` (N, 6, B + 2), error ``foot_err`` (N, 3)), the joint only through the foot task's null space
+    (rows 3..5, ``joint_err`` (N, 3)); ``lam2`` (N, 6, 6) the squared damping."""
+    J1, J2 = J[:, :3], J[:, 3:]
+    J1t = np.transpose(J1, (0, 2, 1))
+    pinv1 = J1t @ np.linalg.inv(J1 @ J1t + lam2[:, :3, :3])  # (N, B + 2, 3)
+    step1 = np.einsum("nij,nj->ni", pinv1, foot_err)
+    null = np.eye(J.shape[2]) - pinv1 @ J1
+    J2n = J2 @ null
+    J2nt = np.transpose(J2n, (0, 2, 1))
+    rest = joint_err - np.einsum("nij,nj->ni", J2, step1)
+    gram = J2n @ J2nt + lam2[:, 3:, 3:]
+    step2 = np.einsum("nij,nj->ni", J2nt, np.linalg.solve(gram, rest[:, :, None])[..., 0])
+    return step1 + np.einsum("nij,nj->ni", null, step2)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -182,15 +218,8 @@ class IKSolver:
                 active &= residual < stall * previous
             if it == iterations or not active.any():
                 break
-            # The hip columns: each hip axis (yaw about the mount's Z, pitch, roll) crossed with the tip.
             axes[:, :, 1], axes[:, :, 2] = pitch_axis, ey  # (N, component, axis)
-            a0, a1, a2 = axes[:, 0], axes[:, 1], axes[:, 2]
-            r0, r1, r2 = rel[:, 0:1], rel[:, 1:2], rel[:, 2:3]
-            J[:, 0, 0:3] = a1 * r2 - a2 * r1
-            J[:, 1, 0:3] = a2 * r0 - a0 * r2
-            J[:, 2, 0:3] = a0 * r1 - a1 * r0
-            dy, dz = tip_y - chain_y[:, :-1], tip_z - chain_z[:, :-1]  # (N, B - 1) from each hinge to the tip
-            J[:, :, 3:] = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
+            _fill_jacobian(J, axes, ey, ez, rel, chain_y, chain_z)
             # Damped least squares toward the target, with the comfort spring in the task's null space:
             # step = J^T (J J^T + l^2)^-1 (err - J spring) + spring. (A contiguous J^T: numpy's batched
             # matmul is three times slower on a transposed view.)
@@ -203,16 +232,23 @@ class IKSolver:
             step *= (active * (max_step / biggest))[:, None]
             theta = np.clip(theta + step, self.joint_min, self.joint_max)
         if restart:
-            stuck = residual > 0.03 * self.lengths.sum(axis=1)
-            if stuck.any():
-                sub = self.subset(stuck)
-                comfort = 0.5 * (sub.comfort_min + sub.comfort_max)
-                again, again_res = sub.solve(comfort, targets[stuck], iterations=max(iterations, 10), restart=False)
-                better = again_res < residual[stuck] - 1e-9
-                idx = np.flatnonzero(stuck)[better]
-                theta[idx] = again[better]
-                residual[idx] = again_res[better]
+            self._restart_stuck(theta, residual, targets, iterations)
         return theta, residual
+
+    def _restart_stuck(self, theta: np.ndarray, residual: np.ndarray, targets: np.ndarray, iterations: int) -> None:
+        """Legs left far from their targets, solved again from the comfortable pose; the better of the two
+        solutions is kept (``theta`` (N, B + 2) and ``residual`` (N,) updated in place)."""
+        stuck = residual > self.settings.restart_share * self.lengths.sum(axis=1)
+        if not stuck.any():
+            return
+        sub = self.subset(stuck)
+        comfort = 0.5 * (sub.comfort_min + sub.comfort_max)
+        runs = max(iterations, self.settings.restart_iterations)
+        again, again_res = sub.solve(comfort, targets[stuck], iterations=runs, restart=False)
+        better = again_res < residual[stuck] - 1e-9
+        idx = np.flatnonzero(stuck)[better]
+        theta[idx] = again[better]
+        residual[idx] = again_res[better]
 
     def clear_joint(self, angles: np.ndarray, foot_targets: np.ndarray, joint: np.ndarray,
                     joint_targets: np.ndarray, iterations: int = 6, weight: float = 0.7):
@@ -267,18 +303,7 @@ class IKSolver:
                     foot_err = err
                 else:
                     joint_err = err
-            # Task priority: the foot first; the joint only through the foot task's null space.
-            J1, J2 = J[:, :3], J[:, 3:]
-            J1t = np.transpose(J1, (0, 2, 1))
-            pinv1 = J1t @ np.linalg.inv(J1 @ J1t + lam2[:, :3, :3])  # (N, B + 2, 3)
-            step1 = np.einsum("nij,nj->ni", pinv1, foot_err)
-            null = np.eye(bones + 2) - pinv1 @ J1
-            J2n = J2 @ null
-            J2nt = np.transpose(J2n, (0, 2, 1))
-            rest = joint_err - np.einsum("nij,nj->ni", J2, step1)
-            gram = J2n @ J2nt + lam2[:, 3:, 3:]
-            step2 = np.einsum("nij,nj->ni", J2nt, np.linalg.solve(gram, rest[:, :, None])[..., 0])
-            step = step1 + np.einsum("nij,nj->ni", null, step2)
+            step = _priority_step(J, lam2, foot_err, joint_err)
             biggest = np.abs(step).max(axis=1, keepdims=True)
             step *= np.minimum(1.0, self.settings.max_step_rad / np.maximum(biggest, 1e-12))
             theta = np.clip(theta + step, self.joint_min, self.joint_max)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .record import FrameRecord
-from .skeleton import Skeleton, hip_rotation
+from .skeleton import LegLayout, Skeleton, hip_rotation
 
 
 @dataclass(frozen=True)
@@ -33,9 +33,9 @@ class RigBones:
     rotation_modes: dict[str, str]
 
 
-def rig_bones(skeleton: Skeleton) -> RigBones:
-    """The posed bones of the rig generated from ``skeleton`` (its legs and their bones by name)."""
-    legs, segs = skeleton.legs.names, skeleton.segment_names
+def rig_bones(legs: LegLayout, segment_names: tuple[str, ...]) -> RigBones:
+    """The posed bones of a generated rig with these legs, each of bones ``segment_names`` (hip to foot)."""
+    legs, segs = legs.names, segment_names
     head = ("abdomen", "palp.L", "palp.R", "chelicera.L", "chelicera.R")
     quat = ("root", *(f"{leg}.{segs[0]}" for leg in legs))
     euler = (*head, *(f"{leg}.{seg}" for leg in legs for seg in segs[1:]))
@@ -86,7 +86,7 @@ class PoseMapper:
         self.skeleton = skeleton
         self.rest = rest = skeleton if rest is None else rest
         self.lift = skeleton.body_height - rest.body_height  # metres along the body's up
-        self.bones = rig_bones(skeleton)
+        self.bones = rig_bones(skeleton.legs, skeleton.segment_names)
         m = np.asarray(rig_matrix, float)
         self.scale = float(np.cbrt(abs(np.linalg.det(m[:3, :3]))))
         self.rotation = m[:3, :3] / self.scale
