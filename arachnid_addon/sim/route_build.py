@@ -74,10 +74,7 @@ def build_route_graph(vertices: np.ndarray, tris: np.ndarray, bvh: BVHTree | Non
 
     # Centroids, linked to their corners.
     centroids = (corners[0] + corners[1] + corners[2]) / 3.0
-    good = np.flatnonzero(ok)
-    cu = np.repeat(n_w + good, 3)
-    cv = wt[good].ravel()
-    cw = np.linalg.norm(centroids[good].repeat(3, axis=0) - welded[cv], axis=1)
+    cu, cv, cw = _centroid_links(centroids, ok, wt, welded, n_w)
 
     # Bridges between separate pieces: from vertices, and from Steiner points (a box's long bottom edge
     # touches the floor all along, not only at its corners, so a route can climb its side anywhere).
@@ -92,19 +89,33 @@ def build_route_graph(vertices: np.ndarray, tris: np.ndarray, bvh: BVHTree | Non
                            settings)
 
     positions = np.concatenate([welded, centroids, s_pos, b_pos])
-    u = np.concatenate([edge_u, cu, su, bu]).astype(np.int64)
-    v = np.concatenate([edge_v, cv, sv, bv]).astype(np.int64)
-    w = np.concatenate([lengths, cw, np.linalg.norm(positions[su] - positions[sv], axis=1),
-                        np.linalg.norm(positions[bu] - positions[bv], axis=1)])
-    graph.positions = positions
-    graph.indptr, graph.indices, graph.weights = _csr(len(positions), u, v, w)
-    graph.node_component = union_find(len(positions), u, v)
-
+    _link(graph, positions, (edge_u, edge_v, lengths), (cu, cv, cw), (su, sv), (bu, bv))
     order = np.argsort(b_tri, kind="stable")
     graph._bridge_nodes = b_nodes[order]
     graph._bridge_offsets = np.zeros(n_t + 1, dtype=np.int64)
     np.cumsum(np.bincount(b_tri, minlength=n_t), out=graph._bridge_offsets[1:])
     return graph
+
+
+def _centroid_links(centroids: np.ndarray, ok: np.ndarray, wt: np.ndarray, welded: np.ndarray, n_w: int):
+    """Edges (u, v, length) from each centroid node ``n_w + t`` of a triangle with area to its corners."""
+    good = np.flatnonzero(ok)
+    cu = np.repeat(n_w + good, 3)
+    cv = wt[good].ravel()
+    return cu, cv, np.linalg.norm(centroids[good].repeat(3, axis=0) - welded[cv], axis=1)
+
+
+def _link(graph: RouteGraph, positions: np.ndarray, mesh_edges, centroid_edges, steiner_edges, bridge_edges):
+    """The graph's nodes at ``positions`` (N, 3) and its CSR adjacency from the four kinds of edges (the mesh's
+    and the centroids' with their lengths, the Steiner points' and bridges' measured here)."""
+    (eu, ev, ew), (cu, cv, cw), (su, sv), (bu, bv) = mesh_edges, centroid_edges, steiner_edges, bridge_edges
+    u = np.concatenate([eu, cu, su, bu]).astype(np.int64)
+    v = np.concatenate([ev, cv, sv, bv]).astype(np.int64)
+    w = np.concatenate([ew, cw, np.linalg.norm(positions[su] - positions[sv], axis=1),
+                        np.linalg.norm(positions[bu] - positions[bv], axis=1)])
+    graph.positions = positions
+    graph.indptr, graph.indices, graph.weights = _csr(len(positions), u, v, w)
+    graph.node_component = union_find(len(positions), u, v)
 
 
 def _checked(vertices, tris, reach) -> tuple[np.ndarray, np.ndarray, float]:
