@@ -71,7 +71,7 @@ def _face_volumes(mesh):
     return out
 
 
-@pytest.fixture(scope="module", params=[("huntsman", 0.25), ("wolf", 0.05), ("huntsman", 1.7)])
+@pytest.fixture(scope="module", params=[("huntsman", 0.25), ("wolf", 0.05), ("huntsman", 1.7), ("harvestman", 0.3)])
 def skeleton_and_mesh(request):
     species, span = request.param
     skeleton = build_skeleton(span, species)

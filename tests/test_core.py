@@ -58,6 +58,30 @@ def test_a_low_slung_wolf_spider_climbs_concave_corners_without_its_abdomen_in_t
     assert fig["body_inside_frames"] == 0 and not failures, "; ".join(failures)
 
 
+@pytest.mark.parametrize("name", list(SCENES))
+def test_a_harvestman_walks_every_scene_on_its_long_thin_legs(name):
+    """The harvestman (a small body carried high between very long legs) meets every walk figure."""
+    _world, _spider, _records, fig = walk(SCENES[name], species="harvestman")
+    failures = check_issue_targets(fig)
+    assert not failures, "; ".join(failures)
+
+
+def test_the_harvestman_is_built_as_one():
+    """Legs over twice as long as a huntsman's body-relative, knees well above a body carried more than its own
+    length off the ground, legs far thinner (the body mesh)."""
+    from arachnid_addon.sim.body_mesh import BODY_STYLES, BodyStyle
+    from arachnid_addon.sim.skeleton import leg_fk
+
+    harvest, hunts = build_skeleton(1.0, "harvestman"), build_skeleton(1.0, "huntsman")
+    body = harvest.species.body_length
+    assert harvest.reach.mean() / body > 2.0 * hunts.reach.mean() / hunts.species.body_length
+    assert harvest.body_height > body
+    knees = leg_fk(harvest.hips, harvest.mounts, harvest.lengths, harvest.rest_angles)[0][:, 2, 2]
+    assert knees.min() > 2.0 * harvest.body_height
+    thin = BODY_STYLES["harvestman"].leg_radii[1][0] / BodyStyle().leg_radii[1][0]
+    assert thin < 0.5
+
+
 @pytest.mark.parametrize(("name", "settings"), [
     ("bevelled_box", {"stride": 1.5}),  # long strides around rounded edges: arcs must clear them
     ("cube_outside", {"stride": 2.0}),

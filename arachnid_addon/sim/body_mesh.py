@@ -71,6 +71,16 @@ class BodyStyle:
     eye_rings: int = 6
 
 
+BODY_STYLES: dict[str, BodyStyle] = {
+    # Harvestman: hair-thin legs (about a third of a huntsman's), with small knobbed joints.
+    "harvestman": BodyStyle(
+        leg_radii=((0.0060, 0.0052), (0.0046, 0.0040), (0.0042, 0.0038), (0.0036, 0.0030), (0.0026, 0.0012)),
+        palp_radii=((0.0045, 0.0040), (0.0040, 0.0030)), chelicera_radius=0.0050, joint_bulge=0.25,
+        eye_radius=0.09, leg_sides=8),
+}
+"""Body styles of the species that are not built like the default (a huntsman)."""
+
+
 @dataclass
 class BodyMesh:
     """A polygon mesh skinned rigidly to the skeleton's bones.
@@ -167,7 +177,7 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
     -------
     BodyMesh whose ``vertex_bone`` indexes ``skeleton.bones``.
     """
-    style = style or BodyStyle()
+    style = style or BODY_STYLES.get(skeleton.species.name, BodyStyle())
     out = _Builder(tuple(b.name for b in skeleton.bones))
     bones = {b.name: b for b in skeleton.bones}
     carapace = _add_cephalothorax(out, skeleton, style)

@@ -136,6 +136,17 @@ SPECIES: dict[str, Species] = {
         splay_deg=(28.0, 68.0, 118.0, 158.0),
         comfort_deg=(8.0, 32.0, -6.0, -76.0, -30.0),
     ),
+    # A harvestman (Opiliones): a small round body carried high between eight very long, thin legs that
+    # arch up from the hips, the second pair the longest.
+    "harvestman": Species(
+        name="harvestman",
+        body_length=0.09,
+        cephalothorax_share=0.5,
+        leg_lengths=(0.60, 0.74, 0.62, 0.68),
+        segment_shares=(0.04, 0.31, 0.07, 0.30, 0.28),
+        splay_deg=(40.0, 76.0, 110.0, 144.0),
+        comfort_deg=(30.0, 30.0, -55.0, -65.0, 20.0),
+    ),
 }
 
 
