@@ -46,6 +46,7 @@ _last_update: dict[str, int] = {}  # object name -> the frame change that last u
 
 @persistent
 def arachnid_depsgraph_update(scene, depsgraph):
+    session.EDIT_REVISION[0] += 1
     _last_update.clear()  # the user edited something: the next frame change's updates may be that edit
     preview.unique_uids(scene)  # a rig duplicated with Shift+D copied its rig_uid
     for update in depsgraph.updates:
