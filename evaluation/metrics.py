@@ -340,7 +340,8 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
           (straight line); None without a target, NaN if the last centre is NaN.
         * ``reached`` : ``target_error_S <= reach_spans`` (None without a target).
         * ``frames_to_reach`` : first frame index within ``reach_spans`` of the target, or None.
-        * ``contact4_share``, ``contact3_share`` : frames with >= 4 / >= 3 feet within ``contact_gap_spans`` of
+        * ``contact4_share``, ``contact3_share`` : frames with half the feet or more / half less one (>= 4 / >= 3
+          of a spider's eight; ``feet_half`` the half) within ``contact_gap_spans`` of
           the surface, by measured distance whatever ``contact`` says.
         * ``planted_gap_max_S`` : farthest any foot flagged in ``contact`` is from the surface.
         * ``slip_ratio`` : mean speed of the feet planted in both of two consecutive frames over the mean
@@ -388,8 +389,10 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
     feet = rec.leg_joints[:, :, FOOT]
     foot_gap = surface_distance(bvh, feet.reshape(-1, 3)).reshape(n, n_legs) / span
     touching = (foot_gap <= cfg.contact_gap_spans).sum(axis=1)
-    fig["contact4_share"] = float(np.mean(touching >= 4))
-    fig["contact3_share"] = float(np.mean(touching >= 3))
+    half = n_legs // 2  # 4 of a spider's 8 feet, 3 of an ant's 6
+    fig["feet_half"] = half
+    fig["contact4_share"] = float(np.mean(touching >= half))
+    fig["contact3_share"] = float(np.mean(touching >= half - 1))
     fig["planted_gap_max_S"] = _nanmax(np.where(rec.contact, foot_gap, np.nan))
 
     # Sliding feet.
@@ -479,11 +482,12 @@ def check_issue_targets(fig: dict[str, Any], targets: IssueTargets | None = None
     failures: list[str] = []
     if fig.get("target_error_S") is not None and _fails(fig["target_error_S"], t.reach_spans):
         failures.append(f"target not reached: final distance {fig['target_error_S']:.2f} S > {t.reach_spans:g} S")
+    half = fig.get("feet_half", 4)
     if _fails(fig["contact4_share"], t.contact4_share, at_most=False):
-        failures.append(f">= 4 feet on the surface in only {fig['contact4_share']:.1%} of frames "
+        failures.append(f">= {half} feet on the surface in only {fig['contact4_share']:.1%} of frames "
                         f"(needs {t.contact4_share:.0%})")
     if _fails(fig["contact3_share"], t.contact3_share, at_most=False):
-        failures.append(f">= 3 feet on the surface in only {fig['contact3_share']:.1%} of frames "
+        failures.append(f">= {half - 1} feet on the surface in only {fig['contact3_share']:.1%} of frames "
                         f"(needs {t.contact3_share:.0%})")
     if _fails(fig["slip_ratio"], t.slip_ratio):
         failures.append(f"planted feet slide: slip ratio {fig['slip_ratio']:.3f} > {t.slip_ratio:g}")

@@ -443,7 +443,9 @@ def test_the_core_walks_any_number_of_legs_and_bones():
         records.advance()
     frames = records.records[0]
     fig = walk_figures(to_recording(frames, 1.0, FPS), world.surface.bvh)
-    assert fig["slip_ratio"] <= 0.10 and fig["max_foot_depth_S"] <= 0.02, fig
+    assert fig["feet_half"] == 3
+    failures = check_issue_targets(fig)
+    assert not failures, "; ".join(failures)
     assert np.linalg.norm(frames[-1].origin - frames[0].origin) > 2.0, "it did not walk"
     swing = ~np.array([r.contact for r in frames])[24:]
     names = skel.legs.names
