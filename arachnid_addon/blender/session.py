@@ -95,6 +95,7 @@ def world_for(depsgraph, objects, frame: int) -> tuple[World, SurfaceKey]:
 def clear_worlds() -> None:
     _worlds.clear()
     _surfaces.clear()
+    SELF_UPDATING.clear()
 
 
 #: Objects seen updated by two frame changes in a row with nobody editing them (deformed through a
