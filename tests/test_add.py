@@ -14,7 +14,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from arachnid_addon.sim.body_mesh import MATERIAL_EYES, build_body_mesh
-from arachnid_addon.sim.skeleton import SEGMENT_NAMES, SPECIES, SPIDER_LEGS, build_skeleton
+from arachnid_addon.sim.skeleton import SPECIES, SPIDER_LEGS, build_skeleton
 
 ATOL = 1e-5  # bone matrices are stored as float32
 
@@ -71,7 +71,8 @@ def _face_volumes(mesh):
     return out
 
 
-@pytest.fixture(scope="module", params=[("huntsman", 0.25), ("wolf", 0.05), ("huntsman", 1.7), ("harvestman", 0.3)])
+@pytest.fixture(scope="module", params=[("huntsman", 0.25), ("wolf", 0.05), ("huntsman", 1.7), ("harvestman", 0.3),
+                                        ("ant", 0.2)])
 def skeleton_and_mesh(request):
     species, span = request.param
     skeleton = build_skeleton(span, species)
@@ -94,13 +95,15 @@ def test_mesh_layout(skeleton_and_mesh):
     assert len(_faces(mesh)) == n_faces and _faces(mesh)[0] == tuple(mesh.loops[: _loop_total(mesh)[0]])
     owners = {mesh.bone_names[i] for i in np.unique(mesh.vertex_bone)}
     expected = {"thorax", "abdomen", "chelicera.L", "chelicera.R", "palp.L", "palp.R", "palp_tip.L", "palp_tip.R"}
-    expected |= {f"{leg}.{seg}" for leg in SPIDER_LEGS.names for seg in SEGMENT_NAMES}
+    expected |= {f"{leg}.{seg}" for leg in skeleton.legs.names for seg in skeleton.segment_names}
+    if skeleton.species.head_length > 0:  # an insect's head is a shell of its own
+        expected.add("head")
     assert owners == expected
 
 
 def test_mesh_closed_and_outward(skeleton_and_mesh):
     """Every shell is closed and consistently oriented, with its normals pointing outward."""
-    _, mesh = skeleton_and_mesh
+    skeleton, mesh = skeleton_and_mesh
     edges = _directed_edges(mesh)
     keys = edges[:, 0] * len(mesh.vertices) + edges[:, 1]
     reverse = edges[:, 1] * len(mesh.vertices) + edges[:, 0]
@@ -112,18 +115,19 @@ def test_mesh_closed_and_outward(skeleton_and_mesh):
     volume = np.bincount(face_label, weights=_face_volumes(mesh), minlength=len(mesh.vertices))
     shells = np.unique(label)
     assert (volume[shells] > 0).all(), "a shell faces inward"
-    # Each shell belongs to one bone; the eyes are eight shells.
+    # Each shell belongs to one bone; a spider's eyes are eight shells, an insect's two compound eyes.
     for shell in shells:
         assert len(np.unique(mesh.vertex_bone[label == shell])) == 1
-    assert len(np.unique(face_label[mesh.face_material == MATERIAL_EYES])) == 8
+    eyes = 2 if skeleton.species.head_length > 0 else 8
+    assert len(np.unique(face_label[mesh.face_material == MATERIAL_EYES])) == eyes
 
 
 def test_mesh_follows_the_skeleton(skeleton_and_mesh):
     skeleton, mesh = skeleton_and_mesh
     S = skeleton.span
     bones = {b.name: b for b in skeleton.bones}
-    for leg in SPIDER_LEGS.names:
-        for seg in SEGMENT_NAMES:
+    for leg in skeleton.legs.names:
+        for seg in skeleton.segment_names:
             bone = bones[f"{leg}.{seg}"]
             pts = mesh.vertices[_bone_vertices(mesh, bone.name)]
             axis = (bone.tail - bone.head) / np.linalg.norm(bone.tail - bone.head)

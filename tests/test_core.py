@@ -66,6 +66,34 @@ def test_a_harvestman_walks_every_scene_on_its_long_thin_legs(name):
     assert not failures, "; ".join(failures)
 
 
+@pytest.mark.parametrize("name", list(SCENES))
+def test_an_ant_walks_every_scene_on_six_legs(name):
+    """The ant (six legs, a head in front, a gaster behind a waist) meets every walk figure, with half its
+    feet (three) or more down in 90 % of frames."""
+    _world, _spider, _records, fig = walk(SCENES[name], species="ant")
+    failures = check_issue_targets(fig)
+    assert fig["feet_half"] == 3 and not failures, "; ".join(failures)
+
+
+def test_the_ant_walks_an_alternating_tripod_and_twitches_its_antennae():
+    """L1 R2 L3 swing together and R1 L2 R3 together, never both sets at once; a pause moves the antennae
+    (the palp channels drive them)."""
+    _world, spider, records, _fig = walk(SCENES["plane"], frames=200, target=False, species="ant", wander_rate=0.0,
+                                         pause=PauseSettings(enabled=False))
+    names = spider.skeleton.legs.names
+    assert names == ("L1", "L2", "L3", "R1", "R2", "R3")
+    swing = ~np.array([r.contact for r in records])[24:]
+    a = [names.index(n) for n in ("L1", "R2", "L3")]
+    b = [names.index(n) for n in ("R1", "L2", "R3")]
+    both = swing[:, a].any(axis=1) & swing[:, b].any(axis=1)
+    assert both.mean() < 0.05, f"the two tripods swung together in {both.mean():.0%} of frames"
+    assert swing[:, a].any() and swing[:, b].any()
+    paused = walk(SCENES["plane"], frames=120, target=False, species="ant",
+                  pause=PauseSettings(enabled=True, rate_hz=2.0, min_s=0.5, max_s=0.8))[2]
+    palps = np.array([r.palps for r in paused])
+    assert np.ptp(palps) > 0.05, "the antennae never twitched"
+
+
 def test_the_harvestman_is_built_as_one():
     """Legs over twice as long as a huntsman's body-relative, knees well above a body carried more than its own
     length off the ground, legs far thinner (the body mesh)."""

@@ -308,3 +308,21 @@ def test_a_modal_bake_that_finds_a_rig_changed_when_it_ends_writes_nothing(addon
     earlier = first if later is second else second
     assert earlier.animation_data is None or earlier.animation_data.action is None, "one rig was baked"
     assert later.animation_data.action == mine
+
+
+def test_an_ant_and_a_spider_bake_together_on_one_floor(addon):
+    """Creatures with different legs on one surface are simulated apart (each its own batch) in one bake,
+    and each rig gets its own contact channels (three per side for the ant)."""
+    add_floor()
+    bpy.context.scene.cursor.location = (-0.4, 0.0, 0.0)
+    assert bpy.ops.arachnid.spider_add(span=0.2, species="ant") == {"FINISHED"}
+    ant = bpy.context.active_object
+    spider = add_spider(location=(0.4, 0.0, 0.0))
+    select_only(ant, spider)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=24) == {"FINISHED"}
+    assert [leg.name for leg in ant.arachnid.legs] == ["L1", "L2", "L3", "R1", "R2", "R3"]
+    assert "contact_R3" in ant and "contact_R4" not in ant and "contact_R4" in spider
+    bpy.context.scene.frame_set(24)
+    for rig in (ant, spider):
+        feet = [(rig.matrix_world @ rig.pose.bones[f"{leg.name}.tarsus"].tail).z for leg in rig.arachnid.legs]
+        assert min(feet) > -0.002 and sorted(feet)[len(feet) // 2 - 1] < 0.003, f"{rig.name}'s feet: {feet}"

@@ -92,7 +92,7 @@ def live_groups(scene, view_layer, rigs) -> list[list[tuple]]:
         except InputError as exc:
             errors[cache_id(rig)] = str(exc)
             continue
-        groups.setdefault(key.surface, []).append((rig, key))
+        groups.setdefault(session.batch_key(key), []).append((rig, key))
     return [sorted(members, key=lambda m: cache_id(m[0])) for members in groups.values()]
 
 

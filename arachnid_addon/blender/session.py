@@ -12,6 +12,7 @@ import numpy as np
 
 from ..sim.model import Spider, SpiderParams, SpiderState, start_state
 from ..sim.pose import PoseMapper
+from ..sim.skeleton import SPECIES
 from ..sim.world import World
 from . import scene_io
 from .scene_io import InputError
@@ -44,6 +45,12 @@ class SimKey:
     placement: tuple[float, ...]  # the rig's world matrix, row by row, rounded
     fps: float
     frame_start: int
+
+
+def batch_key(key: SimKey) -> tuple:
+    """Rigs with equal batch keys are simulated together (one IK batch; they keep their distance from each
+    other): the same surface and the same leg layout (a six-legged ant and a spider step apart)."""
+    return key.surface, len(SPECIES[key.params.species].leg_lengths), SPECIES[key.params.species].segment_names
 
 
 def _rounded(matrix) -> tuple[float, ...]:

@@ -60,9 +60,9 @@ def _simulations(context, rigs, start: int, end: int):
             continue  # a spider that cannot walk there is not part of the crowd
     fps = scene_io.scene_fps(scene)
     # Spiders on the same surface are simulated together (one IK batch for all their legs).
-    groups: dict[session.SurfaceKey, list] = {}
+    groups: dict[tuple, list] = {}
     for p in prepared:
-        groups.setdefault(p.key.surface, []).append(p)
+        groups.setdefault(session.batch_key(p.key), []).append(p)
     return [(group, Simulation(group[0].world, [p.spider for p in group], [p.start for p in group], fps))
             for group in groups.values()]
 

@@ -53,6 +53,8 @@ class BodyStyle:
         Segments around and rings (pole to pole) of the cephalothorax and abdomen shells.
     eye_sides, eye_rings : int
         Resolution of each eye sphere.
+    insect_shade : float
+        Darkness of an insect's cuticle (0 the lightest tan, 1 almost black).
     """
 
     leg_radii: tuple[tuple[float, float], ...] = (
@@ -69,9 +71,15 @@ class BodyStyle:
     body_rings: int = 16
     eye_sides: int = 12
     eye_rings: int = 6
+    insect_shade: float = 0.9
 
 
 BODY_STYLES: dict[str, BodyStyle] = {
+    # Ant: slender legs, thin elbowed antennae, stout mandibles.
+    "ant": BodyStyle(
+        leg_radii=((0.0105, 0.0095), (0.0080, 0.0070), (0.0080, 0.0062), (0.0060, 0.0050), (0.0045, 0.0020)),
+        palp_radii=((0.0045, 0.0040), (0.0040, 0.0028)), chelicera_radius=0.0090, chelicera_taper=0.45,
+        joint_bulge=0.1),
     # Harvestman: hair-thin legs (about a third of a huntsman's), with small knobbed joints.
     "harvestman": BodyStyle(
         leg_radii=((0.0060, 0.0052), (0.0046, 0.0040), (0.0042, 0.0038), (0.0036, 0.0030), (0.0026, 0.0012)),
@@ -180,12 +188,57 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
     style = style or BODY_STYLES.get(skeleton.species.name, BodyStyle())
     out = _Builder(tuple(b.name for b in skeleton.bones))
     bones = {b.name: b for b in skeleton.bones}
-    carapace = _add_cephalothorax(out, skeleton, style)
-    _add_eyes(out, carapace, skeleton, style)
-    _add_abdomen(out, skeleton, bones["abdomen"], style)
-    _add_mouthparts(out, skeleton, bones, style)
+    if skeleton.species.head_length > 0.0:
+        _add_insect_body(out, skeleton, bones, style)
+    else:
+        carapace = _add_cephalothorax(out, skeleton, style)
+        _add_eyes(out, carapace, skeleton, style)
+        _add_abdomen(out, skeleton, bones["abdomen"], style)
+        _add_mouthparts(out, skeleton, bones, style)
     _add_legs(out, skeleton, bones, style)
     return out.build()
+
+
+def _add_insect_body(out: _Builder, skeleton: Skeleton, bones: dict, style: BodyStyle) -> None:
+    """An insect (an ant): a narrow humped thorax, a head with compound eyes, mandibles and elbowed
+    antennae, a node-shaped waist and a round gaster; dark, glossy and faintly mottled."""
+    feature = _feature_size(skeleton)
+    a, b, c = skeleton.cephalothorax
+    h = skeleton.body_height
+
+    def add(shell, bone, base):
+        verts, loops, starts = shell.mesh(style.body_sides, style.body_rings)
+        out.add((verts, loops, starts), bone, MATERIAL_BODY, base + 0.08 * mottle(verts, feature))
+
+    add(Shell(np.array([0.0, 0.0, h]), a, b, 1.1 * c, 0.8 * c, front_blunt=0.2, rear_blunt=0.3, width_slope=0.15),
+        "thorax", style.insect_shade)
+    head = bones["head"]
+    hl = float(np.linalg.norm(head.tail - head.head))
+    centre = 0.5 * (head.head + head.tail)
+    add(Shell(centre, 0.55 * hl, 0.45 * hl, 0.38 * hl, 0.32 * hl, front_blunt=0.3, rear_blunt=0.5, width_slope=0.1),
+        "head", style.insect_shade)
+    for sign in (-1.0, 1.0):  # compound eyes on the head's sides
+        eye = centre + np.array([sign * 0.42 * hl, 0.12 * hl, 0.1 * hl])
+        out.add(sphere(eye, 0.13 * hl, style.eye_sides, style.eye_rings, np.array([sign, 0.0, 0.0])), "head",
+                MATERIAL_EYES, 1.0)
+    waist = skeleton.pedicel_y + 0.5 * (-a - skeleton.pedicel_y)
+    out.add(sphere(np.array([0.0, waist, h + 0.1 * c]), 0.45 * c, style.eye_sides, style.eye_rings,
+                   np.array([0.0, 0.0, 1.0])), "abdomen", MATERIAL_BODY, style.insect_shade)
+    gaster = bones["abdomen"]
+    a_ab, b_ab, c_ab = skeleton.abdomen
+    add(Shell(gaster.tail + np.array([0.0, a_ab, 0.0]), a_ab, b_ab, c_ab, 0.9 * c_ab, front_blunt=0.25,
+              rear_blunt=0.1, width_slope=-0.05), "abdomen", style.insect_shade)
+    S = skeleton.span
+    for side in ("L", "R"):
+        jaw = bones[f"chelicera.{side}"]
+        shell, _ = _tube(jaw.head, jaw.tail, jaw.z_axis, style.chelicera_radius * S,
+                         style.chelicera_taper * style.chelicera_radius * S, style, tip_inside=True)
+        out.add(shell, jaw.name, MATERIAL_BODY, style.insect_shade)
+        for name, (r0, r1), tip in ((f"palp.{side}", style.palp_radii[0], False),
+                                    (f"palp_tip.{side}", style.palp_radii[1], True)):
+            bone = bones[name]
+            shell, _ = _tube(bone.head, bone.tail, bone.z_axis, r0 * S, r1 * S, style, tip_inside=tip)
+            out.add(shell, name, MATERIAL_BODY, style.insect_shade)
 
 
 def _feature_size(skeleton: Skeleton) -> float:
@@ -279,17 +332,22 @@ def _add_mouthparts(out: _Builder, skeleton: Skeleton, bones: dict, style: BodyS
 
 
 def _add_legs(out: _Builder, skeleton: Skeleton, bones: dict, style: BodyStyle) -> None:
-    """Tapered spiny tubes, thicker on the longer legs, with dark bands before the knees and dark feet."""
+    """Tapered spiny tubes, thicker on the longer legs, with dark bands before the knees and dark feet (an
+    insect's: smooth and dark)."""
     reach = skeleton.reach
     thickness = np.sqrt(reach / reach.mean())
     feature = _feature_size(skeleton)
     segment_names = skeleton.segment_names
+    insect = skeleton.species.head_length > 0.0
     for leg, leg_name in enumerate(skeleton.legs.names):
         for seg, seg_name in enumerate(segment_names):
             bone = bones[f"{leg_name}.{seg_name}"]
             r0, r1 = (r * skeleton.span * thickness[leg] for r in style.leg_radii[seg])
             is_tip = seg == len(segment_names) - 1
             shell, t = _tube(bone.head, bone.tail, bone.z_axis, r0, r1, style, tip_inside=is_tip)
+            if insect:  # an insect's legs: as dark as its body, smooth and without spines
+                out.add(shell, bone.name, MATERIAL_BODY, style.insect_shade + 0.05 * mottle(shell[0], feature))
+                continue
             shade = 0.36 + 0.15 * mottle(shell[0], feature)
             if seg_name in ("femur", "tibia"):
                 shade = shade + 0.28 * np.exp(-((t - 0.78) / 0.08) ** 2)

@@ -225,7 +225,8 @@ class Spider:
         # early enough for the whole body to turn without touching the wall.
         t = self.tuning = params.tuning
         self.ball = max(t.ball_share * S, t.ball_height_ratio * self.h)
-        self.gait_settings = params.gait_settings or gait_mod.GaitSettings(pattern=params.gait)
+        self.gait_settings = params.gait_settings or gait_mod.GaitSettings(
+            pattern=params.gait, stride_share=self.skeleton.species.stride_share)
         self.step_height = t.step_height_share * S * params.step_height
         self.probe_radius = t.probe_share * S
         self.reach = self.skeleton.reach  # (L,) metres

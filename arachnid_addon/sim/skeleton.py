@@ -92,6 +92,10 @@ class Species:
     hip_half_range_deg, hinge_half_range_deg : the comfortable range either side of the comfort pose, per
         hip angle (yaw, pitch, roll) and per hinge (B - 1), degrees.
     hip_limits_deg, hinge_limits_deg : the hard limits (low, high) per hip angle and per hinge, degrees.
+    stride_share : the natural stride length (foot travel per cycle) at a walk, in S (see gait.GaitSettings).
+    head_length, waist_share : an insect's head in front of its thorax, and the waist (petiole) between
+        thorax and abdomen, as shares of the body length (0 for a spider: its head is its cephalothorax).
+    thorax_shape, abdomen_shape : (half-width, half-height) of thorax and abdomen, shares of their length.
     top_speed_spans : float
         The fastest cruising speed, in leg spans per second, at which the walk holds every figure on every
         test scene (faster settings are capped to it).
@@ -109,6 +113,11 @@ class Species:
     hinge_half_range_deg: tuple[float, ...] = (12.0, 12.0, 14.0, 14.0)
     hip_limits_deg: tuple[tuple[float, float], ...] = ((-55.0, 55.0), (-45.0, 70.0), (-20.0, 20.0))
     hinge_limits_deg: tuple[tuple[float, float], ...] = ((-35.0, 85.0), (-70.0, 35.0), (-105.0, 25.0), (-80.0, 35.0))
+    stride_share: float = 0.34
+    head_length: float = 0.0
+    waist_share: float = 0.0
+    thorax_shape: tuple[float, float] = (0.40, 0.22)
+    abdomen_shape: tuple[float, float] = (0.36, 0.30)
     top_speed_spans: float = 1.5
 
     def check(self) -> None:
@@ -135,6 +144,24 @@ SPECIES: dict[str, Species] = {
         segment_shares=(0.08, 0.28, 0.13, 0.26, 0.25),
         splay_deg=(28.0, 68.0, 118.0, 158.0),
         comfort_deg=(8.0, 32.0, -6.0, -76.0, -30.0),
+    ),
+    # An ant: six legs on a narrow thorax (front legs reaching forward, hind legs back), a head with
+    # mandibles and elbowed antennae in front, a round gaster behind a thin waist.
+    "ant": Species(
+        name="ant",
+        body_length=0.5,
+        cephalothorax_share=0.5,
+        leg_lengths=(0.40, 0.44, 0.52),
+        segment_names=("coxa", "trochanter", "femur", "tibia", "tarsus"),
+        segment_shares=(0.12, 0.05, 0.33, 0.28, 0.22),
+        splay_deg=(35.0, 90.0, 145.0),
+        comfort_deg=(0.0, 40.0, 0.0, -100.0, -20.0),
+        head_length=0.22,
+        waist_share=0.07,
+        thorax_shape=(0.2, 0.24),
+        abdomen_shape=(0.36, 0.28),
+        stride_share=0.24,
+        top_speed_spans=1.0,  # at 1.5 S/s its short legs put a joint into a cube's edge in 1.0-1.3 % of frames
     ),
     # A harvestman (Opiliones): a small round body carried high between eight very long, thin legs that
     # arch up from the hips, the second pair the longest.
@@ -240,6 +267,11 @@ class Skeleton:
             (b_ab, ab_center, cz), (-b_ab, ab_center, cz),
             (0.0, ab_center - 0.7 * a_ab, cz - 0.7 * c_ab),
         ]
+        head = self.species.head_length * self.species.body_length * self.span
+        if head > 0.0:  # an insect's head in front of the thorax: its front, top and underside
+            hz = cz + 0.1 * head
+            pts += [(0.0, a_ct + head, hz), (0.0, a_ct + 0.5 * head, hz + 0.35 * head),
+                    (0.0, a_ct + 0.5 * head, hz - 0.3 * head)]
         return np.array(pts)
 
 
@@ -344,11 +376,13 @@ def build_skeleton(span: float = 0.25, species: Species | str = "huntsman") -> S
     species.check()
     S = float(span)
     body = species.body_length * S
-    ct_len = body * species.cephalothorax_share
-    ab_len = body - ct_len
-    cephalothorax = (0.5 * ct_len, 0.40 * ct_len, 0.22 * ct_len)  # semi-axes along y, x, z
-    abdomen = (0.5 * ab_len, 0.36 * ab_len, 0.30 * ab_len)
-    pedicel_y = -0.5 * ct_len
+    head_len, waist = species.head_length * body, species.waist_share * body
+    ct_len = (body - head_len - waist) * species.cephalothorax_share
+    ab_len = body - head_len - waist - ct_len
+    (tw, th), (aw, ah) = species.thorax_shape, species.abdomen_shape
+    cephalothorax = (0.5 * ct_len, tw * ct_len, th * ct_len)  # semi-axes along y, x, z
+    abdomen = (0.5 * ab_len, aw * ab_len, ah * ab_len)
+    pedicel_y = -0.5 * ct_len - waist
 
     legs = leg_layout(len(species.leg_lengths))
     n_legs = legs.n_legs
@@ -414,9 +448,13 @@ def _rest_bones(skel: Skeleton) -> list[BoneSpec]:
         BoneSpec("thorax", "root", np.array([0.0, -a_ct, h]), np.array([0.0, a_ct, h]), up),
         BoneSpec("abdomen", "thorax", np.array([0.0, skel.pedicel_y, h]),
                  np.array([0.0, skel.pedicel_y - 2 * a_ab, h]), up),
-        BoneSpec("head", "thorax", np.array([0.0, 0.2 * a_ct, h + 0.3 * skel.cephalothorax[2]]),
-                 np.array([0.0, a_ct, h + 0.3 * skel.cephalothorax[2]]), up),
     ]
+    head_len = skel.species.head_length * skel.species.body_length * S
+    if head_len > 0.0:
+        bones += _insect_head_bones(a_ct, h, head_len, up)
+        return bones + _leg_bones(skel)
+    bones.append(BoneSpec("head", "thorax", np.array([0.0, 0.2 * a_ct, h + 0.3 * skel.cephalothorax[2]]),
+                          np.array([0.0, a_ct, h + 0.3 * skel.cephalothorax[2]]), up))
     fang = 0.25 * a_ct
     for side, sx in (("L", -1.0), ("R", 1.0)):
         base = np.array([sx * 0.3 * skel.cephalothorax[1], a_ct * 0.95, h - 0.2 * skel.cephalothorax[2]])
@@ -426,6 +464,30 @@ def _rest_bones(skel: Skeleton) -> list[BoneSpec]:
         tip = mid + np.array([sx * 0.1 * a_ct, 0.5 * a_ct, -0.45 * a_ct])
         bones.append(BoneSpec(f"palp.{side}", "head", pbase, mid, up))
         bones.append(BoneSpec(f"palp_tip.{side}", f"palp.{side}", mid, tip, up))
+    return bones + _leg_bones(skel)
+
+
+def _insect_head_bones(a_ct: float, h: float, head_len: float, up: np.ndarray) -> list[BoneSpec]:
+    """An insect's head in front of the thorax, its mandibles (the ``chelicera`` bones) and its elbowed
+    antennae (``palp``: the scape, ``palp_tip``: the funiculus), which the pause-and-twitch moves."""
+    bones = [BoneSpec("head", "thorax", np.array([0.0, a_ct, h + 0.1 * head_len]),
+                      np.array([0.0, a_ct + head_len, h + 0.1 * head_len]), up)]
+    front = a_ct + head_len
+    for side, sx in (("L", -1.0), ("R", 1.0)):
+        base = np.array([sx * 0.22 * head_len, front - 0.05 * head_len, h - 0.12 * head_len])
+        bones.append(BoneSpec(f"chelicera.{side}", "head", base,
+                              base + np.array([-sx * 0.18, 0.42, -0.08]) * head_len, up))
+        socket = np.array([sx * 0.2 * head_len, front - 0.25 * head_len, h + 0.28 * head_len])
+        elbow = socket + np.array([sx * 0.45, 0.55, 0.75]) * head_len
+        tip = elbow + np.array([sx * 0.3, 1.05, -0.55]) * head_len
+        bones.append(BoneSpec(f"palp.{side}", "head", socket, elbow, up))
+        bones.append(BoneSpec(f"palp_tip.{side}", f"palp.{side}", elbow, tip, up))
+    return bones
+
+
+def _leg_bones(skel: Skeleton) -> list[BoneSpec]:
+    """Every leg's bones in the rest pose, hip to foot."""
+    bones = []
     joints, frames = leg_fk(skel.hips, skel.mounts, skel.lengths, skel.rest_angles)
     for leg, name in enumerate(skel.legs.names):
         parent = "thorax"
