@@ -311,13 +311,19 @@ def test_a_modal_bake_that_finds_a_rig_changed_when_it_ends_writes_nothing(addon
 
 
 def test_an_ant_and_a_spider_bake_together_on_one_floor(addon):
-    """Creatures with different legs on one surface are simulated apart (each its own batch) in one bake,
-    and each rig gets its own contact channels (three per side for the ant)."""
+    """Creatures with different legs on one surface are simulated apart (each its own batch) in the preview
+    and in one bake, and each rig gets its own contact channels (three per side for the ant)."""
     add_floor()
     bpy.context.scene.cursor.location = (-0.4, 0.0, 0.0)
     assert bpy.ops.arachnid.spider_add(span=0.2, species="ant") == {"FINISHED"}
     ant = bpy.context.active_object
     spider = add_spider(location=(0.4, 0.0, 0.0))
+    scene = bpy.context.scene
+    scene.frame_set(1)
+    start = [np.array(r.pose.bones["root"].location) for r in (ant, spider)]
+    scene.frame_set(12)  # the live preview walks both, each in its own batch
+    for rig, before in zip((ant, spider), start, strict=True):
+        assert np.abs(np.array(rig.pose.bones["root"].location) - before).max() > 1e-3, f"{rig.name} did not walk"
     select_only(ant, spider)
     assert bpy.ops.arachnid.bake(frame_start=1, frame_end=24) == {"FINISHED"}
     assert [leg.name for leg in ant.arachnid.legs] == ["L1", "L2", "L3", "R1", "R2", "R3"]
