@@ -271,7 +271,8 @@ def make_spec(seed: int, index: int) -> dict:
     }
     return {
         "seed": seed, "index": index, "kind": kind, "span": span, "size": size, "extreme": extreme,
-        "species": rng.choice(("huntsman", "wolf")), "objects": objects, "offset": offset, "surface": surface,
+        "species": rng.choice(("huntsman", "wolf", "harvestman", "ant")), "objects": objects, "offset": offset,
+        "surface": surface,
         "placement": placement, "placement_anchor": _anchor(rng), "placement_offset": rng.random(),
         "placement_far": _loguniform(rng, 5.0, 1e4), "orient": orient, "yaw": rng.uniform(-math.pi, math.pi),
         "tilt": [rng.uniform(-math.pi, math.pi) for _ in range(3)], "rig_scale": rig_scale,
@@ -684,7 +685,8 @@ def build_scene(spec: dict) -> dict:
     if spec["second_spider"] != "none" or spec["target"]["mode"] == "other_spider":
         t_found = _anchor_point(tris, spec["target"]["anchor"])
         scene.cursor.location = Vector(t_found[0]) + Vector(t_found[1]) * 0.02 * span if t_found else loc
-        bpy.ops.arachnid.spider_add(span=span * 0.8, species="wolf" if spec["species"] == "huntsman" else "huntsman")
+        # Another creature: a spider beside an ant walks in a batch of its own
+        bpy.ops.arachnid.spider_add(span=span * 0.8, species="ant" if spec["species"] != "ant" else "huntsman")
         other = bpy.context.active_object
         other.arachnid.seed = (spec["settings"].get("seed", 0) + 1) % (2**31 - 1)
         if surface_coll is not None:
