@@ -94,6 +94,32 @@ def test_the_ant_walks_an_alternating_tripod_and_twitches_its_antennae():
     assert np.ptp(palps) > 0.05, "the antennae never twitched"
 
 
+@pytest.mark.parametrize(("pairs", "shares", "comfort"), [
+    (5, (0.2, 0.45, 0.35), (0.0, 20.0, -110.0)),  # ten legs of three bones
+    (2, (0.06, 0.2, 0.1, 0.25, 0.2, 0.19), (10.0, 30.0, -5.0, -45.0, -30.0, -20.0)),  # four legs of six bones
+    (5, (0.45, 0.55), (30.0, -100.0)),  # ten legs of two bones (a crab's walking legs)
+])
+def test_two_to_five_pairs_of_legs_of_two_to_six_bones_walk(pairs, shares, comfort):
+    """The creature is data: legs in 2 to 5 pairs, 2 to 6 bones each, walk the plane and the terrain with
+    every walk figure met (half the feet down, planted, nothing inside)."""
+    import dataclasses
+
+    from arachnid_addon.sim.skeleton import SPECIES
+
+    bones = len(shares)
+    creature = dataclasses.replace(
+        SPECIES["huntsman"], name=f"made_up_{pairs}x{bones}", leg_lengths=(0.6,) * pairs,
+        splay_deg=tuple(np.linspace(35.0, 145.0, pairs)), segment_shares=shares,
+        segment_names=tuple(f"bone{k}" for k in range(bones)), comfort_deg=comfort,
+        hinge_half_range_deg=(12.0,) * (bones - 1), hinge_limits_deg=((-105.0, 85.0),) * (bones - 1))
+    for name in ("plane", "noise_terrain"):
+        _world, spider, _records, fig = walk(SCENES[name], frames=144, target=False, species=creature,
+                                             pause=PauseSettings(enabled=False))
+        assert spider.skeleton.n_legs == 2 * pairs and spider.skeleton.lengths.shape[1] == bones
+        failures = check_issue_targets(fig)
+        assert not failures, f"{name}: " + "; ".join(failures)
+
+
 def test_the_harvestman_is_built_as_one():
     """Legs over twice as long as a huntsman's body-relative, knees well above a body carried more than its own
     length off the ground, legs far thinner (the body mesh)."""
