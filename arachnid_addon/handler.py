@@ -29,7 +29,7 @@ def arachnid_frame_change_post(scene, depsgraph=None):
         if not (isinstance(obj, bpy.types.Object) and scene_io.is_surface_source(obj)
                 and (update.is_updated_geometry or update.is_updated_transform)) or session.moves_by_itself(obj):
             continue
-        if _last_update.get(obj.name) == _frame_changes[0] - 1:
+        if _last_update.get(obj.name) == _frame_changes[0] - 1 and _can_follow_others(obj):
             session.SELF_UPDATING.add(obj.name)
         else:
             changed = True
@@ -40,13 +40,18 @@ def arachnid_frame_change_post(scene, depsgraph=None):
             preview.pose_spiders(scene)
 
 
+def _can_follow_others(obj) -> bool:
+    """Whether ``obj`` could change through something else moving (modifiers, constraints, a parent); a plain
+    mesh updated on every frame is being edited (by a script) and is renewed each time."""
+    return bool(len(obj.modifiers) or len(obj.constraints) or obj.parent is not None)
+
+
 _frame_changes = [0]  # frame-change-post calls so far
 _last_update: dict[str, int] = {}  # object name -> the frame change that last updated it (see above)
 
 
 @persistent
 def arachnid_depsgraph_update(scene, depsgraph):
-    session.EDIT_REVISION[0] += 1
     _last_update.clear()  # the user edited something: the next frame change's updates may be that edit
     preview.unique_uids(scene)  # a rig duplicated with Shift+D copied its rig_uid
     for update in depsgraph.updates:

@@ -200,15 +200,36 @@ def test_a_floor_deformed_through_a_dependency_is_not_rebuilt_every_frame(addon)
     floor = bpy.context.active_object
     displace = floor.modifiers.new("Wobble", "DISPLACE")
     displace.texture = bpy.data.textures.new("Clouds", "CLOUDS")
-    displace.texture_coords, displace.texture_coords_object, displace.strength = "OBJECT", mover, 0.0
-    add_spider(location=(0.0, 0.0, 0.0), pause=False)
+    displace.texture_coords, displace.texture_coords_object, displace.strength = "OBJECT", mover, 0.1
+    rig = add_spider(location=(0.0, 0.0, 0.05), pause=False)
     session = sys.modules[addon + ".arachnid_addon.blender.session"]
     scene = bpy.context.scene
-    scene.frame_set(1)
+    scene.frame_start, scene.frame_end = 1, 60
+    scene.frame_set(30)  # the preview is first asked for at frame 30: it must read the floor of frame 1
     before = session.GEOMETRY_REVISION[0]
     for frame in range(2, 40):
         scene.frame_set(frame)
     assert session.GEOMETRY_REVISION[0] - before <= 2, "the preview's surface was renewed on every frame"
+    preview = pose_snapshot(rig)  # the floor as it is at frame 1, as the bake reads it
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=39) == {"FINISHED"}
+    scene.frame_set(39)
+    np.testing.assert_allclose(pose_snapshot(rig), preview, atol=2e-5, err_msg="the preview read another floor")
+
+
+def test_a_mesh_a_script_edits_before_every_frame_is_followed(addon):
+    """A plain floor raised by a script before each frame change is an edit each time (not a surface that
+    changes by itself): the preview walks on the floor as it is now."""
+    bpy.ops.mesh.primitive_plane_add(size=3.0)
+    floor = bpy.context.active_object
+    rig = add_spider(location=(0.0, 0.0, 0.0), pause=False)
+    scene = bpy.context.scene
+    scene.frame_set(1)
+    for frame in range(2, 7):
+        for v in floor.data.vertices:
+            v.co.z += 0.05
+        scene.frame_set(frame)
+    assert rig.pose.bones["root"].location.z > 0.24, "the preview stopped following the edited floor"
 
 
 def test_rendering_an_animation_does_not_jump_frames(addon, tmp_path):

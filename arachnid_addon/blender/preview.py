@@ -96,9 +96,12 @@ def live_groups(scene, view_layer, rigs) -> list[list[tuple]]:
     return [sorted(members, key=lambda m: cache_id(m[0])) for members in groups.values()]
 
 
-def _group(scene, view_layer, depsgraph, members) -> tuple:
-    """The cache entry (keys, PreviewGroup or None, ids of the rigs in it) of a group of (rig, key), built or
-    rebuilt when some member's key changed. Reads the scene: called at the start frame.
+def _group(scene, view_layer, depsgraph, members, provisional: bool = False) -> tuple:
+    """The cache entry (keys, PreviewGroup or None, ids of the rigs in it, provisional) of a group of
+    (rig, key), built or rebuilt when some member's key changed. Reads the scene: called at the start frame.
+
+    ``provisional``: the scene could not be read at the start frame (a render is running and what the walk
+    reads moves over time): an entry built now is rebuilt at the next frame change outside the render.
 
     ``depsgraph`` may be None (the frame-change handler gets none): it is then fetched only if the
     cache must be rebuilt. Rigs that cannot be prepared are left out (their problem is in ``errors``; the
@@ -107,7 +110,7 @@ def _group(scene, view_layer, depsgraph, members) -> tuple:
     gid = tuple(cache_id(rig) for rig, _key in members)
     keys_now = tuple(key for _rig, key in members)
     cached = _groups.get(gid)
-    if cached is None or cached[0] != keys_now:
+    if cached is None or cached[0] != keys_now or (cached[3] and not provisional):
         if depsgraph is None:  # evaluating it costs a scene update: only when the meshes must be read
             depsgraph = bpy.context.evaluated_depsgraph_get()
         prepared, kept = [], []
@@ -117,14 +120,14 @@ def _group(scene, view_layer, depsgraph, members) -> tuple:
                 kept.append(cache_id(rig))
             except InputError as exc:
                 errors[cache_id(rig)] = str(exc)
-        cached = (keys_now, PreviewGroup(prepared) if prepared else None, tuple(kept))
+        cached = (keys_now, PreviewGroup(prepared) if prepared else None, tuple(kept), provisional)
         _groups[gid] = cached
     return cached
 
 
 def _records(scene, members, cached) -> list[tuple]:
     """[(rig, prepared, record)] at the current frame for a group's cache entry (see :func:`_group`)."""
-    _keys, group, kept = cached
+    _keys, group, kept, _provisional = cached
     if group is None:
         return []
     rigs = {cache_id(rig): rig for rig, _key in members}
@@ -133,6 +136,7 @@ def _records(scene, members, cached) -> list[tuple]:
 
 
 def clear_caches() -> None:
+    rendering[0] = False
     _groups.clear()
     errors.clear()
     session.clear_worlds()
@@ -165,12 +169,13 @@ def pose_spiders(scene, depsgraph=None) -> None:
         view_layer = bpy.context.view_layer if bpy.context.view_layer is not None else scene.view_layers[0]
         # Read the scene as the bake does, at the start frame; jump there only when something the walk
         # reads moves over time (and never while rendering).
-        jump = not rendering[0] and not bpy.app.is_job_running("RENDER") and any(
-            session.time_dependent(scene, view_layer, rig) for rig in rigs)
+        moving = any(session.time_dependent(scene, view_layer, rig) for rig in rigs)
+        in_render = rendering[0] or bpy.app.is_job_running("RENDER")
+        jump = moving and not in_render
         with scene_io.at_frame(scene, scene.frame_start, evaluate=True) if jump else contextlib.nullcontext():
             if jump:
                 depsgraph = None  # the frame changed under it
-            groups = [(members, _group(scene, view_layer, depsgraph, members))
+            groups = [(members, _group(scene, view_layer, depsgraph, members, provisional=moving and in_render))
                       for members in live_groups(scene, view_layer, rigs)]
         live = {tuple(cache_id(rig) for rig, _key in members) for members, _cached in groups}
         for gid in [g for g in _groups if g not in live]:

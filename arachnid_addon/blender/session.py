@@ -19,10 +19,6 @@ from .scene_io import InputError
 
 #: Bumped whenever a surface object changes geometry or moves (see the handlers in ``handler``).
 GEOMETRY_REVISION = [0]
-#: Bumped on every depsgraph update (anything edited: objects added, hidden, parented, settings changed).
-EDIT_REVISION = [0]
-_surfaces: dict[tuple, tuple] = {}  # see _surface
-_MAX_SURFACES = 32
 _worlds: dict[tuple, World] = {}
 _MAX_WORLDS = 4
 
@@ -65,23 +61,6 @@ def surface_key(objects, frame: int) -> SurfaceKey:
                       frame if moving else None)
 
 
-def _surface(scene, view_layer, rig) -> tuple[list, bool, tuple]:
-    """``rig``'s surface objects, whether any moves or deforms by itself, and their fingerprint (names and
-    rounded world matrices): computed once per edit (the preview asks every frame; a scene of thousands of
-    objects made that most of a frame's time) and reused while nothing is edited."""
-    coll = rig.arachnid.surface
-    memo = (scene.name, view_layer.name, coll.name if coll is not None else None, len(scene.objects),
-            EDIT_REVISION[0], GEOMETRY_REVISION[0])
-    found = _surfaces.get(memo)
-    if found is None:
-        objects = scene_io.surface_objects(scene, view_layer, rig)
-        moving = any(moves_by_itself(o) for o in objects)
-        if len(_surfaces) >= _MAX_SURFACES:
-            _surfaces.clear()
-        found = _surfaces[memo] = (objects, moving, tuple((o.name, _rounded(o.matrix_world)) for o in objects))
-    return found
-
-
 def world_for(depsgraph, objects, frame: int) -> tuple[World, SurfaceKey]:
     """The simulation world of these surface objects as they are at ``frame`` (the scene is evaluated
     there), rebuilt only when their geometry changed."""
@@ -101,7 +80,6 @@ def world_for(depsgraph, objects, frame: int) -> tuple[World, SurfaceKey]:
 
 def clear_worlds() -> None:
     _worlds.clear()
-    _surfaces.clear()
     SELF_UPDATING.clear()
 
 
@@ -148,9 +126,10 @@ def time_dependent(scene, view_layer, rig) -> bool:
                 return True
             obj = obj.parent
     try:
-        return _surface(scene, view_layer, rig)[1]
+        objects = scene_io.surface_objects(scene, view_layer, rig)
     except InputError:
         return False
+    return any(moves_by_itself(o) for o in objects)
 
 
 @dataclass
@@ -178,10 +157,16 @@ def prepare_key(scene, view_layer, rig, frames: tuple[int, int] | None = None) -
 
 def _key_and_surface(scene, view_layer, rig, frames=None) -> tuple[SimKey, list]:
     params = scene_io.spider_params(rig, scene, frames)
-    objects, moving, fingerprint = _surface(scene, view_layer, rig)
-    surface = SurfaceKey(GEOMETRY_REVISION[0], fingerprint, scene.frame_current if moving else None)
-    key = SimKey(surface, params, _rounded(rig.matrix_world), scene_io.scene_fps(scene), scene.frame_start)
+    objects = scene_io.surface_objects(scene, view_layer, rig)
+    key = SimKey(surface_key(objects, _start_frame(scene, frames)), params, _rounded(rig.matrix_world),
+                 scene_io.scene_fps(scene), scene.frame_start)
     return key, objects
+
+
+def _start_frame(scene, frames) -> int:
+    """The frame a walk over ``frames`` (first, last; default the scene's range) starts at: it reads the
+    scene there."""
+    return frames[0] if frames is not None else scene.frame_start
 
 
 def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = None) -> Prepared:
@@ -189,7 +174,7 @@ def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = 
     (first, last; default the scene's range); raises InputError on bad input."""
     key, objects = _key_and_surface(scene, view_layer, rig, frames)
     params = key.params
-    world, _skey = world_for(depsgraph, objects, scene.frame_current)
+    world, _skey = world_for(depsgraph, objects, _start_frame(scene, frames))
     origin, forward, up = scene_io.rig_start(rig)
     near = world.surface.nearest(origin)
     limit = 2.0 * params.span

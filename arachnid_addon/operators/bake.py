@@ -47,12 +47,12 @@ def _simulations(context, rigs, start: int, end: int):
     prepared = [session.prepare(scene, view_layer, depsgraph, rig, (start, end)) for rig in rigs]
     # Spiders the live preview walks on the same surfaces take part too (not written): spiders keep their
     # distance from each other, so the bake must see the same crowd as the preview did.
-    surfaces = {p.key.surface for p in prepared}
+    batches = {session.batch_key(p.key) for p in prepared}
     for other in scene.objects:
         if other in rigs or not scene_io.is_spider(other) or not other.arachnid.preview or keys.is_baked(other):
             continue
         try:
-            if session.prepare_key(scene, view_layer, other).surface in surfaces:
+            if session.batch_key(session.prepare_key(scene, view_layer, other, (start, end))) in batches:
                 ghost = session.prepare(scene, view_layer, depsgraph, other, (start, end))
                 ghost.write = False
                 prepared.append(ghost)
@@ -98,27 +98,25 @@ def _write(context, start: int, sims) -> int:
 
 def _object_keyed(scene, sims) -> list[str]:
     """A note per baked rig whose own object transform is keyed (it moves, and the walk with it)."""
-    notes = []
-    for group, _sim in sims:
-        for p in group:
-            rig = scene.objects.get(p.rig_name)
-            if p.write and rig is not None and scene_io.transform_fcurves(rig):
-                notes.append(f"{rig.name}'s own location, rotation or scale is keyed: the walk moves with it and "
-                             "its feet slide; remove those keys for a walk planted on the surface")
-    return notes
+    return [f"{rig.name}'s own location, rotation or scale is keyed: the walk moves with it and its feet slide; "
+            "remove those keys for a walk planted on the surface"
+            for rig in _baked_rigs(scene, sims) if scene_io.transform_fcurves(rig)]
+
+
+def _baked_rigs(scene, sims) -> list:
+    """The rigs a bake wrote, found by their datablock (renamed meanwhile or not)."""
+    objects = {obj.session_uid: obj for obj in scene.objects}
+    return [objects[p.rig_id] for group, _sim in sims for p in group if p.write and p.rig_id in objects]
 
 
 def _capped_speeds(scene, sims) -> list[str]:
     """A note per baked rig whose Speed was above its species' top speed (and was walked at the top speed)."""
     notes = []
-    for group, _sim in sims:
-        for p in group:
-            rig = scene.objects.get(p.rig_name)
-            if p.write and rig is not None:
-                speed, top, capped = scene_io.speed_limit(rig)
-                if capped:
-                    notes.append(f"{rig.name}'s speed {rig.arachnid.speed:.3g} m/s was capped at {top:.3g} m/s, "
-                                 f"the top speed of a {rig.arachnid.species} of its size")
+    for rig in _baked_rigs(scene, sims):
+        _speed, top, capped = scene_io.speed_limit(rig)
+        if capped:
+            notes.append(f"{rig.name}'s speed {rig.arachnid.speed:.3g} m/s was capped at {top:.3g} m/s, "
+                         f"the top speed of a {rig.arachnid.species} of its size")
     return notes
 
 
