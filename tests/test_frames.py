@@ -234,7 +234,7 @@ def test_a_mesh_a_script_edits_before_every_frame_is_followed(addon):
 
 def test_rendering_an_animation_does_not_jump_frames(addon, tmp_path):
     """While a render runs, the preview reads the scene where it is (no jumps to the start frame that other
-    handlers would see)."""
+    handlers would see) and uses the walk it has cached (no rebuild on every rendered frame)."""
     _floor_keyed()  # a time-dependent surface: outside renders the preview jumps to the start frame to read it
     add_spider(location=(0.0, 0.0, 0.0), pause=False)
     scene = bpy.context.scene
@@ -251,11 +251,22 @@ def test_rendering_an_animation_does_not_jump_frames(addon, tmp_path):
     def spy(scene, _depsgraph=None):
         seen.append(scene.frame_current)
 
+    session = sys.modules[addon + ".arachnid_addon.blender.session"]
+    scene.frame_set(1)  # the preview builds its cache, reading the floor at the start frame
+    prepared, prepare = [], session.prepare
+
+    def counting(*args, **kwargs):
+        prepared.append(args[-1] if args else None)
+        return prepare(*args, **kwargs)
+
+    session.prepare = counting
     bpy.app.handlers.frame_change_pre.append(spy)
     try:
         bpy.ops.render.render(animation=True)
     finally:
         bpy.app.handlers.frame_change_pre.remove(spy)
+        session.prepare = prepare
+    assert not prepared, f"the render rebuilt the preview {len(prepared)} times (re-simulating from the start)"
     # The render visits 1, 2, 3 (then Blender puts the scene back at its frame); before, each rendered frame
     # was preceded by a jump to frame 1: 1, 1, 2, 1, 2, 3, ...
     assert seen[:3] == [1, 2, 3], f"frames seen during the render: {seen}"
