@@ -230,13 +230,14 @@ def test_a_target_on_another_floor_is_refused_as_unreachable(addon, capfd):
 
 # -- 4. Spiders of two sizes -----------------------------------------------------------------------------------
 
-def _spider_of_span(span, location, **settings):
-    bpy.context.scene.cursor.location = location
-    assert bpy.ops.arachnid.spider_add(span=span) == {"FINISHED"}
-    rig = bpy.context.active_object
-    for key, value in settings.items():
-        setattr(rig.arachnid, key, value)
-    return rig
+def _bake_and_compare(rigs, poses, frame_end):
+    """Bake ``rigs`` over 1..``frame_end`` and check every previewed pose {frame: [snapshot per rig]}."""
+    select_only(*rigs)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=frame_end) == {"FINISHED"}
+    for frame, snaps in poses.items():
+        bpy.context.scene.frame_set(frame)
+        for rig, snap in zip(rigs, snaps, strict=True):
+            np.testing.assert_allclose(pose_snapshot(rig), snap, atol=2e-5, err_msg=f"{rig.name}, frame {frame}")
 
 
 def _preview_poses(rigs, frames):
@@ -251,19 +252,14 @@ def test_a_small_and_a_large_spider_bake_together_each_at_its_size(addon):
     from evaluation.readback import read_walk
 
     _floor(size=8.0)
-    small = _spider_of_span(0.1, (-0.8, 0.0, 0.0), pause=False, seed=1)
-    large = _spider_of_span(0.5, (0.8, 0.0, 0.0), pause=False, seed=2)
+    small = add_spider((-0.8, 0.0, 0.0), span=0.1, pause=False, seed=1)
+    large = add_spider((0.8, 0.0, 0.0), span=0.5, pause=False, seed=2)
     rigs = (small, large)
     frames = (1, 24, 48, 12)
     preview = _preview_poses(rigs, frames)
     for k, rig in enumerate(rigs):
         assert np.abs(preview[48][k] - preview[1][k]).max() > 1e-3, f"{rig.name} did not walk in the preview"
-    select_only(*rigs)
-    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=48) == {"FINISHED"}
-    for frame, snaps in preview.items():
-        bpy.context.scene.frame_set(frame)
-        for rig, snap in zip(rigs, snaps, strict=True):
-            np.testing.assert_allclose(pose_snapshot(rig), snap, atol=2e-5, err_msg=f"{rig.name}, frame {frame}")
+    _bake_and_compare(rigs, preview, 48)
     walks = [read_walk(bpy.context.scene, rig, range(1, 49)) for rig in rigs]
     heights, reaches = [], []
     for rig, walk in zip(rigs, walks, strict=True):
@@ -309,12 +305,7 @@ def test_spiders_on_two_surfaces_preview_each_on_its_own_floor_as_baked(addon):
         assert feet[..., 2].min() > where[2] - 0.005, f"{rig.name}'s feet are below its floor"
         assert np.median(feet[..., 2]) == pytest.approx(where[2], abs=0.003), f"{rig.name} is not on its floor"
         assert np.abs(centre[:, 2] - where[2] - 0.1 * SPAN).max() < 0.01, f"{rig.name}'s body is not on its floor"
-    select_only(*rigs)
-    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=60) == {"FINISHED"}
-    for frame, snaps in poses.items():
-        bpy.context.scene.frame_set(frame)
-        for rig, snap in zip(rigs, snaps, strict=True):
-            np.testing.assert_allclose(pose_snapshot(rig), snap, atol=2e-5, err_msg=f"{rig.name}, frame {frame}")
+    _bake_and_compare(rigs, poses, 60)
 
 
 # -- 6. The panel ----------------------------------------------------------------------------------------------

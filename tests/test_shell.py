@@ -34,9 +34,9 @@ def add_room(size=0.8, box=0.2):
     return coll, room, cube
 
 
-def add_spider(location=(0.0, -0.2, 0.0), **settings):
+def add_spider(location=(0.0, -0.2, 0.0), span=SPAN, **settings):
     bpy.context.scene.cursor.location = location
-    assert bpy.ops.arachnid.spider_add(span=SPAN) == {"FINISHED"}
+    assert bpy.ops.arachnid.spider_add(span=span) == {"FINISHED"}
     rig = bpy.context.active_object
     for key, value in settings.items():
         setattr(rig.arachnid, key, value)
