@@ -28,7 +28,8 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 
-__all__ = ["EXPECTED", "spider8", "insect6", "spider8_fbx", "crab10", "BUILDERS", "foot_tips", "leg_span"]
+__all__ = ["EXPECTED", "spider8", "insect6", "spider8_fbx", "crab10", "biped", "BUILDERS", "foot_tips", "leg_span",
+           "foot_vertices", "skin_errors"]
 
 
 @dataclass
@@ -298,14 +299,15 @@ def _skin_material(name: str, colour) -> bpy.types.Material:
 
 def _build(name: str, design: list[BoneDesign], span_m: float, location, facing: np.ndarray,
            data: Matrix | None = None, rotation=(0.0, 0.0, 0.0), scale: float = 1.0,
-           colour=(0.1, 0.06, 0.03), modes: dict[str, str] | None = None) -> tuple[bpy.types.Object, bpy.types.Object]:
+           colour=(0.1, 0.06, 0.03), modes: dict[str, str] | None = None,
+           size: float | None = None) -> tuple[bpy.types.Object, bpy.types.Object]:
     """Make the armature and its skin from a canonical ``design``.
 
     Points go design -> scaled to ``span_m`` -> turned by ``facing`` (3x3) -> ``data`` (4x4, the armature
     data's own units and axes, e.g. an FBX import's) -> the object's ``rotation`` (Euler XYZ) and uniform
-    ``scale`` at ``location``.
+    ``scale`` at ``location``. ``size`` (metres per design unit) replaces the scaling to ``span_m``.
     """
-    s = span_m / leg_span(foot_tips(design))
+    s = size if size is not None else span_m / leg_span(foot_tips(design))
     m = np.eye(4)
     m[:3, :3] = facing * s
     if data is not None:
@@ -413,5 +415,86 @@ def crab10(name: str = "Crab10", span_m: float = 0.3, location=(0.0, 0.0, 0.0)):
     return _build(name, _crab_design(), span_m, location, CRAB_FACING, colour=(0.55, 0.16, 0.05))
 
 
+def _biped_design() -> list[BoneDesign]:
+    """A person 1.7 design units tall facing +Y (canonical): two legs to the ground, two arms hanging."""
+    up = _v(0, 0, 1)
+    bones = [
+        BoneDesign("hips", _v(0, 0, 0.95), _v(0, 0, 1.1), z_axis=_v(0, 1, 0),
+                   blobs=((_v(0, 0, 1.0), _v(0.17, 0.11, 0.12)),)),
+        BoneDesign("spine", _v(0, 0, 1.1), _v(0, 0, 1.45), parent="hips", connect=True, z_axis=_v(0, 1, 0),
+                   blobs=((_v(0, 0, 1.3), _v(0.19, 0.12, 0.2)),)),
+        BoneDesign("head", _v(0, 0, 1.5), _v(0, 0, 1.7), parent="spine", z_axis=_v(0, 1, 0),
+                   blobs=((_v(0, 0.01, 1.6), _v(0.09, 0.1, 0.11)),)),
+    ]
+    for side_name, side in (("L", -1), ("R", 1)):
+        x = side * 0.1
+        leg = (("thigh", _v(x, 0, 0.95), _v(x, 0.03, 0.52)), ("shin", _v(x, 0.03, 0.52), _v(x, -0.02, 0.1)),
+               ("foot", _v(x, -0.02, 0.1), _v(x, 0.16, 0.0)))
+        arm = (("upper_arm", _v(3 * x, 0, 1.42), _v(3.4 * x, -0.02, 1.12)),
+               ("forearm", _v(3.4 * x, -0.02, 1.12), _v(3.5 * x, 0.06, 0.86)))
+        for chain, first_parent in ((leg, "hips"), (arm, "spine")):
+            for i, (seg, head, tail) in enumerate(chain):
+                bones.append(BoneDesign(f"{seg}.{side_name}", head, tail,
+                                        parent=first_parent if i == 0 else f"{chain[i - 1][0]}.{side_name}",
+                                        connect=i > 0, z_axis=up if seg == "foot" else _v(0, 1, 0),
+                                        radius=0.06 if seg in ("thigh", "upper_arm") else 0.045))
+    return bones
+
+
+def biped(name: str = "Biped", height_m: float = 1.7, location=(0.0, 0.0, 0.0)):
+    """A person facing +Y (a rig with one pair of legs and a pair of arms): ``hips`` > ``spine`` > ``head``,
+    ``thigh/shin/foot.<L|R>`` to the ground, ``upper_arm/forearm.<L|R>`` hanging. Not a walker."""
+    return _build(name, _biped_design(), 0.0, location, np.eye(3), size=height_m / 1.7, colour=(0.6, 0.45, 0.35))
+
+
 #: The builders by name (the keys of :data:`EXPECTED`).
 BUILDERS = {"spider8": spider8, "insect6": insect6, "spider8_fbx": spider8_fbx, "crab10": crab10}
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Reading the skin back (needs no add-on)
+
+
+def foot_vertices(rig: bpy.types.Object, skin: bpy.types.Object, bones) -> dict[str, int]:
+    """Per bone, the vertex of its vertex group nearest its rest tail: the foot tip for a leg's last bone."""
+    to_mesh = skin.matrix_world.inverted() @ rig.matrix_world
+    out = {}
+    for name in bones:
+        group = skin.vertex_groups[name].index
+        tail = to_mesh @ rig.data.bones[name].tail_local
+        members = [v for v in skin.data.vertices if any(g.group == group and g.weight > 0 for g in v.groups)]
+        out[name] = min(members, key=lambda v: (v.co - tail).length).index
+    return out
+
+
+def skin_errors(rig: bpy.types.Object, skin: bpy.types.Object, feet: dict[str, int],
+                depsgraph=None) -> tuple[float, float]:
+    """At the current frame, in metres (world): the largest distance from a foot-tip vertex of the deformed
+    skin to its bone's posed tail, and the largest distance from any vertex of those bones' groups to where the
+    bone carries it rigidly from its rest place."""
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    ev = skin.evaluated_get(depsgraph)
+    mesh = ev.to_mesh()
+    try:
+        mw = np.array(ev.matrix_world)
+        co = np.empty(3 * len(mesh.vertices))
+        mesh.vertices.foreach_get("co", co)
+        world = co.reshape(-1, 3) @ mw[:3, :3].T + mw[:3, 3]
+    finally:
+        ev.to_mesh_clear()
+    rest = np.empty(3 * len(skin.data.vertices))
+    skin.data.vertices.foreach_get("co", rest)
+    rest = rest.reshape(-1, 3)
+    rig_world = np.array(rig.matrix_world)
+    skin_in_rig = np.linalg.inv(rig_world) @ np.array(skin.matrix_world)
+    tip_error = group_error = 0.0
+    for name, index in feet.items():
+        pb = rig.pose.bones[name]
+        tail = rig_world @ np.append(np.array(pb.tail), 1.0)
+        tip_error = max(tip_error, float(np.linalg.norm(world[index] - tail[:3])))
+        group = skin.vertex_groups[name].index
+        members = [v.index for v in skin.data.vertices if any(g.group == group for g in v.groups)]
+        carry = rig_world @ np.array(pb.matrix) @ np.linalg.inv(np.array(rig.data.bones[name].matrix_local))
+        carried = (np.c_[rest[members], np.ones(len(members))] @ (carry @ skin_in_rig).T)[:, :3]
+        group_error = max(group_error, float(np.linalg.norm(world[members] - carried, axis=1).max()))
+    return tip_error, group_error
