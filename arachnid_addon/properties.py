@@ -1,5 +1,7 @@
 """The spider's settings, ``rig.arachnid``: a PropertyGroup on the armature object."""
 
+import math
+
 import bpy
 from bpy.props import (
     BoolProperty,
@@ -25,11 +27,30 @@ INTERP_ITEMS = (
 SPECIES_ITEMS = tuple((key, key.title(), f"Proportions of a {key} spider") for key in SPECIES)
 
 
+FORWARD_ITEMS = (
+    ("NEG_Y", "-Y", "The creature faces the armature's -Y (Blender's usual front)"),
+    ("POS_Y", "+Y", "The creature faces the armature's +Y (many imports)"),
+    ("POS_X", "+X", "The creature faces the armature's +X"),
+    ("NEG_X", "-X", "The creature faces the armature's -X"),
+    ("POS_Z", "+Z", "The creature faces the armature's +Z (a Y-up import)"),
+    ("NEG_Z", "-Z", "The creature faces the armature's -Z (a Y-up import)"),
+)
+
+
 class ArachnidLeg(bpy.types.PropertyGroup):
-    """One leg of a walker rig: its name (``L1`` ...) and the first and last bones of its chain."""
+    """One leg of a walker rig: its name (``L1`` ...), the first and last bones of its chain and, on an
+    adopted rig, how far its joints may move from the rig's rest pose."""
 
     root_bone: StringProperty(name="Root Bone", description="First bone of the leg (at the hip)")
     tip_bone: StringProperty(name="Tip Bone", description="Last bone of the leg; its tail is the foot tip")
+    hip_range: FloatProperty(name="Hip Range", default=math.radians(50.0), min=0.0, max=math.pi, subtype="ANGLE",
+                             description="How far the hip may swing (yaw and pitch) either way from the rest pose")
+    knee_range: FloatProperty(name="Knee Range", default=math.radians(60.0), min=0.0, max=math.pi,
+                              subtype="ANGLE", description="How far each joint below the hip may bend either way "
+                                                           "from the rest pose")
+    hip_hinge: BoolProperty(name="Hinge Hip", default=False,
+                            description="The hip turns about one axis only (found from the hip bone's rotation "
+                                        "locks); off: a ball joint")
 
 
 class ArachnidSettings(bpy.types.PropertyGroup):
@@ -44,6 +65,10 @@ class ArachnidSettings(bpy.types.PropertyGroup):
     legs: CollectionProperty(type=ArachnidLeg, name="Legs",
                              description="The legs, left front to back then right front to back")
     body_bone: StringProperty(name="Body Bone", default="thorax", description="The bone that carries the body")
+    adopted: BoolProperty(name="Adopted", default=False, options={"HIDDEN"},
+                          description="The rig is the user's own, made a walker by Adopt Rig")
+    forward_axis: EnumProperty(name="Forward", items=FORWARD_ITEMS, default="NEG_Y",
+                               description="Which way an adopted rig faces, in the armature's own axes")
     rig_uid: StringProperty(name="Rig UID", default="", options={"HIDDEN"},
                             description="Identifies this rig's bake and preview cache")
 

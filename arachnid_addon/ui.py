@@ -19,10 +19,15 @@ class ARACHNID_PT_spider(bpy.types.Panel):
         layout.operator("arachnid.spider_add", icon="ADD")
         rig = scene_io.spider_of(context.active_object)
         if rig is None:
+            active = context.active_object
+            if active is not None and active.type == "ARMATURE":
+                layout.operator("arachnid.rig_adopt", text=f"Adopt {active.name} as a Walker", icon="ARMATURE_DATA")
             layout.label(text="Select a spider to set it up", icon="INFO")
             return
         s = rig.arachnid
         layout.label(text=rig.name, icon="ARMATURE_DATA")
+        if s.adopted:
+            _draw_adopted(layout, rig)
         col = layout.column(align=True)
         col.prop(s, "surface")
         col.prop(s, "target")
@@ -35,7 +40,8 @@ class ARACHNID_PT_spider(bpy.types.Panel):
             col.label(text=str(exc), icon="ERROR")
         else:
             if capped:
-                col.label(text=f"Capped at {top:.3g} m/s: a {s.species}'s top speed at this size", icon="INFO")
+                col.label(text=f"Capped at {top:.3g} m/s: a {scene_io.creature_name(rig)}'s top speed at this size",
+                          icon="INFO")
         col.prop(s, "seed")
         box = layout.box()
         box.label(text="Wander")
@@ -69,6 +75,27 @@ class ARACHNID_PT_spider(bpy.types.Panel):
         row.operator("arachnid.bake_clear", icon="TRASH")
         if keys.is_baked(rig):
             layout.label(text="Baked: playing from keyframes", icon="CHECKMARK")
+
+
+def _draw_adopted(layout, rig) -> None:
+    """The mapping of an adopted rig, every choice editable: body bone, forward axis, the legs."""
+    s = rig.arachnid
+    box = layout.box()
+    row = box.row()
+    row.label(text="Your rig")
+    row.operator("arachnid.rig_adopt", text="Detect", icon="VIEWZOOM")
+    box.prop_search(s, "body_bone", rig.data, "bones")
+    box.prop(s, "forward_axis")
+    for leg in s.legs:
+        col = box.column(align=True)
+        row = col.row(align=True)
+        row.label(text=leg.name)
+        row.prop(leg, "hip_hinge", text="Hinge")
+        col.prop_search(leg, "root_bone", rig.data, "bones", text="First")
+        col.prop_search(leg, "tip_bone", rig.data, "bones", text="Last")
+        row = col.row(align=True)
+        row.prop(leg, "hip_range", text="Hip")
+        row.prop(leg, "knee_range", text="Knee")
 
 
 classes = (ARACHNID_PT_spider,)

@@ -1,25 +1,62 @@
 """A spider's walk read back from its rig, frame by frame, from the evaluated bones (a bake, the preview, or
 keys alone), with the add-on enabled, disabled or absent: it needs only the rig's bones (named as in the
-INTERFACE) and the settings stored on it, which survive as plain ID properties without the add-on."""
+INTERFACE, or listed in its leg list) and the settings stored on it, which survive as plain ID properties
+without the add-on."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 
+from arachnid_addon.blender.adopted import leg_chain, rest_bones
+from arachnid_addon.properties import FORWARD_ITEMS
+from arachnid_addon.sim.rig_detect import LegChain, mapped
+from arachnid_addon.sim.rig_fit import LegRanges, adopted_skeleton, creature_build
 from arachnid_addon.sim.skeleton import SPECIES, build_skeleton
 from evaluation.metrics import Recording
 
+_KEYS = ("span", "species", "adopted", "body_bone", "forward_axis")
 
-def stored_settings(rig) -> tuple[float, str]:
-    """(span at object scale 1, species) from ``rig.arachnid``, or its raw ID properties without the add-on."""
+
+def stored_settings(rig) -> dict:
+    """``rig.arachnid`` as a plain dict (span at object scale 1, species, adopted, body_bone, forward_axis,
+    legs: a list of dicts), read through the add-on when it is registered, else from the raw ID properties
+    (Blender 5 keeps them apart from the user's custom properties). Raises KeyError when the rig has none."""
     settings = getattr(rig, "arachnid", None)
     if settings is not None:
-        return float(settings.span), str(settings.species)
-    raw = rig.get("arachnid", {})
-    names = list(SPECIES)
+        out = {k: getattr(settings, k) for k in _KEYS}
+        out["legs"] = [{k: getattr(leg, k) for k in ("name", "root_bone", "tip_bone", "hip_range", "knee_range",
+                                                     "hip_hinge")} for leg in settings.legs]
+        return out
+    getter = getattr(rig, "bl_system_properties_get", None)
+    holder = getter() if getter is not None else rig
+    raw = holder.get("arachnid") if holder is not None else None
+    if raw is None:
+        raise KeyError(f"{rig.name} has no Arachnid settings")
     species = raw.get("species", 0)
-    species = names[species] if isinstance(species, int) and 0 <= species < len(names) else "huntsman"
-    return float(raw.get("span", 0.25)), species
+    names = list(SPECIES)
+    axis = raw.get("forward_axis", 0)
+    return {"span": float(raw.get("span", 0.25)),
+            "species": names[species] if isinstance(species, int) and 0 <= species < len(names) else "huntsman",
+            "adopted": bool(raw.get("adopted", False)), "body_bone": str(raw.get("body_bone", "thorax")),
+            "forward_axis": FORWARD_ITEMS[axis][0] if isinstance(axis, int) else str(axis),
+            "legs": [{k: leg.get(k, d) for k, d in (("name", ""), ("root_bone", ""), ("tip_bone", ""),
+                                                    ("hip_range", 0.87), ("knee_range", 1.05), ("hip_hinge", 0))}
+                     for leg in raw.get("legs", [])]}
+
+
+def _adopted_creature(rig, settings: dict):
+    """The creature of an adopted ``rig`` as the add-on builds it, from its stored settings."""
+    legs = [LegChain(leg["name"], leg_chain(rig, SimpleNamespace(**leg))) for leg in settings["legs"]]
+    bones = rest_bones(rig)
+    m = np.array(rig.matrix_world, dtype=np.float64)[:3, :3]
+    up = np.linalg.solve(m, np.array([0.0, 0.0, 1.0]))
+    adoption = mapped(settings["body_bone"], legs, bones, up, settings["forward_axis"])
+    ranges = {leg["name"]: LegRanges(hip_deg=float(np.degrees(leg["hip_range"])),
+                                     knee_deg=float(np.degrees(leg["knee_range"]))) for leg in settings["legs"]}
+    hinges = {leg["name"]: bool(leg["hip_hinge"]) for leg in settings["legs"]}
+    return creature_build(adoption, bones, ranges, hinges)
 
 
 class RigReader:
@@ -28,15 +65,34 @@ class RigReader:
 
     def __init__(self, rig):
         self.rig = rig
-        span, species = stored_settings(rig)
-        skel = build_skeleton(span, species)
-        pts = skel.body_points()
-        self.points = np.c_[pts, np.ones(len(pts))]  # (P, 4) homogeneous, armature space
-        self.on_abdomen = pts[:, 1] < skel.pedicel_y
+        settings = stored_settings(rig)
+        scale = float(np.cbrt(abs(np.linalg.det(np.array(rig.matrix_world)[:3, :3]))))
         bones = rig.data.bones
-        self.rest_inv = {n: np.linalg.inv(np.array(bones[n].matrix_local)) for n in ("thorax", "abdomen")}
-        self.legs, self.segments = skel.legs.names, skel.segment_names
-        self.span = span * float(np.cbrt(abs(np.linalg.det(np.array(rig.matrix_world)[:3, :3]))))
+        if settings["adopted"]:
+            build = _adopted_creature(rig, settings)
+            skel = adopted_skeleton(build, 1.0)  # armature units
+            self.body = build.body_bone
+            self.chains = [leg.bones for leg in build.legs]
+            self.legs = [leg.name for leg in build.legs]
+            to_arm = np.eye(4)
+            to_arm[:3, :3] = np.array(build.axes).T
+            to_arm[:3, 3] = build.origin
+            self.span = build.span * scale
+        else:
+            skel = build_skeleton(settings["span"], settings["species"])
+            self.body = "thorax"
+            self.legs = list(skel.legs.names)
+            self.chains = [[f"{name}.{seg}" for seg in skel.segment_names] for name in self.legs]
+            to_arm = np.eye(4)
+            self.span = settings["span"] * scale
+        pts = skel.body_points()
+        self.centre = np.array([0.0, 0.0, skel.body_height, 1.0])
+        self.points = np.c_[pts, np.ones(len(pts))]  # (P, 4) homogeneous, body frame
+        self.on_abdomen = pts[:, 1] < skel.pedicel_y
+        self.abdomen = "abdomen" if not settings["adopted"] else None
+        # Rest body frame in armature space, seen from the body bone (and the abdomen): pose @ this = posed.
+        self.rest_inv = {n: np.linalg.inv(np.array(bones[n].matrix_local)) @ to_arm
+                         for n in (self.body, self.abdomen) if n is not None}
         self.frames: dict[str, list] = {k: [] for k in ("centre", "up", "forward", "body", "joints", "contact")}
 
     def read(self) -> None:
@@ -44,28 +100,33 @@ class RigReader:
         rig, out = self.rig, self.frames
         mw = np.array(rig.matrix_world)
         pose = rig.pose.bones
-        thorax = mw @ np.array(pose["thorax"].matrix)
-        abdomen = mw @ np.array(pose["abdomen"].matrix)
-        head, tail = np.array(pose["thorax"].head), np.array(pose["thorax"].tail)
-        out["centre"].append((mw @ np.append(0.5 * (head + tail), 1.0))[:3])
-        out["up"].append(thorax[:3, 2] / np.linalg.norm(thorax[:3, 2]))
-        out["forward"].append(thorax[:3, 1] / np.linalg.norm(thorax[:3, 1]))
-        body_t = (self.points @ (thorax @ self.rest_inv["thorax"]).T)[:, :3]
-        body_a = (self.points @ (abdomen @ self.rest_inv["abdomen"]).T)[:, :3]
-        out["body"].append(np.where(self.on_abdomen[:, None], body_a, body_t))
+        body = mw @ np.array(pose[self.body].matrix) @ self.rest_inv[self.body]  # body frame -> world
+        out["centre"].append((body @ self.centre)[:3])
+        out["up"].append(body[:3, 2] / np.linalg.norm(body[:3, 2]))
+        out["forward"].append(body[:3, 1] / np.linalg.norm(body[:3, 1]))
+        points = (self.points @ body.T)[:, :3]
+        if self.abdomen is not None:
+            abdomen = mw @ np.array(pose[self.abdomen].matrix) @ self.rest_inv[self.abdomen]
+            points = np.where(self.on_abdomen[:, None], (self.points @ abdomen.T)[:, :3], points)
+        out["body"].append(points)
         legs = []
-        for name in self.legs:
-            chain = [np.array(pose[f"{name}.{seg}"].head) for seg in self.segments]
-            chain.append(np.array(pose[f"{name}.{self.segments[-1]}"].tail))
+        for chain_names in self.chains:
+            chain = [np.array(pose[n].head) for n in chain_names]
+            chain.append(np.array(pose[chain_names[-1]].tail))
             legs.append((np.c_[np.array(chain), np.ones(len(chain))] @ mw.T)[:, :3])
         out["joints"].append(legs)
         out["contact"].append([float(rig.get(f"contact_{name}", 1.0)) > 0.5 for name in self.legs])
 
     def recording(self, fps: float, target=None) -> Recording:
         f = self.frames
+        joints = f["joints"]
+        width = max(len(leg) for frame in joints for leg in frame)
+        if any(len(leg) != width for frame in joints for leg in frame):  # legs of fewer bones: repeat the tip
+            joints = [[np.vstack([leg, np.repeat(leg[-1:], width - len(leg), axis=0)]) for leg in frame]
+                      for frame in joints]
         return Recording(body_center=np.array(f["centre"]), body_up=np.array(f["up"]),
                          body_forward=np.array(f["forward"]), body_points=np.array(f["body"]),
-                         leg_joints=np.array(f["joints"]), contact=np.array(f["contact"]),
+                         leg_joints=np.array(joints), contact=np.array(f["contact"]),
                          span=self.span, fps=fps, target=None if target is None else np.asarray(target, float))
 
 

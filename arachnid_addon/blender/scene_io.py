@@ -13,7 +13,7 @@ import numpy as np
 from ..sim.behaviour import PauseSettings
 from ..sim.model import SpiderParams
 from ..sim.skeleton import SPECIES
-from . import keys
+from . import adopted, keys
 
 MAX_SPEED = 1.0e6
 """m/s; a Speed above this is taken for an infinite one (Blender stores infinity as the largest float)."""
@@ -92,8 +92,11 @@ def at_frame(scene, frame: int, evaluate: bool = False):
 
 
 def is_surface_source(obj) -> bool:
-    """A mesh, or an object that instances a collection (whose meshes are walked on as they are rendered)."""
+    """A mesh, or an object that instances a collection (whose meshes are walked on as they are rendered);
+    not a spider's own mesh (its child, or a skin an Armature modifier binds to a spider rig)."""
     if spider_of(obj) is not None:
+        return False
+    if any(m.type == "ARMATURE" and is_spider(m.object) for m in getattr(obj, "modifiers", ())):
         return False
     return obj.type == "MESH" or (obj.instance_type == "COLLECTION" and obj.instance_collection is not None)
 
@@ -176,7 +179,8 @@ def spider_params(rig, scene, frames: tuple[int, int] | None = None) -> SpiderPa
     """
     s = rig.arachnid
     scale = rig_scale(rig)
-    span = s.span * scale
+    creature = adopted.creature_of(rig) if adopted.is_adopted(rig) else None
+    span = (creature.span if creature is not None else s.span) * scale
     if not SPAN_RANGE_M[0] <= span <= SPAN_RANGE_M[1]:
         raise InputError(f"{rig.name} is {span:.3g} m across (its Leg Span times its scale): Arachnid walks "
                          f"spiders from {SPAN_RANGE_M[0] * 1e3:g} mm to {SPAN_RANGE_M[1] / 1e3:g} km; "
@@ -205,7 +209,7 @@ def spider_params(rig, scene, frames: tuple[int, int] | None = None) -> SpiderPa
         wander_size=s.wander_size, wander_rate=s.wander_rate, wander_bias=s.wander_bias, gait=s.gait,
         stride=s.stride, step_height=s.step_height, body_height=s.body_height,
         pause=PauseSettings(enabled=s.pause, rate_hz=s.pause_rate, min_s=s.pause_min, max_s=s.pause_max),
-        orient_interp=s.orient_interp, orient_time=s.orient_time,
+        orient_interp=s.orient_interp, orient_time=s.orient_time, creature=creature,
     )
 
 
@@ -224,8 +228,22 @@ def speed_limit(rig) -> tuple[float, float, bool]:
     s = rig.arachnid
     if not math.isfinite(s.speed) or s.speed > MAX_SPEED:  # Blender stores an infinite speed as 3.4e38
         raise InputError(f"{rig.name}: Speed is not a finite number of metres per second; set a speed")
-    top = SPECIES[s.species].top_speed_spans * s.span * rig_scale(rig)
+    top = top_speed_spans(rig) * s.span * rig_scale(rig)
     return min(s.speed, top), top, s.speed > top
+
+
+ADOPTED_TOP_SPEED_SPANS = 1.0
+"""The top speed of an adopted rig, leg spans per second (as the ant's: the slowest generated creature)."""
+
+
+def top_speed_spans(rig) -> float:
+    """``rig``'s top cruising speed in leg spans per second."""
+    return ADOPTED_TOP_SPEED_SPANS if adopted.is_adopted(rig) else SPECIES[rig.arachnid.species].top_speed_spans
+
+
+def creature_name(rig) -> str:
+    """What ``rig`` is, for messages: its species, or 'adopted rig'."""
+    return "adopted rig" if adopted.is_adopted(rig) else rig.arachnid.species
 
 
 def moving_parent(rig) -> str | None:

@@ -12,9 +12,9 @@ import numpy as np
 
 from ..sim.model import Spider, SpiderParams, SpiderState, start_state
 from ..sim.pose import PoseMapper
-from ..sim.skeleton import SPECIES
+from ..sim.rig_pose import AdoptedPoseMapper
 from ..sim.world import World
-from . import scene_io
+from . import adopted, scene_io
 from .scene_io import InputError
 
 #: Bumped whenever a surface object changes geometry or moves (see the handlers in ``handler``).
@@ -46,7 +46,7 @@ class SimKey:
 def batch_key(key: SimKey) -> tuple:
     """Rigs with equal batch keys are simulated together (one IK batch; they keep their distance from each
     other): the same surface and the same leg layout (a six-legged ant and a spider step apart)."""
-    return key.surface, len(SPECIES[key.params.species].leg_lengths), SPECIES[key.params.species].segment_names
+    return key.surface, key.params.layout
 
 
 def _rounded(matrix) -> tuple[float, ...]:
@@ -141,7 +141,7 @@ class Prepared:
     world: World
     spider: Spider
     start: SpiderState
-    mapper: PoseMapper
+    mapper: PoseMapper | AdoptedPoseMapper
     key: SimKey
     write: bool = True  # False for spiders that only take part in a bake (others keep their distance)
 
@@ -175,7 +175,10 @@ def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = 
     key, objects = _key_and_surface(scene, view_layer, rig, frames)
     params = key.params
     world, _skey = world_for(depsgraph, objects, _start_frame(scene, frames))
-    origin, forward, up = scene_io.rig_start(rig)
+    if params.creature is not None:
+        origin, forward, up = adopted.start_pose(rig, params.creature)
+    else:
+        origin, forward, up = scene_io.rig_start(rig)
     near = world.surface.nearest(origin)
     limit = 2.0 * params.span
     if near is None or near.distance > limit:
@@ -187,5 +190,8 @@ def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = 
     if params.target is not None and not state.route_found:
         raise InputError(f"{rig.name} cannot reach its target {rig.arachnid.target.name} over the surface "
                          "(no route: is the target near a surface the spider can walk to?)")
-    mapper = PoseMapper(spider.skeleton, np.array(rig.matrix_world, dtype=np.float64), rest=spider.rig_skeleton)
+    if params.creature is not None:
+        mapper = adopted.mapper_for(rig, spider)
+    else:
+        mapper = PoseMapper(spider.skeleton, np.array(rig.matrix_world, dtype=np.float64), rest=spider.rig_skeleton)
     return Prepared(rig.name, rig.session_uid, world, spider, state, mapper, key)

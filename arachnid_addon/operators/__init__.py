@@ -1,19 +1,19 @@
-"""Blender operators of Arachnid: add a spider, bake its walk, clear the bake."""
+"""Blender operators of Arachnid: add a spider, adopt the user's own rig, bake its walk, clear the bake."""
 
-from . import add, bake
+from . import add, adopt, bake
 
 
 def register() -> None:
     import bpy
 
     add.register()
-    for cls in bake.classes:
+    for cls in (*adopt.classes, *bake.classes):
         bpy.utils.register_class(cls)
 
 
 def unregister() -> None:
     import bpy
 
-    for cls in reversed(bake.classes):
+    for cls in reversed((*adopt.classes, *bake.classes)):
         bpy.utils.unregister_class(cls)
     add.unregister()

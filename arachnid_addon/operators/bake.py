@@ -12,7 +12,7 @@ import bpy
 import numpy as np
 from bpy.props import IntProperty
 
-from ..blender import keys, posing, scene_io, session
+from ..blender import adopted, keys, posing, scene_io, session
 from ..blender.scene_io import InputError
 from ..sim.simulate import Simulation
 
@@ -92,7 +92,7 @@ def _write(context, start: int, sims) -> int:
             jobs.append((rig, p, channels, frames, new_props))
     for rig, p, channels, frames, new_props in jobs:
         keys.write_bake(rig, channels, frames, new_props=new_props)
-        posing.set_rotation_modes(rig, p.mapper.bones)  # a rig from an older version may have other modes
+        posing.set_rotation_modes(rig, p.mapper)  # a rig from an older version may have other modes
     return len(jobs)
 
 
@@ -116,7 +116,22 @@ def _capped_speeds(scene, sims) -> list[str]:
         _speed, top, capped = scene_io.speed_limit(rig)
         if capped:
             notes.append(f"{rig.name}'s speed {rig.arachnid.speed:.3g} m/s was capped at {top:.3g} m/s, "
-                         f"the top speed of a {rig.arachnid.species} of its size")
+                         f"the top speed of a {scene_io.creature_name(rig)} of its size")
+    return notes
+
+
+def _fighting_constraints(scene, sims) -> list[str]:
+    """A note per baked adopted rig with constraints on the bones the walk keys (left as they are)."""
+    notes = []
+    for group, _sim in sims:
+        for p in group:
+            creature = p.spider.params.creature
+            rig = scene.objects.get(p.rig_name)
+            if p.write and creature is not None and rig is not None:
+                found = adopted.fighting_constraints(rig, creature)
+                if found:
+                    notes.append(f"{rig.name}: constraints override the baked keys of {', '.join(found)} "
+                                 "(mute them to see the walk)")
     return notes
 
 
@@ -162,7 +177,8 @@ class ARACHNID_OT_bake(bpy.types.Operator):
         context.scene.frame_set(context.scene.frame_current)
         message = (f"Baked {count} spider{'s' * (count != 1)} over frames {start}-{end} "
                    f"in {time.perf_counter() - t0:.1f} s")
-        notes = _capped_speeds(context.scene, sims) + _object_keyed(context.scene, sims)
+        notes = (_capped_speeds(context.scene, sims) + _object_keyed(context.scene, sims)
+                 + _fighting_constraints(context.scene, sims))
         self.report({"WARNING"} if notes else {"INFO"}, "; ".join([message, *notes]))
         return {"FINISHED"}
 

@@ -20,6 +20,7 @@ from .behaviour import PauseSettings, PauseState
 from .ik import IKSolver
 from .orientation import UpInterpolator, body_frame
 from .path_follow import PathFollower
+from .rig_fit import CreatureBuild, adopted_skeleton
 from .skeleton import Skeleton, build_skeleton, settle_rest_pose
 from .steering import SteeringSettings
 from .stepping import find_foothold
@@ -135,6 +136,8 @@ class SpiderParams:
     wander_size : radians; wander_rate : displacements per second; wander_bias : rad/s manual turn.
     stride, step_height, body_height : multipliers of the species' natural values.
     orient_interp : LINEAR, COSINE or SMOOTH; orient_time : seconds for a 45° re-orientation.
+    creature : a user's rig adopted as a walker (its legs and body; ``species`` is then not used), or None
+        for a generated creature of ``species``.
     """
 
     span: float = 0.25
@@ -157,6 +160,17 @@ class SpiderParams:
     abdomen: AbdomenSettings = field(default_factory=AbdomenSettings)
     gait_settings: gait_mod.GaitSettings | None = None
     tuning: SpiderTuning = field(default_factory=SpiderTuning)
+    creature: CreatureBuild | None = None
+
+    @property
+    def layout(self) -> tuple:
+        """(leg pairs, bones a leg): creatures that agree in it can be simulated in one batch."""
+        if self.creature is not None:
+            return self.creature.layout
+        from .skeleton import SPECIES
+
+        species = SPECIES[self.species]
+        return len(species.leg_lengths), len(species.segment_names)
 
 
 @dataclass
@@ -214,8 +228,11 @@ class Spider:
 
     def __init__(self, params: SpiderParams):
         self.params = params
-        base = build_skeleton(params.span, params.species)
-        self.rig_skeleton = base  # the skeleton a generated rig is built from (its rest pose)
+        if params.creature is not None:
+            base = adopted_skeleton(params.creature, params.span / params.creature.span)
+        else:
+            base = build_skeleton(params.span, params.species)
+        self.rig_skeleton = base  # the skeleton of the rig's rest pose
         self.skeleton = scaled_height(base, params.body_height)
         self.solver = IKSolver(self.skeleton)
         S = params.span
@@ -247,7 +264,7 @@ def scaled_height(skel: Skeleton, factor: float) -> Skeleton:
     dz = skel.body_height * (factor - 1.0)
     skel.body_height *= factor
     skel.hips = skel.hips + np.array([0.0, 0.0, dz])
-    return settle_rest_pose(skel, skel.rest_angles)
+    return settle_rest_pose(skel, skel.rest_angles, bones=bool(skel.bones))
 
 
 def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.ndarray | None = None,

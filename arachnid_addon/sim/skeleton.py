@@ -427,13 +427,15 @@ REST_IK_ITERATIONS = 60
 """IK iterations that solve the rest pose (every foot on the ground plane z = 0)."""
 
 
-def settle_rest_pose(skel: Skeleton, start: np.ndarray) -> Skeleton:
+def settle_rest_pose(skel: Skeleton, start: np.ndarray, bones: bool = True) -> Skeleton:
     """``skel`` with its rest angles solved from ``start`` (L, B + 2) to put every foot on its neutral
-    place on the ground, and its rest bones built from them (changes ``skel`` and returns it)."""
+    place on the ground, and (``bones``) the rest bones of a generated rig built from them (changes
+    ``skel`` and returns it)."""
     from .ik import IKSolver  # local import: ik depends on this module
 
     skel.rest_angles, _ = IKSolver(skel).solve(start, skel.neutral_feet, iterations=REST_IK_ITERATIONS)
-    skel.bones = _rest_bones(skel)
+    if bones:
+        skel.bones = _rest_bones(skel)
     return skel
 
 

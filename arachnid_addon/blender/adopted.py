@@ -1,0 +1,146 @@
+"""The user's own rig as a walker: reading its rest bones, adopting it (``rig.arachnid`` filled from what
+``sim.rig_detect`` finds), and the creature and pose mapping a walk of it uses.
+
+Reads the rig; only :func:`adopt` writes, and only ``rig.arachnid``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..sim.rig_detect import AdoptError, Adoption, LegChain, RestBone, detect, mapped
+from ..sim.rig_fit import CreatureBuild, LegRanges, creature_build, default_ranges
+from ..sim.rig_pose import AdoptedPoseMapper
+from . import scene_io  # a module import: scene_io imports this module too
+
+#: Constraint types on a mapped bone that set its rotation or location, fighting the bake's keys.
+FIGHTING_CONSTRAINTS = {"IK", "COPY_ROTATION", "COPY_LOCATION", "COPY_TRANSFORMS", "DAMPED_TRACK", "TRACK_TO",
+                        "LOCKED_TRACK", "STRETCH_TO", "CHILD_OF", "TRANSFORMATION", "ARMATURE", "ACTION",
+                        "SPLINE_IK", "FLOOR", "CLAMP_TO", "FOLLOW_PATH", "PIVOT", "SHRINKWRAP", "LIMIT_ROTATION",
+                        "LIMIT_LOCATION", "LIMIT_DISTANCE"}
+
+
+def is_adopted(rig) -> bool:
+    return bool(rig.arachnid.adopted)
+
+
+def rest_bones(rig) -> list[RestBone]:
+    """Every bone of ``rig`` in its rest pose, armature space, with its pose channels' rotation locks."""
+    out = []
+    pose = rig.pose.bones
+    for bone in rig.data.bones:
+        m = np.array(bone.matrix_local, dtype=np.float64)
+        pb = pose.get(bone.name)
+        locked = tuple(bool(v) for v in pb.lock_rotation) if pb is not None else (False, False, False)
+        out.append(RestBone(bone.name, bone.parent.name if bone.parent else None, np.array(bone.head_local),
+                            np.array(bone.tail_local), m[:3, 2].copy(), locked))
+    return out
+
+
+def up_hint(rig) -> np.ndarray:
+    """World up (+Z) in ``rig``'s armature space, unit (3,)."""
+    m = np.array(rig.matrix_world, dtype=np.float64)[:3, :3]
+    up = np.linalg.solve(m, np.array([0.0, 0.0, 1.0]))
+    return up / np.linalg.norm(up)
+
+
+def leg_chain(rig, leg) -> tuple[str, ...]:
+    """The bones of ``leg`` (an item of ``rig.arachnid.legs``) from its root bone down to its tip bone."""
+    bones = rig.data.bones
+    for attr in ("root_bone", "tip_bone"):
+        if bones.get(getattr(leg, attr)) is None:
+            what = "first" if attr == "root_bone" else "last"
+            raise scene_io.InputError(f"{rig.name}: leg {leg.name}'s {what} bone '{getattr(leg, attr)}' is not in the "
+                             "armature; pick it again in the sidebar or press Detect")
+    chain, bone = [], bones[leg.tip_bone]
+    while bone is not None and bone.name != leg.root_bone:
+        chain.append(bone.name)
+        bone = bone.parent
+    if bone is None:
+        raise scene_io.InputError(f"{rig.name}: leg {leg.name}'s last bone '{leg.tip_bone}' is not below its "
+                                  f"first bone '{leg.root_bone}'")
+    chain.append(bone.name)
+    return tuple(reversed(chain))
+
+
+def adoption_of(rig) -> Adoption:
+    """What ``rig.arachnid`` says of the adopted rig (body bone, legs, forward axis), checked."""
+    s = rig.arachnid
+    legs = [LegChain(leg.name, leg_chain(rig, leg)) for leg in s.legs]
+    try:
+        return mapped(s.body_bone, legs, rest_bones(rig), up_hint(rig), s.forward_axis)
+    except AdoptError as exc:
+        raise scene_io.InputError(f"{rig.name}: {exc}") from exc
+
+
+def creature_of(rig) -> CreatureBuild:
+    """The creature a walk of adopted ``rig`` runs on, from its settings and its rest bones."""
+    adoption = adoption_of(rig)
+    ranges, hinges = {}, {}
+    for leg in rig.arachnid.legs:
+        base = default_ranges(2)
+        ranges[leg.name] = LegRanges(hip_deg=math.degrees(leg.hip_range), knee_deg=math.degrees(leg.knee_range),
+                                     hip_roll_deg=base.hip_roll_deg)
+        hinges[leg.name] = leg.hip_hinge
+    return creature_build(adoption, rest_bones(rig), ranges, hinges)
+
+
+def adopt(rig, body_bone: str = "", forward_axis: str = "") -> Adoption:
+    """Find ``rig``'s body, legs and forward axis (the user's ``body_bone`` / ``forward_axis`` where given)
+    and set up ``rig.arachnid`` for them; raises InputError (nothing changed) when the rig cannot walk."""
+    bones = rest_bones(rig)
+    try:
+        found = detect(bones, up_hint(rig), body_bone, forward_axis)
+        build = creature_build(found, bones)
+    except AdoptError as exc:
+        raise scene_io.InputError(f"{rig.name}: {exc}") from exc
+    s = rig.arachnid
+    s.is_spider = True
+    s.adopted = True
+    s.body_bone = found.body_bone
+    s.forward_axis = found.forward_axis
+    s.span = build.span
+    s.legs.clear()
+    for leg, fitted in zip(found.legs, build.legs, strict=True):
+        item = s.legs.add()
+        item.name, item.root_bone, item.tip_bone = leg.name, leg.bones[0], leg.bones[-1]
+        ranges = default_ranges(len(leg.bones))
+        item.hip_range = math.radians(ranges.hip_deg)
+        item.knee_range = math.radians(ranges.knee_deg)
+        item.hip_hinge = sum(fitted.hip_free) == 1
+    return found
+
+
+def fighting_constraints(rig, creature: CreatureBuild) -> list[str]:
+    """'bone: constraint' for each enabled constraint on a bone the walk keys that would override the keys."""
+    names = (creature.body_bone, *(n for leg in creature.legs for n in leg.bones))
+    out = []
+    for name in names:
+        pb = rig.pose.bones.get(name)
+        for con in pb.constraints if pb is not None else ():
+            if con.type in FIGHTING_CONSTRAINTS and not con.mute and con.influence > 0.0:
+                out.append(f"{name}: {con.name}")
+    return out
+
+
+def mapper_for(rig, spider) -> AdoptedPoseMapper:
+    """The pose mapping of a walk of ``spider`` (built from ``rig``'s creature) onto ``rig``'s own bones."""
+    creature = spider.params.creature
+    names = (creature.body_bone, *(n for leg in creature.legs for n in leg.bones))
+    bones, pose = rig.data.bones, rig.pose.bones
+    rests = {n: np.array(bones[n].matrix_local, dtype=np.float64) for n in names}
+    modes = {n: pose[n].rotation_mode for n in names}
+    return AdoptedPoseMapper(spider.skeleton, creature, np.array(rig.matrix_world, dtype=np.float64), rests, modes,
+                             rest=spider.rig_skeleton)
+
+
+def start_pose(rig, creature: CreatureBuild) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the creature of adopted ``rig`` stands in world space: its body frame's origin (3,), forward
+    (3,) and up (3,)."""
+    m = np.array(rig.matrix_world, dtype=np.float64)
+    axes = np.array(creature.axes)
+    origin = m[:3, :3] @ np.array(creature.origin) + m[:3, 3]
+    fwd, up = m[:3, :3] @ axes[1], m[:3, :3] @ axes[2]
+    return origin, fwd / np.linalg.norm(fwd), up / np.linalg.norm(up)

@@ -1,0 +1,63 @@
+"""Adopting the user's own armature as a walker: ``bpy.ops.arachnid.rig_adopt()``."""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import EnumProperty, StringProperty
+
+from ..blender import adopted, keys, scene_io
+from ..blender.scene_io import InputError
+from ..properties import FORWARD_ITEMS
+
+
+def _check(context, rig) -> None:
+    """Raises InputError when ``rig`` cannot be adopted for reasons other than its bones."""
+    if rig is None or rig.type != "ARMATURE":
+        what = f"'{rig.name}' is a {rig.type.lower()}" if rig is not None else "nothing is active"
+        raise InputError(f"Adopt Rig works on the active armature: {what}. Select your creature's armature")
+    problem = scene_io.linked_problem(rig)
+    if problem:
+        raise InputError(problem)
+    if scene_io.is_spider(rig) and not adopted.is_adopted(rig):
+        raise InputError(f"{rig.name} is a spider Arachnid made; it walks already")
+    if keys.is_baked(rig) and keys.bake_conflict(rig):
+        raise InputError(keys.bake_conflict(rig))
+
+
+class ARACHNID_OT_rig_adopt(bpy.types.Operator):
+    """Make the active armature a walker: find its body bone and legs, pair and order them, find its front"""
+
+    bl_idname = "arachnid.rig_adopt"
+    bl_label = "Adopt Rig"
+    bl_options = {"REGISTER", "UNDO"}
+
+    body_bone: StringProperty(name="Body Bone", default="",
+                              description="The bone that carries the body (empty: find it)")
+    forward_axis: EnumProperty(name="Forward", items=(("AUTO", "Detect", "Find it from names and geometry"),
+                                                      *FORWARD_ITEMS),
+                               default="AUTO", description="Which way the creature faces, in the armature's axes")
+
+    def execute(self, context):
+        rig = context.view_layer.objects.active
+        try:
+            _check(context, rig)
+            if context.mode != "OBJECT":
+                bpy.ops.object.mode_set(mode="OBJECT")  # edits of the rig's bones are read as they are
+            forward = "" if self.forward_axis == "AUTO" else self.forward_axis
+            found = adopted.adopt(rig, self.body_bone, forward)
+        except InputError as exc:
+            self.report({"WARNING"}, str(exc))
+            return {"CANCELLED"}
+        n = len(found.legs)
+        chains = ", ".join(f"{leg.name} {leg.bones[0]}..{leg.bones[-1]}" for leg in found.legs)
+        axis = dict((k, label) for k, label, _d in FORWARD_ITEMS)[found.forward_axis]
+        notes = list(found.notes)
+        fighting = adopted.fighting_constraints(rig, adopted.creature_of(rig))
+        if fighting:
+            notes.append("constraints that will override the walk's keys: " + ", ".join(fighting))
+        message = (f"Adopted {rig.name}: body bone {found.body_bone}, facing {axis}, {n} legs ({chains})")
+        self.report({"WARNING"} if notes else {"INFO"}, "; ".join([message, *notes]))
+        return {"FINISHED"}
+
+
+classes = (ARACHNID_OT_rig_adopt,)
