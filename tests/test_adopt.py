@@ -1,0 +1,660 @@
+"""Adopting the user's own rigs (``bpy.ops.arachnid.rig_adopt()``) and baking them: the legs, body and front
+are found whatever the names, rolls, units and transform; the baked walks meet every walk figure after reload
+in a Blender without the add-on; the user's bones are keyed in their own rotation modes, the skin follows,
+and everything else of theirs is left alone; bad rigs are refused with a message naming bones.
+
+The rigs are built in ``tests/user_rigs.py`` the way people build them (edit bones, a skinned mesh). The walk
+campaign (one module fixture) builds, per rig kind, one .blend with six scenes far apart (plane, room, floor
+with a box, noise terrain; wandering and to a target), adopts and bakes a rig in each, and measures the file
+in a fresh process without the add-on (``tests/measure_adopted.py``), two files at a time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import re
+import subprocess
+import sys
+import time
+import traceback
+
+import bpy
+import numpy as np
+import pytest
+from mathutils import Euler, Matrix
+
+from tests import scenes, user_rigs
+from tests.test_shell import select_only
+from tests.user_rigs import EXPECTED
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+KINDS = tuple(user_rigs.BUILDERS)
+#: Leg span per rig kind, metres: a spider, a small insect, the spider in an FBX's cm, a crab.
+SPANS = {"spider8": 0.25, "insect6": 0.08, "spider8_fbx": 0.25, "crab10": 0.3}
+#: Cruising speed of the walks, in leg spans per second.
+SPEED_S = 1.0
+WANDER_FRAMES, TARGET_FRAMES = 144, 240
+#: The walks of the campaign: scene -> frames (a target scene walks to the scene's target).
+WALKS = {"plane_wander": WANDER_FRAMES, "plane_target": TARGET_FRAMES, "room_ceiling": TARGET_FRAMES,
+         "floor_box": TARGET_FRAMES, "terrain_wander": WANDER_FRAMES, "terrain_target": TARGET_FRAMES}
+#: Scenes sit this many spans apart along X, each with its own surface collection.
+SPACING_S = 50.0
+#: Each walk's rig is turned this much more about the vertical than the one before (degrees).
+YAW_DEG = 50.0
+#: The walk whose rig is built at half its span under an object scaled 2x.
+SCALED = "terrain_target"
+#: The walk whose rig gets the in-process checks (keys, skin, untouched bones, clear).
+PROBE = "plane_wander"
+#: Skin tolerance: a foot-tip vertex within this of the foot bone's tail, in spans.
+SKIN_TOL_S = 1e-4
+
+ROTATION_PATHS = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
+
+
+def rotation_path(mode: str) -> str:
+    return ROTATION_PATHS.get(mode, "rotation_euler")
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Reading rigs
+
+
+def adoption(rig) -> dict:
+    """What ``rig.arachnid`` says after an adoption."""
+    s = rig.arachnid
+    return {"is_spider": bool(s.is_spider), "body": s.body_bone, "forward": s.forward_axis,
+            "legs": [(leg.name, leg.root_bone, leg.tip_bone) for leg in s.legs], "span": float(s.span)}
+
+
+def expected_legs(kind: str) -> list[tuple[str, str, str]]:
+    return [(name, root, tip) for name, (root, tip) in EXPECTED[kind]["legs"].items()]
+
+
+def chain(rig, root: str, tip: str) -> list[str]:
+    """The bones from ``root`` down to ``tip`` (parent links in the rig)."""
+    bone, names = rig.data.bones[tip], [tip]
+    while bone.name != root:
+        bone = bone.parent
+        assert bone is not None, f"{root} is not an ancestor of {tip}"
+        names.append(bone.name)
+    return names[::-1]
+
+
+def _rna(value):
+    if hasattr(value, "bl_rna"):
+        return getattr(value, "name", None)
+    if hasattr(value, "__len__") and not isinstance(value, str):
+        return tuple(value)
+    return value
+
+
+def settings_snapshot(group) -> dict:
+    """Every RNA property of a PropertyGroup (pointers by name, collections item by item)."""
+    out = {}
+    for prop in group.bl_rna.properties:
+        if prop.identifier == "rna_type":
+            continue
+        value = getattr(group, prop.identifier)
+        out[prop.identifier] = ([settings_snapshot(item) for item in value] if prop.type == "COLLECTION"
+                                else _rna(value))
+    return out
+
+
+def bone_snapshot(rig, names=None) -> dict:
+    """Rest data and pose of bones (all, or ``names``)."""
+    out = {}
+    for bone in rig.data.bones:
+        if names is not None and bone.name not in names:
+            continue
+        pb = rig.pose.bones[bone.name]
+        out[bone.name] = (tuple(np.round(np.array(bone.matrix_local).ravel(), 7)),
+                          tuple(np.round(bone.tail_local, 7)), bone.parent.name if bone.parent else None,
+                          bone.use_connect, pb.rotation_mode, tuple(np.round(np.array(pb.matrix_basis).ravel(), 7)))
+    return out
+
+
+def skin_snapshot(skin) -> dict:
+    """The user's mesh as they made it: modifiers, vertex groups and weights, rest vertices, parent."""
+    co = np.empty(3 * len(skin.data.vertices))
+    skin.data.vertices.foreach_get("co", co)
+    weights = sorted((v.index, g.group, round(g.weight, 6)) for v in skin.data.vertices for g in v.groups)
+    mods = [(m.name, m.type, getattr(m, "object", None) and m.object.name, getattr(m, "use_vertex_groups", None),
+             getattr(m, "use_bone_envelopes", None)) for m in skin.modifiers]
+    return {"modifiers": mods, "groups": [(g.name, g.index) for g in skin.vertex_groups], "weights": weights,
+            "co": tuple(np.round(co, 7)), "parent": skin.parent.name if skin.parent else None}
+
+
+def rig_snapshot(rig) -> dict:
+    """Everything a refused adoption must leave as it was."""
+    anim = rig.animation_data
+    return {"settings": settings_snapshot(rig.arachnid), "bones": bone_snapshot(rig),
+            "props": {k: _rna(rig[k]) for k in rig.keys()},  # noqa: SIM118 (ID properties)
+            "data_props": sorted(rig.data.keys()),  # noqa: SIM118
+            "action": anim.action.name if anim and anim.action else None,
+            "skins": {c.name: skin_snapshot(c) for c in rig.children if c.type == "MESH"},
+            "data": (len(bpy.data.objects), len(bpy.data.actions), len(bpy.data.armatures)),
+            "matrix": tuple(np.round(np.array(rig.matrix_world).ravel(), 7))}
+
+
+def fcurves(rig):
+    anim = rig.animation_data
+    if anim is None or anim.action is None:
+        return []
+    action = anim.action
+    if hasattr(action, "layers"):
+        from bpy_extras import anim_utils
+
+        bag = anim_utils.action_get_channelbag_for_slot(action, anim.action_slot)
+        return list(bag.fcurves) if bag is not None else []
+    return list(action.fcurves)
+
+
+def keyed(rig) -> tuple[dict[str, set[str]], set[str]]:
+    """({bone: keyed properties}, keyed custom properties of the object)."""
+    bones, props = {}, set()
+    for fc in fcurves(rig):
+        m = re.fullmatch(r'pose\.bones\["(.+?)"\]\.(\w+)', fc.data_path)
+        if m:
+            bones.setdefault(m.group(1), set()).add(m.group(2))
+        elif (m := re.fullmatch(r'\["(.+?)"\]', fc.data_path)):
+            props.add(m.group(1))
+    return bones, props
+
+
+def adopt(rig, **kwargs):
+    select_only(rig)
+    return bpy.ops.arachnid.rig_adopt(**kwargs)
+
+
+def refused(capfd, rig, words, **kwargs) -> str:
+    """Run rig_adopt; it must return CANCELLED, change nothing of ``rig`` and say every one of ``words``
+    (case-insensitive; a tuple in ``words`` means any one of them). Returns the message."""
+    before = rig_snapshot(rig)
+    capfd.readouterr()
+    error = ""
+    try:
+        result = bpy.ops.arachnid.rig_adopt(**kwargs)
+    except RuntimeError as exc:  # an ERROR report (or a failed poll) raises in background mode
+        result, error = {"CANCELLED"}, str(exc)
+    out = capfd.readouterr()
+    text = (error + out.out + out.err).lower()
+    assert result == {"CANCELLED"}, f"not refused: {text[-600:]}"
+    assert rig_snapshot(rig) == before, "a refused adoption changed the rig"
+    for word in words:
+        options = word if isinstance(word, tuple) else (word,)
+        assert any(w.lower() in text for w in options), f"the message does not name {options}: {text[-600:]}"
+    return text
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Adoption: the right legs, body and front
+
+
+def build(kind, location=(0.0, 0.0, 0.0), name=None):
+    return user_rigs.BUILDERS[kind](name or kind, SPANS[kind], location)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_adoption_finds_the_body_the_legs_in_order_and_the_front(addon, kind):
+    rig, _skin = build(kind)
+    assert adopt(rig) == {"FINISHED"}
+    got = adoption(rig)
+    assert got["is_spider"]
+    assert got["body"] == EXPECTED[kind]["body"]
+    assert got["forward"] == EXPECTED[kind]["forward"]
+    assert got["legs"] == expected_legs(kind)
+    for _name, root, tip in got["legs"]:
+        assert len(chain(rig, root, tip)) >= 2
+    scale = 0.01 if kind == "spider8_fbx" else 1.0  # the span is at object scale 1: in the FBX's cm
+    assert got["span"] * scale == pytest.approx(SPANS[kind], rel=0.25), "leg span far from the tip-to-tip span"
+
+
+TRANSFORMS = {"tilted_scaled": ((3.0, -2.0, 1.0), (0.4, -0.3, 2.2), 2.5),
+              "upside_down_small": ((-1.0, 4.0, 2.0), (math.pi, 0.0, 0.7), 0.5)}
+
+
+@pytest.mark.parametrize("how", TRANSFORMS)
+@pytest.mark.parametrize("kind", KINDS)
+def test_adoption_is_the_same_whatever_the_object_transform(addon, kind, how):
+    plain, _ = build(kind, name=f"{kind} plain")
+    assert adopt(plain) == {"FINISHED"}
+    moved, _ = build(kind, name=f"{kind} moved")
+    location, rotation, scale = TRANSFORMS[how]
+    moved.matrix_world = Matrix.LocRotScale(location, Euler(rotation), (scale,) * 3) @ moved.matrix_world
+    bpy.context.view_layer.update()
+    assert adopt(moved) == {"FINISHED"}
+    a, b = adoption(plain), adoption(moved)
+    assert b["span"] == pytest.approx(a["span"], rel=1e-4), "the span is not at object scale 1"
+    assert {**b, "span": 0} == {**a, "span": 0}
+
+
+def test_the_fbx_rig_stands_as_the_plain_one_and_adopts_to_the_same_legs_in_its_own_axes(addon):
+    plain, _ = build("spider8", location=(0.5, 0.2, 0.0))
+    fbx, _ = build("spider8_fbx", location=(0.5, 0.2, 0.0))
+    for name in plain.data.bones.keys():  # noqa: SIM118
+        for attr in ("head", "tail"):
+            a = plain.matrix_world @ getattr(plain.pose.bones[name], attr)
+            b = fbx.matrix_world @ getattr(fbx.pose.bones[name], attr)
+            assert (a - b).length < 1e-6, f"{name}.{attr}: the builder's FBX rig does not stand as the plain one"
+    assert adopt(plain) == {"FINISHED"} and adopt(fbx) == {"FINISHED"}
+    a, b = adoption(plain), adoption(fbx)
+    assert b["span"] == pytest.approx(100.0 * a["span"], rel=1e-4), "the cm rig's span is not 100x the m rig's"
+    assert (a["forward"], b["forward"]) == ("NEG_Y", "POS_Z")
+    assert a["legs"] == b["legs"]
+
+
+def test_an_explicit_body_bone_is_used(addon):
+    rig, _ = build("insect6")
+    assert adopt(rig, body_bone="thorax") == {"FINISHED"}
+    assert adoption(rig)["body"] == "thorax" and adoption(rig)["legs"] == expected_legs("insect6")
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Refusals: a message naming bones, nothing changed
+
+
+def test_refused_when_no_armature_is_active(addon, capfd):
+    rig, skin = build("spider8")
+    select_only(skin)
+    before = rig_snapshot(rig)
+    skin_before = skin_snapshot(skin)
+    refused(capfd, rig, ["armature"])
+    assert rig_snapshot(rig) == before and skin_snapshot(skin) == skin_before
+
+
+def test_refused_a_biped_with_fewer_than_two_leg_pairs(addon, capfd):
+    rig, _ = user_rigs.biped("Person", 1.7)
+    select_only(rig)
+    refused(capfd, rig, [("thigh.l", "shin.l", "foot.l", "thigh.r", "shin.r", "foot.r")])
+
+
+def _edit(rig):
+    select_only(rig)
+    bpy.ops.object.mode_set(mode="EDIT")
+    return rig.data.edit_bones
+
+
+def _done():
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def test_refused_a_leg_without_a_partner(addon, capfd):
+    rig, _ = build("spider8")
+    bones = _edit(rig)
+    for name in user_rigs.spider8_leg_names(4, "R"):
+        bones.remove(bones[name])
+    _done()
+    select_only(rig)
+    refused(capfd, rig, [tuple(n.lower() for n in user_rigs.spider8_leg_names(4, "L"))])
+
+
+def test_refused_a_leg_of_one_bone(addon, capfd):
+    rig, _ = build("spider8")
+    bones = _edit(rig)
+    names = user_rigs.spider8_leg_names(2, "L")
+    foot = bones[names[-1]].tail.copy()
+    for name in names[1:]:
+        bones.remove(bones[name])
+    bones[names[0]].tail = foot  # one bone from the hip to the foot
+    _done()
+    select_only(rig)
+    refused(capfd, rig, [names[0].lower()])
+
+
+def test_refused_a_bone_of_zero_length(addon, capfd):
+    """Blender keeps a bone whose head and tail coincide in Edit Mode, nudging its tail 2e-6 up on leaving
+    it: a bone of no length inside a leg (the next bone, connected, now starts at its head)."""
+    rig, _ = build("spider8")
+    bones = _edit(rig)
+    c, d = user_rigs.spider8_leg_names(2, "R")[2:]
+    bones[c].tail = bones[c].head.copy()
+    bones[d].head = bones[c].head.copy()
+    _done()
+    assert rig.data.bones[c].length < 1e-5, "Blender did not keep the zero-length bone"
+    select_only(rig)
+    refused(capfd, rig, [c.lower()])
+
+
+def test_refused_a_body_bone_inside_a_leg_and_an_unknown_one_keeping_the_earlier_adoption(addon, capfd):
+    rig, _ = build("spider8")
+    assert adopt(rig) == {"FINISHED"}
+    earlier = adoption(rig)
+    rig.arachnid.body_bone = "leg1_b.L"
+    refused(capfd, rig, ["leg1_b.l"], body_bone="leg1_b.L")
+    rig.arachnid.body_bone = earlier["body"]
+    refused(capfd, rig, ["no_such_bone"], body_bone="no_such_bone")
+    assert adoption(rig) == earlier
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Re-adopting after the user edited the rig
+
+
+def _plane(size):
+    bpy.ops.mesh.primitive_plane_add(size=size)
+    return bpy.context.active_object
+
+
+def _bake(rig, end=48):
+    select_only(rig)
+    return bpy.ops.arachnid.bake(frame_start=1, frame_end=end)
+
+
+def test_re_adopting_after_a_leg_pair_is_deleted_maps_the_rest_and_bakes_again(addon):
+    _plane(20 * SPANS["spider8"])
+    rig, skin = build("spider8")
+    assert adopt(rig) == {"FINISHED"}
+    assert _bake(rig) == {"FINISHED"}
+    bones = _edit(rig)
+    for side in "LR":
+        for name in user_rigs.spider8_leg_names(3, side):
+            bones.remove(bones[name])
+    _done()
+    assert adopt(rig) == {"FINISHED"}
+    legs = {name: (root, tip) for name, root, tip in adoption(rig)["legs"]}
+    want = {f"{side}{i}": (user_rigs.spider8_leg_names(p, side)[0], user_rigs.spider8_leg_names(p, side)[-1])
+            for side in "LR" for i, p in enumerate((1, 2, 4), start=1)}
+    assert legs == want
+    select_only(rig)
+    assert bpy.ops.arachnid.bake_clear() == {"FINISHED"}
+    assert not [k for k in rig.keys() if k.startswith("contact_")]  # noqa: SIM118
+    assert _bake(rig) == {"FINISHED"}
+    bones_keyed, props = keyed(rig)
+    assert props >= {f"contact_{leg}" for leg in want} and "contact_L4" not in props
+    assert "contact_L4" not in rig and "contact_R4" not in rig
+    assert set(bones_keyed) <= set(rig.data.bones.keys())
+    assert {"leg4_d.L", "leg4_d.R"} <= set(bones_keyed)
+
+
+def test_re_adopting_after_bones_are_renamed_follows_the_new_names_and_bakes_again(addon):
+    _plane(20 * SPANS["crab10"])
+    rig, skin = build("crab10")
+    assert adopt(rig) == {"FINISHED"}
+    assert _bake(rig) == {"FINISHED"}
+    root, tip = EXPECTED["crab10"]["legs"]["L1"]
+    rig.data.bones[root].name = "claw_upper"
+    rig.data.bones[tip].name = "claw_lower"
+    rig.data.bones["carapace"].name = "shell"
+    assert "claw_upper" in skin.vertex_groups, "Blender renames the vertex groups with the bones"
+    assert adopt(rig) == {"FINISHED"}
+    got = adoption(rig)
+    assert got["body"] == "shell"
+    want = [(n, {root: "claw_upper"}.get(r, r), {tip: "claw_lower"}.get(t, t)) for n, r, t in expected_legs("crab10")]
+    assert got["legs"] == want
+    select_only(rig)
+    assert bpy.ops.arachnid.bake_clear() == {"FINISHED"}
+    assert _bake(rig) == {"FINISHED"}
+    bones_keyed, _props = keyed(rig)
+    assert {"claw_upper", "claw_lower"} <= set(bones_keyed) and root not in bones_keyed
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The walk campaign: every rig kind on every scene, measured without the add-on
+
+
+def _mesh_object(name, vertices, triangles, collection):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(np.asarray(vertices).tolist(), [], np.asarray(triangles).tolist())
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    collection.objects.link(obj)
+    return obj
+
+
+def scene_for(walk: str, span: float) -> scenes.Scene:
+    """The scene of a walk, start and target adjusted so a target lies within reach of the frames."""
+    kind = walk.split("_")[0]
+    if kind == "plane":
+        sc = scenes.plane(span)
+    elif kind == "terrain":
+        sc = scenes.noise_terrain(span)
+    elif kind == "room":  # floor -> wall -> ceiling: start 1 S from the -X wall, target on the ceiling above
+        sc = scenes.cube_inside(span)
+        off = scenes.SIDE_OFFSET_S * span
+        sc.start = np.array([-1.0 * span, 0.0, off])
+        sc.target = np.array([-1.0 * span, 0.0, 4.0 * span - off])
+    else:  # floor_box: start 2.5 S from the box's -X face, target the middle of its top
+        sc = scenes.floor_box(span)
+        sc.start = np.array([-3.5 * span, 0.0, scenes.SIDE_OFFSET_S * span])
+    if walk.endswith("_wander"):
+        sc.target = None
+    return sc
+
+
+def _walk_kind(kind: str, out: pathlib.Path) -> dict:
+    """Build, adopt and bake every walk of ``kind`` in one scene; check keys and skin in process; save."""
+    span = SPANS[kind]
+    res = {"adopted": {}, "errors": {}, "spec": []}
+    rigs, skins = {}, {}
+    before = {}
+    for i, walk in enumerate(WALKS):
+        sc = scene_for(walk, span)
+        offset = np.array([i * SPACING_S * span, 0.0, 0.0])
+        coll = bpy.data.collections.new(f"{kind}.{walk}")
+        bpy.context.scene.collection.children.link(coll)
+        _mesh_object(f"{kind}.{walk}.surface", sc.vertices + offset, sc.triangles, coll)
+        # Each rig turned its own way on the ground (its first heading); one scaled up 2x, built at half size.
+        size = 0.5 if walk == SCALED else 1.0
+        rig, skin = user_rigs.BUILDERS[kind](f"{kind}.{walk}", size * span, (0.0, 0.0, 0.0))
+        turn = Matrix.LocRotScale(sc.start + offset, Euler((0.0, 0.0, math.radians(YAW_DEG * i))), (1 / size,) * 3)
+        rig.matrix_world = turn @ rig.matrix_world
+        bpy.context.view_layer.update()
+        before[walk] = (skin_snapshot(skin), bone_snapshot(rig, EXPECTED[kind]["unmapped"]))
+        try:
+            result = adopt(rig)
+        except Exception:  # noqa: BLE001 (recorded; the test of this walk reports it)
+            res["errors"][walk] = traceback.format_exc()
+            continue
+        res["adopted"][walk] = (sorted(result), adoption(rig))
+        if result != {"FINISHED"}:
+            continue
+        settings = rig.arachnid
+        settings.surface = coll
+        settings.speed = SPEED_S * span
+        settings.seed = i
+        target = None
+        if sc.target is not None:
+            target = bpy.data.objects.new(f"{kind}.{walk}.target", None)
+            target.location = tuple(sc.target + offset)
+            target.empty_display_size = 0.1 * span
+            bpy.context.scene.collection.objects.link(target)
+            settings.target = target
+            settings.pause = False
+        rigs[walk], skins[walk] = rig, skin
+        res["spec"].append({"rig": rig.name, "collection": coll.name, "start": 1, "end": WALKS[walk],
+                            "target": None if target is None else list(target.location), "skin": skin.name,
+                            "feet": [tip for _n, _r, tip in adoption(rig)["legs"]],
+                            "channels": [settings.body_bone, *(r for _n, r, _t in adoption(rig)["legs"][:1]),
+                                         adoption(rig)["legs"][-1][2]], "span": span, "walk": walk})
+    for frames in sorted(set(WALKS.values())):
+        group = [rigs[w] for w in rigs if WALKS[w] == frames]
+        if not group:
+            continue
+        select_only(*group)
+        try:
+            result = bpy.ops.arachnid.bake(frame_start=1, frame_end=frames)
+        except Exception:  # noqa: BLE001
+            result = traceback.format_exc()
+        for w in rigs:
+            if WALKS[w] == frames:
+                res.setdefault("baked", {})[w] = str(result)
+    scene = bpy.context.scene
+    for spec in res["spec"]:  # the channels as baked, to compare after reload
+        rig = rigs[spec["walk"]]
+        spec["channels_here"] = []
+        for frame in (1, (1 + spec["end"]) // 2, spec["end"]):
+            scene.frame_set(frame)
+            spec["channels_here"].append([np.array(rig.pose.bones[n].matrix_basis).ravel().tolist()
+                                          for n in spec["channels"]])
+    if PROBE in rigs:
+        res["probe"] = _probe(kind, rigs[PROBE], skins[PROBE], before[PROBE], WALKS[PROBE])
+    path = out / f"{kind}.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
+    res["blend"] = str(path)
+    if PROBE in rigs:  # after saving: the file keeps the bake
+        res["probe"]["after_clear"] = _after_clear(kind, rigs[PROBE], skins[PROBE], before[PROBE])
+    return res
+
+
+def _probe(kind, rig, skin, before, frames) -> dict:
+    """In-process checks of one baked rig: its keys, rotation modes, contact properties, the skin."""
+    bones_keyed, props = keyed(rig)
+    legs = adoption(rig)["legs"]
+    modes = {pb.name: pb.rotation_mode for pb in rig.pose.bones}
+    chains = {name: chain(rig, root, tip) for name, root, tip in legs}
+    feet = user_rigs.foot_vertices(rig, skin, [tip for _n, _r, tip in legs])
+    skin_err = []
+    scene = bpy.context.scene
+    for frame in np.linspace(1, frames, 5).round().astype(int):
+        scene.frame_set(int(frame))
+        skin_err.append(user_rigs.skin_errors(rig, skin, feet))
+    scene.frame_set(frames // 2)
+    unmapped_mid = bone_snapshot(rig, EXPECTED[kind]["unmapped"])
+    return {"keyed": {b: sorted(p) for b, p in bones_keyed.items()}, "props": sorted(props),
+            "rig_props": sorted(k for k in rig.keys() if k.startswith("contact_")),  # noqa: SIM118
+            "modes": modes, "chains": chains, "skin_err": skin_err, "legs": [n for n, _r, _t in legs],
+            "body": rig.arachnid.body_bone,
+            "skin_same": skin_snapshot(skin) == before[0], "unmapped_same": unmapped_mid == before[1]}
+
+
+def _after_clear(kind, rig, skin, before) -> dict:
+    select_only(rig)
+    result = bpy.ops.arachnid.bake_clear()
+    bpy.context.scene.frame_set(30)
+    bones_keyed, props = keyed(rig)
+    return {"result": sorted(result), "keyed": sorted(bones_keyed), "props": sorted(props),
+            "rig_props": sorted(k for k in rig.keys() if k.startswith("contact_")),  # noqa: SIM118
+            "skin_same": skin_snapshot(skin) == before[0],
+            "unmapped_same": bone_snapshot(rig, EXPECTED[kind]["unmapped"]) == before[1]}
+
+
+def _measure_cmd(res: dict, out: pathlib.Path, kind: str) -> list[str]:
+    spec = out / f"{kind}.json"
+    spec.write_text(json.dumps([{k: v for k, v in s.items() if k != "channels_here"} for s in res["spec"]]))
+    res["measured_path"] = str(out / f"{kind}.measured.json")
+    return [sys.executable, str(ROOT / "tests" / "measure_adopted.py"), res["blend"], str(spec),
+            res["measured_path"]]
+
+
+@pytest.fixture(scope="module")
+def campaign(installed_addon, tmp_path_factory) -> dict:
+    """Per rig kind: adoptions, bakes, in-process checks and the measurements of the saved file (data only)."""
+    out = tmp_path_factory.mktemp("adopted")
+    results, running = {}, []
+    t0 = time.perf_counter()
+    for kind in KINDS:
+        bpy.ops.wm.read_homefile(use_empty=True)
+        try:
+            res = _walk_kind(kind, out)
+        except Exception:  # noqa: BLE001
+            res = {"fatal": traceback.format_exc()}
+        results[kind] = res
+        if "blend" in res and res["spec"]:
+            while sum(p.poll() is None for _k, p, _f in running) >= 2:
+                time.sleep(0.2)
+            log = open(out / f"{kind}.log", "w")  # noqa: SIM115 (closed below)
+            running.append((kind, subprocess.Popen(_measure_cmd(res, out, kind), stdout=log, stderr=log), log))
+    for kind, proc, log in running:
+        try:
+            proc.wait(timeout=900)
+        finally:
+            log.close()
+        res = results[kind]
+        path = pathlib.Path(res["measured_path"])
+        if proc.returncode == 0 and path.exists():
+            res["measured"] = json.loads(path.read_text())
+        else:
+            res["measure_error"] = (out / f"{kind}.log").read_text()[-4000:]
+    bpy.ops.wm.read_homefile(use_empty=True)
+    print(f"adopted-rig campaign: {time.perf_counter() - t0:.1f} s")
+    return results
+
+
+def _kind(campaign, kind) -> dict:
+    res = campaign[kind]
+    assert "fatal" not in res, res.get("fatal")
+    return res
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_campaign_rigs_adopt_the_same_wherever_they_stand(campaign, kind):
+    res = _kind(campaign, kind)
+    assert not res["errors"], res["errors"]
+    for walk in WALKS:
+        result, got = res["adopted"][walk]
+        assert result == ["FINISHED"], (walk, result)
+        assert (got["body"], got["forward"], got["legs"]) == (
+            EXPECTED[kind]["body"], EXPECTED[kind]["forward"], expected_legs(kind)), walk
+    assert set(res["baked"].values()) == {"{'FINISHED'}"}, res["baked"]
+
+
+@pytest.mark.parametrize("walk", WALKS)
+@pytest.mark.parametrize("kind", KINDS)
+def test_baked_walk_meets_every_figure_after_reload_without_the_addon(campaign, kind, walk):
+    res = _kind(campaign, kind)
+    assert "measured" in res, res.get("measure_error") or res.get("errors")
+    measured = res["measured"]
+    assert not measured["addon"]["addons"] and not measured["addon"]["settings_registered"], measured["addon"]
+    name = f"{kind}.{walk}"
+    assert name in measured["walks"], f"{name} was not baked: {res['adopted'].get(walk)}"
+    m = measured["walks"][name]
+    assert "error" not in m, m.get("error")
+    fig = m["figures"]
+    keys = ("target_error_S", "frames_to_reach", "contact4_share", "contact3_share", "slip_ratio",
+            "max_foot_depth_S", "body_inside_frames", "joint_inside_share", "tilt_share_30", "max_turn_deg",
+            "max_jump_S", "neighbour_swing_frames")
+    summary = {k: fig.get(k) for k in keys}
+    print(name, summary)
+    assert not m["failures"], f"{name}: {m['failures']} {summary}"
+    if WALKS[walk] == TARGET_FRAMES and not walk.endswith("_wander"):
+        assert fig["reached"] and fig["target_error_S"] <= 1.0, summary
+    assert m["read_span"] == pytest.approx(SPANS[kind], rel=0.25)
+    assert m["skin_tip_S"] < SKIN_TOL_S and m["skin_group_S"] < SKIN_TOL_S, (m["skin_tip_S"], m["skin_group_S"])
+    here = next(s["channels_here"] for s in res["spec"] if s["rig"] == name)
+    np.testing.assert_allclose(m["channels"], here, atol=1e-5, err_msg="the keys read back differently")
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_bake_keys_the_users_bones_in_their_own_rotation_modes(campaign, kind):
+    res = _kind(campaign, kind)
+    assert "probe" in res, res.get("errors") or res.get("adopted", {}).get(PROBE)
+    p = res["probe"]
+    modes, keyed_bones = p["modes"], p["keyed"]
+    all_rotations = {"rotation_quaternion", "rotation_euler", "rotation_axis_angle"}
+    for leg, bones in p["chains"].items():
+        for bone in bones:
+            own = rotation_path(modes[bone])
+            assert own in keyed_bones.get(bone, []), f"{leg} {bone} ({modes[bone]}) not keyed on {own}"
+            assert not set(keyed_bones[bone]) & (all_rotations - {own}), f"{bone} keyed {keyed_bones[bone]}"
+    body = p["body"]
+    assert body in keyed_bones, "the body bone carries no keys"
+    assert not set(keyed_bones[body]) & (all_rotations - {rotation_path(modes[body])}), keyed_bones[body]
+    used = {modes[b] for bones in p["chains"].values() for b in bones} | {modes[body]}
+    wanted = {"spider8": {"QUATERNION"}, "insect6": {"XYZ", "YXZ"}, "spider8_fbx": {"AXIS_ANGLE", "XYZ"},
+              "crab10": {"QUATERNION", "ZXY"}}[kind]
+    assert wanted <= used, f"the rig's rotation modes were changed: {used}"
+    for bone in EXPECTED[kind]["unmapped"]:
+        assert bone not in keyed_bones, f"unmapped bone {bone} keyed: {keyed_bones[bone]}"
+    contacts = {f"contact_{leg}" for leg in p["legs"]}
+    assert contacts <= set(p["props"]), f"contact keys missing: {contacts - set(p['props'])}"
+    assert contacts <= set(p["rig_props"])
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_skin_follows_the_walk_and_the_users_mesh_and_other_bones_stay_as_they_were(campaign, kind):
+    res = _kind(campaign, kind)
+    assert "probe" in res, res.get("errors") or res.get("adopted", {}).get(PROBE)
+    p = res["probe"]
+    span = SPANS[kind]
+    worst = np.array(p["skin_err"]).max(axis=0) / span
+    assert worst[0] < SKIN_TOL_S, f"a foot-tip vertex is {worst[0]:.2e} S from its bone's tail"
+    assert worst[1] < SKIN_TOL_S, f"a foot's vertex group strays {worst[1]:.2e} S from its bone"
+    assert p["skin_same"], "the bake changed the user's mesh, modifiers or vertex groups"
+    assert p["unmapped_same"], f"the bake changed the unmapped bones {EXPECTED[kind]['unmapped']}"
+    c = p["after_clear"]
+    assert c["result"] == ["FINISHED"]
+    assert not c["keyed"] and not [x for x in c["props"] if x.startswith("contact_")], c
+    assert not c["rig_props"], c["rig_props"]
+    assert c["skin_same"] and c["unmapped_same"], "bake_clear changed the user's mesh or unmapped bones"
