@@ -99,18 +99,21 @@ def name_side(name: str) -> int | None:
 
 def name_rank(name: str) -> float | None:
     """Front-to-back rank from a leg's name: front/fore 0, middle/mid 1, back/hind/rear 2 (also in ``fl``,
-    ``ml``, ``bl``), else the first number in it; None when the name has none."""
+    ``ml``, ``bl``), else the first number in a name that says it is a leg or gives its side (``leg3``,
+    ``L2.tibia``; not ``Bone.017``); None when the name does not say."""
     for w in _words(name):
-        if w in ("front", "fore", "anterior", "f"):
+        if w in ("front", "fore", "anterior"):
             return 0.0
-        if w in ("middle", "mid", "m"):
+        if w in ("middle", "mid"):
             return 1.0
-        if w in ("back", "hind", "rear", "posterior", "h", "b"):
+        if w in ("back", "hind", "rear", "posterior"):
             return 2.0
         if len(w) == 2 and set(w) & set("lr") and set(w) & set("fmbh"):  # fl, ml, bl, hl, rf ...
             return {"f": 0.0, "m": 1.0, "b": 2.0, "h": 2.0}[(set(w) & set("fmbh")).pop()]
     numbers = re.findall(r"\d+", name)
-    return float(numbers[0]) if numbers else None
+    if not numbers or (name_side(name) is None and not _has_word(name, ("leg",))):
+        return None
+    return float(numbers[0])
 
 
 def _has_word(name: str, words) -> bool:
@@ -274,7 +277,7 @@ def _arrange(body: str, chains, bones, up_hint, forward_axis: str) -> Adoption:
         right = _unit(np.cross(forward - np.dot(forward, up) * up, up))
         lat = (hips - centre) @ right
         sides = [int(x > 0) for x in lat]
-    elif all(s is not None for s in sides) and sides.count(0) == sides.count(1):
+    elif all(s is not None for s in sides) and 0 in sides and 1 in sides:
         left = hips[[s == 0 for s in sides]].mean(axis=0)
         rightward = hips[[s == 1 for s in sides]].mean(axis=0) - left
         rightward -= np.dot(rightward, up) * up
@@ -373,13 +376,19 @@ def _forward_from_geometry(body, chains, bones, hips, tips, up) -> tuple[np.ndar
     best, best_err = None, None
     points = np.vstack([hips, tips]) - centre
     n = len(chains)
+    size = float(np.linalg.norm(points, axis=1).max())
+    along = bones[body].tail - bones[body].head
+    along = along - np.dot(along, up) * up
+    along = along / np.linalg.norm(along) if np.linalg.norm(along) > 1e-9 * size else np.zeros(3)
     for deg in np.arange(0.0, 180.0, 1.0):
         a = np.cos(np.radians(deg)) * e1 + np.sin(np.radians(deg)) * e2  # candidate left-right axis
-        lat = (hips - centre) @ a
-        if (lat > 0).sum() != n // 2 or np.abs(lat).min() < 1e-9 or n % 2:
+        lat = np.abs((hips - centre) @ a)
+        # Each half gets n/2 legs, none of them near the plane (a leg on the midline is on neither side).
+        if n % 2 or ((hips - centre) @ a > 0).sum() != n // 2 or lat.min() < 0.25 * np.median(lat):
             continue
         mirrored = points - 2.0 * np.outer(points @ a, a)
         err = np.linalg.norm(mirrored[:, None] - points[None], axis=-1).min(axis=1).sum()
+        err += 0.5 * size * abs(float(np.dot(a, along)))  # bodies are long front to back
         if best_err is None or err < best_err - 1e-9:
             best, best_err = a, err
     if best is None:
