@@ -124,7 +124,9 @@ def pose_tips(bones: list[RestBone], channels: list, frame: int, rig_matrix: np.
         if name not in posed:
             b = by[name]
             local = rest_matrix(b) @ basis_matrix(name)
-            posed[name] = local if b.parent is None else pose(b.parent) @ np.linalg.inv(rest_matrix(by[b.parent])) @ local
+            if b.parent is not None:
+                local = pose(b.parent) @ np.linalg.inv(rest_matrix(by[b.parent])) @ local
+            posed[name] = local
         return posed[name]
 
     tips = []
@@ -145,7 +147,7 @@ ORIENTATIONS = [(np.eye(3), "POS_Y"), (_rot("Z", 180.0), "NEG_Y"), (_rot("X", -9
 @pytest.mark.parametrize(("pairs", "bones", "seed", "names", "orient"), [
     (4, 4, 1, "dotted", 1), (3, 3, 2, "tags", 0), (4, 5, 3, "dotted", 2), (5, 2, 4, "none", 3),
     (2, 6, 5, "dotted", 0), (3, 4, 6, "none", 1)])
-def test_an_adopted_rig_is_found_and_its_own_bones_stand_where_the_walk_puts_the_legs(pairs, bones, seed, names, orient):
+def test_an_adopted_rig_is_found_and_its_bones_stand_where_the_walk_puts_the_legs(pairs, bones, seed, names, orient):
     """Any leg and bone count, any names, any orientation of the armature data and object: the body bone,
     every leg (L1..Ln front to back, then R1..Rn) and the forward axis are found; the fitted legs reproduce
     the rest chain; and the rig's own bones, posed by the bake's channels in every rotation mode, put each
