@@ -35,10 +35,11 @@ KINDS = tuple(user_rigs.BUILDERS)
 SPANS = {"spider8": 0.25, "insect6": 0.08, "spider8_fbx": 0.25, "crab10": 0.3}
 #: Cruising speed of the walks, in leg spans per second.
 SPEED_S = 1.0
-WANDER_FRAMES, TARGET_FRAMES = 144, 240
+WANDER_FRAMES, TARGET_FRAMES = 192, 240
 #: The walks of the campaign: scene -> frames (a target scene walks to the scene's target).
-WALKS = {"plane_wander": WANDER_FRAMES, "plane_target": TARGET_FRAMES, "room_ceiling": TARGET_FRAMES,
-         "floor_box": TARGET_FRAMES, "terrain_wander": WANDER_FRAMES, "terrain_target": TARGET_FRAMES}
+WALKS = {"plane_wander": WANDER_FRAMES, "plane_target": TARGET_FRAMES, "room_wander": WANDER_FRAMES,
+         "room_ceiling": TARGET_FRAMES, "box_wander": WANDER_FRAMES, "floor_box": TARGET_FRAMES,
+         "terrain_wander": WANDER_FRAMES, "terrain_target": TARGET_FRAMES}
 #: Scenes sit this many spans apart along X, each with its own surface collection.
 SPACING_S = 50.0
 #: Each walk's rig is turned this much more about the vertical than the one before (degrees).
@@ -180,6 +181,7 @@ def refused(capfd, rig, words, **kwargs) -> str:
         result, error = {"CANCELLED"}, str(exc)
     out = capfd.readouterr()
     text = (error + out.out + out.err).lower()
+    print("rig_adopt said:", text.strip()[-400:])
     assert result == {"CANCELLED"}, f"not refused: {text[-600:]}"
     assert rig_snapshot(rig) == before, "a refused adoption changed the rig"
     for word in words:
@@ -322,9 +324,10 @@ def test_refused_a_body_bone_inside_a_leg_and_an_unknown_one_keeping_the_earlier
     assert adopt(rig) == {"FINISHED"}
     earlier = adoption(rig)
     rig.arachnid.body_bone = "leg1_b.L"
-    refused(capfd, rig, ["leg1_b.l"], body_bone="leg1_b.L")
+    said = [refused(capfd, rig, ["leg1_b.l"], body_bone="leg1_b.L")]
     rig.arachnid.body_bone = earlier["body"]
-    refused(capfd, rig, ["no_such_bone"], body_bone="no_such_bone")
+    said.append(refused(capfd, rig, ["no_such_bone"], body_bone="no_such_bone"))
+    print(said)
     assert adoption(rig) == earlier
 
 
@@ -415,7 +418,7 @@ def scene_for(walk: str, span: float) -> scenes.Scene:
         off = scenes.SIDE_OFFSET_S * span
         sc.start = np.array([-1.0 * span, 0.0, off])
         sc.target = np.array([-1.0 * span, 0.0, 4.0 * span - off])
-    else:  # floor_box: start 2.5 S from the box's -X face, target the middle of its top
+    else:  # floor_box, box_wander: start 2.5 S from the box's -X face, target the middle of its top
         sc = scenes.floor_box(span)
         sc.start = np.array([-3.5 * span, 0.0, scenes.SIDE_OFFSET_S * span])
     if walk.endswith("_wander"):
