@@ -7,12 +7,13 @@ SPEC.json is a list of walks, one per rig in the file::
     {"rig": name, "collection": surface collection, "start": int, "end": int, "target": [x, y, z] or null,
      "skin": mesh object, "feet": [the legs' last bones], "channels": [bone names], "span": metres}
 
-OUT.json gets ``{"addon": evaluation.scene.addon_state(), "walks": {rig: {"figures", "failures", "skin_tip_S",
-"skin_group_S", "channels"}}}``: the walk figures and their failures against the issue's targets
-(``check_issue_targets``), the largest distance (in S, over several frames) from a foot-tip vertex of the
-deformed skin to the foot bone's tail and from any vertex of a foot's group to where the bone carries it, and
-the ``matrix_basis`` of the ``channels`` bones at the first, middle and last frame. A walk that cannot be read
-gets ``{"error": traceback}`` instead; the others are still measured.
+OUT.json gets ``{"addon": evaluation.scene.addon_state(), "walks": {rig: {...}}}``, per walk: ``figures`` and
+their ``failures`` against the issue's targets (``check_issue_targets``); ``skin_tip_S`` and ``skin_group_S``, the
+largest distance (in S, over several frames) from a foot-tip vertex of the deformed skin to the foot bone's
+tail and from any vertex of a foot's group to where the bone carries it; ``channels``, the ``matrix_basis`` of
+the listed bones at the first, middle and last frame; ``contacts``, the rig's ``contact_*`` properties, and
+``contact_swings``, how many leg-frames they mark as swinging; ``read_span``, the span the read-back found.
+A walk that cannot be read gets ``{"error": traceback}`` instead; the others are still measured.
 """
 
 import json
@@ -60,8 +61,10 @@ def measure(walk: dict) -> dict:
     for frame in channel_frames(start, end):
         scene.frame_set(frame)
         channels.append([np.array(rig.pose.bones[n].matrix_basis).ravel().tolist() for n in walk["channels"]])
+    contacts = sorted(k for k in rig.keys() if k.startswith("contact_"))  # noqa: SIM118 (ID properties)
     return {"figures": fig, "failures": check_issue_targets(fig), "skin_tip_S": tip / span,
-            "skin_group_S": group / span, "channels": channels, "read_span": rec.span}
+            "skin_group_S": group / span, "channels": channels, "read_span": rec.span, "contacts": contacts,
+            "contact_swings": int((~rec.contact).sum())}
 
 
 def main() -> int:

@@ -601,7 +601,8 @@ def test_baked_walk_meets_every_figure_after_reload_without_the_addon(campaign, 
     measured = res["measured"]
     assert not measured["addon"]["addons"] and not measured["addon"]["settings_registered"], measured["addon"]
     name = f"{kind}.{walk}"
-    assert name in measured["walks"], f"{name} was not baked: {res['adopted'].get(walk)}"
+    assert name in measured["walks"], f"{name} was not adopted: {res['adopted'].get(walk)}"
+    assert res.get("baked", {}).get(walk) == "{'FINISHED'}", f"{name} was not baked: {res.get('baked')}"
     m = measured["walks"][name]
     assert "error" not in m, m.get("error")
     fig = m["figures"]
@@ -615,6 +616,9 @@ def test_baked_walk_meets_every_figure_after_reload_without_the_addon(campaign, 
         assert fig["reached"] and fig["target_error_S"] <= 1.0, summary
     assert m["read_span"] == pytest.approx(SPANS[kind], rel=0.25)
     assert m["skin_tip_S"] < SKIN_TOL_S and m["skin_group_S"] < SKIN_TOL_S, (m["skin_tip_S"], m["skin_group_S"])
+    legs = [leg for leg, _r, _t in expected_legs(kind)]
+    assert m["contacts"] == sorted(f"contact_{leg}" for leg in legs), "contact properties lost on reload"
+    assert m["contact_swings"] > 0, "no foot ever swings by the reloaded contact properties"
     here = next(s["channels_here"] for s in res["spec"] if s["rig"] == name)
     np.testing.assert_allclose(m["channels"], here, atol=1e-5, err_msg="the keys read back differently")
 
