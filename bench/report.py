@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.metrics import IssueTargets
+from evaluation.metrics import ClearanceTargets, IssueTargets, check_clearance_targets
 
 from . import plot
 from .gait import BIOLOGY, LEGS
@@ -52,11 +52,20 @@ def _ok(value, limit, at_most=True) -> bool:
     return value <= limit if at_most else value >= limit
 
 
+def _clearance_failures(r: dict) -> list[str]:
+    """Issue #12's misses of a scene (``bench/run.py`` stores them; older results are checked here)."""
+    if "clearance_failures" in r:
+        return r["clearance_failures"]
+    return check_clearance_targets(r["figures"])
+
+
 def walk_table(scenes: dict) -> list[str]:
     t = IssueTargets()
+    c = ClearanceTargets()
     header = ["scene", "triangles", "spiders", "frames", "reached (frame)", "≥4 feet", "≥3 feet", "slip ratio",
               "foot depth S", "body inside fr", "joints inside", "tilt ≤30°", "turn °/fr", "jump S", "result",
-              "core sim"]
+              "core sim", "leg clearance S (bones, frame index)", "legs touching", "… beyond hips", "leg–body S (bone)",
+              "leg through body", "neighbour fr", "#12 targets"]
     rows = []
     for name, r in scenes.items():
         f = r["figures"]
@@ -78,6 +87,7 @@ def walk_table(scenes: dict) -> list[str]:
             _mark(_num(f["max_jump_S"], ".3f"), _ok(f["max_jump_S"], t.jump_spans)),
             "pass" if not r["failures"] else f"**FAIL ({len(r['failures'])})**",
             "pass" if not r["core_failures"] else f"FAIL ({len(r['core_failures'])})",
+            *_clearance_cells(r, c),
         ])
     legend = (f"Targets (`check_issue_targets`): reach within {t.reach_spans:g} S, ≥4 feet within 0.03 S in "
               f"≥{t.contact4_share:.0%} of frames, ≥3 in ≥{t.contact3_share:.0%}, slip ratio ≤ {t.slip_ratio:g}, "
@@ -85,7 +95,43 @@ def walk_table(scenes: dict) -> list[str]:
               f"{t.joint_inside_share:.0%} of frames, tilt ≤ 30° in ≥ {t.tilt_share_30:.0%}, turn ≤ {t.turn_deg:g}°"
               f"/frame, jump ≤ {t.jump_spans:g} S/frame. Crowd rows show the worst spider. Core sim: the same "
               "check on the simulation's own frame records (`to_recording`), as the core tests measure.")
-    return _table(header, rows) + ["", legend]
+    legend12 = ("Issue #12 (`check_clearance_targets`, `ClearanceTargets`; not part of the result column): every leg "
+                "bone a capsule round its centre line with the render mesh's largest tube radius "
+                "(`evaluation.clearance.leg_bone_radii`). Leg clearance: smallest (distance between the centre-line "
+                "segments of two bones of different legs) − (their radii) over all frames, in S, with the two bones "
+                "and the 0-based frame index (scene frame = index + 1); negative: touching "
+                "(the coxa-coxa pairs of neighbouring legs, which overlap inside the carapace at rest, are left out). "
+                "Legs touching: frames with any pair below 0; … beyond hips: the same without contacts where both "
+                "closest points are at the coxa-femur joints (on a coxa, or on a femur within its radius of the "
+                "joint). Leg–body: smallest distance from a bone's centre line (femur to foot) to the cephalothorax "
+                "and abdomen shells minus its radius; leg through body: frames with a centre line inside a shell. "
+                f"Targets: legs touching in {c.legs_touching_share:.0%} of frames, leg through body in "
+                f"{c.leg_body_through_share:.0%}, {c.neighbour_swing_frames} neighbour-swing frames, slip ratio ≤ "
+                f"{c.slip_ratio:g}, foot depth ≤ {c.foot_depth_spans:g} S.")
+    return _table(header, rows) + ["", legend, "", legend12]
+
+
+def _clearance_cells(r: dict, c: ClearanceTargets) -> list[str]:
+    """The #12 columns of a walk-table row."""
+    f = r["figures"]
+    gap = f.get("leg_clearance_min_spans")
+    where = ""
+    if gap is not None and f.get("leg_clearance_min_bones"):
+        spider = f"spider {f['leg_clearance_min_spider']}, " if f.get("leg_clearance_min_spider") else ""
+        where = f" ({spider}{f['leg_clearance_min_bones']}, {f['leg_clearance_min_frame']})"
+    body = f.get("leg_body_clearance_min_spans")
+    body_cell = "–" if body is None else f"{body:+.4f} ({f.get('leg_body_min_bone')})"
+    through = f.get("leg_body_through_share")
+    fails = _clearance_failures(r)
+    return [
+        _mark(("–" if gap is None else f"{gap:+.4f}") + where, gap is not None and gap >= 0.0),
+        _mark(_pct(f.get("legs_touching_share")), _ok(f.get("legs_touching_share"), c.legs_touching_share)),
+        _pct(f.get("legs_touching_beyond_hips_share")),
+        body_cell,
+        "–" if through is None else _mark(_pct(through), _ok(through, c.leg_body_through_share)),
+        _mark(str(f["neighbour_swing_frames"]), _ok(f["neighbour_swing_frames"], c.neighbour_swing_frames)),
+        "pass" if not fails else f"**FAIL ({len(fails)})**",
+    ]
 
 
 def failure_list(scenes: dict) -> list[str]:
@@ -101,6 +147,16 @@ def failure_list(scenes: dict) -> list[str]:
             lines.append(f"- **{name}**: frames within 1 S of the terrain's open border, where the walk wraps onto "
                          f"its underside ({who})")
     return lines or ["- none: every scene meets every target"]
+
+
+def clearance_failure_list(scenes: dict, per_scene: int = 6) -> list[str]:
+    lines = []
+    for name, r in scenes.items():
+        failures = _clearance_failures(r)
+        lines += [f"- **{name}**: {failure}" for failure in failures[:per_scene]]
+        if len(failures) > per_scene:
+            lines.append(f"- **{name}**: … and {len(failures) - per_scene} more (`clearance_failures` in results.json)")
+    return lines or ["- none: every scene meets every #12 target"]
 
 
 def gait_table(scenes: dict) -> list[str]:
@@ -270,6 +326,9 @@ def targets_table(results: dict) -> list[str]:
     if walks:
         rows.append(["walk figures (`check_issue_targets`)", "every scene", f"{len(ok)} of {len(walks)} scenes",
                      _pass(len(ok) == len(walks))])
+        ok12 = [n for n in walks if not _clearance_failures(scenes[n])]
+        rows.append(["#12 targets: legs apart (`check_clearance_targets`, not in the walk figures' result)",
+                     "every scene", f"{len(ok12)} of {len(walks)} scenes", _pass(len(ok12) == len(walks))])
     return _table(["issue target", "limit", "measured", "result"], rows)
 
 
@@ -306,6 +365,7 @@ def markdown(results: dict) -> str:
     if scenes:
         lines += ["## Walk figures (baked animation, measured without the add-on)", ""] + walk_table(scenes) + [""]
         lines += ["### Misses", ""] + failure_list(scenes) + [""]
+        lines += ["### #12 targets: misses", ""] + clearance_failure_list(scenes) + [""]
         lines += ["## Gait realism", ""] + gait_table(scenes) + [""]
         lines += ["### Leg phases", ""] + phase_table(scenes) + [""]
         lines += ["## Bake survives without the add-on", ""] + consistency_table(scenes) + [""]

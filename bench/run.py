@@ -109,8 +109,8 @@ def main() -> int:
         print(f"[{time.perf_counter() - t_start:6.1f} s] {case.name}: {case.spiders} spider(s), "
               f"{len(case.scene.triangles)} triangles", flush=True)
         try:
-            results["scenes"][case.name] = cases.run_case(case, cfg, out, render=not args.no_render, fps=FPS,
-                                                          after_reach_s=AFTER_REACH_S)
+            results["scenes"][case.name] = clearance_results(
+                cases.run_case(case, cfg, out, render=not args.no_render, fps=FPS, after_reach_s=AFTER_REACH_S))
         except Exception:  # one broken scene must not hide the others' results
             results["errors"][case.name] = traceback.format_exc()
             print(results["errors"][case.name], file=sys.stderr)
@@ -129,6 +129,41 @@ def main() -> int:
     print(text)
     print(f"\nwrote {out / 'results.md'} and {out / 'results.json'} in {results['meta']['total_s']:.0f} s")
     return 1 if results["errors"] else 0
+
+
+#: Issue #12's clearance figures where the worst spider of a crowd is the one with the smallest value.
+SMALLEST_IS_WORST = ("leg_clearance_min_spans", "leg_clearance_beyond_hips_min_spans", "leg_body_clearance_min_spans")
+
+
+def clearance_results(result: dict) -> dict:
+    """Issue #12's pass marks (``check_clearance_targets``, kept apart from the walk result) on a scene's
+    figures: ``clearance_failures`` per spider. A crowd's row shows the smallest clearance of any spider, with the
+    bones and frame of that spider (``cases._worst`` keeps the largest value of a figure it does not know)."""
+    from evaluation.metrics import check_clearance_targets
+
+    per = [p["figures"] for p in result["per_spider"]] if result.get("per_spider") else [result["figures"]]
+    fig = result["figures"]
+    for key in SMALLEST_IS_WORST:
+        values = [(f[key], k) for k, f in enumerate(per) if f.get(key) is not None]
+        if values:
+            fig[key] = min(values)[0]
+    measured = [(f["leg_clearance_min_spans"], k) for k, f in enumerate(per) if f.get("leg_clearance_min_spans")
+                is not None]
+    if measured:
+        worst = per[min(measured)[1]]
+        for key in ("leg_clearance_min_frame", "leg_clearance_min_bones"):
+            fig[key] = worst.get(key)
+        fig["leg_clearance_min_spider"] = min(measured)[1] + 1 if len(per) > 1 else None
+    body = [(f["leg_body_clearance_min_spans"], k) for k, f in enumerate(per)
+            if f.get("leg_body_clearance_min_spans") is not None]
+    if body:
+        fig["leg_body_min_bone"] = per[min(body)[1]].get("leg_body_min_bone")
+    failures = []
+    for k, f in enumerate(per):
+        prefix = f"spider {k + 1}: " if len(per) > 1 else ""
+        failures += [prefix + text for text in check_clearance_targets(f)]
+    result["clearance_failures"] = failures
+    return result
 
 
 def _git_commit() -> str | None:

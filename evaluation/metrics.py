@@ -25,6 +25,8 @@ import numpy as np
 
 from arachnid_addon.sim.skeleton import leg_layout
 
+from . import clearance
+
 if TYPE_CHECKING:
     from mathutils.bvhtree import BVHTree
 
@@ -74,6 +76,32 @@ class IssueTargets:
     tilt_share_30: float = 0.90
     turn_deg: float = 15.0
     jump_spans: float = 0.5
+
+
+@dataclass(frozen=True)
+class ClearanceTargets:
+    """Pass marks of issue #12 ("legs that never touch each other"), checked by :func:`check_clearance_targets`
+    and kept apart from :class:`IssueTargets` (lengths in spans S).
+
+    Attributes
+    ----------
+    legs_touching_share : float
+        Most frames in which two bones of different legs may touch (``legs_touching_share``).
+    leg_body_through_share : float
+        Most frames in which a leg bone's centre line may enter the body (``leg_body_through_share``).
+    neighbour_swing_frames : int
+        Most frames in which two neighbouring legs may swing together.
+    slip_ratio : float
+        Largest planted-foot slip ratio.
+    foot_depth_spans : float
+        Deepest a foot tip may sink below the surface.
+    """
+
+    legs_touching_share: float = 0.0
+    leg_body_through_share: float = 0.0
+    neighbour_swing_frames: int = 0
+    slip_ratio: float = 0.02
+    foot_depth_spans: float = 0.005
 
 
 @dataclass
@@ -320,7 +348,8 @@ def _as_recording(rec: Any) -> Recording:
     return Recording(**{name: getattr(rec, name) for name in names if hasattr(rec, name)})
 
 
-def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | None = None) -> dict[str, Any]:
+def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | None = None,
+                 leg_radii: np.ndarray | None = None) -> dict[str, Any]:
     """Everything measured about one walk.
 
     Parameters
@@ -329,6 +358,10 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
     bvh : mathutils.bvhtree.BVHTree
         The surface walked on, world space.
     settings : MetricSettings, optional
+    leg_radii : (B,) or (L, B) float array, spans S, optional
+        Radius of each leg bone for the clearance figures. Default: the render mesh's
+        (:func:`.clearance.default_leg_radii`: the generated species whose bone lengths the recording has,
+        else the huntsman's body style).
 
     Returns
     -------
@@ -365,6 +398,27 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
         * ``max_swinging`` : int, most legs swinging at once; ``mean_swinging`` its mean.
         * ``neighbour_swing_frames`` : int, frames where two neighbouring legs swing together
           (``skeleton.LegLayout.neighbour_pairs``: same side adjacent and left/right pairs).
+
+        Leg clearance (issue #12; :mod:`.clearance`): every leg bone is a capsule, its centre line from joint to
+        joint and its radius from ``leg_radii``. Bone pairs: any two bones of different legs, except the
+        coxa-coxa pairs of neighbouring legs (they meet inside the carapace, already in the rest pose).
+
+        * ``leg_clearance_min_spans`` : smallest over frames and bone pairs of (exact distance between the two
+          centre-line segments) - (sum of their radii); negative: touching or through each other. None with
+          fewer than two legs.
+        * ``legs_touching_share`` : frames in which any pair's clearance is below 0.
+        * ``leg_clearance_min_frame`` : frame index (0-based) of that smallest clearance;
+          ``leg_clearance_min_bones`` the two bones, e.g. ``"L2.tibia/L3.femur"``.
+        * ``leg_clearance_beyond_hips_min_spans``, ``legs_touching_beyond_hips_share`` : the same two figures
+          without the contacts at the hips (both closest points on a coxa, or on a femur within its radius of the
+          coxa-femur joint: the joint balls of neighbouring legs bumping beside the body), so legs crossing
+          further out show apart; None / 0 likewise.
+        * ``leg_body_clearance_min_spans`` : smallest distance from a leg bone's centre line (femur to foot:
+          the coxa is rooted in the body) to the cephalothorax and abdomen shells (ellipsoids from the body
+          points, :func:`.clearance.body_ellipsoids`), minus the bone's radius; None when ``body_points`` are not
+          a generated spider's 12 (or an insect's 15). ``leg_body_min_bone`` names the bone.
+        * ``leg_body_through_share`` : frames in which a leg bone's centre line enters a body shell (None
+          likewise).
     """
     rec = _as_recording(rec)
     cfg = settings or MetricSettings()
@@ -463,6 +517,52 @@ def walk_figures(rec: Recording | Any, bvh: BVHTree, settings: MetricSettings | 
     fig["mean_swinging"] = float(n_swing.mean())
     pairs = np.array(legs.neighbour_pairs)
     fig["neighbour_swing_frames"] = int((swinging[:, pairs[:, 0]] & swinging[:, pairs[:, 1]]).any(axis=1).sum())
+    fig.update(clearance_figures(rec, leg_radii))
+    return fig
+
+
+def clearance_figures(rec: Recording | Any, leg_radii: np.ndarray | None = None) -> dict[str, Any]:
+    """The leg clearance figures of :func:`walk_figures` alone (no surface needed); see there."""
+    rec = _as_recording(rec)
+    span, joints = rec.span, rec.leg_joints
+    n_legs, n_bones = joints.shape[1], joints.shape[2] - 1
+    species = clearance.identify_species(joints, span)
+    if leg_radii is None:
+        radii = clearance.default_leg_radii(joints, span)
+    else:
+        radii = np.asarray(leg_radii, dtype=np.float64)
+        if radii.shape not in ((n_bones,), (n_legs, n_bones)):
+            raise ValueError(f"leg_radii must have shape ({n_bones},) or ({n_legs}, {n_bones}), got {radii.shape}")
+    radii = np.broadcast_to(radii, (n_legs, n_bones)) * span
+    names = clearance.bone_names(n_legs, n_bones, species)
+    fig: dict[str, Any] = {"leg_clearance_min_spans": None, "legs_touching_share": 0.0,
+                           "leg_clearance_min_frame": None, "leg_clearance_min_bones": None,
+                           "leg_clearance_beyond_hips_min_spans": None, "legs_touching_beyond_hips_share": 0.0}
+    if n_legs >= 2 and n_bones >= 1:
+        c = clearance.leg_clearance(joints, radii)
+        if c.gap.size:
+            with np.errstate(invalid="ignore"):
+                touching = c.gap < 0.0
+            fig["legs_touching_share"] = float(np.mean(touching.any(axis=1)))
+            fig["legs_touching_beyond_hips_share"] = float(np.mean((touching & ~c.at_hips).any(axis=1)))
+            if np.isfinite(c.gap).any():
+                frame, pair = divmod(int(np.nanargmin(c.gap)), c.gap.shape[1])
+                fig["leg_clearance_min_spans"] = float(c.gap[frame, pair]) / span
+                fig["leg_clearance_min_frame"] = frame
+                fig["leg_clearance_min_bones"] = f"{names[c.first[pair]]}/{names[c.second[pair]]}"
+            beyond = np.where(c.at_hips, np.nan, c.gap)
+            if np.isfinite(beyond).any():
+                fig["leg_clearance_beyond_hips_min_spans"] = float(np.nanmin(beyond)) / span
+    fig["leg_body_clearance_min_spans"] = fig["leg_body_min_bone"] = fig["leg_body_through_share"] = None
+    body = clearance.leg_body_clearance(joints, radii, rec.body_points) if n_bones >= 2 else None
+    if body is not None and np.isfinite(body).any():
+        flat = int(np.nanargmin(body))
+        _frame, leg, bone = np.unravel_index(flat, body.shape)
+        fig["leg_body_clearance_min_spans"] = float(body.reshape(-1)[flat]) / span
+        fig["leg_body_min_bone"] = names[leg * n_bones + bone + 1]
+        with np.errstate(invalid="ignore"):
+            through = body + radii[None, :, 1:] < 0.0
+        fig["leg_body_through_share"] = float(np.mean(through.any(axis=(1, 2))))
     return fig
 
 
@@ -508,6 +608,31 @@ def check_issue_targets(fig: dict[str, Any], targets: IssueTargets | None = None
         failures.append(f"body jumps {fig['max_jump_S']:.2f} S in one frame (limit {t.jump_spans:g} S)")
     if fig["any_nan"]:
         failures.append("the recording contains NaN or infinite values")
+    return failures
+
+
+def check_clearance_targets(fig: dict[str, Any], targets: ClearanceTargets | None = None) -> list[str]:
+    """Failures of the figures of :func:`walk_figures` against issue #12's pass marks (:class:`ClearanceTargets`),
+    as readable sentences; an empty list means every mark is met. Figures missing from ``fig`` (as from
+    :func:`clearance_figures` alone) and a leg-body figure of None are not checked. Not part of
+    :func:`check_issue_targets`."""
+    t = targets or ClearanceTargets()
+    failures: list[str] = []
+    if "legs_touching_share" in fig and _fails(fig["legs_touching_share"], t.legs_touching_share):
+        failures.append(f"legs touch each other in {fig['legs_touching_share']:.1%} of frames (closest "
+                        f"{fig['leg_clearance_min_spans']:.4f} S, {fig['leg_clearance_min_bones']} at frame index "
+                        f"{fig['leg_clearance_min_frame']})")
+    through = fig.get("leg_body_through_share")
+    if through is not None and _fails(through, t.leg_body_through_share):
+        failures.append(f"a leg bone passes through the body in {through:.1%} of frames "
+                        f"({fig['leg_body_min_bone']}, clearance {fig['leg_body_clearance_min_spans']:.4f} S)")
+    if "neighbour_swing_frames" in fig and _fails(fig["neighbour_swing_frames"], t.neighbour_swing_frames):
+        failures.append(f"neighbouring legs swing together in {fig['neighbour_swing_frames']} frames")
+    if "slip_ratio" in fig and _fails(fig["slip_ratio"], t.slip_ratio):
+        failures.append(f"planted feet slide: slip ratio {fig['slip_ratio']:.3f} > {t.slip_ratio:g}")
+    if "max_foot_depth_S" in fig and _fails(fig["max_foot_depth_S"], t.foot_depth_spans):
+        failures.append(f"a foot sinks {fig['max_foot_depth_S']:.4f} S below the surface "
+                        f"(limit {t.foot_depth_spans:g} S)")
     return failures
 
 

@@ -441,3 +441,187 @@ def test_neighbouring_legs_swinging_together_are_counted(plane_bvh):
     # L1-L2 and L2-R2 swing together in the first group, L3-L4 and L3-R3 in the second: every swing frame.
     assert fig["neighbour_swing_frames"] == int(swing.any(axis=1).sum()) == 32
     assert fig["max_swinging"] == 4 and fig["mean_swinging"] == pytest.approx(swing.sum(1).mean())
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Leg clearance (issue #12)
+
+from arachnid_addon.sim.body_mesh import build_body_mesh  # noqa: E402
+from arachnid_addon.sim.skeleton import build_skeleton, leg_fk  # noqa: E402
+from evaluation import clearance  # noqa: E402
+
+
+def _two_legs(second_leg: np.ndarray, frames: int = 4) -> metrics.Recording:
+    """Two legs of two bones (hip, knee, foot), legs 0 and 1 being left/right partners (coxa-coxa pairs not
+    measured). Leg 0 lies along x at height 0.2 S; ``second_leg`` (3, 3) is leg 1's chain, in spans."""
+    S = SPAN
+    first = np.array([[-0.3, 0.0, 0.2], [-0.1, 0.0, 0.2], [0.3, 0.0, 0.2]])
+    joints = S * np.stack([first, np.asarray(second_leg, float)])[None].repeat(frames, axis=0)
+    centre = np.tile([0.0, 0.0, 0.5 * S], (frames, 1))
+    return metrics.Recording(centre, np.tile([0.0, 0.0, 1.0], (frames, 1)), np.tile([0.0, 1.0, 0.0], (frames, 1)),
+                             centre[:, None], joints, np.ones((frames, 2), bool), span=S, fps=FPS)
+
+
+RADII_S = np.array([0.01, 0.02])  # per bone: the coxa-like first bone, the long second bone
+
+
+def test_crossing_legs_have_negative_clearance_and_touch_in_every_frame(plane_bvh):
+    # Leg 1's second bone crosses leg 0's second bone square on, 0.01 S above it: their centre lines are 0.01 S
+    # apart where their radii add up to 0.04 S.
+    rec = _two_legs([[0.1, -0.6, 0.21], [0.1, -0.3, 0.21], [0.1, 0.3, 0.21]])
+    fig = metrics.walk_figures(rec, plane_bvh, leg_radii=RADII_S)
+    assert fig["leg_clearance_min_spans"] == pytest.approx(0.01 - 0.04)
+    assert fig["legs_touching_share"] == 1.0
+    assert fig["legs_touching_beyond_hips_share"] == 1.0
+    assert fig["leg_clearance_min_bones"] == "L1.b1/R1.b1" and fig["leg_clearance_min_frame"] == 0
+    assert any("legs touch" in f for f in metrics.check_clearance_targets(fig))
+    assert not any("touch" in f for f in metrics.check_issue_targets(fig))  # #12 is kept apart
+    # The same legs, the second one through the first: the centre lines meet.
+    through = metrics.clearance_figures(_two_legs([[0.1, -0.6, 0.2], [0.1, -0.3, 0.2], [0.1, 0.3, 0.2]]), RADII_S)
+    assert through["leg_clearance_min_spans"] == pytest.approx(-0.04, abs=1e-12)
+
+
+def test_separated_legs_have_the_exact_clearance():
+    # Leg 1 parallel to leg 0, 0.1 S beside it: clearance 0.1 - 2 * 0.02 between the long bones.
+    rec = _two_legs([[-0.3, 0.1, 0.2], [-0.1, 0.1, 0.2], [0.3, 0.1, 0.2]])
+    fig = metrics.clearance_figures(rec, RADII_S)
+    assert fig["leg_clearance_min_spans"] == pytest.approx(0.1 - 0.04)
+    assert fig["legs_touching_share"] == 0.0 and fig["leg_clearance_min_bones"] == "L1.b1/R1.b1"
+    # Per leg and bone radii (L, B): leg 1 thicker.
+    fig = metrics.clearance_figures(rec, np.array([[0.01, 0.02], [0.01, 0.05]]))
+    assert fig["leg_clearance_min_spans"] == pytest.approx(0.1 - 0.07)
+    # A skew pair: leg 1's long bone 0.25 S above leg 0's, at 60 degrees to it, crossing above its middle.
+    a = np.radians(60.0)
+    u = np.array([np.cos(a), np.sin(a), 0.0])
+    mid = np.array([0.1, 0.0, 0.45])
+    rec = _two_legs([mid - 0.5 * u + (0, 0, 0.3), mid - 0.4 * u, mid + 0.4 * u])
+    fig = metrics.clearance_figures(rec, np.array([0.0, 0.0]))
+    assert fig["leg_clearance_min_spans"] == pytest.approx(0.25, abs=1e-12)
+    with pytest.raises(ValueError, match="leg_radii"):
+        metrics.clearance_figures(rec, np.zeros(3))
+
+
+def test_clearance_is_between_segments_not_between_their_ends():
+    # An X: the long bones cross 0.05 S apart at their middles, while every joint is 0.2 S or more from the
+    # other leg's joints; and a T: leg 1's foot 0.05 S beside the middle of leg 0's long bone.
+    x_shape = _two_legs([[0.1, -0.6, 0.25], [0.1, -0.3, 0.25], [0.1, 0.3, 0.25]])
+    t_shape = _two_legs([[0.1, 0.6, 0.2], [0.1, 0.4, 0.2], [0.1, 0.05, 0.2]])
+    for rec in (x_shape, t_shape):
+        joints = rec.leg_joints[0] / SPAN
+        ends = np.linalg.norm(joints[0][:, None] - joints[1][None], axis=-1)
+        assert ends.min() > 0.15
+        fig = metrics.clearance_figures(rec, np.array([0.0, 0.0]))
+        assert fig["leg_clearance_min_spans"] == pytest.approx(0.05, abs=1e-12)
+    # The closest points against brute force on random segments, parallel and zero-length ones included.
+    rng = np.random.default_rng(5)
+    p1, q1, p2, q2 = (rng.normal(size=(400, 3)) for _ in range(4))
+    q2[:50] = p2[:50] + 0.7 * (q1[:50] - p1[:50])  # parallel
+    q1[50:60] = p1[50:60]  # a point
+    dist, s, t = clearance.segment_distance(p1, q1, p2, q2)
+    u = np.linspace(0.0, 1.0, 801)[:, None]
+    for k in range(0, 400, 9):
+        a, b = p1[k] + u * (q1[k] - p1[k]), p2[k] + u * (q2[k] - p2[k])
+        brute = np.linalg.norm(a[:, None] - b[None], axis=-1).min()
+        assert dist[k] <= brute + 1e-12 and dist[k] == pytest.approx(brute, abs=2e-4)
+        assert np.linalg.norm(p1[k] + s[k] * (q1[k] - p1[k]) - p2[k] - t[k] * (q2[k] - p2[k])) == pytest.approx(
+            dist[k], abs=1e-12)
+
+
+def _rest_recording(species: str, frames: int = 3) -> metrics.Recording:
+    """A generated spider standing in its rest pose (body frame = world frame), S = SPAN."""
+    skel = build_skeleton(SPAN, species)
+    joints, _ = leg_fk(skel.hips, skel.mounts, skel.lengths, skel.rest_angles)
+    centre = np.tile([0.0, 0.0, skel.body_height], (frames, 1))
+    return metrics.Recording(centre, np.tile([0.0, 0.0, 1.0], (frames, 1)), np.tile([0.0, 1.0, 0.0], (frames, 1)),
+                             np.repeat(skel.body_points()[None], frames, axis=0),
+                             np.repeat(joints[None], frames, axis=0), np.ones((frames, skel.n_legs), bool),
+                             span=SPAN, fps=FPS)
+
+
+def test_default_radii_are_the_render_meshs_leg_tubes():
+    skel = build_skeleton(SPAN, "huntsman")
+    radii = clearance.leg_bone_radii(skel) * SPAN
+    mesh = build_body_mesh(skel)
+    bones = {b.name: b for b in skel.bones}
+    for leg, leg_name in enumerate(skel.legs.names):
+        for seg, seg_name in enumerate(skel.segment_names):
+            bone = bones[f"{leg_name}.{seg_name}"]
+            verts = mesh.vertices[mesh.vertex_bone == mesh.bone_names.index(bone.name)]
+            r = clearance.segment_distance(bone.head, bone.tail, verts, verts)[0]
+            inside = r <= radii[leg, seg] * (1.0 + 1e-9)
+            # The tube's largest ring has exactly this radius; only the spines stand out of it.
+            assert r[inside].max() == pytest.approx(radii[leg, seg], rel=1e-9)
+            assert inside.mean() > 0.75
+    # About 0.012 S at the knee (the femur's distal end is thinner than its bulged head), thicker hind legs.
+    assert 0.012 < clearance.leg_bone_radii(skel)[1, 2] < 0.014
+    # A recording of a generated species gets that species' radii; anything else the default style's.
+    for species in ("huntsman", "wolf", "harvestman", "ant"):
+        rec = _rest_recording(species)
+        assert clearance.identify_species(rec.leg_joints, SPAN) == species
+        assert_allclose(clearance.default_leg_radii(rec.leg_joints, SPAN),
+                        clearance.leg_bone_radii(build_skeleton(1.0, species)))
+    other = make_walk(frames=5)
+    assert clearance.identify_species(other.leg_joints, SPAN) is None
+    assert clearance.default_leg_radii(other.leg_joints, SPAN).shape == (8, 5)
+
+
+def test_the_rest_pose_counts_which_bones(plane_bvh):
+    """Standing at rest, the coxae of neighbouring legs overlap inside the carapace (not counted) and nothing
+    else of two legs touches; no leg bone's centre line is inside the body."""
+    skel = build_skeleton(1.0, "huntsman")
+    rest = _rest_recording("huntsman")
+    radii = clearance.leg_bone_radii(skel) * SPAN
+    first, second = clearance.bone_pairs(skel.legs, 5)
+    coxa_pairs = (first % 5 == 0) & (second % 5 == 0)
+    assert len(first) == 28 * 25 - 10 and coxa_pairs.sum() == 28 - 10
+    everything = clearance.leg_clearance(rest.leg_joints, radii, clearance._all_pairs(8, 5))
+    assert everything.gap.min() < -0.005 * SPAN  # L2-L3 coxae
+    fig = metrics.walk_figures(rest, plane_bvh)
+    assert fig["legs_touching_share"] == 0.0 and fig["leg_clearance_min_spans"] > 0.01
+    assert fig["leg_body_through_share"] == 0.0 and fig["leg_body_min_bone"] == "L4.femur"
+    assert metrics.check_clearance_targets(fig) == []
+
+
+def test_a_leg_through_the_body_is_caught():
+    rest = _rest_recording("huntsman")
+    skel = build_skeleton(SPAN, "huntsman")
+    # The body shells come back from the posed body points, with the render mesh's heights.
+    centre, _axes, semi = clearance.body_ellipsoids(rest.body_points)
+    assert_allclose(centre[0, 0], [0.0, 0.0, skel.body_height], atol=1e-12)
+    a, b, c = skel.cephalothorax
+    assert_allclose(semi[0][:, 0], [b, a, 0.85 * c, 0.75 * c])
+    # R1 stretched straight along -x, its tibia-tarsus joint 0.3 c above the carapace's centre (bone lengths
+    # kept, so it is still recognised as a huntsman's leg).
+    joints = rest.leg_joints.copy()
+    top = np.array([0.0, 0.0, skel.body_height + 0.3 * c])
+    offsets = np.concatenate([np.cumsum(skel.lengths[4, 3::-1])[::-1], [0.0, -skel.lengths[4, 4]]])
+    joints[:, 4] = top + offsets[:, None] * (1.0, 0.0, 0.0)
+    fig = metrics.clearance_figures(dataclasses.replace(rest, leg_joints=joints))
+    assert fig["leg_body_through_share"] == 1.0 and fig["leg_body_min_bone"] == "R1.tibia"
+    radius = clearance.leg_bone_radii(skel)[4, 3]
+    assert fig["leg_body_clearance_min_spans"] == pytest.approx(-(0.85 - 0.3) * c / SPAN - radius, rel=1e-6)
+    assert any("through the body" in f for f in metrics.check_clearance_targets(fig))
+
+
+def test_clearance_targets_and_their_sentences():
+    fig = {"legs_touching_share": 0.0, "leg_body_through_share": None, "neighbour_swing_frames": 0,
+           "slip_ratio": 0.02, "max_foot_depth_S": 0.005}
+    assert metrics.check_clearance_targets(fig) == []
+    fig.update(neighbour_swing_frames=3, slip_ratio=0.021, max_foot_depth_S=0.0051)
+    fails = metrics.check_clearance_targets(fig)
+    assert len(fails) == 3 and "swing together in 3 frames" in fails[0]
+    assert metrics.IssueTargets().slip_ratio == 0.10  # the old targets are unchanged
+
+
+def test_clearance_figures_are_fast():
+    rec = _rest_recording("huntsman", frames=240)
+    rng = np.random.default_rng(2)
+    rec = dataclasses.replace(rec, leg_joints=rec.leg_joints + rng.normal(scale=0.01 * SPAN,
+                                                                          size=rec.leg_joints.shape))
+    metrics.clearance_figures(rec)
+    best = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        metrics.clearance_figures(rec)
+        best = min(best, time.perf_counter() - t0)
+    assert best < 0.2  # about 30 ms on the 2-core CI machine
