@@ -65,6 +65,9 @@ class ArachnidSettings(bpy.types.PropertyGroup):
     legs: CollectionProperty(type=ArachnidLeg, name="Legs",
                              description="The legs, left front to back then right front to back")
     body_bone: StringProperty(name="Body Bone", default="thorax", description="The bone that carries the body")
+    abdomen_bone: StringProperty(name="Abdomen Bone", default="",
+                                 description="On an adopted rig, the bone the walk bends to keep the abdomen "
+                                             "clear of the surface (empty: none)")
     adopted: BoolProperty(name="Adopted", default=False, options={"HIDDEN"},
                           description="The rig is the user's own, made a walker by Adopt Rig")
     forward_axis: EnumProperty(name="Forward", items=FORWARD_ITEMS, default="NEG_Y",

@@ -85,6 +85,7 @@ def _draw_adopted(layout, rig) -> None:
     row.label(text="Your rig")
     row.operator("arachnid.rig_adopt", text="Detect", icon="VIEWZOOM")
     box.prop_search(s, "body_bone", rig.data, "bones")
+    box.prop_search(s, "abdomen_bone", rig.data, "bones")
     box.prop(s, "forward_axis")
     for leg in s.legs:
         col = box.column(align=True)

@@ -12,11 +12,11 @@ import numpy as np
 from arachnid_addon.blender.adopted import leg_chain, rest_bones
 from arachnid_addon.properties import FORWARD_ITEMS
 from arachnid_addon.sim.rig_detect import LegChain, mapped
-from arachnid_addon.sim.rig_fit import LegRanges, adopted_skeleton, creature_build
+from arachnid_addon.sim.rig_fit import LegRanges, adopted_skeleton, creature_build, default_ranges
 from arachnid_addon.sim.skeleton import SPECIES, build_skeleton
 from evaluation.metrics import Recording
 
-_KEYS = ("span", "species", "adopted", "body_bone", "forward_axis")
+_KEYS = ("span", "species", "adopted", "body_bone", "forward_axis", "abdomen_bone")
 
 
 def stored_settings(rig) -> dict:
@@ -40,6 +40,7 @@ def stored_settings(rig) -> dict:
     return {"span": float(raw.get("span", 0.25)),
             "species": names[species] if isinstance(species, int) and 0 <= species < len(names) else "huntsman",
             "adopted": bool(raw.get("adopted", False)), "body_bone": str(raw.get("body_bone", "thorax")),
+            "abdomen_bone": str(raw.get("abdomen_bone", "")),
             "forward_axis": FORWARD_ITEMS[axis][0] if isinstance(axis, int) else str(axis),
             "legs": [{k: leg.get(k, d) for k, d in (("name", ""), ("root_bone", ""), ("tip_bone", ""),
                                                     ("hip_range", 0.87), ("knee_range", 1.05), ("hip_hinge", 0))}
@@ -54,9 +55,11 @@ def _adopted_creature(rig, settings: dict):
     up = np.linalg.solve(m, np.array([0.0, 0.0, 1.0]))
     adoption = mapped(settings["body_bone"], legs, bones, up, settings["forward_axis"])
     ranges = {leg["name"]: LegRanges(hip_deg=float(np.degrees(leg["hip_range"])),
-                                     knee_deg=float(np.degrees(leg["knee_range"]))) for leg in settings["legs"]}
+                                     knee_deg=float(np.degrees(leg["knee_range"])),
+                                     hip_roll_deg=default_ranges(len(chain.bones)).hip_roll_deg)
+              for leg, chain in zip(settings["legs"], legs, strict=True)}
     hinges = {leg["name"]: bool(leg["hip_hinge"]) for leg in settings["legs"]}
-    return creature_build(adoption, bones, ranges, hinges)
+    return creature_build(adoption, bones, ranges, hinges, abdomen_bone=settings["abdomen_bone"])
 
 
 class RigReader:
@@ -89,7 +92,7 @@ class RigReader:
         self.centre = np.array([0.0, 0.0, skel.body_height, 1.0])
         self.points = np.c_[pts, np.ones(len(pts))]  # (P, 4) homogeneous, body frame
         self.on_abdomen = pts[:, 1] < skel.pedicel_y
-        self.abdomen = "abdomen" if not settings["adopted"] else None
+        self.abdomen = (build.abdomen_bone or None) if settings["adopted"] else "abdomen"
         # Rest body frame in armature space, seen from the body bone (and the abdomen): pose @ this = posed.
         self.rest_inv = {n: np.linalg.inv(np.array(bones[n].matrix_local)) @ to_arm
                          for n in (self.body, self.abdomen) if n is not None}

@@ -216,7 +216,7 @@ def _expected() -> dict[str, dict]:
     spider = {"body": "body", "unmapped": ["root"],
               "legs": {f"{side}{p}": (spider8_leg_names(p, side)[0], spider8_leg_names(p, side)[-1])
                        for side in "LR" for p in range(1, 5)}}
-    insect = {"body": "thorax", "forward": "POS_Y", "unmapped": ["head", "abdomen"],
+    insect = {"body": "thorax", "forward": "POS_Y", "unmapped": ["head"],
               "legs": {f"{side.upper()}{p}": (f"coxa_{tag}{side}", f"tibia_{tag}{side}")
                        for side in "lr" for p, tag in enumerate(INSECT_TAGS, start=1)}}
     crab = {"body": "carapace", "forward": "POS_X", "unmapped": ["eyes"],

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..sim.rig_detect import AdoptError, Adoption, LegChain, RestBone, detect, mapped
 from ..sim.rig_fit import CreatureBuild, LegRanges, creature_build, default_ranges
-from ..sim.rig_pose import AdoptedPoseMapper
+from ..sim.rig_pose import AdoptedPoseMapper, posed_bones
 from . import scene_io  # a module import: scene_io imports this module too
 
 #: Constraint types on a mapped bone that set its rotation or location, fighting the bake's keys.
@@ -79,12 +79,17 @@ def creature_of(rig) -> CreatureBuild:
     """The creature a walk of adopted ``rig`` runs on, from its settings and its rest bones."""
     adoption = adoption_of(rig)
     ranges, hinges = {}, {}
-    for leg in rig.arachnid.legs:
-        base = default_ranges(2)
+    for leg, chain in zip(rig.arachnid.legs, adoption.legs, strict=True):
+        base = default_ranges(len(chain.bones))  # the hip's roll range is not a setting
         ranges[leg.name] = LegRanges(hip_deg=math.degrees(leg.hip_range), knee_deg=math.degrees(leg.knee_range),
                                      hip_roll_deg=base.hip_roll_deg)
         hinges[leg.name] = leg.hip_hinge
-    return creature_build(adoption, rest_bones(rig), ranges, hinges)
+    s = rig.arachnid
+    if s.abdomen_bone and (rig.data.bones.get(s.abdomen_bone) is None or s.abdomen_bone in
+                           {s.body_bone, *(n for leg in adoption.legs for n in leg.bones)}):
+        raise scene_io.InputError(f"{rig.name}: the abdomen bone '{s.abdomen_bone}' is not in the armature or is "
+                                  "the body or a leg bone; pick another or clear it")
+    return creature_build(adoption, rest_bones(rig), ranges, hinges, abdomen_bone=s.abdomen_bone)
 
 
 def adopt(rig, body_bone: str = "", forward_axis: str = "") -> Adoption:
@@ -101,6 +106,7 @@ def adopt(rig, body_bone: str = "", forward_axis: str = "") -> Adoption:
     s.adopted = True
     s.body_bone = found.body_bone
     s.forward_axis = found.forward_axis
+    s.abdomen_bone = build.abdomen_bone
     s.span = build.span
     s.legs.clear()
     for leg, fitted in zip(found.legs, build.legs, strict=True):
@@ -115,7 +121,7 @@ def adopt(rig, body_bone: str = "", forward_axis: str = "") -> Adoption:
 
 def fighting_constraints(rig, creature: CreatureBuild) -> list[str]:
     """'bone: constraint' for each enabled constraint on a bone the walk keys that would override the keys."""
-    names = (creature.body_bone, *(n for leg in creature.legs for n in leg.bones))
+    names = posed_bones(creature)
     out = []
     for name in names:
         pb = rig.pose.bones.get(name)
@@ -128,7 +134,7 @@ def fighting_constraints(rig, creature: CreatureBuild) -> list[str]:
 def mapper_for(rig, spider) -> AdoptedPoseMapper:
     """The pose mapping of a walk of ``spider`` (built from ``rig``'s creature) onto ``rig``'s own bones."""
     creature = spider.params.creature
-    names = (creature.body_bone, *(n for leg in creature.legs for n in leg.bones))
+    names = posed_bones(creature)
     bones, pose = rig.data.bones, rig.pose.bones
     rests = {n: np.array(bones[n].matrix_local, dtype=np.float64) for n in names}
     modes = {n: pose[n].rotation_mode for n in names}

@@ -39,7 +39,7 @@ def posed_bones(rig) -> tuple[str, ...]:
     (as far as they can be found)."""
     if not adopted.is_adopted(rig):
         return bones_of(rig).posed
-    names = [rig.arachnid.body_bone]
+    names = [rig.arachnid.body_bone, *([rig.arachnid.abdomen_bone] if rig.arachnid.abdomen_bone else [])]
     for leg in rig.arachnid.legs:
         try:
             names += adopted.leg_chain(rig, leg)

@@ -77,8 +77,10 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
         redo = []
         for row, leg in enumerate(candidates.tolist()):
             state = states[leg // n]
-            crossing = _first_crossing(world.surface, state.origin + joints[row] @ state.frame.T, 2,
-                                       joints.shape[1] - 1)  # from the femur's tip to the foot
+            # The distal leg: its last three bones at most, never the first (for a spider, from the femur's
+            # tip to the foot; for a two-bone leg, its last bone).
+            crossing = _first_crossing(world.surface, state.origin + joints[row] @ state.frame.T,
+                                       max(1, joints.shape[1] - 4), joints.shape[1] - 1)
             if crossing is not None:
                 # The distal leg passes through the surface: aim the foot just outside where it does.
                 hit = crossing[1]
@@ -122,8 +124,10 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         rows = k * n + legs
         world_joints = state.origin + solver.joints(rows, angles[rows]) @ state.frame.T
         for row, leg in enumerate(legs.tolist()):
-            # From the coxa's tip to the last joint above the foot (the tibia's tip for a spider).
-            crossing = _first_crossing(world.surface, world_joints[row], 1, world_joints.shape[1] - 2)
+            # From the coxa's tip to the last joint above the foot (the tibia's tip for a spider); a leg of
+            # two bones from its hip to its knee.
+            first = 0 if world_joints.shape[1] <= 3 else 1
+            crossing = _first_crossing(world.surface, world_joints[row], first, world_joints.shape[1] - 2)
             if crossing is not None:
                 joint, hit = crossing
                 state.leg_blocked[leg] = not swinging[k, leg]

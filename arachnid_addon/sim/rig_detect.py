@@ -15,6 +15,8 @@ import numpy as np
 
 MAX_BONES_A_LEG = 6
 MAX_PAIRS = 5
+ZERO_SHARE = 1e-3
+"""A leg bone shorter than this share of its leg counts as having zero length."""
 
 
 class AdoptError(ValueError):
@@ -67,9 +69,9 @@ AXES = {"POS_X": (1, 0, 0), "NEG_X": (-1, 0, 0), "POS_Y": (0, 1, 0), "NEG_Y": (0
         "NEG_Z": (0, 0, -1)}
 """The forward-axis choices, armature space."""
 
-_FRONT_WORDS = ("head", "eye", "jaw", "mandible", "chelicera", "fang", "antenna", "palp", "mouth", "face", "neck",
+FRONT_WORDS = ("head", "eye", "jaw", "mandible", "chelicera", "fang", "antenna", "palp", "mouth", "face", "neck",
                 "nose", "snout", "claw", "pincer", "front")
-_BACK_WORDS = ("abdomen", "tail", "gaster", "opisthosoma", "spinneret", "sting", "butt", "rear", "back", "petiole")
+BACK_WORDS = ("abdomen", "tail", "gaster", "opisthosoma", "spinneret", "sting", "butt", "rear", "back", "petiole")
 _NOT_LEG_WORDS = ("head", "eye", "jaw", "mandible", "chelicera", "fang", "antenna", "palp", "mouth", "neck", "tail",
                   "abdomen", "gaster", "opisthosoma", "spinneret", "sting", "wing", "spine", "ik", "pole", "target",
                   "ctrl", "control", "mch", "helper", "root", "weapon", "prop")
@@ -111,12 +113,12 @@ def name_rank(name: str) -> float | None:
         if len(w) == 2 and set(w) & set("lr") and set(w) & set("fmbh"):  # fl, ml, bl, hl, rf ...
             return {"f": 0.0, "m": 1.0, "b": 2.0, "h": 2.0}[(set(w) & set("fmbh")).pop()]
     numbers = re.findall(r"\d+", name)
-    if not numbers or (name_side(name) is None and not _has_word(name, ("leg",))):
+    if not numbers or (name_side(name) is None and not has_word(name, ("leg",))):
         return None
     return float(numbers[0])
 
 
-def _has_word(name: str, words) -> bool:
+def has_word(name: str, words) -> bool:
     return any(w.startswith(words) for w in _words(name))
 
 
@@ -150,10 +152,10 @@ def _candidate_chains(body: str, bones, kids) -> list[tuple[str, ...]]:
         start = todo.pop(0)
         chain = _chain_from(start, kids)
         if chain is None:  # a branching bone: a hip plate or a leg group; look below it
-            if not _has_word(start, _NOT_LEG_WORDS):
+            if not has_word(start, _NOT_LEG_WORDS):
                 todo.extend(kids.get(start, []))
             continue
-        if not any(_has_word(n, _NOT_LEG_WORDS) for n in chain):
+        if not any(has_word(n, _NOT_LEG_WORDS) for n in chain):
             out.append(chain)
     return out
 
@@ -174,9 +176,13 @@ def _chain_length(chain, bones) -> float:
     return sum(bones[n].length for n in chain)
 
 
-def _find_body(bones, kids) -> str:
-    """The bone with the most leg chains below it; of several (a root above the body), the lowest: the bone
-    the legs hang from."""
+def _find_body(bones, kids, up: np.ndarray) -> str:
+    """The bone with the most leg chains below it that reach the ground (their ends within a tenth of the
+    rig's height of the lowest end; an arm or a tail does not); of several (a root above the body), the
+    lowest: the bone the legs hang from. ``up`` (3,): world up in armature space."""
+    heights = np.array([[b.head @ up, b.tail @ up] for b in bones.values()])
+    tall = float(np.ptp(heights)) or 1.0
+    ground = float(heights.min())
     def depth(name):
         d = 0
         while bones[name].parent is not None:
@@ -188,7 +194,8 @@ def _find_body(bones, kids) -> str:
         legs, _single = _leg_chains(name, bones, kids)
         if len(legs) < 2:
             continue
-        score = (len(legs), depth(name))
+        standing = sum(float(bones[c[-1]].tail @ up) - ground < 0.1 * tall for c in legs)
+        score = (standing, len(legs), depth(name))
         if best_score is None or score > best_score:
             best, best_score = name, score
     if best is None:
@@ -232,7 +239,7 @@ def detect(bones_list: list[RestBone], up_hint: np.ndarray, body_bone: str = "",
         raise AdoptError(f"there is no bone '{body_bone}' in the armature (Body Bone)")
     auto_body = ""
     try:
-        auto_body = _find_body(bones, kids)
+        auto_body = _find_body(bones, kids, _unit(np.asarray(up_hint, float)))
     except AdoptError:
         if not body_bone:
             raise
@@ -249,7 +256,8 @@ def detect(bones_list: list[RestBone], up_hint: np.ndarray, body_bone: str = "",
                          "(a knee) to step")
     if not chains:
         raise AdoptError(f"the body bone '{body}' has no leg chains below it")
-    zero = [n for c in chains for n in c if bones[n].length <= 1e-6 * max(_chain_length(c, bones), 1e-30)]
+    # Blender keeps a bone whose head met its tail a few micrometres long: a thousandth of its leg is none.
+    zero = [n for c in chains for n in c if bones[n].length <= ZERO_SHARE * max(_chain_length(c, bones), 1e-30)]
     if zero:
         raise AdoptError(f"the bone{'s' * (len(zero) > 1)} {', '.join(zero)} {'have' if len(zero) > 1 else 'has'} "
                          "zero length; give every leg bone a length")
@@ -328,7 +336,7 @@ def mapped(body_bone: str, legs: list[LegChain], bones_list: list[RestBone], up_
         if body_bone in leg.bones:
             raise AdoptError(f"the body bone '{body_bone}' is inside the chain of leg {leg.name} "
                              f"({' > '.join(leg.bones)})")
-        zero = [n for n in leg.bones if bones[n].length <= 1e-9 * max(_chain_length(leg.bones, bones), 1e-30)]
+        zero = [n for n in leg.bones if bones[n].length <= ZERO_SHARE * max(_chain_length(leg.bones, bones), 1e-30)]
         if zero:
             raise AdoptError(f"the bone{'s' * (len(zero) > 1)} {', '.join(zero)} of leg {leg.name} "
                              f"{'have' if len(zero) > 1 else 'has'} zero length")
@@ -413,9 +421,9 @@ def _front_cue(body, chains, bones, centre, forward) -> float | None:
         if b.name == body:
             continue
         mid = 0.5 * (b.head + b.tail) - centre
-        if _has_word(b.name, _FRONT_WORDS):
+        if has_word(b.name, FRONT_WORDS):
             votes += np.sign(np.dot(mid, forward))
-        elif _has_word(b.name, _BACK_WORDS):
+        elif has_word(b.name, BACK_WORDS):
             votes -= np.sign(np.dot(mid, forward))
     ranks = [name_rank(c[0]) for c in chains]
     if all(r is not None for r in ranks) and len(set(ranks)) > 1:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rig_detect import Adoption, RestBone
+from .rig_detect import BACK_WORDS, Adoption, RestBone, has_word
 from .skeleton import Skeleton, Species, leg_fk, leg_layout
 
 
@@ -35,8 +35,11 @@ class LegRanges:
 
 
 def default_ranges(n_bones: int) -> LegRanges:
-    """Joint ranges for a leg of ``n_bones`` bones: fewer knees must each bend further."""
-    return LegRanges(knee_deg={2: 80.0, 3: 70.0}.get(n_bones, 60.0))
+    """Joint ranges for a leg of ``n_bones`` bones: with fewer knees each joint must move further (a
+    two-bone leg walking into a room's corner needs a hip swinging 85° and rolling 45°, a knee 100°)."""
+    if n_bones == 2:
+        return LegRanges(hip_deg=85.0, hip_roll_deg=45.0, knee_deg=100.0)
+    return LegRanges(knee_deg=70.0 if n_bones == 3 else 60.0)
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,8 @@ class CreatureBuild:
     legs : left legs front to back, then right ones.
     span : the tip-to-tip leg span of the rest pose, armature units.
     body_box : (front, back, half width, half height) of the body's bones, body frame, armature units.
+    abdomen_bone : the bone the abdomen bend turns (a part of the body behind the legs; '' for none).
+    pedicel_y : where it joins the body (its head's forward coordinate), body frame, armature units.
     """
 
     body_bone: str
@@ -74,6 +79,8 @@ class CreatureBuild:
     legs: tuple[AdoptedLeg, ...]
     span: float
     body_box: tuple[float, float, float, float]
+    abdomen_bone: str = ""
+    pedicel_y: float = 0.0
 
     @property
     def n_bones(self) -> int:
@@ -92,10 +99,11 @@ def _unit(v) -> np.ndarray:
 
 
 def creature_build(adoption: Adoption, bones: list[RestBone], ranges: dict[str, LegRanges] | None = None,
-                   hip_hinges: dict[str, bool] | None = None) -> CreatureBuild:
+                   hip_hinges: dict[str, bool] | None = None, abdomen_bone: str | None = None) -> CreatureBuild:
     """The creature of a rig, from what :func:`~.rig_detect.detect` found (or the user set) and its rest
     bones. ``ranges``: per leg name, joint ranges (default :func:`default_ranges`). ``hip_hinges``: per leg
-    name, whether its hip is a hinge (default: where the hip bone's pose channels lock two rotation axes)."""
+    name, whether its hip is a hinge (default: where the hip bone's pose channels lock two rotation axes).
+    ``abdomen_bone``: the bone the abdomen bend turns ('' for none; None: find it, see :func:`find_abdomen`)."""
     by_name = {b.name: b for b in bones}
     up = _unit(adoption.up)
     fwd = _unit(adoption.forward - np.dot(adoption.forward, up) * up)
@@ -122,8 +130,29 @@ def creature_build(adoption: Adoption, bones: list[RestBone], ranges: dict[str, 
     hip_local = (hips - origin) @ axes.T
     body_box = (float(local[:, 1].max()), float(local[:, 1].min()), float(np.abs(hip_local[:, 0]).max()),
                 float(max(np.ptp(local[:, 2]) / 2, 1e-3 * span)))
+    if abdomen_bone is None:
+        abdomen_bone = find_abdomen(adoption.body_bone, bones, leg_bones, float(hip_local[:, 1].min()), origin, axes)
+    pedicel = float(((by_name[abdomen_bone].head - origin) @ axes.T)[1]) if abdomen_bone else 0.0
     return CreatureBuild(adoption.body_bone, tuple(map(float, origin)), tuple(tuple(map(float, r)) for r in axes),
-                         tuple(legs), span, body_box)
+                         tuple(legs), span, body_box, abdomen_bone, pedicel)
+
+
+def find_abdomen(body: str, bones: list[RestBone], leg_bones: set[str], rear_hip_y: float, origin: np.ndarray,
+                 axes: np.ndarray) -> str:
+    """The bone that carries the abdomen: a child of the body bone (not a leg) reaching behind the rearmost
+    hip (``rear_hip_y``, body frame), the one named abdomen / gaster / tail ... first, else the one reaching
+    farthest back; '' when no part of the body lies behind the legs."""
+    best, best_key = "", None
+    for b in bones:
+        if b.parent != body or b.name in leg_bones:
+            continue
+        ys = (np.array([b.head, b.tail]) - origin) @ axes[1]
+        if ys.min() >= rear_hip_y or ys[1] >= ys[0]:  # not behind the legs, or pointing forward
+            continue
+        key = (has_word(b.name, BACK_WORDS), -float(ys.min()))
+        if best_key is None or key > best_key:
+            best, best_key = b.name, key
+    return best
 
 
 def _descendants(root: str, bones: list[RestBone]) -> set[str]:
@@ -237,7 +266,8 @@ def adopted_skeleton(build: CreatureBuild, scale: float) -> Skeleton:
     body_height = float(max(hips[:, 2].mean(), 1e-3 * S))
     a_ct = max(1.1 * hip_y, 0.02 * S)
     ct = (a_ct, max(0.9 * half_width, 0.02 * S), min(max(half_height, 0.2 * a_ct), 0.8 * body_height))
-    rear = max(-back - a_ct, 0.0)
+    pedicel = build.pedicel_y * scale if build.abdomen_bone else -a_ct
+    rear = max(pedicel - back, 0.0)
     ab = (max(0.5 * rear, 1e-3 * S), max(0.8 * ct[1], 1e-3 * S), ct[2]) if rear > 0.02 * S else (
         1e-3 * S, 1e-3 * S, 1e-3 * S)
     pair_len = lengths.sum(axis=1).reshape(2, -1).mean(axis=0)
@@ -251,4 +281,4 @@ def adopted_skeleton(build: CreatureBuild, scale: float) -> Skeleton:
     return Skeleton(
         species=species, span=S, legs=layout, body_height=body_height, hips=hips, mounts=mounts, lengths=lengths,
         joint_min=np.array(lo), joint_max=np.array(hi), comfort_min=np.array(c_lo), comfort_max=np.array(c_hi),
-        rest_angles=rest, neutral_feet=neutral, cephalothorax=ct, abdomen=ab, pedicel_y=-a_ct)
+        rest_angles=rest, neutral_feet=neutral, cephalothorax=ct, abdomen=ab, pedicel_y=min(pedicel, -1e-3 * S))

@@ -43,6 +43,12 @@ def rotation_channels(rot: np.ndarray, mode: str) -> tuple[str, np.ndarray]:
     return "rotation_euler", out
 
 
+def posed_bones(build: CreatureBuild) -> tuple[str, ...]:
+    """The bones a walk of ``build`` keys: the body bone, the abdomen bone if any, every leg bone."""
+    return (build.body_bone, *((build.abdomen_bone,) if build.abdomen_bone else ()),
+            *(n for leg in build.legs for n in leg.bones))
+
+
 class AdoptedPoseMapper:
     """Turns frame records of one adopted creature into pose channels of the user's rig.
 
@@ -76,7 +82,7 @@ class AdoptedPoseMapper:
         self.modes = dict(modes)
         _j, self.rest_frames = leg_fk(rest.hips, rest.mounts, rest.lengths, rest.rest_angles)  # (L, B, 3, 3)
         self.body_bone = build.body_bone
-        self.posed = (build.body_bone, *(n for leg in build.legs for n in leg.bones))
+        self.posed = posed_bones(build)
 
     def body_motion(self, records: list[FrameRecord]) -> np.ndarray:
         """(F, 4, 4) armature-space motion of everything carried by the body: rest placement -> frame f."""
@@ -97,6 +103,16 @@ class AdoptedPoseMapper:
         for i in range(3):
             channels.append((f'pose.bones["{self.body_bone}"].location', i, basis[:, :3, 3][:, i].copy()))
         channels += self._rotation(self.body_bone, basis[:, :3, :3])
+        if self.build.abdomen_bone:
+            # The abdomen bends about the body's right (X) axis at the pedicel, as the walk bends it.
+            pitch = np.array([r.abdomen_pitch for r in records])
+            c, s = np.cos(pitch), np.sin(pitch)
+            bend = np.zeros((len(records), 3, 3))
+            bend[:, 0, 0], bend[:, 1, 1], bend[:, 1, 2], bend[:, 2, 1], bend[:, 2, 2] = 1.0, c, -s, s, c
+            r = self.rest_matrices[self.build.abdomen_bone][:3, :3]
+            r = r / np.linalg.norm(r, axis=0)
+            local = r.T @ self.axes @ bend @ self.axes.T @ r
+            channels += self._rotation(self.build.abdomen_bone, local)
         angles = np.array([r.angles for r in records])  # (F, L, B + 2)
         n, n_legs, n_joints = angles.shape
         skel = self.skeleton
