@@ -5,6 +5,11 @@ the surface collection, the rigs with their targets, the frame range and the sti
 ``out_json`` (figures per rig, per-frame series, timings, whether any part of the add-on was loaded) and
 ``out_npz`` (the read-back body centres, joints and contacts, to compare with the core simulation).
 
+Optional job keys (the creatures section, ``bench/creatures.py``): ``surfaces``, a surface collection per rig
+(instead of ``surface_collection`` for all); ``frame_ends``, a last frame per rig; ``series`` false to leave
+out the per-frame curves; no ``out_npz``, no arrays. Gait figures (``bench/gait.py``, eight legs) are None for a
+creature of another leg count.
+
 The walk is read from the evaluated bones exactly as it plays (no add-on code runs): the surface with this
 evaluation package's own reader, the figures with ``evaluation.metrics`` (pure numpy and mathutils).
 """
@@ -24,7 +29,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 from mathutils.bvhtree import BVHTree  # noqa: E402
 
-from bench.gait import gait_figures  # noqa: E402
+from bench.gait import LEGS, gait_figures  # noqa: E402
 from evaluation.metrics import FOOT, Recording, check_issue_targets, surface_distance, walk_figures  # noqa: E402
 from evaluation.readback import RigReader  # noqa: E402
 from evaluation.scene import addon_state, read_surface  # noqa: E402
@@ -34,7 +39,7 @@ def series(rec: Recording, bvh) -> dict[str, list[float]]:
     """Per-frame curves for the plots: feet within 0.03 S of the surface, planted-foot and body speed (S/s)."""
     n, span = rec.frames, rec.span
     feet = rec.leg_joints[:, :, FOOT]
-    gap = surface_distance(bvh, feet.reshape(-1, 3)).reshape(n, 8) / span
+    gap = surface_distance(bvh, feet.reshape(-1, 3)).reshape(n, feet.shape[1]) / span
     held = rec.contact[1:] & rec.contact[:-1]
     foot_speed = np.linalg.norm(np.diff(feet, axis=0), axis=-1) * rec.fps / span
     with np.errstate(invalid="ignore"):
@@ -50,23 +55,32 @@ def main() -> int:
     bpy.ops.wm.open_mainfile(filepath=job["blend"])
     scene = bpy.context.scene
     state = addon_state()
-    verts, tris = read_surface(bpy.data.collections[job["surface_collection"]])
-    bvh = BVHTree.FromPolygons(verts.tolist(), tris.tolist(), all_triangles=True)
+    surfaces = job.get("surfaces") or [job["surface_collection"]] * len(job["rigs"])
+    bvhs, tris = {}, []
+    for name in dict.fromkeys(surfaces):
+        verts, tris_one = read_surface(bpy.data.collections[name])
+        bvhs[name] = BVHTree.FromPolygons(verts.tolist(), tris_one.tolist(), all_triangles=True)
+        tris.append(tris_one)
     t_open = time.perf_counter()
     readers = [RigReader(scene.objects[name]) for name in job["rigs"]]
+    ends = job.get("frame_ends") or [job["frame_end"]] * len(readers)
     keyed = [r.rig.animation_data is not None and r.rig.animation_data.action is not None for r in readers]
-    for frame in range(job["frame_start"], job["frame_end"] + 1):
+    for frame in range(job["frame_start"], max(ends) + 1):
         scene.frame_set(frame)
-        for reader in readers:
-            reader.read()
+        for reader, end in zip(readers, ends, strict=True):
+            if frame <= end:
+                reader.read()
     t_read = time.perf_counter()
     fps = scene.render.fps / scene.render.fps_base
     result, arrays = {"addon": state, "keyed": keyed, "rigs": {}}, {}
-    for k, (reader, target) in enumerate(zip(readers, job["targets"], strict=True)):
+    for k, (reader, target, surface) in enumerate(zip(readers, job["targets"], surfaces, strict=True)):
         rec = reader.recording(fps, target)
+        bvh = bvhs[surface]
         fig = walk_figures(rec, bvh)
-        result["rigs"][reader.rig.name] = {"figures": fig, "failures": check_issue_targets(fig),
-                                           "gait": gait_figures(rec.contact, fps), "series": series(rec, bvh)}
+        result["rigs"][reader.rig.name] = {
+            "figures": fig, "failures": check_issue_targets(fig),
+            "gait": gait_figures(rec.contact, fps) if rec.contact.shape[1] == len(LEGS) else None,
+            "series": series(rec, bvh) if job.get("series", True) else None}
         arrays[f"centre_{k}"], arrays[f"joints_{k}"] = rec.body_center, rec.leg_joints
         arrays[f"contact_{k}"], arrays[f"body_{k}"] = rec.contact, rec.body_points
     t_measure = time.perf_counter()
@@ -77,8 +91,9 @@ def main() -> int:
         bpy.ops.render.render(write_still=True)
     result["timing_s"] = {"open_and_surface": t_open - t0, "read_walk": t_read - t_open,
                           "figures": t_measure - t_read, "render": time.perf_counter() - t_measure}
-    result["triangles"] = len(tris)
-    np.savez_compressed(job["out_npz"], **arrays)
+    result["triangles"] = int(sum(len(t) for t in tris))
+    if job.get("out_npz"):
+        np.savez_compressed(job["out_npz"], **arrays)
     pathlib.Path(job["out_json"]).write_text(json.dumps(result, default=float))
     return 0
 

@@ -159,6 +159,123 @@ def clearance_failure_list(scenes: dict, per_scene: int = 6) -> list[str]:
     return lines or ["- none: every scene meets every #12 target"]
 
 
+def _worst_cell(summary: dict, key: str, fmt, ok) -> str:
+    """A creature row's cell: the worst walk's value, marked (with the walk) when it misses its target."""
+    w = summary["worst"].get(key)
+    if w is None:
+        return "–"
+    good = ok(w["value"])
+    return _mark(fmt(w["value"]) + ("" if good else f" ({w['walk']})"), good)
+
+
+def creature_table(creatures: dict) -> list[str]:
+    """One row per creature: the worst of its walks for every figure (``bench/creatures.py``)."""
+    t, c = IssueTargets(), ClearanceTargets()
+    header = ["creature", "rig", "legs", "span m", "walks passing", "≥½ feet", "≥½−1 feet", "slip ratio",
+              "foot depth S", "body inside fr", "joints inside", "tilt ≤30°", "target error S (reached)",
+              "leg clearance S", "legs touching", "neighbour fr", "#12 targets", "bake ray-eq / spider-frame",
+              "bake ms / spider-frame"]
+    rows = []
+    for name, r in creatures.items():
+        s = r.get("summary")
+        if s is None:
+            rows.append([name, r["kind"], "–", f"{r['span']:g}", "**not measured**"] + ["–"] * (len(header) - 5))
+            continue
+        te = s.get("target_error")
+        if te is None:
+            target = "–"
+        else:
+            good = _ok(te["value"], t.reach_spans)
+            where = "" if good else f"{te['walk']}; "
+            target = _mark(f"{te['value']:.2f} ({where}{te['reached']}/{te['walks']} reached)",
+                           good and te["reached"] == te["walks"])
+        ray = s.get("bake_ray_equivalents")
+        passed, total = s["passed"], s["walks"]
+        rows.append([
+            name, "generated" if r["kind"] == "species" else "adopted", str(s.get("legs", "–")), f"{r['span']:g}",
+            _mark(f"{passed} of {total}", passed == total),
+            _worst_cell(s, "contact4_share", _pct, lambda v: _ok(v, t.contact4_share, False)),
+            _worst_cell(s, "contact3_share", _pct, lambda v: _ok(v, t.contact3_share, False)),
+            _worst_cell(s, "slip_ratio", _num, lambda v: _ok(v, t.slip_ratio)),
+            _worst_cell(s, "max_foot_depth_S", lambda v: _num(v, ".4f"), lambda v: _ok(v, t.foot_depth_spans)),
+            _worst_cell(s, "body_inside_frames", str, lambda v: _ok(v, t.body_inside_frames)),
+            _worst_cell(s, "joint_inside_share", _pct, lambda v: v is not None and v < t.joint_inside_share),
+            _worst_cell(s, "tilt_share_30", _pct, lambda v: _ok(v, t.tilt_share_30, False)),
+            target,
+            _worst_cell(s, "leg_clearance_min_spans", lambda v: f"{v:+.4f}", lambda v: v is not None and v >= 0.0),
+            _worst_cell(s, "legs_touching_share", _pct, lambda v: _ok(v, c.legs_touching_share)),
+            _worst_cell(s, "neighbour_swing_frames", str, lambda v: _ok(v, c.neighbour_swing_frames)),
+            _mark(f"{s['passed_12']} of {total}", s["passed_12"] == total),
+            "–" if ray is None else f"{ray['value']:.0f} ({ray['walk']}); median {ray['median']:.0f}",
+            _num(s.get("bake_ms_per_spider_frame_mean"), ".2f"),
+        ])
+    legend = ("Each creature walks the plane, the room (floor → wall → ceiling, to a ceiling target), the floor with "
+              "a box (onto its top) and the noise terrain, each to a target and wandering (8 walks at 1 S/s, 24 fps, "
+              "240 frames to a target and 192 wandering, or 72 and 48 in a quick run; "
+              "the scenes of `tests/scenes.py` far apart in one .blend, one per creature), baked through the "
+              "installed extension and measured in a Blender without the add-on. Generated: "
+              "`bpy.ops.arachnid.spider_add(species=...)`; adopted: a rig of `tests/user_rigs.py` (made as users make "
+              "them) through `bpy.ops.arachnid.rig_adopt()`. Every figure is the worst walk's (a missed target "
+              "names it). Walks passing: `check_issue_targets` (targets as in the walk table); ≥½ feet: half the "
+              "legs or more within 0.03 S of the surface (4 of 8, 3 of 6, 5 of 10), ≥½−1 one fewer. Target error: "
+              "the largest final distance of the target walks, with how many reached it. Leg clearance, legs "
+              "touching, neighbour fr and #12 targets: issue #12 (`check_clearance_targets`; adopted rigs are "
+              "measured with the huntsman mesh's tube radii resampled to their bones, not their own skin). Bake: "
+              "the whole `bpy.ops.arachnid.bake` call of one rig alone over its frames, the fastest of the repeats, "
+              "each from scratch, over one downward `BVHTree.ray_cast` on that walk's own surface timed just "
+              "before it (the plane, room and box have 8-14 triangles, on which a ray cast takes a few tenths of a "
+              "µs, so the bake's fixed costs weigh more there than on the terrain's 28 800); the worst walk and the "
+              "median; ms: the mean over the walks.")
+    return _table(header, rows) + ["", legend]
+
+
+def creature_walk_table(creatures: dict) -> list[str]:
+    t, c = IssueTargets(), ClearanceTargets()
+    header = ["creature", "walk", "frames", "result", "target error S", "≥½ feet", "≥½−1 feet", "slip ratio",
+              "foot depth S", "body inside fr", "joints inside", "tilt ≤30°", "leg clearance S", "legs touching",
+              "neighbour fr", "#12", "ray µs", "bake ms / spider-frame", "ray-eq"]
+    rows = []
+    for name, r in creatures.items():
+        for walk, w in r["walks"].items():
+            f = w.get("figures")
+            cost = [f"{w['ray_us']:.2f}", f"{w['bake_ms_per_spider_frame']:.2f}", f"{w['bake_ray_equivalents']:.0f}"]
+            if f is None:
+                rows.append([name, walk, str(w["frames"]), "**not measured**"] + ["–"] * 12 + cost)
+                continue
+            gap = f.get("leg_clearance_min_spans")
+            rows.append([
+                name, walk, str(w["frames"]), "pass" if not w["failures"] else f"**FAIL ({len(w['failures'])})**",
+                "–" if f.get("target_error_S") is None else _mark(f"{f['target_error_S']:.2f}",
+                                                                    _ok(f["target_error_S"], t.reach_spans)),
+                _mark(_pct(f["contact4_share"]), _ok(f["contact4_share"], t.contact4_share, False)),
+                _mark(_pct(f["contact3_share"]), _ok(f["contact3_share"], t.contact3_share, False)),
+                _mark(_num(f["slip_ratio"]), _ok(f["slip_ratio"], t.slip_ratio)),
+                _mark(_num(f["max_foot_depth_S"], ".4f"), _ok(f["max_foot_depth_S"], t.foot_depth_spans)),
+                _mark(str(f["body_inside_frames"]), _ok(f["body_inside_frames"], t.body_inside_frames)),
+                _mark(_pct(f["joint_inside_share"]), f["joint_inside_share"] < t.joint_inside_share),
+                _mark(_pct(f["tilt_share_30"]), _ok(f["tilt_share_30"], t.tilt_share_30, False)),
+                _mark("–" if gap is None else f"{gap:+.4f}", gap is not None and gap >= 0.0),
+                _mark(_pct(f.get("legs_touching_share")), _ok(f.get("legs_touching_share"), c.legs_touching_share)),
+                _mark(str(f["neighbour_swing_frames"]), _ok(f["neighbour_swing_frames"], c.neighbour_swing_frames)),
+                "pass" if not w["clearance_failures"] else f"**FAIL ({len(w['clearance_failures'])})**",
+                *cost,
+            ])
+    return _table(header, rows)
+
+
+def creature_failure_list(creatures: dict, key: str = "failures") -> list[str]:
+    lines = []
+    for name, r in creatures.items():
+        if r.get("summary") is None:
+            lines.append(f"- **{name}**: not measured (see the errors above)")
+            continue
+        if key == "failures" and not r.get("addon_absent", True):
+            lines.append(f"- **{name}**: the add-on was loaded in the measuring Blender")
+        for walk, w in r["walks"].items():
+            lines += [f"- **{name}** {walk}: {failure}" for failure in w.get(key, [])]
+    return lines or ["- none: every walk of every creature meets every target"]
+
+
 def gait_table(scenes: dict) -> list[str]:
     header = ["scene", "steps", "stride s", "duty mean", "duty range", "set purity", "tetrapod phase err",
               "set order hind/together/fore", "wave order", "max swing", "mean swing", "neighbour fr",
@@ -329,6 +446,19 @@ def targets_table(results: dict) -> list[str]:
         ok12 = [n for n in walks if not _clearance_failures(scenes[n])]
         rows.append(["#12 targets: legs apart (`check_clearance_targets`, not in the walk figures' result)",
                      "every scene", f"{len(ok12)} of {len(walks)} scenes", _pass(len(ok12) == len(walks))])
+    creatures = {n: r for n, r in results.get("creatures", {}).items()}
+    if creatures:
+        walks = [w for r in creatures.values() for w in r["walks"].values() if "figures" in w]
+        total = sum(len(r["walks"]) + len(r.get("errors", {})) for r in creatures.values())
+        ok = [w for w in walks if not w["failures"]]
+        whole = [n for n, r in creatures.items() if r.get("summary") and r["summary"]["passed"] == len(r["walks"])
+                 == r["summary"]["walks"]]
+        rows.append(["creatures: walk figures (`check_issue_targets`)", "every walk of every creature",
+                     f"{len(ok)} of {total} walks ({len(whole)} of {len(creatures)} creatures)",
+                     _pass(len(ok) == total)])
+        ok12 = [w for w in walks if not w["clearance_failures"]]
+        rows.append(["creatures: #12 targets (`check_clearance_targets`)", "every walk of every creature",
+                     f"{len(ok12)} of {total} walks", _pass(len(ok12) == total)])
     return _table(["issue target", "limit", "measured", "result"], rows)
 
 
@@ -369,9 +499,20 @@ def markdown(results: dict) -> str:
         lines += ["## Gait realism", ""] + gait_table(scenes) + [""]
         lines += ["### Leg phases", ""] + phase_table(scenes) + [""]
         lines += ["## Bake survives without the add-on", ""] + consistency_table(scenes) + [""]
-        lines += ["## Speed", "", "### Bake", ""] + bake_table(scenes) + [""]
-    else:
-        lines += ["## Speed", ""]
+    creatures = results.get("creatures")
+    if creatures:
+        lines += ["## Creatures: every species and adopted rig", ""]
+        if meta.get("creatures_s") is not None:
+            bake = sum(r.get("build_and_bake_s", 0.0) for r in creatures.values())
+            lines += [f"{len(creatures)} creatures × 8 walks in {meta['creatures_s']:.0f} s ({bake:.0f} s building, "
+                      "adopting and baking, then the measurements two at a time).", ""]
+        lines += creature_table(creatures) + [""]
+        lines += ["### Misses", ""] + creature_failure_list(creatures) + [""]
+        lines += ["### #12 targets: misses", ""] + creature_failure_list(creatures, "clearance_failures") + [""]
+        lines += ["### Walk by walk", ""] + creature_walk_table(creatures) + [""]
+    lines += ["## Speed", ""]
+    if scenes:
+        lines += ["### Bake", ""] + bake_table(scenes) + [""]
     lines += speed_section(results["speed"])
     lines += ["## Pictures", ""] + gallery(results)
     return "\n".join(lines) + "\n"

@@ -1,5 +1,6 @@
 """Arachnid's benchmark: bake spiders through the installed extension on every test scene, measure the baked
-animation in a Blender without the add-on, and time the bake, the live preview and the simulation core.
+animation in a Blender without the add-on, and time the bake, the live preview and the simulation core; then
+every generated species and adopted user rig on four scenes (``bench/creatures.py``, ``--no-creatures`` skips it).
 
 Usage: ``python bench/run.py --out out/bench`` (after ``tools/build_zip.py``; ``make bench`` does both).
 ``--quick`` is a short development run. Writes ``results.md``, ``results.json``, plots and one Cycles still
@@ -42,12 +43,16 @@ class Config:
     profile_frames: int = 240
     preview_frames: int = 96
     samples: int = 16
+    creature_target_frames: int = 240  # the creatures section (bench/creatures.py): walks to a target
+    creature_wander_frames: int = 192  # ... and wanders
+    creature_bake_repeats: int = 2  # the fastest bake of each creature's walk counts
 
     @classmethod
     def quick(cls) -> Config:
         return cls(walk_frames=72, wander_frames=48, dense_triangles=100_000, crowd=4, scaling_frames=24,
                    scaling_triangles=(10_000, 100_000), scaling_spiders=(1, 4, 16), scaling_spider_frames=24,
-                   profile_frames=24, preview_frames=24, samples=4)
+                   profile_frames=24, preview_frames=24, samples=4, creature_target_frames=72,
+                   creature_wander_frames=48, creature_bake_repeats=1)
 
 
 def parse_args() -> argparse.Namespace:
@@ -55,7 +60,12 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--out", default="out/bench", help="output folder (created if missing)")
     parser.add_argument("--zip", default=None, help="the extension zip (default: <out>/../arachnid.zip)")
     parser.add_argument("--quick", action="store_true", help="short development run (fewer frames and scenes)")
-    parser.add_argument("--scenes", default="", help="comma-separated scene names to run (default: all)")
+    parser.add_argument("--scenes", default="", help="comma-separated scene names to run (default: all; "
+                        "'none': no scenes)")
+    parser.add_argument("--no-creatures", action="store_true",
+                        help="skip the creatures section (every species and adopted rig on four scenes)")
+    parser.add_argument("--creatures", default="", help="comma-separated creatures to run (default: all: "
+                        "huntsman, wolf, harvestman, ant, spider8, insect6, spider8_fbx, crab10)")
     parser.add_argument("--no-render", action="store_true", help="skip the Cycles stills")
     parser.add_argument("--no-speed", action="store_true", help="skip preview, profile and scaling runs")
     return parser.parse_args()
@@ -101,7 +111,7 @@ def main() -> int:
     meta = {"quick": args.quick, "blender": bpy.app.version_string, "python": platform.python_version(),
             "machine": platform.machine(), "cpus": os.cpu_count(), "zip": str(zip_path), "commit": _git_commit(),
             "date": time.strftime("%Y-%m-%d %H:%M:%S"), "warnings": [warning] if warning else []}
-    results: dict = {"meta": meta, "scenes": {}, "speed": {}, "errors": {}}
+    results: dict = {"meta": meta, "scenes": {}, "creatures": {}, "speed": {}, "errors": {}}
     for case in cases.bench_cases(cfg, SPAN):
         if wanted and case.name not in wanted:
             continue
@@ -115,6 +125,19 @@ def main() -> int:
             results["errors"][case.name] = traceback.format_exc()
             print(results["errors"][case.name], file=sys.stderr)
         print(f"           done in {time.perf_counter() - t0:.1f} s", flush=True)
+    if not args.no_creatures:
+        from bench import creatures
+
+        print(f"[{time.perf_counter() - t_start:6.1f} s] creatures", flush=True)
+        t0 = time.perf_counter()
+        try:
+            results["creatures"], errors = creatures.run_all(cfg, out, FPS, {c for c in args.creatures.split(",") if c},
+                                                             log=lambda text: print(text, flush=True))
+            results["errors"].update(errors)
+        except Exception:
+            results["errors"]["creatures"] = traceback.format_exc()
+            print(results["errors"]["creatures"], file=sys.stderr)
+        results["meta"]["creatures_s"] = time.perf_counter() - t0
     speed_runs = (("preview", cases.run_preview), ("profile", cases.run_profile),
                   ("triangles", cases.scale_triangles), ("spiders", cases.scale_spiders))
     for key, run in () if args.no_speed else speed_runs:
