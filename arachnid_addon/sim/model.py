@@ -72,6 +72,9 @@ class SpiderTuning:
     outside_margin_share : a foot pushed through the surface is re-aimed this far outside it, S.
     turn_lead_max_rad : a turning body's footholds lead its heading by at most this angle, radians.
     settled_share : a new foothold this close (S) to the planted foot needs no step.
+    spread_keep : a new foothold keeps at least this share of the rest angle (seen from above, about the hips)
+        between its leg and each same-side neighbour from where that neighbour's foot is: neighbouring legs
+        do not converge until they touch. spread_turn_max_rad : it turns a foothold by at most this much.
     standing_step_height : feet stepping while the body stands lift this share of the step height.
     walking_share : a body faster than this share of the cruising speed is walking (it may pause).
     heading_speed_share : faster than this share of the cruising speed, the body faces where it goes.
@@ -120,6 +123,8 @@ class SpiderTuning:
     outside_margin_share: float = 0.01
     turn_lead_max_rad: float = 0.6
     settled_share: float = 0.01
+    spread_keep: float = 0.5
+    spread_turn_max_rad: float = 0.25
     standing_step_height: float = 0.6
     walking_share: float = 0.2
     heading_speed_share: float = 0.05
@@ -250,6 +255,15 @@ class Spider:
         # Per-leg body-frame rows as Python floats, for the per-leg foothold search.
         self.neutral_rows = self.skeleton.neutral_feet.tolist()
         self.hip_rows = self.skeleton.hips.tolist()
+        # Same-side neighbours (the leg in front, the leg behind; -1 for none) and the rest bearing of each
+        # leg: the angle of its foot from forward, about its hip, seen from above (0 forward, pi backward).
+        legs = self.skeleton.legs
+        n = legs.n_pairs
+        self.front_leg = [leg - 1 if legs.pair[leg] > 0 else -1 for leg in range(legs.n_legs)]
+        self.back_leg = [leg + 1 if legs.pair[leg] < n - 1 else -1 for leg in range(legs.n_legs)]
+        self.side_sign = [1.0 if s else -1.0 for s in legs.side]
+        rel = self.skeleton.neutral_feet - self.skeleton.hips
+        self.rest_bearing = np.arctan2(np.array(self.side_sign) * rel[:, 0], rel[:, 1]).tolist()
         # The abdomen's two lowest body points (its underside, rear): the first to touch a floor.
         points = self.skeleton.body_points()
         abdomen = points[points[:, 1] < self.skeleton.pedicel_y]

@@ -102,7 +102,7 @@ class Species:
     """
 
     name: str = "huntsman"
-    body_length: float = 0.25
+    body_length: float = 0.265
     cephalothorax_share: float = 0.45
     leg_lengths: tuple[float, float, float, float] = (0.65, 0.69, 0.58, 0.63)
     segment_shares: tuple[float, float, float, float, float] = (0.07, 0.28, 0.12, 0.27, 0.26)
@@ -115,7 +115,7 @@ class Species:
     hinge_limits_deg: tuple[tuple[float, float], ...] = ((-35.0, 85.0), (-70.0, 35.0), (-105.0, 25.0), (-80.0, 35.0))
     stride_share: float = 0.34
     head_length: float = 0.0
-    waist_share: float = 0.0
+    waist_share: float = 0.06  # the pedicel: the abdomen clear of the hind legs' femurs
     thorax_shape: tuple[float, float] = (0.40, 0.22)
     abdomen_shape: tuple[float, float] = (0.36, 0.30)
     top_speed_spans: float = 1.5
@@ -138,11 +138,13 @@ SPECIES: dict[str, Species] = {
     # A wolf-spider-like build: heavier body, shorter legs pointing more fore and aft, lower knees.
     "wolf": Species(
         name="wolf",
-        body_length=0.32,
+        body_length=0.345,
+        waist_share=0.07,
         cephalothorax_share=0.42,
         leg_lengths=(0.52, 0.50, 0.48, 0.58),
         segment_shares=(0.08, 0.28, 0.13, 0.26, 0.25),
-        splay_deg=(28.0, 68.0, 118.0, 158.0),
+        splay_deg=(28.0, 68.0, 114.0, 150.0),
+        stride_share=0.28,  # shorter legs than the huntsman's: a shorter stride keeps neighbours apart
         comfort_deg=(8.0, 32.0, -6.0, -76.0, -30.0),
     ),
     # An ant: six legs on a narrow thorax (front legs reaching forward, hind legs back), a head with
@@ -168,6 +170,7 @@ SPECIES: dict[str, Species] = {
     "harvestman": Species(
         name="harvestman",
         body_length=0.09,
+        waist_share=0.0,  # cephalothorax and abdomen fused into one round body
         cephalothorax_share=0.5,
         leg_lengths=(0.60, 0.74, 0.62, 0.68),
         segment_shares=(0.04, 0.31, 0.07, 0.30, 0.28),

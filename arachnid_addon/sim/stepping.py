@@ -246,6 +246,45 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
     return feet, origins, frames
 
 
+def _bearing(sign: float, d: Vector, right: Vector, forward: Vector) -> float:
+    """The angle of ``d`` from ``forward`` toward the leg's own side (``sign`` -1 left, +1 right), radians."""
+    return math.atan2(sign * d.dot(right), d.dot(forward))
+
+
+def _spread(spider: Spider, state: SpiderState, leg: int, offset: Vector, ground: Vector, origin: Vector,
+            axes: tuple[Vector, Vector, Vector]) -> Vector:
+    """``offset`` (the foot's place relative to ``ground``) turned about the leg's hip so that, seen from
+    above, the leg keeps ``spread_keep`` of its rest angle to each same-side neighbour's foot (where it is
+    planted or will land) when the foot lands: the body then stands at ``origin`` with ``axes``."""
+    right, forward, up = axes
+    sign = spider.side_sign[leg]
+    hx, hy, hz = spider.hip_rows[leg]
+    hip = origin + right * hx + forward * hy + up * hz
+    d = ground + offset - hip
+    bearing = _bearing(sign, d, right, forward)
+    lo, hi = -math.pi, math.pi
+    keep = spider.tuning.spread_keep
+    for other, is_front in ((spider.front_leg[leg], True), (spider.back_leg[leg], False)):
+        if other < 0:
+            continue
+        foot = Vector(state.swing_end[other] if state.gait.swinging[other] else state.feet[other])
+        hx, hy, hz = spider.hip_rows[other]
+        theirs = _bearing(sign, foot - (origin + right * hx + forward * hy + up * hz), right, forward)
+        gap = keep * abs(spider.rest_bearing[leg] - spider.rest_bearing[other])
+        if is_front:
+            lo = max(lo, theirs + gap)
+        else:
+            hi = min(hi, theirs - gap)
+    if lo > hi:  # no room between the neighbours: leave the foothold where the stride puts it
+        return offset
+    turn = spider.tuning.spread_turn_max_rad
+    wanted = min(max(bearing, lo, bearing - turn), hi, bearing + turn)
+    if abs(wanted - bearing) < 1e-9:
+        return offset
+    turned = Quaternion(up, -sign * (wanted - bearing)) @ d
+    return hip + turned - ground
+
+
 def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarray, hips_world: np.ndarray,
                dt: float, moving: bool, duty: float, freq: float, swing_steps: int) -> None:
     """Start the swings of ``legs``: a foothold ahead for each, and the arc to it (hips_world (8, 3))."""
@@ -255,10 +294,14 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
     stance_time = duty / freq if moving else 0.0
     lead = state.velocity * (swing_time + 0.5 * stance_time)
     future_origin = Vector(state.origin) + lead
+    landing = Vector(state.origin) + state.velocity * swing_time  # where the body is when the foot lands
     up, forward = Vector(state.frame[:, 2]), Vector(state.frame[:, 1])
     # Turning: aim where the neutral foot will be once the body has turned on.
     yaw = clamp(state.yaw_rate * (swing_time + 0.5 * stance_time), -t.turn_lead_max_rad, t.turn_lead_max_rad)
     right_f, forward_f, up_f = frame_axes(up, Quaternion(up, yaw) @ forward, forward)
+    # How the body stands when the foot lands (the neighbours' feet are judged from there).
+    yaw_land = clamp(state.yaw_rate * swing_time, -t.turn_lead_max_rad, t.turn_lead_max_rad)
+    land_axes = frame_axes(up, Quaternion(up, yaw_land) @ forward, forward)
     surface, walker = world.surface, state.walker
     for leg in legs.tolist():
         nx, ny, nz = spider.neutral_rows[leg]
@@ -272,6 +315,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         ahead_len = ahead.length
         if ahead_len > 1e-9 and surface.ray(hip_now, ahead / ahead_len, ahead_len) is not None:
             hip_future = hip_now
+        offset = _spread(spider, state, leg, offset, walker.ground, landing, land_axes)
         hit = find_foothold(surface, walker.ground, walker.normal, offset, hip_future, t.reach_land * reach[leg],
                             spider.probe_radius)
         if hit is None:
