@@ -552,8 +552,8 @@ def test_default_radii_are_the_render_meshs_leg_tubes():
             # The tube's largest ring has exactly this radius; only the spines stand out of it.
             assert r[inside].max() == pytest.approx(radii[leg, seg], rel=1e-9)
             assert inside.mean() > 0.75
-    # About 0.012 S at the knee (the femur's distal end is thinner than its bulged head), thicker hind legs.
-    assert 0.012 < clearance.leg_bone_radii(skel)[1, 2] < 0.014
+    # About 0.008 S at the knee (the femur's distal end is thinner than its bulged head), thicker hind legs.
+    assert 0.0075 < clearance.leg_bone_radii(skel)[1, 2] < 0.0095
     # A recording of a generated species gets that species' radii; anything else the default style's.
     for species in ("huntsman", "wolf", "harvestman", "ant"):
         rec = _rest_recording(species)
@@ -566,8 +566,8 @@ def test_default_radii_are_the_render_meshs_leg_tubes():
 
 
 def test_the_rest_pose_counts_which_bones(plane_bvh):
-    """Standing at rest, the coxae of neighbouring legs overlap inside the carapace (not counted) and nothing
-    else of two legs touches; no leg bone's centre line is inside the body."""
+    """Standing at rest, the coxae of neighbouring legs nearly touch inside the carapace (not counted) and
+    nothing else of two legs touches; no leg bone's centre line is inside the body."""
     skel = build_skeleton(1.0, "huntsman")
     rest = _rest_recording("huntsman")
     radii = clearance.leg_bone_radii(skel) * SPAN
@@ -575,7 +575,7 @@ def test_the_rest_pose_counts_which_bones(plane_bvh):
     coxa_pairs = (first % 5 == 0) & (second % 5 == 0)
     assert len(first) == 28 * 25 - 10 and coxa_pairs.sum() == 28 - 10
     everything = clearance.leg_clearance(rest.leg_joints, radii, clearance._all_pairs(8, 5))
-    assert everything.gap.min() < -0.005 * SPAN  # L2-L3 coxae
+    assert everything.gap.min() < 0.005 * SPAN  # L2-L3 coxae
     fig = metrics.walk_figures(rest, plane_bvh)
     assert fig["legs_touching_share"] == 0.0 and fig["leg_clearance_min_spans"] > 0.01
     assert fig["leg_body_through_share"] == 0.0 and fig["leg_body_min_bone"] == "L4.femur"

@@ -57,8 +57,9 @@ class BodyStyle:
         Darkness of an insect's cuticle (0 the lightest tan, 1 almost black).
     """
 
+    # A huntsman's leg is about 1.5 % of its span thick at the femur (Heteropoda: 1.5-2 mm legs, 12 cm span).
     leg_radii: tuple[tuple[float, float], ...] = (
-        (0.0150, 0.0138), (0.0135, 0.0112), (0.0115, 0.0102), (0.0098, 0.0078), (0.0070, 0.0030),
+        (0.0098, 0.0090), (0.0088, 0.0073), (0.0075, 0.0066), (0.0064, 0.0051), (0.0046, 0.0020),
     )
     palp_radii: tuple[tuple[float, float], ...] = ((0.0075, 0.0068), (0.0066, 0.0045))
     chelicera_radius: float = 0.0088
@@ -82,7 +83,7 @@ BODY_STYLES: dict[str, BodyStyle] = {
         joint_bulge=0.1),
     # Harvestman: hair-thin legs (about a third of a huntsman's), with small knobbed joints.
     "harvestman": BodyStyle(
-        leg_radii=((0.0060, 0.0052), (0.0046, 0.0040), (0.0042, 0.0038), (0.0036, 0.0030), (0.0026, 0.0012)),
+        leg_radii=((0.0048, 0.0042), (0.0037, 0.0032), (0.0034, 0.0030), (0.0029, 0.0024), (0.0021, 0.0010)),
         palp_radii=((0.0045, 0.0040), (0.0040, 0.0030)), chelicera_radius=0.0050, joint_bulge=0.25,
         eye_radius=0.09, leg_sides=8),
 }

@@ -163,7 +163,7 @@ SPECIES: dict[str, Species] = {
         thorax_shape=(0.2, 0.24),
         abdomen_shape=(0.36, 0.28),
         stride_share=0.24,
-        top_speed_spans=1.0,  # at 1.5 S/s its short legs put a joint into a cube's edge in 1.0-1.3 % of frames
+        top_speed_spans=0.8,  # at 1.0 S/s its short legs put a joint into a box edge in 1.25 % of frames
     ),
     # A harvestman (Opiliones): a small round body carried high between eight very long, thin legs that
     # arch up from the hips, the second pair the longest.
