@@ -665,3 +665,27 @@ def test_the_skin_follows_the_walk_and_the_users_mesh_and_other_bones_stay_as_th
     assert not c["keyed"] and not [x for x in c["props"] if x.startswith("contact_")], c
     assert not c["rig_props"], c["rig_props"]
     assert c["skin_same"] and c["unmapped_same"], "bake_clear changed the user's mesh or unmapped bones"
+
+
+def test_constraints_that_fight_the_keys_are_named_and_left_in_place(addon, capfd):
+    """A Copy Rotation on a leg bone and an IK on a foot override the bake's keys: adopting and baking name
+    them (bone and constraint) in the report, and both stay on the rig, unmuted."""
+    rig, _skin = build("spider8")
+    _plane(8.0 * SPANS["spider8"])
+    femur, foot = EXPECTED["spider8"]["legs"]["L2"][0], EXPECTED["spider8"]["legs"]["R3"][1]
+    copy = rig.pose.bones[femur].constraints.new("COPY_ROTATION")
+    copy.name = "Follow Me"
+    ik = rig.pose.bones[foot].constraints.new("IK")
+    ik.name = "Foot IK"
+    capfd.readouterr()
+    assert adopt(rig) == {"FINISHED"}
+    said = capfd.readouterr()
+    text = said.out + said.err
+    assert f"{femur}: Follow Me" in text and f"{foot}: Foot IK" in text, text[-600:]
+    capfd.readouterr()
+    assert _bake(rig) == {"FINISHED"}
+    said = capfd.readouterr()
+    text = said.out + said.err
+    assert "constraints override the baked keys" in text and f"{foot}: Foot IK" in text, text[-600:]
+    assert [c.name for c in rig.pose.bones[femur].constraints] == ["Follow Me"] and not copy.mute
+    assert [c.name for c in rig.pose.bones[foot].constraints] == ["Foot IK"] and not ik.mute
