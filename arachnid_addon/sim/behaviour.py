@@ -14,7 +14,8 @@ import numpy as np
 @dataclass(frozen=True)
 class PauseSettings:
     """enabled; rate_hz: pauses per second of walking; min_s / max_s: pause length, seconds;
-    twitch_rad: size of a palp twitch, radians; twitch_hz: twitches per second while paused."""
+    twitch_rad: size of a palp twitch, radians; twitch_hz: twitches per second while paused;
+    idle_rate_hz: pauses (bouts of twitching) per second while standing on a keyed stop (Speed 0)."""
 
     enabled: bool = True
     rate_hz: float = 0.08
@@ -22,6 +23,7 @@ class PauseSettings:
     max_s: float = 2.0
     twitch_rad: float = 0.35
     twitch_hz: float = 5.0
+    idle_rate_hz: float = 0.5
 
 
 @dataclass
@@ -35,15 +37,17 @@ class PauseState:
 
 
 def pause_step(state: PauseState, settings: PauseSettings, rng: np.random.Generator, dt: float,
-               walking: bool) -> bool:
+               walking: bool, idle: bool = False) -> bool:
     """Advance the behaviour by ``dt`` seconds; returns True while the spider is paused.
 
-    A pause starts at random (Poisson, ``rate_hz``) only while walking; during it the palps jerk between
-    random poses; after it, they settle back.
+    A pause starts at random (Poisson, ``rate_hz``) only while walking, or (``idle_rate_hz``) while the
+    spider stands on a keyed stop (``idle``); during it the palps jerk between random poses; after it, they
+    settle back.
     """
+    rate = settings.idle_rate_hz if idle else settings.rate_hz
     if state.remaining_s > 0.0:
         state.remaining_s = max(0.0, state.remaining_s - dt)
-    elif settings.enabled and walking and settings.rate_hz > 0 and rng.random() < settings.rate_hz * dt:
+    elif settings.enabled and (walking or idle) and rate > 0 and rng.random() < rate * dt:
         state.remaining_s = float(rng.uniform(settings.min_s, max(settings.min_s, settings.max_s)))
     paused = state.remaining_s > 0.0
     if not paused:

@@ -64,17 +64,20 @@ def _move_body(world: World, spider: Spider, state: SpiderState, dt: float, stra
     ``strain`` (0..1) is how close the legs are to leaving their reach: the body waits for them.
     """
     p = spider.params
+    cruise = spider.cruise(state.steps + 1)
     walking = state.velocity.length > spider.tuning.walking_share * p.speed
-    paused = pause_step(state.pause, p.pause, state.rng, dt, walking)
+    # Standing on a keyed stop (Speed 0), the pause-and-twitch idles: bouts of twitching now and then.
+    idle = cruise <= 0.0 and p.speed_keys is not None and not walking
+    paused = pause_step(state.pause, p.pause, state.rng, dt, walking, idle)
     desired = desired_velocity(world, spider, state, dt, paused)
     walker = state.walker
-    if not (paused or state.arrived) and state.crowd_push.length_squared > 0.0:
+    if not (paused or state.arrived or cruise <= 0.0) and state.crowd_push.length_squared > 0.0:
         desired = desired + tangent(state.crowd_push, walker.normal) * (p.tuning.crowd_push_gain * p.speed)
     # The body waits for its legs: when a planted foot is near the end of its reach, slow down and turn less.
     t = spider.tuning
     desired = desired * (1.0 - t.strain_speed * strain)
-    state.velocity = integrate(state.velocity, desired, walker.normal, dt, p.speed, p.steering,
-                               turn_scale=1.0 - t.strain_turn * strain)
+    state.velocity = integrate(state.velocity, desired, walker.normal, dt, max(cruise, 0.0), p.steering,
+                               turn_scale=1.0 - t.strain_turn * strain, accel_speed=p.speed)
     speed = state.velocity.length
     old_normal = walker.normal
     if speed > 1e-9:

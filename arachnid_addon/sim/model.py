@@ -143,6 +143,9 @@ class SpiderParams:
     orient_interp : LINEAR, COSINE or SMOOTH; orient_time : seconds for a 45° re-orientation.
     creature : a user's rig adopted as a walker (its legs and body; ``species`` is then not used), or None
         for a generated creature of ``species``.
+    speed_keys : a keyframed Speed: the cruising speed (m/s) on each frame from the start (index 0; the last
+        holds after the end); ``speed`` is then the fastest of them (it scales acceleration). None: ``speed``.
+    bias_keys : a keyframed Wander Bias (rad/s) on each frame likewise, or None: ``wander_bias``.
     """
 
     span: float = 0.25
@@ -166,6 +169,8 @@ class SpiderParams:
     gait_settings: gait_mod.GaitSettings | None = None
     tuning: SpiderTuning = field(default_factory=SpiderTuning)
     creature: CreatureBuild | None = None
+    speed_keys: tuple[float, ...] | None = None
+    bias_keys: tuple[float, ...] | None = None
 
     @property
     def layout(self) -> tuple:
@@ -268,6 +273,18 @@ class Spider:
         points = self.skeleton.body_points()
         abdomen = points[points[:, 1] < self.skeleton.pedicel_y]
         self.abdomen_underside = abdomen[np.argsort(abdomen[:, 2])[:2]].tolist()
+
+    def cruise(self, frame: int) -> float:
+        """The cruising speed (m/s) on ``frame`` (0: the start): the keyed Speed there, or the setting."""
+        return _keyed(self.params.speed_keys, self.params.speed, frame)
+
+    def bias(self, frame: int) -> float:
+        """The manual wander turn (rad/s) on ``frame``: the keyed Wander Bias there, or the setting."""
+        return _keyed(self.params.bias_keys, self.params.wander_bias, frame)
+
+
+def _keyed(keys: tuple[float, ...] | None, default: float, frame: int) -> float:
+    return default if keys is None else keys[min(max(frame, 0), len(keys) - 1)]
 
 
 def scaled_height(skel: Skeleton, factor: float) -> Skeleton:

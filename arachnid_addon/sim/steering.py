@@ -102,15 +102,17 @@ def arrive_velocity(direction: Vector, remaining: float, speed: float, span: flo
 
 
 def integrate(velocity: Vector, desired: Vector, normal: Vector, dt: float, speed: float,
-              settings: SteeringSettings, turn_scale: float = 1.0) -> Vector:
+              settings: SteeringSettings, turn_scale: float = 1.0, accel_speed: float | None = None) -> Vector:
     """One forward-Euler step of the point mass: bounded force toward ``desired``, bounded turning.
 
-    Returns the new velocity (3,), in the tangent plane of ``normal``, no faster than ``speed``.
+    Returns the new velocity (3,), in the tangent plane of ``normal``, no faster than ``speed`` (m/s). The
+    force is bounded in proportion to ``accel_speed`` (default ``speed``): a keyed stop brakes as hard as
+    the spider's fastest cruise accelerates.
     """
     v = tangent(velocity, normal)
     desired = tangent(desired, normal)
     force = desired - v
-    max_force = settings.accel_share * max(speed, 1e-9)
+    max_force = settings.accel_share * max(speed if accel_speed is None else accel_speed, 1e-9)
     fn = force.length
     if fn > max_force * dt:
         force *= max_force * dt / fn
@@ -138,7 +140,8 @@ def desired_velocity(world: World, spider: Spider, state: SpiderState, dt: float
     n = state.walker.normal
     if p.target_path is not None:
         _follow_moving_target(world, spider, state)
-    if paused or state.arrived:
+    speed = spider.cruise(state.steps + 1)  # this step makes the next frame
+    if paused or state.arrived or speed <= 0.0:
         return _ZERO.copy()
     if p.target is not None:
         if state.follower is None:
@@ -150,12 +153,12 @@ def desired_velocity(world: World, spider: Spider, state: SpiderState, dt: float
         if remaining <= p.steering.arrive_tolerance_share * spider.S:
             state.arrived = True
             return _ZERO.copy()
-        return arrive_velocity(tangent(Vector(ahead) - ground, n), remaining, p.speed, spider.S, p.steering)
+        return arrive_velocity(tangent(Vector(ahead) - ground, n), remaining, speed, spider.S, p.steering)
     state.wander_omega, turn = wander_turn(state.wander_omega, state.rng, dt, p.wander_size, p.wander_rate,
-                                           p.wander_bias)
-    desired = wander_velocity(state.wander_heading, n, turn, p.speed)
+                                           spider.bias(state.steps + 1))
+    desired = wander_velocity(state.wander_heading, n, turn, speed)
     if desired.length < 1e-12:
-        desired = wander_velocity(Vector(state.frame[:, 1]), n, turn, p.speed)
+        desired = wander_velocity(Vector(state.frame[:, 1]), n, turn, speed)
     desired = _contain(world, spider, state, desired, n)
     desired = _leave_edge(state, desired, n, p.steering)
     state.wander_heading = desired / max(desired.length, 1e-12)
