@@ -2,7 +2,7 @@
 
 import bpy
 
-from .blender import keys, preview, scene_io
+from .blender import keyed, keys, preview, scene_io
 
 
 class ARACHNID_PT_spider(bpy.types.Panel):
@@ -34,6 +34,8 @@ class ARACHNID_PT_spider(bpy.types.Panel):
         if s.target is not None and scene_io.live_target(rig, context.scene) is None:
             col.label(text=f"{s.target.name} is not in this scene: wandering", icon="INFO")
         col.prop(s, "speed")
+        if keyed.setting_fcurve(rig, "speed") is not None:
+            col.label(text="Speed is keyed: the walk follows its keys (0 stops)", icon="KEYINGSET")
         try:
             _speed, top, capped = scene_io.speed_limit(rig)
         except scene_io.InputError as exc:
