@@ -510,6 +510,10 @@ def markdown(results: dict) -> str:
         lines += ["### Misses", ""] + creature_failure_list(creatures) + [""]
         lines += ["### #12 targets: misses", ""] + creature_failure_list(creatures, "clearance_failures") + [""]
         lines += ["### Walk by walk", ""] + creature_walk_table(creatures) + [""]
+    if results.get("issue13"):
+        from . import issue13
+
+        lines += issue13.markdown(results["issue13"])
     lines += ["## Speed", ""]
     if scenes:
         lines += ["### Bake", ""] + bake_table(scenes) + [""]
@@ -592,6 +596,10 @@ def write(results: dict, out: pathlib.Path) -> str:
     """Write results.json, results.md and the plots; returns the Markdown."""
     (out / "results.json").write_text(json.dumps(_clean(results), indent=1))
     plots(results, out)
+    if results.get("issue13"):
+        from . import issue13
+
+        issue13.plots(results["issue13"], out / "plots")
     text = markdown(results)
     (out / "results.md").write_text(text)
     return text

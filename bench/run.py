@@ -68,6 +68,9 @@ def parse_args() -> argparse.Namespace:
                         "huntsman, wolf, harvestman, ant, spider8, insect6, spider8_fbx, crab10)")
     parser.add_argument("--no-render", action="store_true", help="skip the Cycles stills")
     parser.add_argument("--no-speed", action="store_true", help="skip preview, profile and scaling runs")
+    parser.add_argument("--no-issue13", action="store_true",
+                        help="skip issue #13's speed section (whole bakes, preview and triangle scaling on the "
+                        "Clouds grid; bench/issue13.py)")
     return parser.parse_args()
 
 
@@ -111,7 +114,7 @@ def main() -> int:
     meta = {"quick": args.quick, "blender": bpy.app.version_string, "python": platform.python_version(),
             "machine": platform.machine(), "cpus": os.cpu_count(), "zip": str(zip_path), "commit": _git_commit(),
             "date": time.strftime("%Y-%m-%d %H:%M:%S"), "warnings": [warning] if warning else []}
-    results: dict = {"meta": meta, "scenes": {}, "creatures": {}, "speed": {}, "errors": {}}
+    results: dict = {"meta": meta, "scenes": {}, "creatures": {}, "speed": {}, "issue13": None, "errors": {}}
     for case in cases.bench_cases(cfg, SPAN):
         if wanted and case.name not in wanted:
             continue
@@ -147,6 +150,18 @@ def main() -> int:
         except Exception:
             results["errors"][f"speed {key}"] = traceback.format_exc()
             print(results["errors"][f"speed {key}"], file=sys.stderr)
+    if not args.no_issue13:
+        from bench import issue13
+
+        print(f"[{time.perf_counter() - t_start:6.1f} s] issue #13 speed", flush=True)
+        t0 = time.perf_counter()
+        try:
+            results["issue13"] = issue13.run_all(issue13.Config.quick() if args.quick else issue13.Config(),
+                                                 log=lambda text: print(text, flush=True))
+        except Exception:
+            results["errors"]["issue13"] = traceback.format_exc()
+            print(results["errors"]["issue13"], file=sys.stderr)
+        results["meta"]["issue13_s"] = time.perf_counter() - t0
     results["meta"]["total_s"] = time.perf_counter() - t_start
     text = report.write(results, out)
     print(text)
