@@ -94,11 +94,11 @@ def at_frame(scene, frame: int, evaluate: bool = False):
 def is_surface_source(obj) -> bool:
     """A mesh, or an object that instances a collection (whose meshes are walked on as they are rendered);
     not a spider's own mesh (its child, or a skin an Armature modifier binds to a spider rig)."""
+    if not (obj.type == "MESH" or (obj.instance_type == "COLLECTION" and obj.instance_collection is not None)):
+        return False  # checked first: the cheapest test, and most objects of a crowd's scene fail it
     if spider_of(obj) is not None:
         return False
-    if any(m.type == "ARMATURE" and is_spider(m.object) for m in getattr(obj, "modifiers", ())):
-        return False
-    return obj.type == "MESH" or (obj.instance_type == "COLLECTION" and obj.instance_collection is not None)
+    return not any(m.type == "ARMATURE" and is_spider(m.object) for m in getattr(obj, "modifiers", ()))
 
 
 def surface_objects(scene, view_layer, rig) -> list:
@@ -126,14 +126,20 @@ def _mesh_arrays(ev, matrix) -> tuple[np.ndarray, np.ndarray] | None:
         n_v, n_t = len(mesh.vertices), len(mesh.loop_triangles)
         if n_v == 0 or n_t == 0:
             return None
-        co = np.empty(n_v * 3, dtype=np.float64)
-        mesh.vertices.foreach_get("co", co)
-        tri = np.empty(n_t * 3, dtype=np.int64)
+        # float32 and int32 buffers as Blender stores them (read without a per-item conversion), widened
+        # after: the same values as reading them into float64 and int64 arrays.
+        co = np.empty(n_v * 3, dtype=np.float32)
+        position = mesh.attributes.get("position")
+        if position is not None and position.data_type == "FLOAT_VECTOR" and position.domain == "POINT":
+            position.data.foreach_get("vector", co)
+        else:
+            mesh.vertices.foreach_get("co", co)
+        tri = np.empty(n_t * 3, dtype=np.int32)
         mesh.loop_triangles.foreach_get("vertices", tri)
     finally:
         ev.to_mesh_clear()
     m = np.array(matrix, dtype=np.float64)
-    return co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3], tri.reshape(-1, 3)
+    return co.astype(np.float64).reshape(-1, 3) @ m[:3, :3].T + m[:3, 3], tri.astype(np.int64).reshape(-1, 3)
 
 
 def read_surface(depsgraph, objects) -> tuple[np.ndarray, np.ndarray]:

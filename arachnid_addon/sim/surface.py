@@ -181,8 +181,13 @@ def canonical_triangles(triangles: np.ndarray) -> np.ndarray:
     triangles = np.asarray(triangles, dtype=np.int64)
     if len(triangles) == 0:
         return triangles.reshape(0, 3)
-    start = np.argmin(triangles, axis=1)
-    turned = triangles[np.arange(len(triangles))[:, None], (start[:, None] + np.arange(3)) % 3]
+    start = np.argmin(triangles, axis=1)[:, None]
+    turned = np.where(start == 1, triangles[:, [1, 2, 0]], np.where(start == 2, triangles[:, [2, 0, 1]], triangles))
+    n = int(turned.max()) + 1
+    if n < 2**21 and turned[:, 0].min() >= 0:  # the three indices packed into one key: one sort
+        key = (turned[:, 0] * n + turned[:, 1]) * n + turned[:, 2]
+        # Stable (a merge sort: quick on a mesh's nearly sorted triangles); rows with equal keys are equal.
+        return turned.take(np.argsort(key, kind="stable"), axis=0)
     return turned[np.lexsort((turned[:, 2], turned[:, 1], turned[:, 0]))]
 
 
@@ -222,7 +227,7 @@ class Surface:
         if triangles.size and (triangles.min() < 0 or triangles.max() >= len(vertices)):
             raise ValueError("triangles index vertices that do not exist")
         triangles = canonical_triangles(triangles)
-        a, b, c = (vertices[triangles[:, k]] for k in range(3))
+        a, b, c = (vertices.take(triangles[:, k], axis=0) for k in range(3))
         u, v = b - a, c - a
         cross = np.empty_like(u)  # u x v, component by component (np.cross is several times slower)
         cross[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]

@@ -139,13 +139,28 @@ def weld_tolerances(vertices: np.ndarray, tris: np.ndarray, settings: WeldSettin
     shortest = np.full(len(vertices), np.inf)
     for k in range(3):
         a, b = tris[:, k], tris[:, (k + 1) % 3]
-        length = np.linalg.norm(vertices[a] - vertices[b], axis=1)
+        # take: a gather of whole rows, several times faster than fancy indexing with a column view
+        length = np.linalg.norm(vertices.take(a, axis=0) - vertices.take(b, axis=0), axis=1)
         has = length > 0.0
         np.minimum.at(shortest, a[has], length[has])
         np.minimum.at(shortest, b[has], length[has])
     magnitude = np.abs(vertices).max(axis=1) if len(vertices) else np.zeros(0)
     scale = np.maximum(magnitude, np.where(np.isfinite(shortest), shortest, 0.0))
     return np.minimum(settings.precision_rel * scale, settings.edge_share * shortest)
+
+
+def _groups(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Equal ``keys`` (N,) grouped: the group of each element (groups numbered in key order) and the first
+    element of each group (its smallest index), as ``np.unique(keys, return_index=True,
+    return_inverse=True)`` gives them, from one stable sort (fast on the nearly sorted keys of a mesh)."""
+    order = np.argsort(keys, kind="stable")
+    ordered = keys[order]
+    start = np.empty(len(keys), dtype=bool)
+    start[:1] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=start[1:])
+    group = np.empty(len(keys), dtype=np.int64)
+    group[order] = np.cumsum(start) - 1
+    return group, order[start]
 
 
 def _weld_roots(vertices: np.ndarray, tolerance: float) -> np.ndarray:
@@ -157,9 +172,7 @@ def _weld_roots(vertices: np.ndarray, tolerance: float) -> np.ndarray:
     if np.abs(scaled).max() >= 2.0**60:
         raise ValueError(f"tolerance {tolerance} is too small for coordinates of {np.abs(vertices).max()}")
     fine = np.floor(scaled).astype(np.int64)  # cells of `tolerance`; each coarse grid is a union of them
-    fine_keys = _grid_keys(fine)
-    _, rep, fine_of = np.unique(fine_keys, return_index=True, return_inverse=True)
-    fine_of = fine_of.ravel()
+    fine_of, rep = _groups(_grid_keys(fine))
     fine_cells = fine[rep]
     n_fine = len(rep)
     us, vs = [], []
@@ -169,18 +182,18 @@ def _weld_roots(vertices: np.ndarray, tolerance: float) -> np.ndarray:
     low = [h[0].min() for h in halves]
     span = [int(h[1].max() - lo) + 1 for h, lo in zip(halves, low, strict=True)]
     packable = float(span[0]) * float(span[1]) * float(span[2]) < _PACKABLE_CELLS
+    every = np.arange(n_fine)
     for shift in _HALF_CELL_SHIFTS:
         hx, hy, hz = (halves[a][int(shift[a])] for a in range(3))
         if packable:
             coarse = ((hx - low[0]) * span[1] + (hy - low[1])) * span[2] + (hz - low[2])
         else:
             coarse = _grid_keys(np.stack([hx, hy, hz], axis=1))
-        _, coarse_of = np.unique(coarse, return_inverse=True)
-        coarse_of = coarse_of.ravel()
-        member = np.empty(coarse_of.max() + 1, dtype=np.int64)
-        member[coarse_of] = np.arange(n_fine)  # one fine cell per coarse cell; which one does not matter
-        us.append(np.arange(n_fine))
-        vs.append(member[coarse_of])
+        coarse_of, first = _groups(coarse)
+        linked = first[coarse_of]  # one fine cell per coarse cell; which one does not matter
+        keep = linked != every
+        us.append(every[keep])
+        vs.append(linked[keep])
     fine_root = union_find(n_fine, np.concatenate(us), np.concatenate(vs))
     return rep[fine_root][fine_of]
 
