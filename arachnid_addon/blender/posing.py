@@ -7,6 +7,7 @@ an adopted rig through :class:`~..sim.rig_pose.AdoptedPoseMapper` (the user's bo
 from __future__ import annotations
 
 import re
+import weakref
 
 import numpy as np
 
@@ -50,42 +51,141 @@ def posed_bones(rig) -> tuple[str, ...]:
 
 _CHANNEL = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]\.(\w+)$')
 
+#: Pose-bone channels written in bulk, and their sizes.
+_BULK = {"location": 3, "rotation_quaternion": 4, "rotation_euler": 3, "rotation_axis_angle": 4}
+#: Blender's rotation modes as ``foreach_get`` reads them (the enum's values), by name.
+_MODE_VALUES: dict[str, int] = {}
+
+
+def _mode_value(mode: str) -> int:
+    if not _MODE_VALUES:
+        import bpy
+
+        items = bpy.types.PoseBone.bl_rna.properties["rotation_mode"].enum_items
+        _MODE_VALUES.update({item.identifier: item.value for item in items})
+    return _MODE_VALUES[mode]
+
+
+class _PosePlan:
+    """Where one mapper's channels go among a rig's pose bones, for posing them in bulk: per pose property,
+    the flat indices into ``pose.bones.foreach_get(prop)`` of each value the mapper writes, and the bones
+    whose rotation mode must be set first (generated rigs). Built for one list of bone names (the rig's
+    ``pose.bones.keys()``): a rig whose bones change gets a new plan."""
+
+    def __init__(self, names: list[str], mapper):
+        self.names = names
+        self.index = index = {name: k for k, name in enumerate(names)}
+        self.slots: dict[str, list[tuple[int, int]]] = {}  # prop -> [(value position, flat index)]
+        self.modes: list[tuple[int, str, int]] = []  # (bone index, mode, mode value)
+        if isinstance(mapper, AdoptedPoseMapper):
+            self.kind = "adopted"
+            self.paths: dict[tuple[str, int], tuple[str, int] | None] = {}
+            return
+        self.kind = "generated"
+        bones = mapper.bones
+        slots = self.slots
+        root = index.get("root")
+        if root is not None:
+            slots["location"] = [(i, 3 * root + i) for i in range(3)]
+        quat, euler = [], []
+        for b, name in enumerate(bones.quat):
+            k = index.get(name)
+            if k is not None:
+                quat += [(4 * b + i, 4 * k + i) for i in range(4)]
+                self.modes.append((k, "QUATERNION", _mode_value("QUATERNION")))
+        for b, name in enumerate(bones.euler):
+            k = index.get(name)
+            if k is not None:
+                euler += [(3 * b + i, 3 * k + i) for i in range(3)]
+                mode = bones.rotation_modes[name]
+                self.modes.append((k, mode, _mode_value(mode)))
+        slots["rotation_quaternion"], slots["rotation_euler"] = quat, euler
+        self.arrays = {prop: (np.array([v for v, _f in pairs], dtype=np.int64),
+                              np.array([f for _v, f in pairs], dtype=np.int64)) for prop, pairs in slots.items()}
+
+    def adopted_slot(self, path: str, index: int) -> tuple[str, int] | None:
+        """(prop, flat index) of an adopted mapper's channel ``path``[``index``] (``"", bone index`` for a
+        property not written in bulk), or None (no such bone)."""
+        key = (path, index)
+        if key not in self.paths:
+            name, prop = _CHANNEL.match(path).groups()
+            k = self.index.get(name)
+            self.paths[key] = None if k is None else (prop, _BULK[prop] * k + index) if prop in _BULK else \
+                ("", k)
+        return self.paths[key]
+
+
+#: mapper -> its latest plan (a mapper poses one rig; the plan goes with the mapper).
+_plans: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _plan(rig, mapper) -> _PosePlan:
+    """The bulk-posing plan of ``mapper`` on ``rig``'s current bones (rebuilt when their names change)."""
+    names = rig.pose.bones.keys()
+    plan = _plans.get(mapper)
+    if plan is None or plan.names != names:
+        plan = _plans[mapper] = _PosePlan(names, mapper)
+    return plan
+
+
+def _write_bulk(rig, values: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    """Write pose properties in bulk: ``prop -> (flat indices, values)`` into ``pose.bones``; the other
+    bones' values are read first and written back unchanged. Then the rig is tagged for re-evaluation, as
+    setting a pose channel one at a time does."""
+    bones = rig.pose.bones
+    count = len(bones)
+    for prop, (flat, vals) in values.items():
+        if not len(flat):
+            continue
+        buf = np.empty(_BULK[prop] * count, dtype=np.float32)
+        bones.foreach_get(prop, buf)
+        buf[flat] = vals
+        bones.foreach_set(prop, buf)
+    rig.update_tag(refresh={"DATA"})
+
 
 def _apply_adopted(rig, mapper: AdoptedPoseMapper, rec: FrameRecord) -> None:
-    bones = rig.pose.bones
+    plan = _plan(rig, mapper)
+    grouped: dict[str, tuple[list, list]] = {}
     for path, index, values in mapper.bake([rec]):
-        name, prop = _CHANNEL.match(path).groups()
-        pb = bones.get(name)
-        if pb is not None:
-            getattr(pb, prop)[index] = float(values[0])
+        slot = plan.adopted_slot(path, index)
+        if slot is not None and not slot[0]:  # not a pose channel written in bulk: one value at a time
+            getattr(rig.pose.bones[slot[1]], _CHANNEL.match(path).group(2))[index] = float(values[0])
+        elif slot is not None:
+            flat, vals = grouped.setdefault(slot[0], ([], []))
+            flat.append(slot[1])
+            vals.append(float(values[0]))
+    _write_bulk(rig, {prop: (np.array(flat, dtype=np.int64), np.array(vals)) for prop, (flat, vals)
+                      in grouped.items()})
+
+
+def _set_contacts(rig, legs: LegLayout, contact) -> None:
+    for prop, value in zip(contact_props(legs), contact, strict=True):
+        if prop in rig:
+            rig[prop] = float(value)
 
 
 def apply_pose(rig, mapper: PoseMapper | AdoptedPoseMapper, rec: FrameRecord) -> None:
-    """Pose ``rig``'s bones (and its contact properties, if present) as in frame ``rec``."""
+    """Pose ``rig``'s bones (and its contact properties, if present) as in frame ``rec``.
+
+    The channels are written in bulk (one ``foreach_set`` per pose property for all bones); a generated
+    rig's driven bones get the rotation mode their channels are in first, where they have another."""
     if isinstance(mapper, AdoptedPoseMapper):
         _apply_adopted(rig, mapper, rec)
-        for prop, value in zip(contact_props(mapper.skeleton.legs), rec.contact, strict=True):
-            if prop in rig:
-                rig[prop] = float(value)
+        _set_contacts(rig, mapper.skeleton.legs, rec.contact)
         return
+    plan = _plan(rig, mapper)
+    bones = rig.pose.bones
+    if plan.modes:
+        modes = np.empty(len(bones), dtype=np.int32)
+        bones.foreach_get("rotation_mode", modes)
+        for k, mode, value in plan.modes:
+            if modes[k] != value:
+                bones[k].rotation_mode = mode
     loc, quats, eulers = mapper.channels(rec)
-    bones, names = rig.pose.bones, mapper.bones
-    root = bones.get("root")
-    if root is not None:
-        root.location = loc
-    for name, q in zip(names.quat, quats, strict=True):
-        pb = bones.get(name)
-        if pb is not None:
-            pb.rotation_mode = "QUATERNION"
-            pb.rotation_quaternion = q
-    for name, e in zip(names.euler, eulers, strict=True):
-        pb = bones.get(name)
-        if pb is not None:
-            pb.rotation_mode = names.rotation_modes[name]
-            pb.rotation_euler = e
-    for prop, value in zip(contact_props(mapper.skeleton.legs), rec.contact, strict=True):
-        if prop in rig:
-            rig[prop] = float(value)
+    flat = {"location": loc, "rotation_quaternion": quats.ravel(), "rotation_euler": eulers.ravel()}
+    _write_bulk(rig, {prop: (plan.arrays[prop][1], flat[prop][plan.arrays[prop][0]]) for prop in plan.arrays})
+    _set_contacts(rig, mapper.skeleton.legs, rec.contact)
 
 
 def set_rotation_modes(rig, mapper: PoseMapper | AdoptedPoseMapper) -> None:

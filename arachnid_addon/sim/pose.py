@@ -44,30 +44,44 @@ def rig_bones(legs: LegLayout, segment_names: tuple[str, ...]) -> RigBones:
     return RigBones(posed, quat, euler, modes)
 
 
+#: The off-diagonal sums and differences each quaternion candidate divides (see matrix_to_quaternion):
+#: _NUMERATOR[k, j] indexes the (N, 6) table [m21 - m12, m02 - m20, m10 - m01, m01 + m10, m02 + m20,
+#: m12 + m21] for component j of candidate k (the diagonal, -1, is the candidate's own magnitude).
+_NUMERATOR = np.array([[-1, 0, 1, 2], [0, -1, 3, 4], [1, 3, -1, 5], [2, 4, 5, -1]])
+
+
 def matrix_to_quaternion(m: np.ndarray) -> np.ndarray:
     """(..., 4) unit quaternions (w, x, y, z) of rotation matrices (..., 3, 3), w >= 0."""
     m = np.asarray(m, float)
-    t = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    q = np.empty(m.shape[:-2] + (4,))
-    # Shepperd's method: pick the largest of the four candidates for stability.
-    cand = np.stack([t, m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], -1)
+    lead = m.shape[:-2]
+    m = m.reshape(-1, 3, 3)
+    m00, m11, m22 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    t = m00 + m11 + m22
+    # Shepperd's method: of the four candidates (w, x, y or z largest) only the one with the largest
+    # magnitude is computed, for stability.
+    cand = np.empty((len(m), 4))
+    cand[:, 0] = t
+    cand[:, 1:] = m[:, [0, 1, 2], [0, 1, 2]]
     k = np.argmax(cand, axis=-1)
-    w = np.sqrt(np.maximum(1.0 + t, 0.0)) / 2
-    x = np.sqrt(np.maximum(1.0 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2], 0.0)) / 2
-    y = np.sqrt(np.maximum(1.0 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2], 0.0)) / 2
-    z = np.sqrt(np.maximum(1.0 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2], 0.0)) / 2
+    mag = np.empty((len(m), 4))
+    mag[:, 0] = 1.0 + t
+    mag[:, 1] = 1.0 + m00 - m11 - m22
+    mag[:, 2] = 1.0 - m00 + m11 - m22
+    mag[:, 3] = 1.0 - m00 - m11 + m22
+    rows = np.arange(len(m))
+    big = np.sqrt(np.maximum(mag[rows, k], 0.0)) / 2
+    pairs = np.empty((len(m), 6))
+    pairs[:, 0] = m[:, 2, 1] - m[:, 1, 2]
+    pairs[:, 1] = m[:, 0, 2] - m[:, 2, 0]
+    pairs[:, 2] = m[:, 1, 0] - m[:, 0, 1]
+    pairs[:, 3] = m[:, 0, 1] + m[:, 1, 0]
+    pairs[:, 4] = m[:, 0, 2] + m[:, 2, 0]
+    pairs[:, 5] = m[:, 1, 2] + m[:, 2, 1]
     with np.errstate(divide="ignore", invalid="ignore"):
-        q0 = np.stack([w, (m[..., 2, 1] - m[..., 1, 2]) / (4 * w), (m[..., 0, 2] - m[..., 2, 0]) / (4 * w),
-                       (m[..., 1, 0] - m[..., 0, 1]) / (4 * w)], -1)
-        q1 = np.stack([(m[..., 2, 1] - m[..., 1, 2]) / (4 * x), x, (m[..., 0, 1] + m[..., 1, 0]) / (4 * x),
-                       (m[..., 0, 2] + m[..., 2, 0]) / (4 * x)], -1)
-        q2 = np.stack([(m[..., 0, 2] - m[..., 2, 0]) / (4 * y), (m[..., 0, 1] + m[..., 1, 0]) / (4 * y), y,
-                       (m[..., 1, 2] + m[..., 2, 1]) / (4 * y)], -1)
-        q3 = np.stack([(m[..., 1, 0] - m[..., 0, 1]) / (4 * z), (m[..., 0, 2] + m[..., 2, 0]) / (4 * z),
-                       (m[..., 1, 2] + m[..., 2, 1]) / (4 * z), z], -1)
-    q = np.choose(k[..., None], [q0, q1, q2, q3])
+        q = pairs[rows[:, None], _NUMERATOR[k]] / (4 * big)[:, None]
+    q[rows, k] = big
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0, -q, q)
+    return np.where(q[..., :1] < 0, -q, q).reshape(*lead, 4)
 
 
 class PoseMapper:
