@@ -81,6 +81,9 @@ class ArachnidSettings(bpy.types.PropertyGroup):
     target: PointerProperty(name="Target", type=bpy.types.Object,
                             description="Travel over the surface to this object's location and stop there; "
                                         "a keyframed target is followed as it moves. Empty: wander")
+    look_at: PointerProperty(name="Look At", type=bpy.types.Object,
+                             description="Standing, turn to face this object, stepping round on the spot, and "
+                                         "keep facing it as it moves (keyframed). Empty: face where it goes")
     speed: FloatProperty(name="Speed", default=0.25, min=0.0, soft_max=3.0, unit="VELOCITY",
                          description="Cruising speed of the body, metres per second")
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed: same settings and seed, same walk")

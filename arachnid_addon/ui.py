@@ -31,6 +31,7 @@ class ARACHNID_PT_spider(bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(s, "surface")
         col.prop(s, "target")
+        col.prop(s, "look_at")
         if s.target is not None and scene_io.live_target(rig, context.scene) is None:
             col.label(text=f"{s.target.name} is not in this scene: wandering", icon="INFO")
         col.prop(s, "speed")

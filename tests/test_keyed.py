@@ -61,3 +61,115 @@ def test_a_wander_bias_curve_steers_left_then_right():
                             pause=PauseSettings(enabled=False))
     turn = _yaw_rate(records) * FPS
     assert turn[30:115].mean() > 0.5 and turn[150:235].mean() < -0.5, (turn[30:115].mean(), turn[150:235].mean())
+
+
+def _key_speed(rig, values: dict) -> None:
+    """Key ``rig.arachnid.speed`` at frames -> values, with constant interpolation (sharp stops)."""
+    for frame, value in values.items():
+        rig.arachnid.speed = value
+        rig.keyframe_insert(data_path="arachnid.speed", frame=frame)
+    anim = rig.animation_data
+    from arachnid_addon.blender import keys  # the installed add-on's module has the same code
+
+    for fc in keys.fcurves_of(rig, anim.action):
+        for point in fc.keyframe_points:
+            point.interpolation = "CONSTANT"
+
+
+def test_a_keyed_speed_is_baked_beside_its_keys_and_clear_bake_keeps_them(addon):
+    """The user keys Speed 1 -> 0 -> 1 S/s on the rig (Blender makes an action for it): the bake writes
+    its channels into that action beside the speed keys (which it never changes), the baked spider stands
+    still with every foot planted while the speed is 0 and walks again after; Clear Bake removes only the
+    bake, leaving the speed keys playing."""
+
+    from tests.test_shell import add_spider, select_only
+
+    bpy.ops.mesh.primitive_plane_add(size=4.0)
+    span = 0.25
+    rig = add_spider(location=(0.0, 0.0, 0.0), span=span, seed=2)
+    _key_speed(rig, {1: span, 73: 0.0, 169: span})
+    action = rig.animation_data.action
+    speed_keys = [tuple(p.co) for p in rig.animation_data.action.fcurves[0].keyframe_points] \
+        if not hasattr(action, "layers") else None
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=240) == {"FINISHED"}
+    assert rig.animation_data.action == action, "the bake made another action instead of using the user's"
+    scene = bpy.context.scene
+    roots, contact = [], []
+    for frame in range(1, 241):
+        scene.frame_set(frame)
+        roots.append(np.array(rig.matrix_world @ rig.pose.bones["root"].head))
+        contact.append([rig[f"contact_{leg.name}"] for leg in rig.arachnid.legs])
+    roots, contact = np.array(roots), np.array(contact)
+    step = np.linalg.norm(np.diff(roots, axis=0), axis=1) * FPS / span
+    assert step[100:167].max() < 1e-5 and (contact[100:167] > 0.5).all()
+    assert step[:60].max() > 0.5 and step[200:].max() > 0.5
+    assert bpy.ops.arachnid.bake_clear() == {"FINISHED"}
+    assert rig.animation_data is not None and rig.animation_data.action == action
+    from arachnid_addon.blender import keys
+
+    left = [fc.data_path for fc in keys.fcurves_of(rig, action)]
+    assert left == ["arachnid.speed"], left
+    if speed_keys is not None:
+        assert [tuple(p.co) for p in action.fcurves[0].keyframe_points] == speed_keys
+
+
+@pytest.mark.parametrize(("span", "rate_deg", "seed"), [(1.0, 45.0, 1), (0.05, -30.0, 2), (0.25, 60.0, 3)])
+def test_a_standing_spider_faces_a_look_at_target_circling_it_stepping_round_without_sliding(span, rate_deg, seed):
+    """A look-at point circles a standing spider (2 S away, 30-60 degrees a second, either way): after the
+    first turn toward it the spider faces it within 15 degrees on every frame, turning by stepping: its
+    feet step round (every leg steps) and no planted foot slides."""
+    scene = scenes.plane(span)
+    world = World.build(scene.vertices, scene.triangles)
+    start = np.asarray(scene.start, float)
+    angles = np.radians(90.0 + rate_deg * np.arange(241) / FPS)
+    path = tuple(map(tuple, start + 2.0 * span * np.c_[np.cos(angles), np.sin(angles), np.zeros_like(angles)]))
+    spider = Spider(SpiderParams(span=span, speed=0.0, seed=seed, look_at_path=path,
+                                 pause=PauseSettings(enabled=False)))
+    records = simulate(world, [spider], [start], 240, FPS)[0]
+    fwd = np.array([r.frame[:, 1] for r in records])
+    to = np.array(path)[: len(records)] - np.array([r.body_center for r in records])
+    to[:, 2] = 0.0
+    to /= np.linalg.norm(to, axis=1, keepdims=True)
+    error = np.degrees(np.arccos(np.clip(np.einsum("fi,fi->f", fwd, to), -1.0, 1.0)))
+    assert error[48:].max() < 15.0, f"faced it within {error[48:].max():.1f} degrees"
+    feet = np.array([r.leg_joints[:, -1] for r in records])
+    contact = np.array([r.contact for r in records])
+    held = contact[1:] & contact[:-1]
+    slide = np.linalg.norm(np.diff(feet, axis=0), axis=2)[held]
+    assert slide.max() < 1e-3 * span, f"a planted foot slid {slide.max() / span:.2e} S"  # the IK tolerance
+    assert (~contact).any(axis=0).all(), "some leg never stepped: the body turned over planted feet"
+    centre = np.array([r.origin for r in records])
+    assert np.linalg.norm(centre - centre[0], axis=1).max() < 0.05 * span, "it walked instead of turning"
+
+
+def test_a_baked_spider_turns_to_face_a_keyframed_look_at_empty(addon):
+    """Through the add-on: Look At an empty keyed to circle the standing spider (speed 0): the baked thorax
+    faces it within 15 degrees once it has turned toward it."""
+    import math
+
+    from tests.test_shell import add_spider, select_only
+
+    bpy.ops.mesh.primitive_plane_add(size=4.0)
+    span = 0.25
+    rig = add_spider(location=(0.0, 0.0, 0.0), span=span, speed=0.0, pause=False)
+    empty = bpy.data.objects.new("Fly", None)
+    bpy.context.scene.collection.objects.link(empty)
+    for frame in range(1, 241, 6):
+        angle = math.radians(90.0 + 40.0 * (frame - 1) / FPS)
+        empty.location = (0.5 * math.cos(angle), 0.5 * math.sin(angle), 0.05)
+        empty.keyframe_insert(data_path="location", frame=frame)
+    rig.arachnid.look_at = empty
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=240) == {"FINISHED"}
+    scene = bpy.context.scene
+    worst = 0.0
+    for frame in range(60, 235):
+        scene.frame_set(frame)
+        thorax = rig.matrix_world @ rig.pose.bones["thorax"].matrix
+        forward = np.array(thorax.col[1][:3])
+        to = np.array(empty.matrix_world.translation - thorax.translation)
+        forward[2] = to[2] = 0.0
+        cos = forward @ to / (np.linalg.norm(forward) * np.linalg.norm(to))
+        worst = max(worst, math.degrees(math.acos(min(1.0, max(-1.0, cos)))))
+    assert worst < 15.0, f"faced the empty within {worst:.1f} degrees only"

@@ -102,7 +102,7 @@ def bake_conflict(obj: bpy.types.Object) -> str | None:
         return None
     if anim.use_tweak_mode:
         return f"'{obj.name}' is in NLA tweak mode; exit tweak mode before baking or clearing the bake"
-    if anim.action is not None and not owns(obj, anim.action):
+    if anim.action is not None and not owns(obj, anim.action) and not settings_only(obj, anim.action):
         if is_owned(anim.action):
             return (f"'{obj.name}' plays the action '{anim.action.name}', a copy of an Arachnid bake (yours "
                     "to edit, so a bake will not replace it); unassign it (or push it down to the NLA) "
@@ -116,6 +116,15 @@ def bake_conflict(obj: bpy.types.Object) -> str | None:
                     "duplicate): baking would change theirs too. Make it single-user first (Object > Relations "
                     "> Make Single User > Object Animation)")
     return None
+
+
+def settings_only(obj: bpy.types.Object, action: bpy.types.Action | None) -> bool:
+    """Whether ``action`` (not the add-on's) only keys ``obj``'s Arachnid settings (a keyframed Speed): a
+    bake takes it over and writes its channels beside those keys, which it never touches."""
+    if action is None or is_owned(action):
+        return False
+    fcurves = fcurves_of(obj, action)
+    return fcurves is not None and len(fcurves) > 0 and all(fc.data_path.startswith("arachnid.") for fc in fcurves)
 
 
 def _group_for(data_path: str) -> str:
@@ -291,7 +300,8 @@ def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None 
     frames, checked = _check_inputs(obj, channels, frames, new_props)
     linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
     anim = obj.animation_data
-    action = anim.action if anim is not None and owns(obj, anim.action) else None
+    taken = anim is not None and settings_only(obj, anim.action)  # the user's keyed settings: bake beside them
+    action = anim.action if anim is not None and (owns(obj, anim.action) or taken) else None
     created = action is None
     made = [name for name in dict.fromkeys(new_props) if name not in obj]
     for name in made:
@@ -317,6 +327,16 @@ def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None 
             del obj[name]
         raise
 
+    if taken:
+        action[OWNER_KEY] = obj.name
+        obj[ACTION_KEY] = action
+        # Channels added to an assigned action (custom properties created just now among them) are not
+        # evaluated until the action is assigned again: Blender rebuilds its animation relations then.
+        identifier = anim.action_slot.identifier if _uses_slots(action) and anim.action_slot is not None else None
+        anim.action = None
+        anim.action = action
+        if identifier is not None and anim.action_slot is None:
+            anim.action_slot = action.slots.get(identifier)
     if created:
         anim = obj.animation_data or obj.animation_data_create()
         anim.action = action

@@ -13,7 +13,7 @@ import numpy as np
 from ..sim.behaviour import PauseSettings
 from ..sim.model import SpiderParams
 from ..sim.skeleton import SPECIES
-from . import adopted, keys
+from . import adopted, keyed, keys
 
 MAX_SPEED = 1.0e6
 """m/s; a Speed above this is taken for an infinite one (Blender stores infinity as the largest float)."""
@@ -210,13 +210,53 @@ def spider_params(rig, scene, frames: tuple[int, int] | None = None) -> SpiderPa
         _near_origin(goal.name, points[np.abs(points).max(axis=1).argmax()], span)
     if s.pause_max < s.pause_min:
         raise InputError(f"{rig.name}: Pause Max ({s.pause_max:.2f} s) is shorter than Pause Min")
+    speed, speed_keys, bias_keys = _keyed_settings(rig, scene, frames)
+    look_at, look_at_path = _look_at(rig, scene, frames, span)
     return SpiderParams(
-        span=span, species=s.species, speed=speed_limit(rig)[0], seed=s.seed, target=target, target_path=path,
+        span=span, species=s.species, speed=speed, seed=s.seed, target=target, target_path=path,
+        speed_keys=speed_keys, bias_keys=bias_keys, look_at=look_at, look_at_path=look_at_path,
         wander_size=s.wander_size, wander_rate=s.wander_rate, wander_bias=s.wander_bias, gait=s.gait,
         stride=s.stride, step_height=s.step_height, body_height=s.body_height,
         pause=PauseSettings(enabled=s.pause, rate_hz=s.pause_rate, min_s=s.pause_min, max_s=s.pause_max),
         orient_interp=s.orient_interp, orient_time=s.orient_time, creature=creature,
     )
+
+
+def _look_at(rig, scene, frames, span: float) -> tuple[tuple | None, tuple | None]:
+    """Where ``rig``'s Look At object is: its world position, and (keyframed) its positions frame by frame
+    over ``frames``; (None, None) without one (or one not in the scene)."""
+    obj = rig.arachnid.look_at
+    if obj is None or scene.objects.get(obj.name) != obj:
+        return None, None
+    if obj == rig or spider_of(obj) == rig:
+        raise InputError(f"{rig.name}'s Look At is the spider itself; pick another object")
+    first, last = frames if frames is not None else (scene.frame_start, scene.frame_end)
+    path = target_path(obj, first, last)
+    here = path[0] if path is not None else tuple(float(c) for c in obj.matrix_world.translation)
+    points = np.asarray(path if path is not None else [here], dtype=np.float64)
+    if not np.isfinite(points).all():
+        raise InputError(f"{rig.name}'s Look At {obj.name} has an infinite or undefined location; fix it")
+    _near_origin(obj.name, points[np.abs(points).max(axis=1).argmax()], span)
+    return here, path
+
+
+def _keyed_settings(rig, scene, frames) -> tuple[float, tuple | None, tuple | None]:
+    """``rig``'s cruising speed (m/s; with a keyed Speed, the fastest of its keys), and its keyed Speed and
+    Wander Bias frame by frame over ``frames`` (each capped at the top speed), or None where not keyed."""
+    first, last = frames if frames is not None else (scene.frame_start, scene.frame_end)
+    speed, top, _capped = speed_limit(rig)
+    speed_keys = keyed.sampled(rig, "speed", first, last)
+    if speed_keys is not None:
+        values = np.asarray(speed_keys)
+        if not np.isfinite(values).all() or values.max() > MAX_SPEED or values.min() < 0.0:
+            raise InputError(f"{rig.name}: its keyed Speed is not a finite, non-negative number of metres per "
+                             "second on every frame; fix the keys")
+        speed_keys = tuple(np.minimum(values, top).tolist())
+        speed = max(max(speed_keys), 1e-9)
+    bias_keys = keyed.sampled(rig, "wander_bias", first, last)
+    if bias_keys is not None and not np.isfinite(bias_keys).all():
+        raise InputError(f"{rig.name}: its keyed Wander Bias is not a finite number on every frame; fix the keys")
+    return speed, speed_keys, bias_keys
 
 
 def live_target(rig, scene):
@@ -235,7 +275,9 @@ def speed_limit(rig) -> tuple[float, float, bool]:
     if not math.isfinite(s.speed) or s.speed > MAX_SPEED:  # Blender stores an infinite speed as 3.4e38
         raise InputError(f"{rig.name}: Speed is not a finite number of metres per second; set a speed")
     top = top_speed_spans(rig) * s.span * rig_scale(rig)
-    return min(s.speed, top), top, s.speed > top
+    # Blender stores the speed as a single-precision float: a speed set to the top speed may read a hair above.
+    capped = s.speed > top * (1.0 + 1e-6)
+    return (top if capped else s.speed), top, capped
 
 
 ADOPTED_TOP_SPEED_SPANS = 1.0

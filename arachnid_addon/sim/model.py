@@ -78,6 +78,8 @@ class SpiderTuning:
     standing_step_height : feet stepping while the body stands lift this share of the step height.
     walking_share : a body faster than this share of the cruising speed is walking (it may pause).
     heading_speed_share : faster than this share of the cruising speed, the body faces where it goes.
+    look_turn_rate_rad : a standing spider turns toward its look-at object at most this fast, rad/s (its
+        legs step round: about 0.7 S/s of foot travel).
     """
 
     ball_share: float = 0.28
@@ -128,6 +130,7 @@ class SpiderTuning:
     standing_step_height: float = 0.6
     walking_share: float = 0.2
     heading_speed_share: float = 0.05
+    look_turn_rate_rad: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -146,6 +149,9 @@ class SpiderParams:
     speed_keys : a keyframed Speed: the cruising speed (m/s) on each frame from the start (index 0; the last
         holds after the end); ``speed`` is then the fastest of them (it scales acceleration). None: ``speed``.
     bias_keys : a keyframed Wander Bias (rad/s) on each frame likewise, or None: ``wander_bias``.
+    look_at : (3,) world point a standing spider turns to face (stepping round on the spot), or None.
+    look_at_path : a moving look-at point: its (3,) world position on each frame from the start (index 0;
+        the last holds), or None (it stays at ``look_at``).
     """
 
     span: float = 0.25
@@ -171,6 +177,8 @@ class SpiderParams:
     creature: CreatureBuild | None = None
     speed_keys: tuple[float, ...] | None = None
     bias_keys: tuple[float, ...] | None = None
+    look_at: tuple[float, float, float] | None = None
+    look_at_path: tuple[tuple[float, float, float], ...] | None = None
 
     @property
     def layout(self) -> tuple:
@@ -277,6 +285,13 @@ class Spider:
     def cruise(self, frame: int) -> float:
         """The cruising speed (m/s) on ``frame`` (0: the start): the keyed Speed there, or the setting."""
         return _keyed(self.params.speed_keys, self.params.speed, frame)
+
+    def look_point(self, frame: int) -> Vector | None:
+        """Where the look-at object is on ``frame`` (world, (3,)), or None when there is none."""
+        path = self.params.look_at_path
+        if path is not None:
+            return Vector(path[min(max(frame, 0), len(path) - 1)])
+        return None if self.params.look_at is None else Vector(self.params.look_at)
 
     def bias(self, frame: int) -> float:
         """The manual wander turn (rad/s) on ``frame``: the keyed Wander Bias there, or the setting."""

@@ -295,14 +295,21 @@ def orient_body(world: World, spider: Spider, state: SpiderState, dt: float, str
     else:
         state.up.set_target(target)
         new_up = state.up.step(dt * slow, math.radians(t.up_turn_deg) * slow)
-    right, forward, _ = frame_axes(new_up, heading if speed > t.heading_speed_share * p.speed else previous_forward,
-                                   previous_forward)
+    limit = math.radians(t.heading_turn_deg)
+    hint = heading if speed > t.heading_speed_share * p.speed else previous_forward
+    look = spider.look_point(state.steps) if hint is previous_forward else None
+    if look is not None:
+        # Standing: turn to face the look-at object, stepping round on the spot (the gait follows the turn).
+        toward = tangent(look - center, new_up)
+        if toward.length > 1e-6 * spider.S:
+            hint = toward
+            limit = min(limit, t.look_turn_rate_rad * dt)
+    right, forward, _ = frame_axes(new_up, hint, previous_forward)
     # bound the heading change per step (believable turning, no flips)
     f_old = tangent(previous_forward, new_up)
     if f_old.length > 1e-6:
         f_old.normalize()
         ang = math.acos(clamp(f_old.dot(forward), -1.0, 1.0))
-        limit = math.radians(t.heading_turn_deg)
         if ang > limit:
             right, forward, _ = frame_axes(new_up, slerp_unit(f_old, forward, limit / ang), previous_forward)
     turn = previous_forward.cross(forward)
