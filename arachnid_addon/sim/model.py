@@ -17,6 +17,7 @@ from mathutils import Vector
 from . import gait as gait_mod
 from .abdomen import AbdomenSettings
 from .behaviour import PauseSettings, PauseState
+from .direct import build_course
 from .ik import IKSolver
 from .orientation import UpInterpolator, body_frame
 from .path_follow import PathFollower
@@ -149,6 +150,10 @@ class SpiderParams:
     speed_keys : a keyframed Speed: the cruising speed (m/s) on each frame from the start (index 0; the last
         holds after the end); ``speed`` is then the fastest of them (it scales acceleration). None: ``speed``.
     bias_keys : a keyframed Wander Bias (rad/s) on each frame likewise, or None: ``wander_bias``.
+    path : a curve to walk along as it lies over the surface: one chain of (3,) world points per spline, or
+        None; ``path_cyclic`` says per chain whether it is closed (see ``direct``).
+    waypoints : (3,) world points to visit in order, or None; ``waypoint_waits`` the seconds to stand at
+        each (missing ones: 0). A path, then waypoints, then the target (see ``direct.build_course``).
     look_at : (3,) world point a standing spider turns to face (stepping round on the spot), or None.
     look_at_path : a moving look-at point: its (3,) world position on each frame from the start (index 0;
         the last holds), or None (it stays at ``look_at``).
@@ -177,6 +182,15 @@ class SpiderParams:
     creature: CreatureBuild | None = None
     speed_keys: tuple[float, ...] | None = None
     bias_keys: tuple[float, ...] | None = None
+    path: tuple[tuple[tuple[float, float, float], ...], ...] | None = None
+    path_cyclic: tuple[bool, ...] = ()
+    waypoints: tuple[tuple[float, float, float], ...] | None = None
+    waypoint_waits: tuple[float, ...] = ()
+
+    @property
+    def directed(self) -> bool:
+        """Whether a path or waypoints direct the walk (a course: see ``direct``)."""
+        return bool(self.path) or bool(self.waypoints)
     look_at: tuple[float, float, float] | None = None
     look_at_path: tuple[tuple[float, float, float], ...] | None = None
 
@@ -231,6 +245,7 @@ class SpiderState:
     route_found: bool = False
     route_goal: np.ndarray | None = None  # (3,) where the current route leads (a moving target moves on)
     next_reroute: int = 0  # the step from which a moving target may be routed to again
+    course: object | None = None  # a path or waypoints being walked (direct.Course), then None
 
     @property
     def contact(self) -> np.ndarray:
@@ -351,7 +366,10 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
         abdomen_pitch=0.0, pause=PauseState(), rng=rng, leg_blocked=np.zeros(n_legs, dtype=bool),
         stretch=np.zeros(n_legs),
     )
-    if spider.params.target is not None:
+    if spider.params.directed:  # a path or waypoints first (raises direct.CourseError if they cannot be walked)
+        state.course, _end = build_course(world, spider, np.array(walker.ground))
+        state.route_found = bool(state.course.target_found)
+    elif spider.params.target is not None:
         path = world.route(np.array(walker.ground), np.asarray(spider.params.target, float),
                            spider.tuning.route_reach_share * spider.S)
         state.route_found = path is not None

@@ -138,6 +138,8 @@ _ZERO = Vector((0.0, 0.0, 0.0))
 def desired_velocity(world: World, spider: Spider, state: SpiderState, dt: float, paused: bool) -> Vector:
     p = spider.params
     n = state.walker.normal
+    if state.course is not None:  # a path to follow, waypoints to visit: the course leads, then the target
+        return _follow_course(spider, state, dt, paused)
     if p.target_path is not None:
         _follow_moving_target(world, spider, state)
     speed = spider.cruise(state.steps + 1)  # this step makes the next frame
@@ -163,6 +165,30 @@ def desired_velocity(world: World, spider: Spider, state: SpiderState, dt: float
     desired = _leave_edge(state, desired, n, p.steering)
     state.wander_heading = desired / max(desired.length, 1e-12)
     return desired
+
+
+# ------------------------------------------------------------------ following a course (a path, waypoints)
+
+def _follow_course(spider: Spider, state: SpiderState, dt: float, paused: bool) -> Vector:
+    """Along the course (``direct.Course``) as along a target route, arriving at each waypoint and standing
+    there for its wait (the wait runs on through a pause or a keyed stop). At the course's end a moving
+    target is routed to afresh; anything else has arrived."""
+    p = spider.params
+    ground = state.walker.ground
+    speed = spider.cruise(state.steps + 1)
+    course = state.course
+    aim, remaining = course.steer(np.array(ground), dt, p.steering.arrive_tolerance_share * spider.S,
+                                  p.steering.lookahead_share * spider.S)
+    if course.done:
+        state.course = None
+        if p.target_path is not None:
+            state.route_goal, state.next_reroute = None, state.steps
+        else:
+            state.arrived = True
+    if aim is None or paused or speed <= 0.0:
+        return _ZERO.copy()
+    return arrive_velocity(tangent(Vector(aim) - ground, state.walker.normal), remaining, speed, spider.S,
+                           p.steering)
 
 
 def _follow_moving_target(world: World, spider: Spider, state: SpiderState) -> None:
