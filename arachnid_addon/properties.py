@@ -84,6 +84,20 @@ class ArachnidSettings(bpy.types.PropertyGroup):
     look_at: PointerProperty(name="Look At", type=bpy.types.Object,
                              description="Standing, turn to face this object, stepping round on the spot, and "
                                          "keep facing it as it moves (keyframed). Empty: face where it goes")
+    path: PointerProperty(name="Path", type=bpy.types.Object, poll=lambda _self, obj: obj.type == "CURVE",
+                          description="Walk along this curve as it lies over the surface (over edges, up walls, "
+                                      "across ceilings), start to end; a cyclic curve round and round. Then the "
+                                      "waypoints, then the target")
+    waypoints: PointerProperty(name="Waypoints", type=bpy.types.Collection,
+                               description="Visit the empties of this collection in order (by their Order, then "
+                                           "by name), standing at each for its Wait; after the path, before "
+                                           "the target")
+    waypoint_order: IntProperty(name="Order", default=0,
+                                description="On a waypoint empty: its place in the visiting order (lower first; "
+                                            "equal orders go by name)")
+    waypoint_wait: FloatProperty(name="Wait", default=0.0, min=0.0, soft_max=10.0, subtype="TIME_ABSOLUTE",
+                                 unit="TIME_ABSOLUTE",
+                                 description="On a waypoint empty: how long the spider stands there, seconds")
     speed: FloatProperty(name="Speed", default=0.25, min=0.0, soft_max=3.0, unit="VELOCITY",
                          description="Cruising speed of the body, metres per second")
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed: same settings and seed, same walk")

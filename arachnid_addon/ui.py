@@ -34,6 +34,7 @@ class ARACHNID_PT_spider(bpy.types.Panel):
         col.prop(s, "look_at")
         if s.target is not None and scene_io.live_target(rig, context.scene) is None:
             col.label(text=f"{s.target.name} is not in this scene: wandering", icon="INFO")
+        _draw_direction(layout, col, rig, context.scene)
         col.prop(s, "speed")
         if keyed.setting_fcurve(rig, "speed") is not None:
             col.label(text="Speed is keyed: the walk follows its keys (0 stops)", icon="KEYINGSET")
@@ -78,6 +79,29 @@ class ARACHNID_PT_spider(bpy.types.Panel):
         row.operator("arachnid.bake_clear", icon="TRASH")
         if keys.is_baked(rig):
             layout.label(text="Baked: playing from keyframes", icon="CHECKMARK")
+
+
+def _draw_direction(layout, col, rig, scene) -> None:
+    """The path and waypoints fields, and the waypoints in visiting order with their Order and Wait."""
+    s = rig.arachnid
+    col.prop(s, "path")
+    if s.path is not None and scene_io.live_path(rig, scene) is None:
+        col.label(text=f"{s.path.name} is not in this scene: no path", icon="INFO")
+    col.prop(s, "waypoints")
+    if s.waypoints is None:
+        return
+    try:
+        empties = scene_io.waypoint_objects(rig)
+    except scene_io.InputError as exc:
+        col.label(text=str(exc), icon="ERROR")
+        return
+    box = layout.box()
+    box.label(text=f"Waypoints, in order ({len(empties)})")
+    for k, obj in enumerate(empties):
+        row = box.row(align=True)
+        row.label(text=f"{k + 1}. {obj.name}", icon="EMPTY_AXIS")
+        row.prop(obj.arachnid, "waypoint_order", text="Order")
+        row.prop(obj.arachnid, "waypoint_wait", text="Wait")
 
 
 def _draw_adopted(layout, rig) -> None:

@@ -219,6 +219,7 @@ def spider_params(rig, scene, frames: tuple[int, int] | None = None) -> SpiderPa
         stride=s.stride, step_height=s.step_height, body_height=s.body_height,
         pause=PauseSettings(enabled=s.pause, rate_hz=s.pause_rate, min_s=s.pause_min, max_s=s.pause_max),
         orient_interp=s.orient_interp, orient_time=s.orient_time, creature=creature,
+        **direction_params(rig, scene, span),
     )
 
 
@@ -428,3 +429,218 @@ def rig_start(rig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The rig origin (3,), its forward +Y (3,) and up +Z (3,) in world space: where the walk starts."""
     m = np.array(rig.matrix_world, dtype=np.float64)
     return m[:3, 3].copy(), m[:3, 1] / np.linalg.norm(m[:3, 1]), m[:3, 2] / np.linalg.norm(m[:3, 2])
+
+
+# ---------------------------------------------------------------------- directing the walk: path, waypoints
+
+def live_path(rig, scene):
+    """``rig``'s path object, or None when it has none or the path is not in ``scene`` (deleted, or unlinked
+    from every collection of the scene): such a path counts as no path."""
+    obj = rig.arachnid.path
+    if obj is None or scene.objects.get(obj.name) != obj:
+        return None
+    return obj
+
+
+def waypoint_objects(rig) -> list:
+    """The empties of ``rig``'s waypoints collection (recursively) in visiting order: by their Order
+    (``obj.arachnid.waypoint_order``), then by name. Empty when it has no waypoints collection; raises
+    InputError when the collection holds no empties."""
+    coll = rig.arachnid.waypoints
+    if coll is None:
+        return []
+    empties = [o for o in coll.all_objects if o.type == "EMPTY"]
+    if not empties:
+        raise InputError(f"The waypoints collection '{coll.name}' of {rig.name} has no empties; add empties "
+                         "to it (Add > Empty) or clear the field")
+    return sorted(empties, key=lambda o: (o.arachnid.waypoint_order, o.name))
+
+
+def direction_params(rig, scene, span: float) -> dict:
+    """The SpiderParams fields of ``rig``'s path and waypoints (``path``, ``path_cyclic``, ``waypoints``,
+    ``waypoint_waits``), in world space as they are now; raises InputError for a path that is not a curve or
+    has no points, a waypoints collection without empties, non-finite or far-away points."""
+    out: dict = {}
+    curve = live_path(rig, scene)
+    if curve is not None:
+        if curve.type != "CURVE":
+            raise InputError(f"{rig.name}'s path {curve.name} is a {curve.type.lower()}, not a curve; "
+                             "pick a Curve object (Add > Curve)")
+        chains, cyclic = curve_chains(curve, span)
+        if not chains:
+            raise InputError(f"{rig.name}'s path {curve.name} has no points; draw the curve, or clear the field")
+        points = np.concatenate([np.asarray(c, dtype=np.float64) for c in chains])
+        if not np.isfinite(points).all():
+            raise InputError(f"{rig.name}'s path {curve.name} has an infinite or undefined point; fix its "
+                             "transform or points")
+        _near_origin(curve.name, points[np.abs(points).max(axis=1).argmax()], span)
+        out.update(path=chains, path_cyclic=cyclic)
+    empties = waypoint_objects(rig)
+    if empties:
+        points = []
+        for o in empties:
+            p = tuple(float(c) for c in o.matrix_world.translation)
+            if not np.isfinite(p).all():
+                raise InputError(f"{rig.name}'s waypoint {o.name} has an infinite or undefined location; fix "
+                                 "its transform")
+            _near_origin(o.name, p, span)
+            points.append(p)
+        out.update(waypoints=tuple(points), waypoint_waits=tuple(float(o.arachnid.waypoint_wait) for o in empties))
+    return out
+
+
+def curve_chains(obj, span: float) -> tuple[tuple, tuple[bool, ...]]:
+    """The curve object ``obj`` as world-space point chains, one per spline, and whether each is closed.
+
+    Read from the evaluated curve (modifiers, NURBS and Bezier evaluated as Blender draws them) as its
+    wire mesh; a curve drawn as a surface (bevel, extrude, a filled 2D curve) is evaluated from its splines
+    instead (Bezier and poly exactly, NURBS along their control points; modifiers then do not apply).
+    Cached by everything that decides the result (the live preview asks every frame).
+    """
+    key = _curve_signature(obj, span)
+    found = _curves.get(key)
+    if found is None:
+        if len(_curves) > 32:
+            _curves.clear()
+        found = _curves[key] = _read_curve(obj, span)
+    return found
+
+
+_curves: dict[tuple, tuple] = {}
+
+
+def _rna_signature(struct) -> tuple:
+    """The plain values (numbers, flags, enums, strings, linked names) of an RNA struct, as a hashable."""
+    values = []
+    for prop in struct.bl_rna.properties:
+        if prop.identifier == "rna_type":
+            continue
+        if prop.type in {"BOOLEAN", "INT", "FLOAT", "ENUM", "STRING"}:
+            value = getattr(struct, prop.identifier, None)
+            if prop.type == "ENUM" and isinstance(value, set):
+                value = tuple(sorted(value))
+            elif hasattr(value, "__len__") and not isinstance(value, str):
+                value = tuple(value)
+            values.append((prop.identifier, value))
+        elif prop.type == "POINTER":
+            value = getattr(struct, prop.identifier, None)
+            values.append((prop.identifier, getattr(value, "name", None)))
+    return tuple(values)
+
+
+def _curve_signature(obj, span: float) -> tuple:
+    data = obj.data
+    splines = []
+    for sp in data.splines:
+        if sp.type == "BEZIER":
+            pts = sp.bezier_points
+            arr = np.empty((3, 3 * len(pts)), dtype=np.float32)
+            for row, attr in zip(arr, ("co", "handle_left", "handle_right"), strict=True):
+                pts.foreach_get(attr, row)
+        else:
+            pts = sp.points
+            arr = np.empty(4 * len(pts), dtype=np.float32)
+            pts.foreach_get("co", arr)
+        splines.append((sp.type, sp.use_cyclic_u, sp.resolution_u, sp.order_u, sp.use_endpoint_u, sp.use_bezier_u,
+                        arr.tobytes()))
+    shape = (data.dimensions, data.resolution_u, data.bevel_depth, data.extrude, data.bevel_mode,
+             getattr(data.bevel_object, "name", None), data.fill_mode, data.offset)
+    modifiers = tuple((m.type, _rna_signature(m)) for m in obj.modifiers)
+    return (obj.name, round(span, 9), tuple(round(v, 9) for row in obj.matrix_world for v in row), shape,
+            tuple(splines), modifiers)
+
+
+def _read_curve(obj, span: float) -> tuple[tuple, tuple[bool, ...]]:
+    import bpy
+
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    ev = obj.evaluated_get(depsgraph)
+    chains = None
+    mesh = ev.to_mesh()
+    try:
+        if mesh is not None and len(mesh.polygons) == 0:
+            n_v, n_e = len(mesh.vertices), len(mesh.edges)
+            co = np.empty(3 * n_v, dtype=np.float64)
+            mesh.vertices.foreach_get("co", co)
+            edges = np.empty(2 * n_e, dtype=np.int64)
+            mesh.edges.foreach_get("vertices", edges)
+            chains = _edge_chains(co.reshape(-1, 3), edges.reshape(-1, 2))
+    finally:
+        ev.to_mesh_clear()
+    if chains is None:
+        chains = _spline_chains(obj.data, span)
+    m = np.array(ev.matrix_world, dtype=np.float64)
+    world = tuple(tuple(map(tuple, (pts @ m[:3, :3].T + m[:3, 3]).tolist())) for pts, _closed in chains)
+    return world, tuple(closed for _pts, closed in chains)
+
+
+def _edge_chains(co: np.ndarray, edges: np.ndarray) -> list[tuple[np.ndarray, bool]]:
+    """The chains of a wire mesh (vertices (V, 3), edges (E, 2)) in vertex order: each connected piece from
+    its lowest-numbered end (or, closed, its lowest vertex toward the next one), and whether it is closed."""
+    n = len(co)
+    neighbours: list[list[int]] = [[] for _ in range(n)]
+    for a, b in edges.tolist():
+        if a != b:
+            neighbours[a].append(b)
+            neighbours[b].append(a)
+    seen = np.zeros(n, dtype=bool)
+    chains = []
+    ends = [v for v in range(n) if len(neighbours[v]) != 2]
+    for first in ends + list(range(n)):
+        if seen[first]:
+            continue
+        closed = len(neighbours[first]) == 2
+        order, prev, here = [first], -1, first
+        seen[first] = True
+        while True:
+            options = [v for v in neighbours[here] if v != prev and not seen[v]]
+            if not options:
+                break
+            nxt = min(options) if here != first else min(options, key=lambda v: (v < first, v))
+            order.append(nxt)
+            seen[nxt] = True
+            prev, here = here, nxt
+        closed = closed and first in neighbours[here] and len(order) > 2
+        chains.append((co[order], closed))
+    return chains
+
+
+def _spline_chains(data, span: float) -> list[tuple[np.ndarray, bool]]:
+    """The splines of curve data ``data`` as object-space chains (Bezier segments sampled at least every
+    0.05 leg spans and at the curve's resolution), and whether each is closed."""
+    from mathutils.geometry import interpolate_bezier
+
+    chains = []
+    for sp in data.splines:
+        if sp.type == "BEZIER":
+            pts = list(sp.bezier_points)
+            if not pts:
+                continue
+            pairs = list(zip(pts[:-1], pts[1:], strict=True)) + ([(pts[-1], pts[0])] if sp.use_cyclic_u else [])
+            out = [np.array(pts[0].co)]
+            for a, b in pairs:
+                hull = (b.handle_left - a.handle_right).length + (a.handle_right - a.co).length \
+                    + (b.co - b.handle_left).length
+                n = int(min(1024, max(sp.resolution_u, math.ceil(hull / (0.05 * span)))))
+                seg = interpolate_bezier(a.co, a.handle_right, b.handle_left, b.co, n + 1)
+                out.extend(np.array(v) for v in seg[1:])
+            points = np.array(out)
+            if sp.use_cyclic_u and len(points) > 2:
+                points = points[:-1]  # the closing point is the first again
+        else:
+            points = np.array([tuple(p.co)[:3] for p in sp.points], dtype=np.float64).reshape(-1, 3)
+        if len(points):
+            chains.append((points, bool(sp.use_cyclic_u) and len(points) > 2))
+    return chains
+
+
+def course_problem(rig, exc) -> str:
+    """The message for a ``direct.CourseError`` raised walking ``rig``'s path or waypoints, naming them."""
+    text = str(exc)
+    if exc.waypoint is not None:
+        empties = waypoint_objects(rig)
+        if exc.waypoint < len(empties):
+            text = text.replace(f"waypoint {exc.waypoint + 1}", f"waypoint {empties[exc.waypoint].name}")
+    elif rig.arachnid.path is not None:
+        text = text.replace("the path", f"the path {rig.arachnid.path.name}", 1)
+    return f"{rig.name}: {text[:1].upper()}{text[1:]}"

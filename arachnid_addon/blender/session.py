@@ -10,6 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..sim.direct import CourseError
 from ..sim.model import Spider, SpiderParams, SpiderState, start_state
 from ..sim.pose import PoseMapper
 from ..sim.rig_pose import AdoptedPoseMapper
@@ -186,7 +187,10 @@ def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = 
         raise InputError(f"{rig.name} is {dist:.2f} m from the nearest surface; move it within {limit:.2f} m "
                          "of the surface it should walk on")
     spider = Spider(params)
-    state = start_state(world, spider, origin, forward, up_hint=up)
+    try:
+        state = start_state(world, spider, origin, forward, up_hint=up)
+    except CourseError as exc:  # a path or waypoint that cannot be walked
+        raise InputError(scene_io.course_problem(rig, exc)) from exc
     if params.target is not None and not state.route_found:
         raise InputError(f"{rig.name} cannot reach its target {rig.arachnid.target.name} over the surface "
                          "(no route: is the target near a surface the spider can walk to?)")

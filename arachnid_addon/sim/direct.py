@@ -151,15 +151,16 @@ def surface_polyline(world: World, points: np.ndarray, span: float, closed: bool
     if len(samples) == 0:
         raise CourseError("the path has no points")
     projected = np.empty_like(samples)
-    limit = PATH_NEAR_SHARE * span
+    distance = np.empty(len(samples))
     for k, p in enumerate(samples):
         hit = world.surface.nearest(p)
-        if hit is None or hit.distance > limit:
-            dist = math.inf if hit is None else hit.distance
-            raise CourseError(f"the path runs {dist:.3g} m from the nearest surface (at "
-                              f"{_fmt(p)}); keep all of it within {limit:.3g} m ({PATH_NEAR_SHARE:g} leg spans) "
-                              "of the surface")
-        projected[k] = hit.point
+        projected[k], distance[k] = (p, math.inf) if hit is None else (hit.point, hit.distance)
+    limit = PATH_NEAR_SHARE * span
+    if distance.max() > limit:
+        k = int(np.argmax(distance))
+        raise CourseError(f"the path runs up to {distance[k]:.3g} m from the nearest surface (at "
+                          f"{_fmt(samples[k])}); keep all of it within {limit:.3g} m ({PATH_NEAR_SHARE:g} leg spans) "
+                          "of the surface")
     eps = 1e-6 * span
     keep = np.concatenate([[True], np.linalg.norm(np.diff(projected, axis=0), axis=1) > eps])
     projected = projected[keep]
@@ -227,7 +228,8 @@ def build_course(world: World, spider: Spider, start: np.ndarray) -> tuple[Cours
     def route_to(goal: np.ndarray, what: str, waypoint: int | None = None) -> np.ndarray:
         route = world.route(cursor, goal, reach)
         if route is None:
-            raise CourseError(f"no route over the surface reaches {what}", waypoint)
+            raise CourseError(f"no route over the surface reaches {what} (is it near a surface the spider can "
+                              "walk to from where it is?)", waypoint)
         return route
 
     for chain, closed in zip(chains, cyclic, strict=True):

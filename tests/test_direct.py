@@ -1,0 +1,403 @@
+"""Directing the walk (issue #14): following a path over the surface, visiting waypoints with waits.
+
+Core walks on numpy scenes (walk figures as for the target walks, the body's distance to the path, the
+waypoints reached in order and the waits stood), refusals, and one bake per feature through the installed
+add-on, measured after reload in a Blender without it.
+"""
+
+import json
+import math
+import pathlib
+import subprocess
+import sys
+
+import bpy
+import numpy as np
+import pytest
+
+from arachnid_addon.sim import direct
+from arachnid_addon.sim.model import Spider, SpiderParams
+from arachnid_addon.sim.path_follow import PathFollower
+from arachnid_addon.sim.simulate import Simulation
+from arachnid_addon.sim.world import World
+from evaluation.metrics import check_issue_targets, nearest_surface, to_recording, walk_figures
+from tests import scenes
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+FPS = 24.0
+NEAR_PATH_S = 0.25  # the body's surface point stays this close to the projected path
+REACH_S = 0.5  # each waypoint is reached this close
+WAIT_SLACK_FRAMES = 2  # a wait is stood within this many frames
+STILL_S = 0.002  # the body moves less than this (S) in a frame: standing
+
+
+def walk(scene, frames, start=None, **params):
+    """Simulate one spider (S = 1 m, 1 S/s) from ``start`` (default the scene's) with ``params``; returns the
+    world, the course it walked, the records, the walk figures and the body centre's surface points (F, 3)."""
+    world = World.build(scene.vertices, scene.triangles)
+    settings = {"span": 1.0, "speed": 1.0, "seed": 1}
+    settings.update(params)
+    spider = Spider(SpiderParams(**settings))
+    sim = Simulation(world, [spider], [scene.start if start is None else np.asarray(start, float)], FPS)
+    course = sim.states[0].course
+    for _ in range(frames - 1):
+        sim.advance()
+    records = sim.records[0]
+    rec = to_recording(records, 1.0, FPS, settings.get("target"))
+    fig = walk_figures(rec, world.surface.bvh)
+    ground = nearest_surface(world.surface.bvh, rec.body_center)[0]
+    return world, course, records, fig, ground
+
+
+def gaps_to_polyline(points, polyline):
+    """(F,) distance of each of ``points`` (F, 3) to the polyline (K, 3)."""
+    points, polyline = np.asarray(points, float), np.asarray(polyline, float)
+    a, d = polyline[:-1], np.diff(polyline, axis=0)
+    length2 = np.maximum((d * d).sum(axis=1), 1e-18)
+    t = np.clip(np.einsum("fkj,kj->fk", points[:, None] - a[None], d) / length2, 0.0, 1.0)
+    return np.linalg.norm(a[None] + t[..., None] * d[None] - points[:, None], axis=2).min(axis=1)
+
+
+def still_runs(centres, span=1.0):
+    """[(first frame, frames)] of the runs of frames in which the body centre moves less than STILL_S S."""
+    step = np.linalg.norm(np.diff(np.asarray(centres, float), axis=0), axis=1) / span
+    still = np.concatenate([step < STILL_S, [False]])
+    runs, start = [], None
+    for f, s in enumerate(still):
+        if s and start is None:
+            start = f
+        elif not s and start is not None:
+            runs.append((start, f - start))
+            start = None
+    return runs
+
+
+def chain(points):
+    return (tuple(tuple(float(c) for c in p) for p in points),)
+
+
+ZIGZAG = [(-3.0, 0.5, 0.05), (-1.5, 2.0, 0.05), (0.0, 0.5, 0.05), (1.5, 2.0, 0.05), (3.0, 0.5, 0.05)]
+WALL = [(0.0, 0.0, 0.05), (1.95, 0.0, 0.05), (1.95, 0.5, 3.95), (0.0, 0.5, 3.95), (-1.0, -0.5, 3.95)]
+
+
+def loop_round_box(n=32, radius=1.8):
+    a = np.linspace(0.0, 2.0 * np.pi, n + 1)[:-1]
+    return np.stack([radius * np.cos(a), radius * np.sin(a), np.full(n, 0.05)], axis=1)
+
+
+def _path_checks(name, fig, ground, line, end):
+    failures = check_issue_targets(fig)
+    gap = gaps_to_polyline(ground, line)
+    print(f"{name}: body to path max {gap.max():.3f} S, mean {gap.mean():.3f} S; slip {fig['slip_ratio']:.3f}, "
+          f">= 4 feet {fig['contact4_share']:.1%}, tilt<30 {fig['tilt_share_30']:.1%}, "
+          f"turn {fig['max_turn_deg']:.1f} deg, joints inside {fig['joint_inside_share']:.1%}")
+    assert not failures, f"{name}: " + "; ".join(failures)
+    assert gap.max() <= NEAR_PATH_S, f"{name}: the body strays {gap.max():.3f} S from the path"
+    if end is not None:
+        assert np.linalg.norm(ground[-1] - end) <= REACH_S, f"{name}: the path's end was not reached"
+
+
+def test_a_path_zig_zagging_on_the_floor_is_followed_start_to_end():
+    """Four 90-degree corners floating 0.05 S over the floor: every walk figure met, the body within 0.25 S
+    of the projected path all the way, ending at its end."""
+    scene = scenes.plane(1.0)
+    world, course, _records, fig, ground = walk(scene, 264, start=(-3.0, 0.5, 0.005), path=chain(ZIGZAG))
+    line = direct.surface_polyline(world, np.array(ZIGZAG), 1.0)
+    assert np.abs(line[:, 2]).max() < 1e-6, "the projected path is not on the floor"
+    assert course.done, "the spider did not reach the end of the path"
+    _path_checks("zig-zag", fig, ground, line, line[-1])
+    # It walked the zig-zag, not straight along it: it passed every corner.
+    for corner in np.array(ZIGZAG)[1:-1]:
+        assert np.linalg.norm(ground[:, :2] - corner[:2], axis=1).min() < NEAR_PATH_S
+
+
+def test_a_path_from_the_floor_up_a_wall_and_across_the_ceiling_of_a_room():
+    """The curve hugs the inside of a cube (4 S): floor, up a wall, across the ceiling. Its samples project
+    onto different faces at the concave edges and are joined there by the surface route."""
+    scene = scenes.cube_inside(1.0)
+    world, course, _records, fig, ground = walk(scene, 300, path=chain(WALL))
+    line = direct.surface_polyline(world, np.array(WALL), 1.0)
+    assert line[:, 2].max() > 3.99 and line[:, 0].max() > 1.99, "the path does not lie on the wall and ceiling"
+    assert course.done
+    _path_checks("room floor->wall->ceiling", fig, ground, line, line[-1])
+    assert ground[-1, 2] > 3.99, "the spider did not end on the ceiling"
+
+
+def test_a_cyclic_path_round_a_box_is_walked_round_and_round():
+    """A closed curve round a box on a floor: the spider walks to it, then keeps going round (past one lap)
+    until the walk ends, close to the path all the way."""
+    scene = scenes.floor_box(1.0)
+    loop = loop_round_box()
+    world, course, _records, fig, ground = walk(scene, 480, path=chain(loop), path_cyclic=(True,))
+    assert course.follower.loop_from is not None and not course.done
+    line = direct.surface_polyline(world, loop, 1.0, closed=True)
+    approach = course.points[:2]  # the route from the start to the loop (straight on the floor)
+    _path_checks("loop round a box", fig, ground, np.concatenate([approach, line]), None)
+    angle = np.unwrap(np.arctan2(ground[:, 1], ground[:, 0]))
+    on_loop = np.flatnonzero(gaps_to_polyline(ground, line) < NEAR_PATH_S)[0]
+    laps = abs(angle[-1] - angle[on_loop]) / (2.0 * np.pi)
+    print(f"loop round a box: {laps:.2f} laps after joining it at frame {on_loop}")
+    assert laps > 1.2, f"only {laps:.2f} laps"
+
+
+def test_a_path_then_a_target():
+    """A path and a target: the path first, start to end, then on to the target."""
+    scene = scenes.plane(1.0)
+    path = [(-3.0, 0.5, 0.05), (-1.0, 2.5, 0.05), (1.0, 2.5, 0.05)]
+    target = (2.0, -1.0, 0.0)
+    world, _course, _records, fig, ground = walk(scene, 240, start=(-3.0, 0.5, 0.005), path=chain(path),
+                                                 target=target)
+    assert not check_issue_targets(fig), check_issue_targets(fig)
+    near_end = np.flatnonzero(np.linalg.norm(ground - path[-1] * np.array([1, 1, 0]), axis=1) < REACH_S)
+    assert near_end.size and near_end[0] < np.flatnonzero(np.linalg.norm(ground - target, axis=1) < 1.0)[0]
+    assert np.linalg.norm(ground[-1] - target) < 0.2
+
+
+WAYPOINTS = ((-1.0, 2.0, 0.0), (1.0, -1.0, 0.0), (2.5, 1.5, 0.0))
+WAITS = (1.0, 0.5, 0.0)
+
+
+def test_waypoints_are_visited_in_order_standing_at_each_for_its_wait():
+    """Three waypoints, waits 1 s, 0.5 s and none: each reached within 0.5 S in order, the body standing
+    still at the first two for their waits (within two frames), every walk figure met."""
+    scene = scenes.plane(1.0)
+    _world, course, records, fig, ground = walk(scene, 300, waypoints=WAYPOINTS, waypoint_waits=WAITS)
+    assert not check_issue_targets(fig), check_issue_targets(fig)
+    assert course.done
+    centres = np.array([r.body_center for r in records])
+    runs = still_runs(centres)
+    first = []
+    for k, (point, wait) in enumerate(zip(WAYPOINTS, WAITS, strict=True)):
+        dist = np.linalg.norm(ground - np.array(point), axis=1)
+        reached = np.flatnonzero(dist <= REACH_S)
+        assert reached.size, f"waypoint {k + 1} never reached (closest {dist.min():.2f} S)"
+        first.append(reached[0])
+        if wait > 0.0:
+            stood = [n for f, n in runs if dist[f] <= REACH_S]
+            print(f"waypoint {k + 1}: reached at frame {reached[0]}, closest {dist.min():.3f} S, stood {stood} "
+                  f"frames for a {wait} s wait")
+            assert stood and abs(max(stood) - wait * FPS) <= WAIT_SLACK_FRAMES, \
+                f"waypoint {k + 1}: stood {stood} frames, the wait is {wait * FPS:.0f}"
+    assert first == sorted(first), f"waypoints reached out of order: frames {first}"
+
+
+def test_paths_and_waypoints_that_cannot_be_walked_are_refused():
+    """A path far from any surface, a waypoint far from it, a waypoint on an object no route reaches."""
+    scene = scenes.plane(1.0)
+    world = World.build(scene.vertices, scene.triangles)
+    spider = Spider(SpiderParams(span=1.0, path=chain([(0.0, 0.0, 0.1), (1.0, 0.0, 3.0)])))
+    with pytest.raises(direct.CourseError, match="from the nearest surface"):
+        direct.build_course(world, spider, np.zeros(3))
+    spider = Spider(SpiderParams(span=1.0, waypoints=((1.0, 0.0, 0.0), (2.0, 0.0, 2.5))))
+    with pytest.raises(direct.CourseError, match="waypoint 2") as info:
+        direct.build_course(world, spider, np.zeros(3))
+    assert info.value.waypoint == 1
+    # A second floor 3 S over the first (out of reach): its waypoint has no route.
+    verts = np.concatenate([scene.vertices, scene.vertices + (0.0, 0.0, 1.5)])
+    tris = np.concatenate([scene.triangles, scene.triangles + len(scene.vertices)])
+    world = World.build(verts, tris)
+    spider = Spider(SpiderParams(span=1.0, waypoints=((1.0, 0.0, 0.0), (2.0, 0.0, 1.52))))
+    with pytest.raises(direct.CourseError, match="no route over the surface reaches waypoint 2"):
+        direct.build_course(world, spider, np.zeros(3))
+
+
+def test_the_follower_loops_and_stops():
+    """PathFollower round a loop wraps its progress lap after lap; ``upto`` holds it at a stop."""
+    square = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 0)], float)
+    f = PathFollower(np.concatenate([[(-1.0, 0.0, 0.0)], square]), window=0.6, loop_from=1.0)
+    assert f.total == pytest.approx(5.0)
+    for s in np.arange(0.1, 13.0 + 1e-9, 0.1):  # the approach, then three laps
+        f.advance(f.point_at(s) + (0.0, 0.0, 0.05))
+    assert f.progress == pytest.approx(13.0)
+    assert math.isinf(f.remaining(np.zeros(3)))
+    np.testing.assert_allclose(f.point_at(f.progress + 0.5), (0.5, 0.0, 0.0))
+    g = PathFollower(np.array([(0, 0, 0), (2, 0, 0)], float))
+    assert g.advance(np.array([1.5, 0, 0]), upto=1.0) == pytest.approx(1.0)
+    assert g.advance(np.array([1.5, 0, 0])) == pytest.approx(1.5)
+
+
+# ---------------------------------------------------------------------------------------------- in Blender
+
+SPAN = 0.25
+
+
+def _collection(name, *objects):
+    coll = bpy.data.collections.new(name)
+    bpy.context.scene.collection.children.link(coll)
+    for obj in objects:
+        for other in list(obj.users_collection):
+            other.objects.unlink(obj)
+        coll.objects.link(obj)
+    return coll
+
+
+def _room(size=1.0):
+    """A room: a cube with inward normals, its floor at z = 0, in a collection 'Room'."""
+    bpy.ops.mesh.primitive_cube_add(size=size, location=(0.0, 0.0, size / 2))
+    room = bpy.context.active_object
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.mesh.flip_normals()
+    bpy.ops.object.mode_set(mode="OBJECT")
+    return _collection("Room", room)
+
+
+def _poly_curve(name, points, location=(0.0, 0.0, 0.0), cyclic=False):
+    """A curve object of one poly spline through ``points`` (world space), its origin at ``location``."""
+    data = bpy.data.curves.new(name, "CURVE")
+    data.dimensions = "3D"
+    spline = data.splines.new("POLY")
+    spline.points.add(len(points) - 1)
+    for point, co in zip(spline.points, points, strict=True):
+        point.co = (*(np.asarray(co, float) - location), 1.0)
+    spline.use_cyclic_u = cyclic
+    obj = bpy.data.objects.new(name, data)
+    obj.location = location
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def _spider(location, heading_deg=0.0, **settings):
+    bpy.context.scene.cursor.location = location
+    assert bpy.ops.arachnid.spider_add(span=SPAN) == {"FINISHED"}
+    rig = bpy.context.active_object
+    rig.rotation_euler.z = math.radians(heading_deg)
+    for key, value in settings.items():
+        setattr(rig.arachnid, key, value)
+    bpy.ops.object.select_all(action="DESELECT")
+    rig.select_set(True)
+    bpy.context.view_layer.objects.active = rig
+    return rig
+
+
+def _bake_and_measure(rig, coll, frames, tmp_path):
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=frames) == {"FINISHED"}
+    path = tmp_path / "directed.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    out = subprocess.run([sys.executable, str(ROOT / "tests" / "measure_direct.py"), str(path), rig.name, "1",
+                          str(frames), coll.name], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout.split("RESULT", 1)[1])
+    assert not result["addon_loaded"]
+    assert not result["failures"], result["failures"]
+    return result
+
+
+def _surface_world(coll):
+    from evaluation.scene import read_surface
+
+    return World.build(*read_surface(coll))
+
+
+# A curve 0.05 S off the inside of a 1 m room (4 S): along the floor, diagonally up the +X wall, across the
+# ceiling.
+ROOM_PATH = [(0.0, -0.2, 0.0125), (0.4875, -0.2, 0.0125), (0.4875, 0.1, 0.9875), (0.0, 0.2, 0.9875)]
+
+
+def test_a_baked_path_up_a_wall_plays_without_the_addon(addon, tmp_path):
+    """A curve object (moved off its points by its transform) from the floor up a wall to the ceiling; the
+    bake, reloaded in a Blender without Arachnid, meets every walk figure with the body within 0.25 S of
+    the curve as projected onto the room, ending at its end."""
+    coll = _room()
+    curve = _poly_curve("Climb", ROOM_PATH, location=(0.1, 0.05, 0.2))
+    rig = _spider((0.0, -0.2, 0.0), -90.0, surface=coll, path=curve, seed=3)
+    result = _bake_and_measure(rig, coll, 300, tmp_path)
+    line = direct.surface_polyline(_surface_world(coll), np.array(ROOM_PATH), SPAN)
+    ground = np.array(result["ground"])
+    gap = gaps_to_polyline(ground, line) / SPAN
+    fig = result["figures"]
+    print(f"baked path up a wall: body to path max {gap.max():.3f} S, mean {gap.mean():.3f} S; slip "
+          f"{fig['slip_ratio']:.3f}, >= 4 feet {fig['contact4_share']:.1%}, tilt<30 {fig['tilt_share_30']:.1%}, "
+          f"end {np.linalg.norm(ground[-1] - line[-1]) / SPAN:.3f} S from the path's end")
+    assert gap.max() <= NEAR_PATH_S
+    assert np.linalg.norm(ground[-1] - line[-1]) / SPAN <= REACH_S
+    assert ground[:, 2].max() > 0.99, "it never reached the ceiling"
+
+
+def test_baked_waypoints_in_a_custom_order_with_waits_play_without_the_addon(addon, tmp_path):
+    """Three empties named against their Order (B first, then A, then C), waits 1 s, 0.5 s and none: after
+    reload without Arachnid, each is reached within 0.5 S in that order and the spider stands at the first two
+    for their waits (within two frames)."""
+    bpy.ops.mesh.primitive_plane_add(size=3.0)
+    floor = _collection("Floor", bpy.context.active_object)
+    stops = {}
+    for name, location, order, wait in (("A", (-0.2, 0.35, 0.0), 2, 0.5), ("B", (0.3, 0.2, 0.0), 1, 1.0),
+                                        ("C", (0.0, -0.25, 0.0), 3, 0.0)):
+        empty = bpy.data.objects.new(name, None)
+        empty.location = location
+        empty.arachnid.waypoint_order = order
+        empty.arachnid.waypoint_wait = wait
+        bpy.context.scene.collection.objects.link(empty)
+        stops[name] = (np.array(location), wait)
+    waypoints = _collection("Stops", *(bpy.data.objects[n] for n in "ABC"))
+    rig = _spider((0.0, 0.0, 0.0), surface=floor, waypoints=waypoints, seed=2)
+    result = _bake_and_measure(rig, floor, 276, tmp_path)
+    ground = np.array(result["ground"])
+    runs = still_runs(np.array(result["centres"]), SPAN)
+    first = []
+    for name in "BAC":
+        point, wait = stops[name]
+        dist = np.linalg.norm(ground - point, axis=1) / SPAN
+        reached = np.flatnonzero(dist <= REACH_S)
+        assert reached.size, f"waypoint {name} never reached (closest {dist.min():.2f} S)"
+        first.append(int(reached[0]))
+        stood = [n for f, n in runs if dist[f] <= REACH_S]
+        print(f"baked waypoint {name}: reached at frame {reached[0] + 1}, closest {dist.min():.3f} S, stood {stood} "
+              f"frames (wait {wait * FPS:.0f})")
+        if wait > 0.0:
+            assert stood and abs(max(stood) - wait * FPS) <= WAIT_SLACK_FRAMES
+    assert first == sorted(first), f"reached out of order (B, A, C): frames {first}"
+
+
+def _snapshot():
+    return (sorted(o.name for o in bpy.data.objects), sorted(a.name for a in bpy.data.actions),
+            {o.name: sorted(o.keys()) for o in bpy.data.objects})
+
+
+def _refused(capfd, *words):
+    before = _snapshot()
+    result = bpy.ops.arachnid.bake(frame_start=1, frame_end=10)
+    text = " ".join(capfd.readouterr()).lower()
+    assert result == {"CANCELLED"}, text[-500:]
+    assert _snapshot() == before, "a refused bake changed the scene"
+    assert all(w.lower() in text for w in words), text[-500:]
+    with capfd.disabled():
+        print("refused:", text.strip().splitlines()[-1][:240])
+
+
+def test_paths_and_waypoints_that_cannot_be_walked_are_refused_and_nothing_changes(addon, capfd):
+    bpy.ops.mesh.primitive_plane_add(size=3.0)
+    floor = _collection("Floor", bpy.context.active_object)
+    rig = _spider((0.0, 0.0, 0.0), surface=floor)
+    far = _poly_curve("High", [(0.0, 0.0, 0.05), (0.5, 0.0, 0.8)])
+    rig.arachnid.path = far
+    _refused(capfd, "High", "from the nearest surface", "within 0.5 m")
+    empty_curve = bpy.data.objects.new("Nothing", bpy.data.curves.new("Nothing", "CURVE"))
+    bpy.context.scene.collection.objects.link(empty_curve)
+    rig.arachnid.path = empty_curve
+    _refused(capfd, "Nothing", "has no points")
+    # A curve converted to a mesh after it was picked is no longer a curve.
+    bent = _poly_curve("Bent", [(0.0, 0.0, 0.01), (0.5, 0.0, 0.01)])
+    rig.arachnid.path = bent
+    with bpy.context.temp_override(active_object=bent, selected_objects=[bent], selected_editable_objects=[bent]):
+        bpy.ops.object.convert(target="MESH")
+    assert rig.arachnid.path == bent and bent.type == "MESH"
+    bpy.ops.object.select_all(action="DESELECT")
+    rig.select_set(True)
+    bpy.context.view_layer.objects.active = rig
+    floor.objects.link(bpy.data.objects.new("Helper", None))  # not a mesh: not walked on
+    _refused(capfd, "Bent", "not a curve")
+    rig.arachnid.path = None
+    rig.arachnid.waypoints = _collection("Markers", bpy.data.objects["Bent"])
+    _refused(capfd, "Markers", "has no empties")
+    # A waypoint over a shelf 0.4 m above the floor, out of the route's reach.
+    bpy.ops.mesh.primitive_plane_add(size=0.6, location=(0.8, 0.0, 0.4))
+    floor.objects.link(bpy.context.active_object)
+    bpy.context.scene.collection.objects.unlink(bpy.context.active_object)
+    shelf_stop = bpy.data.objects.new("On the shelf", None)
+    shelf_stop.location = (0.8, 0.0, 0.4)
+    rig.arachnid.waypoints = _collection("Stops", shelf_stop)
+    bpy.ops.object.select_all(action="DESELECT")
+    rig.select_set(True)
+    bpy.context.view_layer.objects.active = rig
+    _refused(capfd, "On the shelf", "no route")
