@@ -129,6 +129,18 @@ def settings_only(obj: bpy.types.Object, action: bpy.types.Action | None) -> boo
 
 def _group_for(data_path: str) -> str:
     """The fcurve group for a channel: the bone's name for pose bones, else "Arachnid" or "Object"."""
+    found = _groups.get(data_path)
+    if found is None:
+        if len(_groups) > 4096:
+            _groups.clear()
+        found = _groups[data_path] = _group_of(data_path)
+    return found
+
+
+_groups: dict[str, str] = {}
+
+
+def _group_of(data_path: str) -> str:
     match = _POSE_BONE_PATH.match(data_path)
     if match:
         return bpy.utils.unescape_identifier(match.group(1))
@@ -220,7 +232,7 @@ def _new_fcurve_factory(action: bpy.types.Action, obj: bpy.types.Object):
     return new, slot
 
 
-def _fill_fcurve(fcurve: bpy.types.FCurve, frames: np.ndarray, values: np.ndarray, linear: int) -> None:
+def _fill_fcurve(fcurve: bpy.types.FCurve, frames: np.ndarray, values: np.ndarray, linear) -> None:
     """Write all keys of one fcurve in bulk, with linear interpolation.
 
     A channel that holds one value throughout (as stored: float32) gets a single key at the first frame:
@@ -238,7 +250,8 @@ def _fill_fcurve(fcurve: bpy.types.FCurve, frames: np.ndarray, values: np.ndarra
     co[1::2] = stored
     points.foreach_set("co", co)
     try:
-        points.foreach_set("interpolation", np.full(count, linear, dtype=np.int32))
+        points.foreach_set("interpolation", linear[:count] if isinstance(linear, np.ndarray) else
+                           np.full(count, linear, dtype=np.int32))
     except (TypeError, RuntimeError):  # enum bulk access unsupported: fall back to one key at a time
         for point in points:
             point.interpolation = 'LINEAR'
@@ -253,12 +266,24 @@ def _remove_channels(fcurves, channels) -> None:
             fcurves.remove(fcurve)
 
 
-def check_bake(obj: bpy.types.Object, channels, frames, new_props=()) -> None:
-    """Raises ValueError when :func:`write_bake` with these arguments would refuse; changes nothing."""
+class CheckedBake:
+    """Channels and frames :func:`check_bake` accepted for one object: :func:`write_bake` takes them as they
+    are (``channels``) instead of checking them again."""
+
+    __slots__ = ("obj", "frames", "channels", "new_props")
+
+    def __init__(self, obj, frames, channels, new_props):
+        self.obj, self.frames, self.channels, self.new_props = obj, frames, channels, tuple(new_props)
+
+
+def check_bake(obj: bpy.types.Object, channels, frames, new_props=()) -> CheckedBake:
+    """Raises ValueError when :func:`write_bake` with these arguments would refuse; changes nothing.
+    Returns the checked inputs, for :func:`write_bake` (as ``channels``, with ``frames`` None)."""
     conflict = bake_conflict(obj)
     if conflict:
         raise ValueError(conflict)
-    _check_inputs(obj, channels, frames, new_props)
+    frames, checked = _check_inputs(obj, channels, frames, new_props)
+    return CheckedBake(obj, frames, checked, new_props)
 
 
 def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None = None,
@@ -269,10 +294,12 @@ def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None 
     ----------
     obj : bpy.types.Object
         The object to animate (a rig armature object; its pose bones are keyed through ``pose.bones[...]``).
-    channels : list of (str, int, numpy.ndarray)
+    channels : list of (str, int, numpy.ndarray), or CheckedBake
         ``(data_path, index, values)`` per fcurve, data paths relative to ``obj`` (``"location"``,
         ``'pose.bones["L1"].rotation_quaternion'``, ``'["contact_L1"]'``); ``values`` has shape ``(F,)``.
-        The properties must exist on ``obj``, or be named in ``new_props``.
+        The properties must exist on ``obj``, or be named in ``new_props``. Or what :func:`check_bake`
+        returned for ``obj`` just before (nothing changed in between), with ``frames`` None and the same
+        ``new_props``: written without checking the channels again.
     frames : numpy.ndarray
         Shape ``(F,)``, strictly increasing frame numbers (may be fractional).
     action_name : str, optional
@@ -297,8 +324,14 @@ def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None 
     conflict = bake_conflict(obj)
     if conflict:
         raise ValueError(conflict)
-    frames, checked = _check_inputs(obj, channels, frames, new_props)
-    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    if isinstance(channels, CheckedBake):
+        if channels.obj != obj or frames is not None or channels.new_props != tuple(new_props):
+            raise ValueError("write_bake: checked channels are for another object or other properties")
+        frames, checked = channels.frames, channels.channels
+    else:
+        frames, checked = _check_inputs(obj, channels, frames, new_props)
+    linear = np.full(frames.size, bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value,
+                     dtype=np.int32)
     anim = obj.animation_data
     taken = anim is not None and settings_only(obj, anim.action)  # the user's keyed settings: bake beside them
     action = anim.action if anim is not None and (owns(obj, anim.action) or taken) else None

@@ -82,13 +82,15 @@ def unique_uids(scene) -> None:
         seen[obj.arachnid.rig_uid] = obj
 
 
-def live_groups(scene, view_layer, rigs) -> list[list[tuple]]:
+def live_groups(scene, view_layer, rigs, memo: dict | None = None) -> list[list[tuple]]:
     """The previewed rigs grouped by the surface they walk on: [[(rig, key), ...], ...], each group sorted
-    by rig id. A rig whose settings or surface are bad is left out and its problem recorded."""
+    by rig id. A rig whose settings or surface are bad is left out and its problem recorded. ``memo``: a
+    dict shared by the calls of one moment (see ``session._surface``)."""
+    memo = {} if memo is None else memo
     groups: dict[tuple, list] = {}
     for rig in rigs:
         try:
-            key = session.prepare_key(scene, view_layer, rig)
+            key = session.prepare_key(scene, view_layer, rig, memo=memo)
         except InputError as exc:
             errors[cache_id(rig)] = str(exc)
             continue
@@ -169,14 +171,16 @@ def pose_spiders(scene, depsgraph=None) -> None:
         view_layer = bpy.context.view_layer if bpy.context.view_layer is not None else scene.view_layers[0]
         # Read the scene as the bake does, at the start frame; jump there only when something the walk
         # reads moves over time (and never while rendering).
-        moving = any(session.time_dependent(scene, view_layer, rig) for rig in rigs)
+        memo: dict = {}  # each surface read once for all the rigs on it (until the frame changes)
+        moving = any(session.time_dependent(scene, view_layer, rig, memo) for rig in rigs)
         in_render = rendering[0] or bpy.app.is_job_running("RENDER")
         jump = moving and not in_render
         with scene_io.at_frame(scene, scene.frame_start, evaluate=True) if jump else contextlib.nullcontext():
             if jump:
                 depsgraph = None  # the frame changed under it
+                memo = {}
             groups = [(members, _group(scene, view_layer, depsgraph, members, provisional=moving and in_render))
-                      for members in live_groups(scene, view_layer, rigs)]
+                      for members in live_groups(scene, view_layer, rigs, memo)]
         live = {tuple(cache_id(rig) for rig, _key in members) for members, _cached in groups}
         for gid in [g for g in _groups if g not in live]:
             del _groups[gid]  # rigs regrouped, deleted or baked: their cache goes

@@ -5,6 +5,7 @@ Shared by the bake operator and the live preview, so both start from exactly the
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -22,6 +23,8 @@ from .scene_io import InputError
 GEOMETRY_REVISION = [0]
 _worlds: dict[tuple, World] = {}
 _MAX_WORLDS = 4
+#: Seconds spent reading surface meshes and building worlds since the bake operator last reset it.
+SURFACE_SECONDS = [0.0]
 
 
 class SurfaceKey(NamedTuple):
@@ -62,21 +65,61 @@ def surface_key(objects, frame: int) -> SurfaceKey:
                       frame if moving else None)
 
 
+class _Surface:
+    """One surface as the rigs sharing it see it at one moment: its objects, whether some of them move by
+    themselves, and (on first use) its fingerprint's object entries."""
+
+    __slots__ = ("objects", "moving", "_entries")
+
+    def __init__(self, objects):
+        self.objects = objects
+        self.moving = any(moves_by_itself(o) for o in objects)
+        self._entries = None
+
+    def key(self, frame: int) -> SurfaceKey:
+        """:func:`surface_key` of these objects at ``frame``."""
+        if self._entries is None:
+            self._entries = tuple((o.name, _rounded(o.matrix_world)) for o in self.objects)
+        return SurfaceKey(GEOMETRY_REVISION[0], self._entries, frame if self.moving else None)
+
+
+def _surface(scene, view_layer, rig, memo: dict | None) -> _Surface:
+    """``rig``'s surface (raises InputError as :func:`scene_io.surface_objects`). ``memo``, a dict shared by
+    calls made at one moment (one frame, nothing edited in between), reads a surface collection (or the
+    scene's visible meshes) once for all the rigs that walk on it."""
+    coll = rig.arachnid.surface
+    tag = coll.session_uid if coll is not None else None
+    found = memo.get(tag) if memo is not None else None
+    if found is None:
+        found = _Surface(scene_io.surface_objects(scene, view_layer, rig))
+        if memo is not None:
+            memo[tag] = found
+    return found
+
+
 def world_for(depsgraph, objects, frame: int) -> tuple[World, SurfaceKey]:
     """The simulation world of these surface objects as they are at ``frame`` (the scene is evaluated
     there), rebuilt only when their geometry changed."""
     key = surface_key(objects, frame)
+    return _world(depsgraph, objects, key), key
+
+
+def _world(depsgraph, objects, key: SurfaceKey) -> World:
+    """The world of ``objects`` fingerprinted ``key`` (see :func:`world_for`)."""
     world = _worlds.get(key)
     if world is None:
+        t0 = time.perf_counter()
         verts, tris = scene_io.read_surface(depsgraph, objects)
         try:
             world = World.build(verts, tris)
         except ValueError as exc:
             raise InputError(f"Cannot walk on {', '.join(o.name for o in objects)}: {exc}") from exc
+        finally:
+            SURFACE_SECONDS[0] += time.perf_counter() - t0
         if len(_worlds) >= _MAX_WORLDS:
             _worlds.pop(next(iter(_worlds)))
         _worlds[key] = world
-    return world, key
+    return world
 
 
 def clear_worlds() -> None:
@@ -113,10 +156,11 @@ def moves_by_itself(obj) -> bool:
     return False
 
 
-def time_dependent(scene, view_layer, rig) -> bool:
+def time_dependent(scene, view_layer, rig, memo: dict | None = None) -> bool:
     """Whether what a walk of ``rig`` reads (its surface, its target) may be elsewhere at the start frame
     than now: then the preview reads it at the start frame. A keyframed target needs no jump (its path is
-    sampled from its keys), but one moved by constraints, drivers or a bone does."""
+    sampled from its keys), but one moved by constraints, drivers or a bone does. ``memo``: see
+    :func:`_surface`."""
     target = scene_io.live_target(rig, scene)
     if target is not None:
         obj = target
@@ -127,10 +171,9 @@ def time_dependent(scene, view_layer, rig) -> bool:
                 return True
             obj = obj.parent
     try:
-        objects = scene_io.surface_objects(scene, view_layer, rig)
+        return _surface(scene, view_layer, rig, memo).moving
     except InputError:
         return False
-    return any(moves_by_itself(o) for o in objects)
 
 
 @dataclass
@@ -147,21 +190,22 @@ class Prepared:
     write: bool = True  # False for spiders that only take part in a bake (others keep their distance)
 
 
-def prepare_key(scene, view_layer, rig, frames: tuple[int, int] | None = None) -> SimKey:
+def prepare_key(scene, view_layer, rig, frames: tuple[int, int] | None = None, memo: dict | None = None) -> SimKey:
     """What a simulation of ``rig`` depends on: settings (a keyframed target's path over ``frames``, the
     scene's range by default), surface, rig placement, frame rate, start frame.
 
     Cheap to compute (nothing is read from the meshes), so the preview can tell when its cache is stale.
+    ``memo``: see :func:`_surface`.
     """
-    return _key_and_surface(scene, view_layer, rig, frames)[0]
+    return _key_and_surface(scene, view_layer, rig, frames, memo)[0]
 
 
-def _key_and_surface(scene, view_layer, rig, frames=None) -> tuple[SimKey, list]:
+def _key_and_surface(scene, view_layer, rig, frames=None, memo=None) -> tuple[SimKey, _Surface]:
     params = scene_io.spider_params(rig, scene, frames)
-    objects = scene_io.surface_objects(scene, view_layer, rig)
-    key = SimKey(surface_key(objects, _start_frame(scene, frames)), params, _rounded(rig.matrix_world),
+    surface = _surface(scene, view_layer, rig, memo)
+    key = SimKey(surface.key(_start_frame(scene, frames)), params, _rounded(rig.matrix_world),
                  scene_io.scene_fps(scene), scene.frame_start)
-    return key, objects
+    return key, surface
 
 
 def _start_frame(scene, frames) -> int:
@@ -170,12 +214,14 @@ def _start_frame(scene, frames) -> int:
     return frames[0] if frames is not None else scene.frame_start
 
 
-def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = None) -> Prepared:
+def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = None,
+            memo: dict | None = None) -> Prepared:
     """Validate ``rig``'s settings and surface and build its start state for a simulation of ``frames``
-    (first, last; default the scene's range); raises InputError on bad input."""
-    key, objects = _key_and_surface(scene, view_layer, rig, frames)
+    (first, last; default the scene's range); raises InputError on bad input. ``memo``: see
+    :func:`_surface`."""
+    key, surface = _key_and_surface(scene, view_layer, rig, frames, memo)
     params = key.params
-    world, _skey = world_for(depsgraph, objects, _start_frame(scene, frames))
+    world = _world(depsgraph, surface.objects, key.surface)
     if params.creature is not None:
         origin, forward, up = adopted.start_pose(rig, params.creature)
     else:

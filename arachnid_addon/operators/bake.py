@@ -16,6 +16,12 @@ from ..blender import adopted, keys, posing, scene_io, session
 from ..blender.scene_io import InputError
 from ..sim.simulate import Simulation
 
+#: Seconds spent in each phase of the last bake (for the benchmark and for profiling): ``prepare_s`` (reading
+#: and checking the scene, building the surface and the start states), of which ``surface_s`` (reading the
+#: surface meshes and building the World); ``simulate_s``; ``write_s`` (pose channels and keys), of which
+#: ``channels_s`` (mapping records to pose channels); ``finish_s`` (the scene updated, the report); ``total_s``.
+LAST_TIMING: dict[str, float] = {}
+
 
 def _frame_range(op, scene) -> tuple[int, int]:
     start = op.frame_start if op.properties.is_property_set("frame_start") else scene.frame_start
@@ -44,16 +50,19 @@ def _prepare_all(op, context):
 def _simulations(context, rigs, start: int, end: int):
     scene, view_layer = context.scene, context.view_layer
     depsgraph = context.evaluated_depsgraph_get()
-    prepared = [session.prepare(scene, view_layer, depsgraph, rig, (start, end)) for rig in rigs]
+    memo: dict = {}  # each surface read once for all the rigs on it
+    prepared = [session.prepare(scene, view_layer, depsgraph, rig, (start, end), memo) for rig in rigs]
     # Spiders the live preview walks on the same surfaces take part too (not written): spiders keep their
     # distance from each other, so the bake must see the same crowd as the preview did.
     batches = {session.batch_key(p.key) for p in prepared}
+    baking = {rig.session_uid for rig in rigs}
     for other in scene.objects:
-        if other in rigs or not scene_io.is_spider(other) or not other.arachnid.preview or keys.is_baked(other):
+        if other.session_uid in baking or not scene_io.is_spider(other) or not other.arachnid.preview \
+                or keys.is_baked(other):
             continue
         try:
-            if session.batch_key(session.prepare_key(scene, view_layer, other, (start, end))) in batches:
-                ghost = session.prepare(scene, view_layer, depsgraph, other, (start, end))
+            if session.batch_key(session.prepare_key(scene, view_layer, other, (start, end), memo)) in batches:
+                ghost = session.prepare(scene, view_layer, depsgraph, other, (start, end), memo)
                 ghost.write = False
                 prepared.append(ghost)
         except InputError:
@@ -86,12 +95,14 @@ def _write(context, start: int, sims) -> int:
             if problem:
                 raise InputError(f"{problem} (changed during the bake; nothing was written)")
             frames = np.arange(start, start + len(records), dtype=np.float64)
+            t0 = time.perf_counter()
             channels = posing.bake_channels(p.mapper, records)
+            LAST_TIMING["channels_s"] = LAST_TIMING.get("channels_s", 0.0) + time.perf_counter() - t0
             new_props = posing.contact_props(p.spider.skeleton.legs)
-            keys.check_bake(rig, channels, frames, new_props)
-            jobs.append((rig, p, channels, frames, new_props))
-    for rig, p, channels, frames, new_props in jobs:
-        keys.write_bake(rig, channels, frames, new_props=new_props)
+            checked = keys.check_bake(rig, channels, frames, new_props)
+            jobs.append((rig, p, checked, new_props))
+    for rig, p, checked, new_props in jobs:
+        keys.write_bake(rig, checked, None, new_props=new_props)
         posing.set_rotation_modes(rig, p.mapper)  # a rig from an older version may have other modes
     return len(jobs)
 
@@ -150,12 +161,16 @@ class ARACHNID_OT_bake(bpy.types.Operator):
     _timer = None
 
     def execute(self, context):
+        t_start = time.perf_counter()
+        LAST_TIMING.clear()
+        session.SURFACE_SECONDS[0] = 0.0
         try:
             _rigs, start, end, sims = _prepare_all(self, context)
         except InputError as exc:
             self.report({"WARNING"}, str(exc))
             return {"CANCELLED"}
         t0 = time.perf_counter()
+        LAST_TIMING.update(prepare_s=t0 - t_start, surface_s=session.SURFACE_SECONDS[0])
         wm = context.window_manager
         total = end - start
         wm.progress_begin(0, max(total, 1))
@@ -166,20 +181,27 @@ class ARACHNID_OT_bake(bpy.types.Operator):
                 wm.progress_update(f + 1)
         finally:
             wm.progress_end()
-        return self._finish(context, start, end, sims, t0)
+        LAST_TIMING["simulate_s"] = time.perf_counter() - t0
+        result = self._finish(context, start, end, sims, t0)
+        LAST_TIMING["total_s"] = time.perf_counter() - t_start
+        return result
 
     def _finish(self, context, start, end, sims, t0):
+        t_write = time.perf_counter()
         try:
             count = _write(context, start, sims)
         except ValueError as exc:
             self.report({"WARNING"}, str(exc))
             return {"CANCELLED"}
+        t_finish = time.perf_counter()
+        LAST_TIMING["write_s"] = t_finish - t_write
         context.scene.frame_set(context.scene.frame_current)
         message = (f"Baked {count} spider{'s' * (count != 1)} over frames {start}-{end} "
                    f"in {time.perf_counter() - t0:.1f} s")
         notes = (_capped_speeds(context.scene, sims) + _object_keyed(context.scene, sims)
                  + _fighting_constraints(context.scene, sims))
         self.report({"WARNING"} if notes else {"INFO"}, "; ".join([message, *notes]))
+        LAST_TIMING["finish_s"] = time.perf_counter() - t_finish
         return {"FINISHED"}
 
     def invoke(self, context, event):
