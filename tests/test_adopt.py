@@ -23,7 +23,7 @@ import traceback
 import bpy
 import numpy as np
 import pytest
-from mathutils import Euler, Matrix
+from mathutils import Euler, Matrix, Vector
 
 from tests import scenes, user_rigs
 from tests.test_shell import select_only
@@ -689,3 +689,46 @@ def test_constraints_that_fight_the_keys_are_named_and_left_in_place(addon, capf
     assert "constraints override the baked keys" in text and f"{foot}: Foot IK" in text, text[-600:]
     assert [c.name for c in rig.pose.bones[femur].constraints] == ["Follow Me"] and not copy.mute
     assert [c.name for c in rig.pose.bones[foot].constraints] == ["Foot IK"] and not ik.mute
+
+
+def test_refused_from_pose_mode_the_rig_stays_in_pose_mode(addon, capfd):
+    """A refusal changes nothing, the mode included."""
+    rig, _ = user_rigs.biped("Person", 1.7)
+    select_only(rig)
+    bpy.ops.object.mode_set(mode="POSE")
+    refused(capfd, rig, ["thigh"])
+    assert bpy.context.mode == "POSE"
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def test_bones_the_walk_cannot_key_as_it_moves_them_are_refused(addon, capfd):
+    """A body bone connected to its parent (its location would be ignored) and leg bones that do not inherit
+    their parent's rotation are refused, naming them, with nothing changed."""
+    rig, _ = build("spider8")
+    _edit(rig)
+    rig.data.edit_bones["body"].use_connect = True
+    _done()
+    select_only(rig)
+    refused(capfd, rig, ["body", "connected", "root"])
+    _edit(rig)
+    rig.data.edit_bones["body"].use_connect = False
+    _done()
+    foot = EXPECTED["spider8"]["legs"]["L2"][1]
+    rig.data.bones[foot].use_inherit_rotation = False
+    refused(capfd, rig, [foot, "inherit"])
+
+
+def test_a_posed_root_above_the_body_carries_nothing_away(addon):
+    """The unkeyed root under the body bone is posed (lifted 0.1 S): the baked feet still stand on the floor
+    where the walk put them."""
+    rig, _ = build("spider8")
+    span = SPANS["spider8"]
+    _plane(8.0 * span)
+    lift = rig.data.bones["root"].matrix_local.to_3x3().inverted() @ rig.matrix_world.to_3x3().inverted()
+    rig.pose.bones["root"].location = lift @ Vector((0.0, 0.0, 0.1 * span))  # 0.1 S up in world
+    assert adopt(rig) == {"FINISHED"}
+    assert _bake(rig, 24) == {"FINISHED"}
+    bpy.context.scene.frame_set(12)
+    feet = [rig.matrix_world @ rig.pose.bones[tip].tail for name, _r, tip in expected_legs("spider8")
+            if rig[f"contact_{name}"] > 0.5]
+    assert len(feet) >= 4 and max(abs(f.z) for f in feet) < 0.01 * span, [round(f.z / span, 3) for f in feet]

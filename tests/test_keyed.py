@@ -52,6 +52,19 @@ def _yaw_rate(records) -> np.ndarray:
     return np.arctan2(cross, np.einsum("fi,fi->f", fwd[:-1], fwd[1:]))
 
 
+def test_at_a_keyed_crawl_the_body_still_faces_where_it_goes():
+    """Speed keyed 1 S/s, then 0.04 S/s (a crawl, 4 % of the fastest key): the body keeps facing where it
+    travels (it would walk sideways if the heading rule read the fastest key)."""
+    scene = scenes.plane(1.0)
+    keys = tuple(np.r_[np.full(48, 1.0), np.full(192, 0.04)])
+    _world, records = _walk(scene, 1.0, 239, speed=1.0, seed=4, speed_keys=keys, pause=PauseSettings(enabled=False))
+    centre = np.array([r.origin for r in records])
+    travel = np.diff(centre, axis=0)[96:]
+    fwd = np.array([r.frame[:, 1] for r in records])[97:]
+    cos = np.einsum("fi,fi->f", travel, fwd) / np.maximum(np.linalg.norm(travel, axis=1), 1e-12)
+    assert np.median(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))) < 20.0
+
+
 def test_a_wander_bias_curve_steers_left_then_right():
     """Wander Bias keyed +1 rad/s then -1 rad/s (with no random wander): the spider circles
     counter-clockwise, then clockwise."""
@@ -89,8 +102,9 @@ def test_a_keyed_speed_is_baked_beside_its_keys_and_clear_bake_keeps_them(addon)
     rig = add_spider(location=(0.0, 0.0, 0.0), span=span, seed=2)
     _key_speed(rig, {1: span, 73: 0.0, 169: span})
     action = rig.animation_data.action
-    speed_keys = [tuple(p.co) for p in rig.animation_data.action.fcurves[0].keyframe_points] \
-        if not hasattr(action, "layers") else None
+    from arachnid_addon.blender import keys
+
+    speed_keys = [tuple(p.co) for p in keys.fcurves_of(rig, action)[0].keyframe_points]
     select_only(rig)
     assert bpy.ops.arachnid.bake(frame_start=1, frame_end=240) == {"FINISHED"}
     assert rig.animation_data.action == action, "the bake made another action instead of using the user's"
@@ -110,8 +124,35 @@ def test_a_keyed_speed_is_baked_beside_its_keys_and_clear_bake_keeps_them(addon)
 
     left = [fc.data_path for fc in keys.fcurves_of(rig, action)]
     assert left == ["arachnid.speed"], left
-    if speed_keys is not None:
-        assert [tuple(p.co) for p in action.fcurves[0].keyframe_points] == speed_keys
+    assert [tuple(p.co) for p in keys.fcurves_of(rig, action)[0].keyframe_points] == speed_keys
+    # Cleared, the action is the user's again: keyed by hand it is never baked over.
+    assert action.get("arachnid_bake") is None and rig.get("_arachnid_action") is None
+    rig.pose.bones["L1.femur"].rotation_euler = (0.3, 0.0, 0.0)
+    rig.keyframe_insert(data_path='pose.bones["L1.femur"].rotation_euler', frame=10)
+    hand = [tuple(p.co) for fc in keys.fcurves_of(rig, action) if "L1.femur" in fc.data_path
+            for p in fc.keyframe_points]
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=48) == {"CANCELLED"}
+    assert [tuple(p.co) for fc in keys.fcurves_of(rig, action) if "L1.femur" in fc.data_path
+            for p in fc.keyframe_points] == hand
+
+
+def test_a_speed_action_another_object_plays_is_not_baked_into(addon):
+    """The rig's speed-keyed action also played by another rig (a linked duplicate, an NLA strip): the bake
+    refuses instead of writing into it (that would move the other one)."""
+    import bpy
+
+    from tests.test_shell import add_spider, select_only
+
+    bpy.ops.mesh.primitive_plane_add(size=4.0)
+    rig = add_spider(location=(0.0, 0.0, 0.0), span=0.25)
+    _key_speed(rig, {1: 0.25, 30: 0.0})
+    other = add_spider(location=(1.0, 0.0, 0.0), span=0.25)
+    track = other.animation_data_create().nla_tracks.new()
+    track.strips.new("speed", 1, rig.animation_data.action)
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=24) == {"CANCELLED"}
+    assert rig.animation_data.action.get("arachnid_bake") is None
 
 
 @pytest.mark.parametrize(("span", "rate_deg", "seed"), [(1.0, 45.0, 1), (0.05, -30.0, 2), (0.25, 60.0, 3)])

@@ -267,3 +267,45 @@ def test_a_hip_that_locks_two_axes_is_a_hinge_and_only_turns_about_its_free_axis
     np.testing.assert_allclose(angles[:, :, :2], np.broadcast_to(skel.rest_angles[:, :2], angles[:, :, :2].shape),
                                atol=1e-12)
     assert np.ptp(angles[:, :, 2]) > 1e-3, "the free roll never moved"
+
+
+def test_anatomical_crab_leg_names_are_legs():
+    """Words match whole unless long: 'propodus' and 'merus' are crab leg segments, not a 'prop'."""
+    design = creature(4, 3, 4)
+    for b in design:
+        if b["name"].startswith("leg"):
+            pair, seg_side = b["name"][3], b["name"].split("_")[1]
+            b["name"] = f"{('merus', 'carpus', 'propodus')['abc'.index(seg_side[0])]}_{pair}.{seg_side[-1]}"
+    for b, parent in zip(design, [None] + [d["name"] for d in design[:-1]], strict=True):
+        if b["parent"] not in (None, "root", "body"):
+            b["parent"] = parent
+    found = detect(_bones(design), np.array([0.0, 0.0, 1.0]))
+    assert found.body_bone == "body" and len(found.legs) == 8
+
+
+def test_legs_named_for_another_forward_axis_are_refused_until_detected_again():
+    """The user flips Forward in the sidebar: the legs named L now stand on the right; the walk refuses
+    (naming them) rather than key contact_L1 on a right leg."""
+    from arachnid_addon.sim.rig_detect import mapped
+
+    bones = _bones(creature(4, 3, 1))
+    found = detect(bones, np.array([0.0, 0.0, 1.0]))
+    assert mapped(found.body_bone, list(found.legs), bones, np.array([0.0, 0.0, 1.0]), found.forward_axis)
+    flipped = {"POS_Y": "NEG_Y", "NEG_Y": "POS_Y"}[found.forward_axis]
+    with pytest.raises(AdoptError, match="L1, L2, L3, L4, R1, R2, R3, R4 stand on the other side.*Detect"):
+        mapped(found.body_bone, list(found.legs), bones, np.array([0.0, 0.0, 1.0]), flipped)
+    shared = [found.legs[0], type(found.legs[1])(found.legs[1].name, found.legs[0].bones)] + list(found.legs[2:])
+    with pytest.raises(AdoptError, match="is in leg L1 and in leg L2"):
+        mapped(found.body_bone, shared, bones, np.array([0.0, 0.0, 1.0]), found.forward_axis)
+
+
+def test_a_hind_foot_just_past_the_rear_midline_bears_past_half_a_turn():
+    """Bearings are measured within half a turn of the leg's rest bearing: a right hind foot 5 degrees past
+    straight back bears 185 degrees (not -175), so spreading it from its neighbour turns it the right way."""
+    from arachnid_addon.sim.stepping import _bearing
+
+    right, forward = Vector((1.0, 0.0, 0.0)), Vector((0.0, 1.0, 0.0))
+    behind = Vector((-np.sin(np.radians(5.0)), -np.cos(np.radians(5.0)), 0.0))
+    assert np.degrees(_bearing(1.0, behind, right, forward, np.radians(146.0))) == pytest.approx(185.0)
+    across = Vector((-np.sin(np.radians(5.0)), np.cos(np.radians(5.0)), 0.0))  # a front foot just across the nose
+    assert np.degrees(_bearing(1.0, across, right, forward, np.radians(38.0))) == pytest.approx(-5.0)

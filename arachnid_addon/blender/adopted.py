@@ -70,9 +70,28 @@ def adoption_of(rig) -> Adoption:
     s = rig.arachnid
     legs = [LegChain(leg.name, leg_chain(rig, leg)) for leg in s.legs]
     try:
-        return mapped(s.body_bone, legs, rest_bones(rig), up_hint(rig), s.forward_axis)
+        found = mapped(s.body_bone, legs, rest_bones(rig), up_hint(rig), s.forward_axis)
     except AdoptError as exc:
         raise scene_io.InputError(f"{rig.name}: {exc}") from exc
+    _check_bones(rig, found)
+    return found
+
+
+def _check_bones(rig, found: Adoption) -> None:
+    """Raises InputError for bones the walk cannot key as it moves them: a body bone connected to its parent
+    (Blender ignores its location), bones that do not inherit their parent's rotation or scale."""
+    bones = rig.data.bones
+    body = bones[found.body_bone]
+    if body.use_connect and body.parent is not None:
+        raise scene_io.InputError(f"{rig.name}: the body bone '{body.name}' is connected to its parent "
+                                  f"'{body.parent.name}', so its location cannot be keyed; disconnect it (Edit Mode, "
+                                  "Armature > Parent > Disconnect Bone) or choose another body bone")
+    names = [found.body_bone, *(n for leg in found.legs for n in leg.bones)]
+    loose = [n for n in names if not bones[n].use_inherit_rotation or bones[n].inherit_scale != "FULL"]
+    if loose:
+        raise scene_io.InputError(f"{rig.name}: the bone{'s' * (len(loose) > 1)} {', '.join(loose[:6])} do not "
+                                  "inherit their parent's rotation and scale (Bone properties > Relations); the "
+                                  "walk keys each bone relative to its parent: turn Inherit Rotation on, Scale Full")
 
 
 def creature_of(rig) -> CreatureBuild:
@@ -101,6 +120,7 @@ def adopt(rig, body_bone: str = "", forward_axis: str = "") -> Adoption:
         build = creature_build(found, bones)
     except AdoptError as exc:
         raise scene_io.InputError(f"{rig.name}: {exc}") from exc
+    _check_bones(rig, found)
     s = rig.arachnid
     s.is_spider = True
     s.adopted = True
@@ -138,8 +158,14 @@ def mapper_for(rig, spider) -> AdoptedPoseMapper:
     bones, pose = rig.data.bones, rig.pose.bones
     rests = {n: np.array(bones[n].matrix_local, dtype=np.float64) for n in names}
     modes = {n: pose[n].rotation_mode for n in names}
+    # The body bone's parent (a root the walk does not key) is where the user posed it, not at rest.
+    parent = bones[creature.body_bone].parent
+    offset = None
+    if parent is not None:
+        offset = np.array(pose[parent.name].matrix, dtype=np.float64) @ np.linalg.inv(
+            np.array(parent.matrix_local, dtype=np.float64))
     return AdoptedPoseMapper(spider.skeleton, creature, np.array(rig.matrix_world, dtype=np.float64), rests, modes,
-                             rest=spider.rig_skeleton)
+                             rest=spider.rig_skeleton, parent_offset=offset)
 
 
 def start_pose(rig, creature: CreatureBuild) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

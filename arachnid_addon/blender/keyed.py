@@ -31,8 +31,7 @@ def _signature(fc) -> tuple:
     data = np.empty((3, 2 * len(points)), dtype=np.float32)
     for row, attr in zip(data, ("co", "handle_left", "handle_right"), strict=True):
         points.foreach_get(attr, row)
-    return (fc.data_path, fc.extrapolation, len(fc.modifiers), data.tobytes(),
-            tuple(p.interpolation for p in points))
+    return (fc.data_path, fc.extrapolation, data.tobytes(), tuple(p.interpolation for p in points))
 
 
 def sampled(rig, name: str, first: int, last: int) -> tuple[float, ...] | None:
@@ -41,6 +40,8 @@ def sampled(rig, name: str, first: int, last: int) -> tuple[float, ...] | None:
     fc = setting_fcurve(rig, name)
     if fc is None or len(fc.keyframe_points) == 0:
         return None
+    if len(fc.modifiers):  # a Noise or a Cycles modifier: its settings are not in the signature
+        return tuple(float(fc.evaluate(f)) for f in range(first, last + 1))
     key = (rig.session_uid, first, last, _signature(fc))
     found = _cache.get(key)
     if found is None:

@@ -28,6 +28,9 @@ ACTION_KEY = "_arachnid_action"
 """Custom property on a baked object (hidden in the UI by its underscore): the action the add-on made for it.
 Duplicating the object remaps it to the duplicate's copy of the action; copying the action does not."""
 MADE_PROPS_KEY = "_arachnid_props"
+TAKEN_KEY = "arachnid_taken"
+"""Set on an action of the user's (keying only the rig's Arachnid settings) that a bake wrote into: Clear Bake
+gives it back (its owner marks go), so a later bake treats it as the user's again."""
 """Custom property on a baked object: the names of the custom properties the add-on created, one per line."""
 
 ACTION_SUFFIX = "_ArachnidBake"
@@ -121,8 +124,10 @@ def bake_conflict(obj: bpy.types.Object) -> str | None:
 def settings_only(obj: bpy.types.Object, action: bpy.types.Action | None) -> bool:
     """Whether ``action`` (not the add-on's) only keys ``obj``'s Arachnid settings (a keyframed Speed): a
     bake takes it over and writes its channels beside those keys, which it never touches."""
-    if action is None or is_owned(action):
-        return False
+    if action is None or is_owned(action) or action.users != 1 or action.use_fake_user:
+        return False  # another object (or an NLA strip) uses it too: baking into it would change theirs
+    if _uses_slots(action) and (len(action.slots) != 1 or len(action.layers) > 1):
+        return False  # it animates something else too (the armature data, another object)
     fcurves = fcurves_of(obj, action)
     return fcurves is not None and len(fcurves) > 0 and all(fc.data_path.startswith("arachnid.") for fc in fcurves)
 
@@ -362,6 +367,7 @@ def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None 
 
     if taken:
         action[OWNER_KEY] = obj.name
+        action[TAKEN_KEY] = 1
         obj[ACTION_KEY] = action
         # Channels added to an assigned action (custom properties created just now among them) are not
         # evaluated until the action is assigned again: Blender rebuilds its animation relations then.
@@ -425,6 +431,12 @@ def clear_bake(obj: bpy.types.Object) -> bool:
             del obj[name]
     if MADE_PROPS_KEY in obj:
         del obj[MADE_PROPS_KEY]
+    if action.get(TAKEN_KEY) is not None:  # the user's action (their keyed settings): theirs again
+        for key in (TAKEN_KEY, OWNER_KEY, CHANNELS_KEY):
+            del action[key]
+        if ACTION_KEY in obj:
+            del obj[ACTION_KEY]
+        return True
     if fcurves is None or len(fcurves) == 0:
         anim.action = None
         if ACTION_KEY in obj:

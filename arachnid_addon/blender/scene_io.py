@@ -12,6 +12,7 @@ import numpy as np
 
 from ..sim.behaviour import PauseSettings
 from ..sim.model import SpiderParams
+from ..sim.rig_fit import ADOPTED_TOP_SPEED_SPANS
 from ..sim.skeleton import SPECIES
 from . import adopted, keyed, keys
 
@@ -249,10 +250,11 @@ def _keyed_settings(rig, scene, frames) -> tuple[float, tuple | None, tuple | No
     speed_keys = keyed.sampled(rig, "speed", first, last)
     if speed_keys is not None:
         values = np.asarray(speed_keys)
-        if not np.isfinite(values).all() or values.max() > MAX_SPEED or values.min() < 0.0:
-            raise InputError(f"{rig.name}: its keyed Speed is not a finite, non-negative number of metres per "
-                             "second on every frame; fix the keys")
-        speed_keys = tuple(np.minimum(values, top).tolist())
+        if not np.isfinite(values).all() or values.max() > MAX_SPEED:
+            raise InputError(f"{rig.name}: its keyed Speed is not a finite number of metres per second on every "
+                             "frame; fix the keys")
+        # A curve overshooting below 0 between keys stops the spider there.
+        speed_keys = tuple(np.clip(values, 0.0, top).tolist())
         speed = max(max(speed_keys), 1e-9)
     bias_keys = keyed.sampled(rig, "wander_bias", first, last)
     if bias_keys is not None and not np.isfinite(bias_keys).all():
@@ -279,10 +281,6 @@ def speed_limit(rig) -> tuple[float, float, bool]:
     # Blender stores the speed as a single-precision float: a speed set to the top speed may read a hair above.
     capped = s.speed > top * (1.0 + 1e-6)
     return (top if capped else s.speed), top, capped
-
-
-ADOPTED_TOP_SPEED_SPANS = 1.0
-"""The top speed of an adopted rig, leg spans per second (as the ant's: the slowest generated creature)."""
 
 
 def top_speed_spans(rig) -> float:

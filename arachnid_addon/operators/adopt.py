@@ -39,20 +39,29 @@ class ARACHNID_OT_rig_adopt(bpy.types.Operator):
 
     def execute(self, context):
         rig = context.view_layer.objects.active
+        owner = scene_io.spider_of(rig)
+        if rig is not None and rig.type != "ARMATURE" and owner is not None and adopted.is_adopted(owner):
+            rig = owner  # Detect pressed with the rig's skin active
+        mode = context.mode
         try:
             _check(context, rig)
-            if context.mode != "OBJECT":
+            if mode != "OBJECT":
                 bpy.ops.object.mode_set(mode="OBJECT")  # edits of the rig's bones are read as they are
             forward = "" if self.forward_axis == "AUTO" else self.forward_axis
             found = adopted.adopt(rig, self.body_bone, forward)
         except InputError as exc:
+            if mode != context.mode and mode in {"EDIT_ARMATURE", "POSE"}:
+                bpy.ops.object.mode_set(mode="EDIT" if mode == "EDIT_ARMATURE" else "POSE")  # as it was
             self.report({"WARNING"}, str(exc))
             return {"CANCELLED"}
         n = len(found.legs)
         chains = ", ".join(f"{leg.name} {leg.bones[0]}..{leg.bones[-1]}" for leg in found.legs)
         axis = dict((k, label) for k, label, _d in FORWARD_ITEMS)[found.forward_axis]
         notes = list(found.notes)
-        fighting = adopted.fighting_constraints(rig, adopted.creature_of(rig))
+        try:
+            fighting = adopted.fighting_constraints(rig, adopted.creature_of(rig))
+        except InputError as exc:  # adopted, but a bake would refuse it: say why now
+            fighting, notes = [], [*notes, str(exc)]
         if fighting:
             notes.append("constraints that will override the walk's keys: " + ", ".join(fighting))
         message = (f"Adopted {rig.name}: body bone {found.body_bone}, facing {axis}, {n} legs ({chains})")

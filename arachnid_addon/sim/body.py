@@ -65,7 +65,7 @@ def _move_body(world: World, spider: Spider, state: SpiderState, dt: float, stra
     """
     p = spider.params
     cruise = spider.cruise(state.steps + 1)
-    walking = state.velocity.length > spider.tuning.walking_share * p.speed
+    walking = state.velocity.length > spider.tuning.walking_share * cruise
     # Standing on a keyed stop (Speed 0), the pause-and-twitch idles: bouts of twitching now and then.
     idle = cruise <= 0.0 and p.speed_keys is not None and not walking
     paused = pause_step(state.pause, p.pause, state.rng, dt, walking, idle)

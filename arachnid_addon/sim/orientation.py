@@ -270,7 +270,6 @@ def body_frame(up, forward_hint, previous_forward) -> np.ndarray:
 def orient_body(world: World, spider: Spider, state: SpiderState, dt: float, strain: float,
                  speed: float) -> None:
     """Orientation after the body moved: the sensed polygon, a wall ahead, interpolation, the body frame."""
-    p = spider.params
     t = spider.tuning
     walker = state.walker
     up = state.up.current
@@ -296,7 +295,7 @@ def orient_body(world: World, spider: Spider, state: SpiderState, dt: float, str
         state.up.set_target(target)
         new_up = state.up.step(dt * slow, math.radians(t.up_turn_deg) * slow)
     limit = math.radians(t.heading_turn_deg)
-    hint = heading if speed > t.heading_speed_share * p.speed else previous_forward
+    hint = heading if speed > t.heading_speed_share * spider.cruise(state.steps) else previous_forward
     look = spider.look_point(state.steps) if hint is previous_forward else None
     if look is not None:
         # Standing: turn to face the look-at object, stepping round on the spot (the gait follows the turn).

@@ -119,7 +119,9 @@ def name_rank(name: str) -> float | None:
 
 
 def has_word(name: str, words) -> bool:
-    return any(w.startswith(words) for w in _words(name))
+    """Whether a word of ``name`` is one of ``words``, or (for words of five letters or more) starts with one
+    (``antennae``, ``mandibles``); short words match whole only (``prop`` is not ``propodus``)."""
+    return any(w == t or (len(t) >= 5 and w.startswith(t)) for w in _words(name) for t in words)
 
 
 def _children(bones: dict[str, RestBone]) -> dict[str | None, list[str]]:
@@ -348,6 +350,13 @@ def mapped(body_bone: str, legs: list[LegChain], bones_list: list[RestBone], up_
     if len(legs) % 2 or not 2 <= len(legs) // 2 <= MAX_PAIRS:
         raise AdoptError(f"{len(legs)} legs listed; Arachnid walks 2 to {MAX_PAIRS} pairs (left legs front to "
                          "back, then right legs front to back)")
+    seen: dict[str, str] = {}
+    for leg in legs:
+        for name in leg.bones:
+            if name in seen:
+                raise AdoptError(f"the bone '{name}' is in leg {seen[name]} and in leg {leg.name}; give each leg its "
+                                 "own bones")
+            seen[name] = leg.name
     hips = np.array([bones[leg.bones[0]].head for leg in legs])
     tips = np.array([bones[leg.bones[-1]].tail for leg in legs])
     up, note = _up(hips, tips, up_hint)
@@ -356,6 +365,11 @@ def mapped(body_bone: str, legs: list[LegChain], bones_list: list[RestBone], up_
         raise AdoptError(f"the forward axis {forward_axis} points along the creature's up; choose a horizontal one")
     forward = _unit(forward - np.dot(forward, up) * up)
     up = _unit(up - np.dot(up, forward) * forward)
+    lateral = (hips - hips.mean(axis=0)) @ np.cross(forward, up)  # > 0: on the creature's right
+    wrong = [leg.name for leg, x in zip(legs, lateral, strict=True) if (x > 0) != leg.name.startswith("R")]
+    if wrong:
+        raise AdoptError(f"facing {forward_axis}, the legs {', '.join(wrong)} stand on the other side than their "
+                         "names say (L legs are the left ones); press Detect to name the legs for this forward axis")
     return Adoption(body_bone, tuple(legs), forward, up, forward_axis, (note,) if note else ())
 
 

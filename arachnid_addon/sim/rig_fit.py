@@ -17,6 +17,10 @@ import numpy as np
 from .rig_detect import BACK_WORDS, Adoption, RestBone, has_word
 from .skeleton import Skeleton, Species, leg_fk, leg_layout
 
+ADOPTED_TOP_SPEED_SPANS = 1.0
+"""The top cruising speed of an adopted rig, leg spans per second (every adopted test rig holds every walk
+figure at it; the generated spiders reach 1.5)."""
+
 
 @dataclass(frozen=True)
 class LegRanges:
@@ -277,7 +281,7 @@ def adopted_skeleton(build: CreatureBuild, scale: float) -> Skeleton:
         splay_deg=tuple([90.0] * len(pair_len)), comfort_deg=tuple([0.0] * B),
         segment_names=tuple(f"bone{i + 1}" for i in range(B)), hinge_half_range_deg=tuple([13.0] * (B - 1)),
         hinge_limits_deg=tuple([(-60.0, 60.0)] * (B - 1)), stride_share=float(0.5 * pair_len.mean() / S),
-        top_speed_spans=1.0)
+        top_speed_spans=ADOPTED_TOP_SPEED_SPANS)
     return Skeleton(
         species=species, span=S, legs=layout, body_height=body_height, hips=hips, mounts=mounts, lengths=lengths,
         joint_min=np.array(lo), joint_max=np.array(hi), comfort_min=np.array(c_lo), comfort_max=np.array(c_hi),

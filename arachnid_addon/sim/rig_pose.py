@@ -61,10 +61,12 @@ class AdoptedPoseMapper:
     rest_matrices : bone name -> (4, 4) rest matrix in armature space (``bone.matrix_local``) of the body
         bone and every leg bone.
     modes : bone name -> the bone's rotation mode.
+    parent_offset : (4, 4) how the body bone's parent is posed away from its rest (its pose matrix times its
+        rest matrix's inverse, armature space), or None when it is at rest or the body bone has no parent.
     """
 
     def __init__(self, skeleton: Skeleton, build: CreatureBuild, rig_matrix, rest_matrices: dict, modes: dict,
-                 rest: Skeleton | None = None):
+                 rest: Skeleton | None = None, parent_offset=None):
         self.skeleton = skeleton
         self.rest = rest = skeleton if rest is None else rest
         self.build = build
@@ -79,6 +81,7 @@ class AdoptedPoseMapper:
         body_to_arm[:3, 3] = build.origin
         self.arm_to_body = np.linalg.inv(body_to_arm)
         self.rest_matrices = {k: np.asarray(v, float) for k, v in rest_matrices.items()}
+        self.parent_inv = None if parent_offset is None else np.linalg.inv(np.asarray(parent_offset, float))
         self.modes = dict(modes)
         _j, self.rest_frames = leg_fk(rest.hips, rest.mounts, rest.lengths, rest.rest_angles)  # (L, B, 3, 3)
         self.body_bone = build.body_bone
@@ -99,7 +102,9 @@ class AdoptedPoseMapper:
         motion = self.body_motion(records)
         channels = []
         rest_body = self.rest_matrices[self.body_bone]
-        basis = np.linalg.inv(rest_body) @ motion @ rest_body
+        # pose = parent offset @ rest @ basis must be the body's motion @ rest.
+        carried = motion if self.parent_inv is None else self.parent_inv @ motion
+        basis = np.linalg.inv(rest_body) @ carried @ rest_body
         for i in range(3):
             channels.append((f'pose.bones["{self.body_bone}"].location', i, basis[:, :3, 3][:, i].copy()))
         channels += self._rotation(self.body_bone, basis[:, :3, :3])

@@ -246,9 +246,12 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
     return feet, origins, frames
 
 
-def _bearing(sign: float, d: Vector, right: Vector, forward: Vector) -> float:
-    """The angle of ``d`` from ``forward`` toward the leg's own side (``sign`` -1 left, +1 right), radians."""
-    return math.atan2(sign * d.dot(right), d.dot(forward))
+def _bearing(sign: float, d: Vector, right: Vector, forward: Vector, rest: float) -> float:
+    """The angle of ``d`` from ``forward`` toward the leg's own side (``sign`` -1 left, +1 right), radians,
+    within half a turn of the leg's ``rest`` bearing (a hind foot just past the rear midline is past pi, not
+    below -pi)."""
+    angle = math.atan2(sign * d.dot(right), d.dot(forward))
+    return rest + (angle - rest + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _spread(spider: Spider, state: SpiderState, leg: int, offset: Vector, ground: Vector, origin: Vector,
@@ -261,7 +264,7 @@ def _spread(spider: Spider, state: SpiderState, leg: int, offset: Vector, ground
     hx, hy, hz = spider.hip_rows[leg]
     hip = origin + right * hx + forward * hy + up * hz
     d = ground + offset - hip
-    bearing = _bearing(sign, d, right, forward)
+    bearing = _bearing(sign, d, right, forward, spider.rest_bearing[leg])
     lo, hi = -math.pi, math.pi
     keep = spider.tuning.spread_keep
     for other, is_front in ((spider.front_leg[leg], True), (spider.back_leg[leg], False)):
@@ -269,7 +272,8 @@ def _spread(spider: Spider, state: SpiderState, leg: int, offset: Vector, ground
             continue
         foot = Vector(state.swing_end[other] if state.gait.swinging[other] else state.feet[other])
         hx, hy, hz = spider.hip_rows[other]
-        theirs = _bearing(sign, foot - (origin + right * hx + forward * hy + up * hz), right, forward)
+        theirs = _bearing(sign, foot - (origin + right * hx + forward * hy + up * hz), right, forward,
+                          spider.rest_bearing[other])
         gap = keep * abs(spider.rest_bearing[leg] - spider.rest_bearing[other])
         if is_front:
             lo = max(lo, theirs + gap)
