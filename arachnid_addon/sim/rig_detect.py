@@ -300,7 +300,10 @@ def _arrange(body: str, chains, bones, up_hint, forward_axis: str) -> Adoption:
         notes.append(note)
         right = np.cross(forward, up)
         sides = [int(x > 0) for x in (hips - centre) @ right]
-    forward, forward_axis = _snap(forward, up)
+    forward, forward_axis, off = _snap(forward, up)
+    if off > SNAP_NOTE_DEG:
+        notes.append(f"the creature faces {off:.0f} degrees off the armature's {forward_axis}; it walks along that "
+                     "axis (rotate its bones in Edit Mode to face an axis for a straight walk)")
     up = _unit(up - np.dot(up, forward) * forward)
     right = np.cross(forward, up)
     # Names that disagree with the geometry (a .L leg on the right) are the geometry's call.
@@ -379,14 +382,17 @@ def _chain_side(chain) -> int | None:
     return votes.pop() if len(votes) == 1 else None
 
 
-def _snap(forward: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, str]:
-    """``forward`` projected off ``up`` and snapped to the nearest armature axis (when within 30°)."""
+SNAP_NOTE_DEG = 5.0
+"""A creature found facing further than this off its nearest armature axis is told so (it walks along the axis)."""
+
+
+def _snap(forward: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, str, float]:
+    """``forward`` projected off ``up``, snapped to the nearest horizontal armature axis (the Forward setting
+    is an axis): the axis, its name, and how far off it the creature faces, degrees."""
     f = _unit(forward - np.dot(forward, up) * up)
-    key = max(AXES, key=lambda k: float(np.dot(AXES[k], f)))
+    key = max((k for k in AXES if abs(np.dot(AXES[k], up)) < 0.7), key=lambda k: float(np.dot(AXES[k], f)))
     axis = np.array(AXES[key], float)
-    if np.dot(axis, f) > np.cos(np.radians(30.0)) and abs(np.dot(axis, up)) < 0.5:
-        return axis, key
-    return f, key
+    return axis, key, float(np.degrees(np.arccos(np.clip(np.dot(axis, f), -1.0, 1.0))))
 
 
 def _forward_from_geometry(body, chains, bones, hips, tips, up) -> tuple[np.ndarray, str]:
