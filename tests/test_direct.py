@@ -401,3 +401,56 @@ def test_paths_and_waypoints_that_cannot_be_walked_are_refused_and_nothing_chang
     rig.select_set(True)
     bpy.context.view_layer.objects.active = rig
     _refused(capfd, "On the shelf", "no route")
+
+
+def test_the_panel_shows_the_path_and_the_waypoints_in_order_with_their_waits(addon):
+    from tests.test_preview import _draw
+
+    bpy.ops.mesh.primitive_plane_add(size=3.0)
+    stops = []
+    for name, order in (("Z", 0), ("Y", 1), ("X", 0)):
+        empty = bpy.data.objects.new(name, None)
+        empty.arachnid.waypoint_order = order
+        bpy.context.scene.collection.objects.link(empty)
+        stops.append(empty)
+    curve = _poly_curve("Trail", [(0.0, 0.0, 0.01), (0.5, 0.0, 0.01)])
+    rig = _spider((0.0, 0.0, 0.0), path=curve, waypoints=_collection("Stops", *stops))
+    drawn = _draw(rig)
+    assert {"path", "waypoints", "waypoint_order", "waypoint_wait"} <= set(drawn["props"])
+    listed = [t for t in drawn["texts"] if t and t[:1].isdigit()]
+    assert listed == ["1. X", "2. Z", "3. Y"], listed  # by Order, then by name
+    assert not [icon for _t, icon in drawn["labels"] if icon == "ERROR"]
+    rig.arachnid.waypoints = _collection("Nothing here")
+    assert any("has no empties" in (t or "") for t in _draw(rig)["texts"])
+
+
+def test_a_moving_target_is_chased_once_the_course_is_done():
+    """Waypoints and a target keyed to move: the waypoint first (the target's moves do not reroute the
+    spider meanwhile), then the target where it has gone."""
+    scene = scenes.plane(1.0)
+    moving = tuple((2.0, -2.0 + 0.01 * f, 0.0) for f in range(300))  # drifts 3 S along +y over 12.5 s
+    _world, course, _records, fig, ground = walk(scene, 300, start=(0.0, 0.0, 0.005), waypoints=((-1.5, 1.5, 0.0),),
+                                                 waypoint_waits=(0.5,), target=moving[0], target_path=moving)
+    failures = [f for f in check_issue_targets(fig) if not f.startswith("target not reached")]  # it moved on
+    assert not failures, failures
+    at_stop = np.flatnonzero(np.linalg.norm(ground - (-1.5, 1.5, 0.0), axis=1) <= REACH_S)
+    assert at_stop.size and course.done
+    assert np.linalg.norm(ground[-1] - moving[-1]) <= 1.0, "the moved target was not reached"
+
+
+def test_the_preview_walks_the_path_and_the_waypoints_as_the_bake_does(addon):
+    """Played and scrubbed back and forth, the live preview poses a spider on a path with a waypoint after it
+    (waiting there) exactly as the bake then keys it."""
+    from tests.test_preview import _bake_and_compare, _preview_poses
+
+    coll = _room()
+    stop = bpy.data.objects.new("Stop", None)
+    stop.location = (0.3, 0.3, 0.0)
+    stop.arachnid.waypoint_wait = 0.5
+    bpy.context.scene.collection.objects.link(stop)
+    curve = _poly_curve("Trail", ROOM_PATH[:2])
+    rig = _spider((0.0, -0.2, 0.0), -90.0, surface=coll, path=curve, waypoints=_collection("Stops", stop))
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 90
+    poses = _preview_poses([rig], (1, 30, 90, 20, 60, 75))
+    assert np.abs(poses[90][0] - poses[1][0]).max() > 1e-3, "the preview did not move the rig"
+    _bake_and_compare([rig], poses, 90)

@@ -5,7 +5,7 @@
   sensor, ``route``/``route_build``), ``model`` (a spider's settings, parts and state, and its start
   placement), ``leg_table`` (per-leg numbers of the spiders stepped together);
 - separation and steering: ``steering`` (behaviours, the point mass), ``behaviour`` (pause and twitch),
-  ``path_follow`` (progress along a route);
+  ``path_follow`` (progress along a route), ``direct`` (a path and waypoints built into one course);
 - bodies: ``body`` (travel on the surface-following ``walker``, sensing), ``orientation`` (the body frame);
 - legs: ``gait`` (timing and the neighbour rule), ``stepping`` (footholds, swing arcs, reflexes);
 - leg IK: ``leg_ik`` (the batch, feet kept outside, knees out of edges) on ``ik`` (the solver) and
