@@ -454,3 +454,36 @@ def test_the_preview_walks_the_path_and_the_waypoints_as_the_bake_does(addon):
     poses = _preview_poses([rig], (1, 30, 90, 20, 60, 75))
     assert np.abs(poses[90][0] - poses[1][0]).max() > 1e-3, "the preview did not move the rig"
     _bake_and_compare([rig], poses, 90)
+
+
+def test_curves_are_read_as_blender_draws_them(addon):
+    """Bezier, NURBS and poly splines in world space; a cyclic spline closed; several splines in order; a
+    bevelled curve (drawn as a tube) read from its splines along the same line."""
+    import importlib
+
+    scene_io = importlib.import_module(f"{addon}.arachnid_addon.blender.scene_io")
+    bpy.ops.curve.primitive_bezier_circle_add(radius=0.5, location=(1.0, 2.0, 0.1))
+    circle = bpy.context.active_object
+    chains, cyclic = scene_io.curve_chains(circle, SPAN)
+    ring = np.array(chains[0])
+    assert cyclic == (True,) and len(chains) == 1 and len(ring) >= 16
+    np.testing.assert_allclose(np.linalg.norm(ring[:, :2] - (1.0, 2.0), axis=1), 0.5, atol=0.01)
+    np.testing.assert_allclose(ring[:, 2], 0.1, atol=1e-6)
+    circle.data.bevel_depth = 0.02  # now a tube: its wire is gone, the splines are read instead
+    tube, closed = scene_io.curve_chains(circle, SPAN)
+    tube = np.array(tube[0])
+    assert closed == (True,) and len(tube) >= len(ring)
+    np.testing.assert_allclose(np.linalg.norm(tube[:, :2] - (1.0, 2.0), axis=1), 0.5, atol=0.01)
+    bpy.ops.curve.primitive_nurbs_path_add(location=(0.0, 0.0, 0.0))
+    nurbs = bpy.context.active_object
+    (line,), (open_,) = scene_io.curve_chains(nurbs, SPAN)
+    line = np.array(line)
+    assert not open_ and line[0, 0] < line[-1, 0], "a NURBS path runs from its first point to its last"
+    two = _poly_curve("Two", [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0)])
+    extra = two.data.splines.new("POLY")
+    extra.points.add(2)
+    for point, co in zip(extra.points, [(2.0, 0.0, 0.0), (2.0, 1.0, 0.0), (3.0, 1.0, 0.0)], strict=True):
+        point.co = (*co, 1.0)
+    chains, cyclic = scene_io.curve_chains(two, SPAN)
+    assert [len(c) for c in chains] == [2, 3] and cyclic == (False, False)
+    np.testing.assert_allclose(chains[1][-1], (3.0, 1.0, 0.0), atol=1e-6)
