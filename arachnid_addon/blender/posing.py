@@ -100,6 +100,8 @@ class _PosePlan:
                 mode = bones.rotation_modes[name]
                 self.modes.append((k, mode, _mode_value(mode)))
         slots["rotation_quaternion"], slots["rotation_euler"] = quat, euler
+        self.mode_bones = np.array([k for k, _m, _v in self.modes], dtype=np.int64)
+        self.mode_values = np.array([v for _k, _m, v in self.modes], dtype=np.int32)
         self.arrays = {prop: (np.array([v for v, _f in pairs], dtype=np.int64),
                               np.array([f for _v, f in pairs], dtype=np.int64)) for prop, pairs in slots.items()}
 
@@ -179,9 +181,9 @@ def apply_pose(rig, mapper: PoseMapper | AdoptedPoseMapper, rec: FrameRecord) ->
     if plan.modes:
         modes = np.empty(len(bones), dtype=np.int32)
         bones.foreach_get("rotation_mode", modes)
-        for k, mode, value in plan.modes:
-            if modes[k] != value:
-                bones[k].rotation_mode = mode
+        for i in np.flatnonzero(modes[plan.mode_bones] != plan.mode_values).tolist():
+            k, mode, _value = plan.modes[i]
+            bones[k].rotation_mode = mode
     loc, quats, eulers = mapper.channels(rec)
     flat = {"location": loc, "rotation_quaternion": quats.ravel(), "rotation_euler": eulers.ravel()}
     _write_bulk(rig, {prop: (plan.arrays[prop][1], flat[prop][plan.arrays[prop][0]]) for prop in plan.arrays})

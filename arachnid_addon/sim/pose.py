@@ -106,6 +106,7 @@ class PoseMapper:
         self.rotation = m[:3, :3] / self.scale
         self.translation = m[:3, 3]
         self.coxa_rest = hip_rotation(rest.mounts, rest.rest_angles)  # (L, 3, 3)
+        self._tiled: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def channels(self, rec: FrameRecord) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One frame: root location (3,) in armature space, quaternions (len(bones.quat), 4) and Euler
@@ -127,12 +128,18 @@ class PoseMapper:
             origins = origins + frames[:, :, 2] * self.lift
         locs = (origins - self.translation) @ self.rotation / self.scale
         quats = np.empty((n, len(self.bones.quat), 4))
-        quats[:, 0] = matrix_to_quaternion(np.einsum("ji,fjk->fik", self.rotation, frames))
-        skel = self.skeleton
-        mounts = np.tile(skel.mounts, (n, 1, 1))
-        rest_t = np.tile(np.transpose(self.coxa_rest, (0, 2, 1)), (n, 1, 1))
+        tiled = self._tiled.get(n)
+        if tiled is None:  # the leg mounts and coxa rest frames repeated for n frames (kept: the preview asks 1)
+            if len(self._tiled) > 4:
+                self._tiled.clear()
+            tiled = self._tiled[n] = (np.tile(self.skeleton.mounts, (n, 1, 1)),
+                                      np.tile(np.transpose(self.coxa_rest, (0, 2, 1)), (n, 1, 1)))
+        mounts, rest_t = tiled
         hips = hip_rotation(mounts, angles.reshape(-1, n_joints))
-        quats[:, 1:] = matrix_to_quaternion(rest_t @ hips).reshape(n, n_legs, 4)
+        # The root's and the hips' rotations in one batch (each quaternion depends on its own matrix alone).
+        q = matrix_to_quaternion(np.concatenate([np.einsum("ji,fjk->fik", self.rotation, frames), rest_t @ hips]))
+        quats[:, 0] = q[:n]
+        quats[:, 1:] = q[n:].reshape(n, n_legs, 4)
         eulers = np.zeros((n, len(self.bones.euler), 3))
         # The abdomen bone points backward, so its local X is the body's -X: the sign flips.
         eulers[:, 0, 0] = -pitch

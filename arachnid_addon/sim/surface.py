@@ -24,6 +24,12 @@ def clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else float(x)
 
 
+def _vector(v) -> Vector:
+    """``v`` (3,) as a mathutils Vector; a numpy array goes through a list (several times quicker than
+    numpy's sequence protocol, and the same single-precision values)."""
+    return Vector(v.tolist()) if isinstance(v, np.ndarray) and v.ndim == 1 else Vector(v)
+
+
 def norm3(v) -> float:
     """Length of a 3-vector (numpy's per-call overhead dominates on 3-vectors in the per-frame path)."""
     x, y, z = float(v[0]), float(v[1]), float(v[2])
@@ -135,7 +141,7 @@ class TieBreaker:
         loc = found[0]
         if loc is None:
             return found
-        a, b, c, tol = self._shrunk(found[2])
+        a, b, c, tol = self._inner.get(found[2]) or self._shrunk(found[2])
         if intersect_point_tri(loc, a, b, c) is not None:
             return found  # well inside its triangle: nothing else touches it there
         near = self.bvh.find_nearest_range(point, found[3] + tol)
@@ -152,7 +158,7 @@ class TieBreaker:
         loc = found[0]
         if loc is None:
             return found
-        a, b, c, tol = self._shrunk(found[2])
+        a, b, c, tol = self._inner.get(found[2]) or self._shrunk(found[2])
         if intersect_point_tri(loc, a, b, c) is not None:
             return found
         best = None
@@ -271,14 +277,22 @@ class Surface:
         ``origin`` and ``direction`` may be numpy arrays or mathutils Vectors.
         """
         self.ray_count += 1
-        origin = Vector(origin)
-        return self._hit(self.ties.ray_cast(origin, Vector(direction), distance), origin)
+        origin = _vector(origin)
+        loc, face, index, dist = self.ties.ray_cast(origin, _vector(direction), distance)
+        if loc is None:
+            return None
+        n = self.normals[index]
+        return Hit(np.array(loc), -n if (origin - loc).dot(face) < 0.0 else n, index, dist)
 
     def nearest(self, point, distance: float | None = None) -> Hit | None:
         """Nearest surface point to ``point`` (3,), within ``distance`` metres if given."""
         self.ray_count += 1
-        point = Vector(point)
-        return self._hit(self.ties.find_nearest(point, distance), point)
+        point = _vector(point)
+        loc, face, index, dist = self.ties.find_nearest(point, distance)
+        if loc is None:
+            return None
+        n = self.normals[index]
+        return Hit(np.array(loc), -n if (point - loc).dot(face) < 0.0 else n, index, dist)
 
     def cast(self, origin: Vector, direction: Vector, distance: float) -> Hit | None:
         """:meth:`ray` on mathutils Vectors, for the per-leg hot paths: the Hit's point and normal are
@@ -296,7 +310,7 @@ class Surface:
         under the terrain), and keeps the hit nearest to ``point``; None when both miss. Vectors in, and a
         Hit of Vectors out (see :meth:`cast`).
         """
-        point, up = Vector(point), Vector(up)
+        point, up = _vector(point), _vector(up)
         down = self.cast(point + up * reach, -up, 2.0 * reach)
         if down is not None:
             return down

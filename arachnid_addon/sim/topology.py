@@ -356,6 +356,9 @@ def boundary_edges(tris: np.ndarray) -> np.ndarray:
     if not keep.any():
         return np.zeros((0, 2), dtype=np.int64)
     base = int(hi.max()) + 1
-    keys, counts = np.unique(lo[keep] * base + hi[keep], return_counts=True)  # 1-D keys: fast to sort
-    single = keys[counts == 1]
+    # 1-D keys, sorted stably (a merge of the three nearly sorted runs a mesh's triangles give); the keys
+    # that occur once, in order (as np.unique with counts would give them).
+    keys = np.sort(lo[keep] * base + hi[keep], kind="stable")
+    edge = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1], True])
+    single = keys[edge[:-1][np.diff(edge) == 1]]
     return np.stack([single // base, single % base], axis=1)
