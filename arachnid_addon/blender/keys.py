@@ -170,26 +170,32 @@ def _check_inputs(obj: bpy.types.Object, channels, frames,
     pending = {f'["{name}"]' for name in new_props if name not in obj}
     checked = []
     seen = set()
-    for data_path, index, values in channels:
-        values = np.asarray(values, dtype=np.float64)
-        if values.shape != frames.shape:
-            raise ValueError(f"channel {data_path}[{index}]: values have shape {values.shape}, "
-                             f"frames have shape {frames.shape}")
-        if not np.isfinite(values).all():
-            raise ValueError(f"channel {data_path}[{index}]: values are not all finite")
+    arrays = [np.asarray(values, dtype=np.float64) for _path, _index, values in channels]
+    # Every channel at once when all are well formed (the usual case); else one by one, in order, so the
+    # first bad channel is the one named.
+    whole = all(a.shape == frames.shape for a in arrays) and bool(np.isfinite(np.stack(arrays)).all())
+    lengths: dict[str, int] = {}  # data path -> its length (each path resolved once)
+    for (data_path, index, _values), values in zip(channels, arrays, strict=True):
+        if not whole:
+            if values.shape != frames.shape:
+                raise ValueError(f"channel {data_path}[{index}]: values have shape {values.shape}, "
+                                 f"frames have shape {frames.shape}")
+            if not np.isfinite(values).all():
+                raise ValueError(f"channel {data_path}[{index}]: values are not all finite")
         if (data_path, index) in seen:
             raise ValueError(f"channel {data_path}[{index}] is given twice")
         seen.add((data_path, index))
-        if data_path in pending:
+        length = lengths.get(data_path)
+        if length is None and data_path in pending:
             length = 1
-        else:
+        elif length is None:
             try:
                 target = obj.path_resolve(data_path)
             except ValueError:
                 raise ValueError(f"'{obj.name}' has no property at data path {data_path!r}") from None
             if isinstance(target, str):
                 raise ValueError(f"'{obj.name}': the property at {data_path!r} is text and cannot be keyed")
-            length = len(target) if hasattr(target, "__len__") else 1
+            length = lengths[data_path] = len(target) if hasattr(target, "__len__") else 1
         if not 0 <= index < length:
             raise ValueError(f"channel {data_path}[{index}]: index out of range (length {length})")
         checked.append((data_path, int(index), values))
@@ -237,26 +243,30 @@ def _new_fcurve_factory(action: bpy.types.Action, obj: bpy.types.Object):
     return new, slot
 
 
-def _fill_fcurve(fcurve: bpy.types.FCurve, frames: np.ndarray, values: np.ndarray, linear) -> None:
-    """Write all keys of one fcurve in bulk, with linear interpolation.
+def _key_arrays(frames: np.ndarray, checked) -> tuple[np.ndarray, np.ndarray]:
+    """Every channel's keys as :func:`_fill_fcurve` writes them: (C, 2F) float32 rows ``frame, value, ...``
+    and the number of keys of each (C,), from all channels at once.
 
     A channel that holds one value throughout (as stored: float32) gets a single key at the first frame:
     it evaluates the same on every frame (an fcurve extrapolates its end keys flat), and about 40 % of a
     spider's channels are such (hinge axes, the chelicerae, the palps outside pauses).
     """
-    stored = values.astype(np.float32)
-    if (stored == stored[0]).all():
-        frames, stored = frames[:1], stored[:1]
-    count = frames.size
+    stored = np.stack([values for _path, _index, values in checked]).astype(np.float32)
+    co = np.empty((len(stored), 2 * frames.size), dtype=np.float32)
+    co[:, 0::2] = frames
+    co[:, 1::2] = stored
+    counts = np.where((stored == stored[:, :1]).all(axis=1), 1, frames.size)
+    return co, counts
+
+
+def _fill_fcurve(fcurve: bpy.types.FCurve, co: np.ndarray, count: int, linear: np.ndarray) -> None:
+    """Write the first ``count`` keys of ``co`` (a row of :func:`_key_arrays`) into a new fcurve in bulk,
+    with linear interpolation (``linear``: LINEAR's enum value, at least ``count`` of them)."""
     points = fcurve.keyframe_points
     points.add(count)
-    co = np.empty(2 * count, dtype=np.float32)
-    co[0::2] = frames
-    co[1::2] = stored
-    points.foreach_set("co", co)
+    points.foreach_set("co", co[:2 * count])
     try:
-        points.foreach_set("interpolation", linear[:count] if isinstance(linear, np.ndarray) else
-                           np.full(count, linear, dtype=np.int32))
+        points.foreach_set("interpolation", linear[:count])
     except (TypeError, RuntimeError):  # enum bulk access unsupported: fall back to one key at a time
         for point in points:
             point.interpolation = 'LINEAR'
@@ -355,8 +365,9 @@ def write_bake(obj: bpy.types.Object, channels, frames, action_name: str | None 
             if fcurves is not None:
                 _remove_channels(fcurves, _written(action) + [(path, index) for path, index, _v in checked])
         new_fcurve, slot = _new_fcurve_factory(action, obj)
-        for data_path, index, values in checked:
-            _fill_fcurve(new_fcurve(data_path, index, _group_for(data_path)), frames, values, linear)
+        co, counts = _key_arrays(frames, checked)
+        for (data_path, index, _values), row, count in zip(checked, co, counts.tolist(), strict=True):
+            _fill_fcurve(new_fcurve(data_path, index, _group_for(data_path)), row, count, linear)
         action[CHANNELS_KEY] = "\n".join(f"{path}\t{index}" for path, index, _v in checked)
     except Exception:
         if created:
