@@ -7,8 +7,6 @@ Reads only.
 
 from __future__ import annotations
 
-import numpy as np
-
 from . import keys
 
 KEYABLE = ("speed", "wander_bias")
@@ -26,14 +24,6 @@ def setting_fcurve(rig, name: str):
     return next((fc for fc in fcurves or () if fc.data_path == path and not fc.mute), None)
 
 
-def _signature(fc) -> tuple:
-    points = fc.keyframe_points
-    data = np.empty((3, 2 * len(points)), dtype=np.float32)
-    for row, attr in zip(data, ("co", "handle_left", "handle_right"), strict=True):
-        points.foreach_get(attr, row)
-    return (fc.data_path, fc.extrapolation, data.tobytes(), tuple(p.interpolation for p in points))
-
-
 def sampled(rig, name: str, first: int, last: int) -> tuple[float, ...] | None:
     """``rig.arachnid.<name>`` on each frame ``first``..``last`` as its keys give it, or None when it is not
     keyed (the walk then uses the setting's value)."""
@@ -42,7 +32,7 @@ def sampled(rig, name: str, first: int, last: int) -> tuple[float, ...] | None:
         return None
     if len(fc.modifiers):  # a Noise or a Cycles modifier: its settings are not in the signature
         return tuple(float(fc.evaluate(f)) for f in range(first, last + 1))
-    key = (rig.session_uid, first, last, _signature(fc))
+    key = (rig.session_uid, first, last, keys.fcurve_signature(fc))
     found = _cache.get(key)
     if found is None:
         if len(_cache) > 64:  # the preview asks every frame: keep a few, sample again only after an edit

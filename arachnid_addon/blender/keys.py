@@ -216,6 +216,17 @@ def fcurves_of(obj: bpy.types.Object, action: bpy.types.Action):
     return bag.fcurves if bag is not None else None
 
 
+def fcurve_signature(fc: bpy.types.FCurve) -> tuple:
+    """Everything that decides an fcurve's values (its path, keys, handles, interpolation, extrapolation and
+    how many modifiers it has), as a hashable value: caches of sampled curves key on it."""
+    points = fc.keyframe_points
+    data = np.empty((3, 2 * len(points)), dtype=np.float32)
+    for row, attr in zip(data, ("co", "handle_left", "handle_right"), strict=True):
+        points.foreach_get(attr, row)
+    return (fc.data_path, fc.array_index, fc.extrapolation, len(fc.modifiers), data.tobytes(),
+            tuple(p.interpolation for p in points))
+
+
 def _new_fcurve_factory(action: bpy.types.Action, obj: bpy.types.Object):
     """A function ``(data_path, index, group) -> FCurve`` creating fcurves where this Blender keeps them,
     in a new action (with a slot for ``obj`` on 4.4+), or in ``obj``'s assigned ``action``.

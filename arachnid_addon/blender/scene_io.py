@@ -196,23 +196,11 @@ def spider_params(rig, scene, frames: tuple[int, int] | None = None) -> SpiderPa
     if problem:
         raise InputError(problem)
     _near_origin(rig.name, rig.matrix_world.translation, span)
-    target = path = None
-    goal = live_target(rig, scene)
-    if goal is not None:
-        if goal == rig or spider_of(goal) == rig:
-            raise InputError(f"{rig.name}'s target is the spider itself; pick another object")
-        first, last = frames if frames is not None else (scene.frame_start, scene.frame_end)
-        path = target_path(goal, first, last)
-        target = path[0] if path is not None else tuple(float(c) for c in goal.matrix_world.translation)
-        points = np.asarray(path if path is not None else [target], dtype=np.float64)
-        if not np.isfinite(points).all():
-            raise InputError(f"{rig.name}'s target {goal.name} has an infinite or undefined location; "
-                             "fix its transform (or its keys)")
-        _near_origin(goal.name, points[np.abs(points).max(axis=1).argmax()], span)
+    target, path = _followed(rig, live_target(rig, scene), "target", scene, frames, span)
     if s.pause_max < s.pause_min:
         raise InputError(f"{rig.name}: Pause Max ({s.pause_max:.2f} s) is shorter than Pause Min")
     speed, speed_keys, bias_keys = _keyed_settings(rig, scene, frames)
-    look_at, look_at_path = _look_at(rig, scene, frames, span)
+    look_at, look_at_path = _followed(rig, in_scene(s.look_at, scene), "Look At", scene, frames, span)
     return SpiderParams(
         span=span, species=s.species, speed=speed, seed=s.seed, target=target, target_path=path,
         speed_keys=speed_keys, bias_keys=bias_keys, look_at=look_at, look_at_path=look_at_path,
@@ -224,20 +212,21 @@ def spider_params(rig, scene, frames: tuple[int, int] | None = None) -> SpiderPa
     )
 
 
-def _look_at(rig, scene, frames, span: float) -> tuple[tuple | None, tuple | None]:
-    """Where ``rig``'s Look At object is: its world position, and (keyframed) its positions frame by frame
-    over ``frames``; (None, None) without one (or one not in the scene)."""
-    obj = rig.arachnid.look_at
-    if obj is None or scene.objects.get(obj.name) != obj:
+def _followed(rig, obj, what: str, scene, frames, span: float) -> tuple[tuple | None, tuple | None]:
+    """Where ``obj`` (``rig``'s target or Look At object, named ``what``; None for none) is: its world position
+    at the start, and (keyframed) its positions frame by frame over ``frames``, else None. Raises InputError
+    for the spider itself or a non-finite or far-away position."""
+    if obj is None:
         return None, None
     if obj == rig or spider_of(obj) == rig:
-        raise InputError(f"{rig.name}'s Look At is the spider itself; pick another object")
+        raise InputError(f"{rig.name}'s {what} is the spider itself; pick another object")
     first, last = frames if frames is not None else (scene.frame_start, scene.frame_end)
     path = target_path(obj, first, last)
     here = path[0] if path is not None else tuple(float(c) for c in obj.matrix_world.translation)
     points = np.asarray(path if path is not None else [here], dtype=np.float64)
     if not np.isfinite(points).all():
-        raise InputError(f"{rig.name}'s Look At {obj.name} has an infinite or undefined location; fix it")
+        raise InputError(f"{rig.name}'s {what} {obj.name} has an infinite or undefined location; "
+                         "fix its transform (or its keys)")
     _near_origin(obj.name, points[np.abs(points).max(axis=1).argmax()], span)
     return here, path
 
@@ -262,13 +251,15 @@ def _keyed_settings(rig, scene, frames) -> tuple[float, tuple | None, tuple | No
     return speed, speed_keys, bias_keys
 
 
+def in_scene(obj, scene):
+    """``obj``, or None when it is None or not in ``scene`` (deleted, or unlinked from every collection of the
+    scene, still set in a field): such an object counts as none."""
+    return obj if obj is not None and scene.objects.get(obj.name) == obj else None
+
+
 def live_target(rig, scene):
-    """``rig``'s target object, or None when it has none or the target is not in ``scene`` (deleted, or
-    unlinked from every collection of the scene): such a target counts as no target."""
-    goal = rig.arachnid.target
-    if goal is None or scene.objects.get(goal.name) != goal:
-        return None
-    return goal
+    """``rig``'s target object, or None when it has none or it is not in ``scene`` (see :func:`in_scene`)."""
+    return in_scene(rig.arachnid.target, scene)
 
 
 def speed_limit(rig) -> tuple[float, float, bool]:
@@ -378,22 +369,15 @@ _paths: dict[tuple, tuple] = {}
 
 def _animation_signature(obj, fcurves) -> tuple:
     """Everything that decides where ``obj`` is over time, as a hashable value."""
-    keys = []
-    for fc in fcurves:
-        points = fc.keyframe_points
-        data = np.empty((3, 2 * len(points)), dtype=np.float32)
-        for row, attr in zip(data, ("co", "handle_left", "handle_right"), strict=True):
-            points.foreach_get(attr, row)
-        keys.append((fc.data_path, fc.array_index, fc.extrapolation, len(fc.modifiers), data.tobytes(),
-                     tuple(p.interpolation for p in points)))
+    signatures = [keys.fcurve_signature(fc) for fc in fcurves]
     # The channels no key drives (the keyed ones show the current frame's value: not part of the path).
-    keyed = {(fc.data_path, fc.array_index) for fc in fcurves}
+    driven = {(fc.data_path, fc.array_index) for fc in fcurves}
     static = tuple(round(float(v), 9) for path in _TRANSFORM_PATHS
-                   for i, v in enumerate(getattr(obj, path)) if (path, i) not in keyed)
+                   for i, v in enumerate(getattr(obj, path)) if (path, i) not in driven)
     parent = tuple(round(v, 9) for row in obj.matrix_parent_inverse for v in row)
     held = obj.parent.matrix_world if obj.parent is not None and obj.parent_type != "OBJECT" else ()
     return (obj.name, obj.rotation_mode, static, parent, tuple(round(v, 9) for row in held for v in row),
-            tuple(keys))
+            tuple(signatures))
 
 
 def _sample_path(chain, first: int, last: int) -> tuple:
@@ -432,12 +416,8 @@ def rig_start(rig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------------- directing the walk: path, waypoints
 
 def live_path(rig, scene):
-    """``rig``'s path object, or None when it has none or the path is not in ``scene`` (deleted, or unlinked
-    from every collection of the scene): such a path counts as no path."""
-    obj = rig.arachnid.path
-    if obj is None or scene.objects.get(obj.name) != obj:
-        return None
-    return obj
+    """``rig``'s path object, or None when it has none or it is not in ``scene`` (see :func:`in_scene`)."""
+    return in_scene(rig.arachnid.path, scene)
 
 
 def waypoint_objects(rig) -> list:
