@@ -522,3 +522,55 @@ def test_legs_keep_clear_of_each_other_away_from_sharp_edges(name, species):
         assert fig["neighbour_swing_frames"] == 0, (target, fig["neighbour_swing_frames"])
         assert fig["leg_body_through_share"] <= (0.03 if species == "huntsman" else 0.10), (
             target, fig["leg_body_through_share"], fig["leg_body_min_bone"])
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_feet_step_round_a_convex_edge_instead_of_gathering_on_it(seed):
+    """Issue #12 at sharp convex edges: walking from the top of a cube over two 90-degree edges to its
+    bottom, the front feet step round each edge onto the next face (a foothold probe rolls up to 75 degrees
+    round an edge), so feet do not gather on the edge line under the body, where the legs fold past their
+    reach and lift beside a swinging neighbour. No neighbouring legs swing together, leg tubes touch in at
+    most 3 % of frames. Before (footholds stopped at 50 degrees of roll, on the edge): 7 and 10 neighbour-swing
+    frames, touching in 6 % of frames."""
+    _world, _spider, _records, fig = walk(SCENES["cube_outside"], frames=240, seed=seed)
+    assert not check_issue_targets(fig)
+    assert fig["neighbour_swing_frames"] == 0, fig["neighbour_swing_frames"]
+    assert fig["legs_touching_share"] <= 0.03, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])
+
+
+def test_a_wolf_spider_beside_a_box_keeps_its_planted_feet_still():
+    """Issue #12's slip limit at a box on a floor: the wolf spider's planted feet slide at most 0.02 of the
+    body's travel, walking to a target on top of the box (before feet stepped round its edges: 0.07)."""
+    _world, _spider, _records, fig = walk(SCENES["floor_box"], frames=240, seed=2, species="wolf")
+    assert not check_issue_targets(fig)
+    assert fig["slip_ratio"] <= 0.02, fig["slip_ratio"]
+
+
+def _edge_riding_frames(records, half: float, span: float) -> int:
+    """Frames in which the body of a spider on the outside of a cube of half-side ``half`` (centred on the
+    origin) rides along one of its edges: its ground point within 0.1 S of two faces' planes and its
+    heading within 30 degrees of the edge's direction."""
+    count = 0
+    for r in records:
+        p = np.asarray(r.origin)
+        near = np.abs(np.abs(p) - half) < 0.1 * span  # (3,) near the plane of a face on each axis
+        if near.sum() != 2:
+            continue
+        along = np.zeros(3)
+        along[np.flatnonzero(~near)[0]] = 1.0
+        if abs(float(np.asarray(r.frame)[:, 1] @ along)) > np.cos(np.radians(30.0)):
+            count += 1
+    return count
+
+
+def test_a_wandering_spider_does_not_ride_along_a_convex_edge():
+    """A wanderer on a cube crosses its edges but does not walk along them astride, legs wrapped round
+    (side probes find where the surface falls away and it turns from that side, or off the ridge it is
+    astride): at most 1 s of edge riding in 20 s over two seeds (now 13 frames; before: 55 frames, in
+    stretches of 1-2 s with neighbouring legs lifting together)."""
+    riding = 0
+    for seed in (1, 2):
+        _world, _spider, records, fig = walk(SCENES["cube_outside"], frames=240, target=False, seed=seed)
+        assert not check_issue_targets(fig)
+        riding += _edge_riding_frames(records, 1.5, 1.0)
+    assert riding <= 24, riding

@@ -76,8 +76,10 @@ def _move_body(world: World, spider: Spider, state: SpiderState, dt: float, stra
     # The body waits for its legs: when a planted foot is near the end of its reach, slow down and turn less.
     t = spider.tuning
     desired = desired * (1.0 - t.strain_speed * strain)
+    # Turning off a convex edge it rides along is not slowed by strain: riding it strains the legs more.
+    turn_scale = 1.0 if state.leaving_edge else 1.0 - t.strain_turn * strain
     state.velocity = integrate(state.velocity, desired, walker.normal, dt, max(cruise, 0.0), p.steering,
-                               turn_scale=1.0 - t.strain_turn * strain, accel_speed=p.speed)
+                               turn_scale=turn_scale, accel_speed=p.speed)
     speed = state.velocity.length
     old_normal = walker.normal
     if speed > 1e-9:

@@ -240,6 +240,7 @@ class SpiderState:
     crowd_push: Vector = field(default_factory=lambda: Vector((0.0, 0.0, 0.0)))  # separation from others
     stretch: np.ndarray | None = None  # (L,) foot-hip distance / reach (set by start_state)
     yaw_rate: float = 0.0  # rad/s about the body up, signed (counter-clockwise seen from above)
+    leaving_edge: bool = False  # this step the wander turns off a convex edge (the turn is not strain-slowed)
     arrived: bool = False
     follower: object | None = None
     route_found: bool = False

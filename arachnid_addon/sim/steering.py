@@ -37,6 +37,10 @@ class SteeringSettings:
         from the face under it is astride an edge.  edge_cross_cos : heading within this cosine of straight
         across the edge counts as crossing it, not following it.  edge_return_gain : how strongly one
         following an edge steers back onto its face (share of its heading).
+    rim_probe_share : a wandering spider looks this far (S) to each side of its body for a convex drop-off
+        (a rim: the surface tips more than ``rim_drop_cos`` from its up, or is not there within
+        ``rim_depth_share`` S below the ball); walking along one, or astride it, it turns off with
+        ``rim_gain`` (share of its heading), so it does not ride the edge with its legs wrapped round it.
     contain_radius_share : open borders (S) within which a wandering spider turns back.
     contain_inward_cos : headings this far (cosine) toward the inside need no turn.
     contain_ramp_share : the turn reaches full strength over this share of the radius.
@@ -50,6 +54,10 @@ class SteeringSettings:
     edge_lean_sin: float = 0.26
     edge_cross_cos: float = 0.35
     edge_return_gain: float = 0.6
+    rim_probe_share: float = 0.35
+    rim_drop_cos: float = math.cos(math.radians(30.0))
+    rim_depth_share: float = 0.25
+    rim_gain: float = 0.8
     contain_radius_share: float = 1.2
     contain_inward_cos: float = 0.3
     contain_ramp_share: float = 0.8
@@ -138,6 +146,7 @@ _ZERO = Vector((0.0, 0.0, 0.0))
 def desired_velocity(world: World, spider: Spider, state: SpiderState, dt: float, paused: bool) -> Vector:
     p = spider.params
     n = state.walker.normal
+    state.leaving_edge = False
     if state.course is not None:  # a path to follow, waypoints to visit: the course leads, then the target
         return _follow_course(spider, state, dt, paused)
     if p.target_path is not None:
@@ -163,6 +172,7 @@ def desired_velocity(world: World, spider: Spider, state: SpiderState, dt: float
         desired = wander_velocity(Vector(state.frame[:, 1]), n, turn, speed)
     desired = _contain(world, spider, state, desired, n)
     desired = _leave_edge(state, desired, n, p.steering)
+    desired = _shun_rims(world, spider, state, desired, n)
     state.wander_heading = desired / max(desired.length, 1e-12)
     return desired
 
@@ -220,6 +230,49 @@ def _leave_edge(state: SpiderState, desired: Vector, n: Vector, settings: Steeri
     if abs(heading.dot(toward)) > settings.edge_cross_cos:
         return desired  # crossing the edge, not following it
     steered = heading + settings.edge_return_gain * toward
+    state.leaving_edge = True
+    return steered / steered.length * speed
+
+
+def _shun_rims(world: World, spider: Spider, state: SpiderState, desired: Vector, n: Vector) -> Vector:
+    """A wandering spider keeps its body off the convex edges of the surface it walks along: two rays along
+    -``n`` (3,) from ``rim_probe_share`` S to either side of the body's ball find where the surface falls
+    away (a side blocked by a wall is a concave corner, not a drop). With a drop on one side it turns to the
+    other, unless the drop lies ahead too (it is crossing the edge); astride a ridge (both sides fall away:
+    the walker rolling along the edge itself) it turns onto the face nearer the body's plane. Sets
+    ``state.leaving_edge`` when it turns. Returns the new desired velocity (3,), same speed."""
+    settings = spider.params.steering
+    speed = desired.length
+    if speed < 1e-12:
+        return desired
+    heading = desired / speed
+    side = n.cross(heading)  # left of the heading, in the tangent plane
+    reach = settings.rim_probe_share * spider.S
+    depth = state.walker.radius + settings.rim_depth_share * spider.S
+    center, down, surface = state.walker.center, -n, world.surface
+    flat = {}
+    for sign in (1.0, -1.0):
+        hit = surface.cast(center + side * (sign * reach), down, depth)
+        if hit is not None and hit.normal.dot(n) >= settings.rim_drop_cos:
+            flat[sign] = 1.0  # ground there, about as flat as here
+        elif surface.cast(center, side * sign, reach) is not None:
+            flat[sign] = 1.0  # a wall on that side (a concave corner): the surface rises, it does not fall away
+        else:
+            flat[sign] = -1.0 if hit is None else hit.normal.dot(n)
+    if flat[1.0] == flat[-1.0]:
+        return desired  # flat on both sides (or falling away alike): nothing to turn from
+    if min(flat.values()) >= settings.rim_drop_cos:
+        return desired
+    # Turn to the flatter side: off a rim beside the body, or, astride a ridge (both sides falling away),
+    # onto the face that lies nearer the body's plane.
+    away = 1.0 if flat[1.0] > flat[-1.0] else -1.0
+    if max(flat.values()) >= settings.rim_drop_cos:
+        # A rim on one side: whether it also lies ahead decides crossing it or following it.
+        ahead = surface.cast(center + heading * reach, down, depth)
+        if ahead is None or ahead.normal.dot(n) < settings.rim_drop_cos:
+            return desired  # the edge is ahead as well: crossing it
+    steered = heading + side * (away * settings.rim_gain)
+    state.leaving_edge = True
     return steered / steered.length * speed
 
 

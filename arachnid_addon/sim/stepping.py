@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from .world import World
 
 
-_MAX_ROLL = math.radians(50.0)  # the foothold probe stops rolling over a convex edge past this
+_MAX_ROLL = math.radians(75.0)  # the foothold probe stops rolling over a convex edge past this
 _FLAT_COS = math.cos(math.radians(5.0))  # ground this flat under a whole stride is crossed in one probe step
 #: Eased parameters of the six arc samples checked for clearance (progress 0, 0.2, ... 1).
 _ARC_EASED = (0.5 - 0.5 * np.cos(np.pi * np.linspace(0.0, 1.0, 6))).tolist()
