@@ -15,7 +15,8 @@ import numpy as np
 class PauseSettings:
     """enabled; rate_hz: pauses per second of walking; min_s / max_s: pause length, seconds;
     twitch_rad: size of a palp twitch, radians; twitch_hz: twitches per second while paused;
-    idle_rate_hz: pauses (bouts of twitching) per second while standing on a keyed stop (Speed 0)."""
+    idle_rate_hz: pauses (bouts of twitching) per second while standing on a keyed stop (Speed 0) or waiting
+    at a waypoint."""
 
     enabled: bool = True
     rate_hz: float = 0.08
@@ -37,18 +38,22 @@ class PauseState:
 
 
 def pause_step(state: PauseState, settings: PauseSettings, rng: np.random.Generator, dt: float,
-               walking: bool, idle: bool = False) -> bool:
+               walking: bool, idle: bool = False, idle_left_s: float = math.inf) -> bool:
     """Advance the behaviour by ``dt`` seconds; returns True while the spider is paused.
 
     A pause starts at random (Poisson, ``rate_hz``) only while walking, or (``idle_rate_hz``) while the
-    spider stands on a keyed stop (``idle``); during it the palps jerk between random poses; after it, they
-    settle back.
+    spider stands on a keyed stop or waits at a waypoint (``idle``); during it the palps jerk between random
+    poses; after it, they settle back. ``idle_left_s``: how long the standing lasts after this step (the wait
+    left at a waypoint; inf on a keyed stop): a bout started while idle ends by then, so it never holds the
+    spider past its wait.
     """
     rate = settings.idle_rate_hz if idle else settings.rate_hz
     if state.remaining_s > 0.0:
         state.remaining_s = max(0.0, state.remaining_s - dt)
     elif settings.enabled and (walking or idle) and rate > 0 and rng.random() < rate * dt:
         state.remaining_s = float(rng.uniform(settings.min_s, max(settings.min_s, settings.max_s)))
+        if idle:
+            state.remaining_s = max(0.0, min(state.remaining_s, idle_left_s))
     paused = state.remaining_s > 0.0
     if not paused:
         if not state.palps.any():
