@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from arachnid_addon.sim import direct
+from arachnid_addon.sim.behaviour import PauseSettings, PauseState, pause_step
 from arachnid_addon.sim.model import Spider, SpiderParams
 from arachnid_addon.sim.path_follow import PathFollower
 from arachnid_addon.sim.simulate import Simulation
@@ -179,6 +180,48 @@ def test_waypoints_are_visited_in_order_standing_at_each_for_its_wait():
             assert stood and abs(max(stood) - wait * FPS) <= WAIT_SLACK_FRAMES, \
                 f"waypoint {k + 1}: stood {stood} frames, the wait is {wait * FPS:.0f}"
     assert first == sorted(first), f"waypoints reached out of order: frames {first}"
+
+
+def test_waiting_at_a_waypoint_the_spider_stands_planted_and_idles_then_sets_off_on_time():
+    """A 4 s wait: the spider stands with every foot planted while its palps twitch now and then (the
+    pause-and-twitch idles, as on a keyed stop), sets off when the wait is over (a bout of twitching that is
+    still going then ends with it: the stand is not longer than the wait) and reaches the next waypoint."""
+    scene = scenes.plane(1.0)
+    stops = ((-1.0, 1.5, 0.0), (1.5, 0.5, 0.0))
+    wait = 4.0
+    # Seed 6: a bout is under way when the wait ends (it would hold the spider 16 frames longer if it ran on).
+    _world, course, records, fig, ground = walk(scene, 288, seed=6, waypoints=stops, waypoint_waits=(wait, 0.0))
+    assert not check_issue_targets(fig), check_issue_targets(fig)
+    centres = np.array([r.body_center for r in records])
+    dist = np.linalg.norm(ground - np.array(stops[0]), axis=1)
+    start, frames = max(((f, n) for f, n in still_runs(centres) if dist[f] <= REACH_S), key=lambda run: run[1])
+    stand = slice(start, start + frames)
+    contact = np.array([r.contact for r in records])[stand]
+    palps = np.abs(np.array([r.palps for r in records])[stand]).max(axis=(1, 2))
+    print(f"waited {frames} frames for a {wait * FPS:.0f}-frame wait; every foot planted in "
+          f"{contact.all(axis=1).mean():.0%} of them; palps twitching in {(palps > 0.05).mean():.0%} (up to "
+          f"{palps.max():.2f} rad), {palps[-1]:.2f} rad on the last; next waypoint reached within "
+          f"{np.linalg.norm(ground - stops[1], axis=1).min():.2f} S")
+    assert contact.all(), "a foot is in the air during the wait"
+    assert palps.max() > 0.05, "no twitch in a 4 s wait"
+    assert palps[-3:].max() > 0.05, "no bout under way at the end of the wait: this walk no longer tests that"
+    assert abs(frames - wait * FPS) <= 1, f"stood {frames} frames for a {wait * FPS:.0f}-frame wait"
+    assert course.done and np.linalg.norm(ground - stops[1], axis=1).min() <= REACH_S, "it did not go on"
+
+
+def test_a_bout_of_idling_never_outlasts_the_standing():
+    """``pause_step`` while idle with ``idle_left_s`` seconds of standing left: a bout that starts then ends
+    by then (many random draws); on a keyed stop (no limit) bouts run their full length."""
+    settings = PauseSettings(idle_rate_hz=20.0)
+    dt = 1.0 / FPS
+    longest = {0.3: 0.0, math.inf: 0.0}
+    for left in longest:
+        for seed in range(200):
+            state, rng = PauseState(), np.random.default_rng(seed)
+            pause_step(state, settings, rng, dt, walking=False, idle=True, idle_left_s=left)
+            longest[left] = max(longest[left], state.remaining_s)
+    assert 0.0 < longest[0.3] <= 0.3
+    assert longest[math.inf] > settings.min_s
 
 
 def test_paths_and_waypoints_that_cannot_be_walked_are_refused():

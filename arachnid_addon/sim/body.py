@@ -4,6 +4,7 @@ few steps, then each body is re-oriented to the surface."""
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -66,9 +67,12 @@ def _move_body(world: World, spider: Spider, state: SpiderState, dt: float, stra
     p = spider.params
     cruise = spider.cruise(state.steps + 1)
     walking = state.velocity.length > spider.tuning.walking_share * cruise
-    # Standing on a keyed stop (Speed 0), the pause-and-twitch idles: bouts of twitching now and then.
-    idle = cruise <= 0.0 and p.speed_keys is not None and not walking
-    paused = pause_step(state.pause, p.pause, state.rng, dt, walking, idle)
+    # Standing on a keyed stop (Speed 0) or waiting at a waypoint, the pause-and-twitch idles: bouts of
+    # twitching now and then; at a waypoint none outlasts the wait (it counts down after this, in steering).
+    wait = state.course.wait_left if state.course is not None else 0.0
+    idle = not walking and (wait > 0.0 or cruise <= 0.0 and p.speed_keys is not None)
+    paused = pause_step(state.pause, p.pause, state.rng, dt, walking, idle,
+                        wait - dt if wait > 0.0 else math.inf)
     desired = desired_velocity(world, spider, state, dt, paused)
     walker = state.walker
     if not (paused or state.arrived or cruise <= 0.0) and state.crowd_push.length_squared > 0.0:
