@@ -499,6 +499,35 @@ def test_the_preview_walks_the_path_and_the_waypoints_as_the_bake_does(addon):
     _bake_and_compare([rig], poses, 90)
 
 
+@pytest.mark.parametrize("moved", ["path", "waypoint", "path_parent"])
+def test_the_preview_reads_a_moving_path_and_waypoints_where_they_are_at_the_start_frame(addon, moved):
+    """A path curve, a waypoint, or the path's parent keyframed to move: the bake reads them where they are at
+    its first frame, and so does the live preview, entered at a late frame and scrubbed back and forth."""
+    from tests.test_preview import _bake_and_compare, _preview_poses
+
+    bpy.ops.mesh.primitive_plane_add(size=3.0)
+    floor = _collection("Floor", bpy.context.active_object)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 60
+    curve = _poly_curve("Trail", [(0.0, 0.0, 0.01), (0.3, 0.15, 0.01), (0.5, 0.0, 0.01)])
+    stop = bpy.data.objects.new("Stop", None)
+    stop.location = (0.2, -0.3, 0.0)
+    scene.collection.objects.link(stop)
+    keyed = {"path": curve, "waypoint": stop, "path_parent": bpy.data.objects.new("Carrier", None)}[moved]
+    if moved == "path_parent":
+        scene.collection.objects.link(keyed)
+        curve.parent = keyed
+    for frame, location in ((1, (0.0, 0.0, 0.0)), (60, (-0.4, 0.6, 0.0))):
+        keyed.location = location if keyed is not stop else (0.2 + location[0], -0.3 + location[1], 0.0)
+        keyed.keyframe_insert("location", frame=frame)
+    rig = _spider((0.0, 0.0, 0.0), 90.0, surface=floor, path=curve, waypoints=_collection("Stops", stop), seed=4)
+    scene.frame_set(60)
+    poses = _preview_poses([rig], (60, 30, 10, 45))
+    assert np.abs(poses[60][0] - poses[10][0]).max() > 1e-3, "the preview did not move the rig"
+    assert scene.frame_current == 45
+    _bake_and_compare([rig], poses, 60)
+
+
 def test_curves_are_read_as_blender_draws_them(addon):
     """Bezier, NURBS and poly splines in world space; a cyclic spline closed; several splines in order; a
     bevelled curve (drawn as a tube) read from its splines along the same line."""

@@ -434,6 +434,13 @@ def waypoint_objects(rig) -> list:
     return sorted(empties, key=lambda o: (o.arachnid.waypoint_order, o.name))
 
 
+def direction_objects(rig, scene) -> list:
+    """The objects ``rig``'s path and waypoints are read from: its path curve (when in ``scene``) and its
+    waypoint empties; raises InputError as :func:`waypoint_objects`."""
+    curve = live_path(rig, scene)
+    return ([] if curve is None else [curve]) + waypoint_objects(rig)
+
+
 def direction_params(rig, scene, span: float) -> dict:
     """The SpiderParams fields of ``rig``'s path and waypoints (``path``, ``path_cyclic``, ``waypoints``,
     ``waypoint_waits``), in world space as they are now; raises InputError for a path that is not a curve or
