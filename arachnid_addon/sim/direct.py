@@ -85,16 +85,18 @@ class Course:
         """(K, 3) the course polyline."""
         return self.follower.points
 
-    def steer(self, here: np.ndarray, dt: float, tolerance: float, lookahead: float
+    def steer(self, here: np.ndarray, dt: float, tolerance: float, lookahead: float, planted: bool = True
               ) -> tuple[np.ndarray | None, float]:
         """One step along the course from ``here`` (3,), the body's surface point: the point to steer toward
         and the arclength left to the next stop or the end (for arrive steering); (None, 0) while standing
         at a stop or on reaching the end (then ``done``).
 
-        Within ``tolerance`` metres of a stop the wait there begins; the wait counts down ``dt`` a step.
+        Within ``tolerance`` metres of a stop the wait there begins; the wait counts down ``dt`` a step while
+        every foot is ``planted`` (a foot still finishing its step on arrival: the wait starts once it is down).
         """
         if self.wait_left > 0.0:
-            self.wait_left = max(0.0, self.wait_left - dt)
+            if planted:
+                self.wait_left = max(0.0, self.wait_left - dt)
             if self.wait_left > 0.0:
                 return None, 0.0
         f = self.follower
