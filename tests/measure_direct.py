@@ -3,7 +3,8 @@ script, prints JSON after RESULT).
 
 Usage: python tests/measure_direct.py FILE.blend RIG FRAME_START FRAME_END SURFACE_COLLECTION
 Prints {"figures": ..., "failures": [...], "addon_loaded": bool, "ground": [[x, y, z], ...] (the body
-centre's nearest surface point on each frame), "centres": [...] (the body centre), "span": S}.
+centre's nearest surface point on each frame), "centres": [...] (the body centre), "contact": [[bool per leg],
+...] (feet planted), "span": S}.
 """
 
 import json
@@ -38,6 +39,7 @@ def main() -> int:
                                  "addon_loaded": bool(state["addons"] or state["settings_registered"]
                                                       or state["handlers"]),
                                  "ground": ground.tolist(), "centres": rec.body_center.tolist(),
+                                 "contact": rec.contact.tolist(),
                                  "span": rec.span}, default=float))
     return 0
 

@@ -28,7 +28,8 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 FPS = 24.0
 NEAR_PATH_S = 0.25  # the body's surface point stays this close to the projected path
 REACH_S = 0.5  # each waypoint is reached this close
-WAIT_SLACK_FRAMES = 2  # a wait is stood within this many frames
+WAIT_SLACK_FRAMES = 2  # a wait is stood (every foot planted) within this many frames
+SETTLE_FRAMES = 6  # on arrival, a foot still finishing its step is down within this many frames (0.25 s)
 STILL_S = 0.002  # the body moves less than this (S) in a frame: standing
 
 
@@ -71,6 +72,28 @@ def still_runs(centres, span=1.0):
             runs.append((start, f - start))
             start = None
     return runs
+
+
+def stand_at(point, ground, centres, contact, span=1.0):
+    """The longest stand (body still, see :func:`still_runs`) with the body's surface point within REACH_S of
+    ``point`` (3,): (first frame, frames, frames of it with every foot planted); (None, 0, 0) for none.
+    ``ground``, ``centres`` (F, 3) metres; ``contact`` (F, legs) bool."""
+    dist = np.linalg.norm(np.asarray(ground) - np.asarray(point, float), axis=1) / span
+    runs = [(f, n) for f, n in still_runs(centres, span) if dist[f] <= REACH_S]
+    if not runs:
+        return None, 0, 0
+    start, frames = max(runs, key=lambda run: run[1])
+    return start, frames, int(np.asarray(contact)[start:start + frames].all(axis=1).sum())
+
+
+def _check_wait(name, stand, wait):
+    """A stand (:func:`stand_at`) lasts the wait with every foot planted, after at most SETTLE_FRAMES of a foot
+    finishing its step."""
+    _start, frames, planted = stand
+    assert frames, f"{name}: never stood there"
+    assert abs(planted - wait * FPS) <= WAIT_SLACK_FRAMES, \
+        f"{name}: stood {planted} frames with every foot planted, the wait is {wait * FPS:.0f}"
+    assert frames - planted <= SETTLE_FRAMES, f"{name}: a foot was in the air in {frames - planted} frames of the stand"
 
 
 def chain(points):
@@ -162,11 +185,11 @@ def test_waypoints_are_visited_in_order_standing_at_each_for_its_wait():
     """Three waypoints, waits 1 s, 0.5 s and none: each reached within 0.5 S in order, the body standing
     still at the first two for their waits (within two frames), every walk figure met."""
     scene = scenes.plane(1.0)
-    _world, course, records, fig, ground = walk(scene, 300, waypoints=WAYPOINTS, waypoint_waits=WAITS)
+    _world, course, records, fig, ground = walk(scene, 312, waypoints=WAYPOINTS, waypoint_waits=WAITS)
     assert not check_issue_targets(fig), check_issue_targets(fig)
     assert course.done
     centres = np.array([r.body_center for r in records])
-    runs = still_runs(centres)
+    contact = np.array([r.contact for r in records])
     first = []
     for k, (point, wait) in enumerate(zip(WAYPOINTS, WAITS, strict=True)):
         dist = np.linalg.norm(ground - np.array(point), axis=1)
@@ -174,11 +197,10 @@ def test_waypoints_are_visited_in_order_standing_at_each_for_its_wait():
         assert reached.size, f"waypoint {k + 1} never reached (closest {dist.min():.2f} S)"
         first.append(reached[0])
         if wait > 0.0:
-            stood = [n for f, n in runs if dist[f] <= REACH_S]
-            print(f"waypoint {k + 1}: reached at frame {reached[0]}, closest {dist.min():.3f} S, stood {stood} "
-                  f"frames for a {wait} s wait")
-            assert stood and abs(max(stood) - wait * FPS) <= WAIT_SLACK_FRAMES, \
-                f"waypoint {k + 1}: stood {stood} frames, the wait is {wait * FPS:.0f}"
+            stand = stand_at(point, ground, centres, contact)
+            print(f"waypoint {k + 1}: reached at frame {reached[0]}, closest {dist.min():.3f} S, stood {stand[1]} "
+                  f"frames ({stand[2]} with every foot planted) for a {wait} s wait")
+            _check_wait(f"waypoint {k + 1}", stand, wait)
     assert first == sorted(first), f"waypoints reached out of order: frames {first}"
 
 
@@ -193,19 +215,16 @@ def test_waiting_at_a_waypoint_the_spider_stands_planted_and_idles_then_sets_off
     _world, course, records, fig, ground = walk(scene, 288, seed=6, waypoints=stops, waypoint_waits=(wait, 0.0))
     assert not check_issue_targets(fig), check_issue_targets(fig)
     centres = np.array([r.body_center for r in records])
-    dist = np.linalg.norm(ground - np.array(stops[0]), axis=1)
-    start, frames = max(((f, n) for f, n in still_runs(centres) if dist[f] <= REACH_S), key=lambda run: run[1])
-    stand = slice(start, start + frames)
-    contact = np.array([r.contact for r in records])[stand]
-    palps = np.abs(np.array([r.palps for r in records])[stand]).max(axis=(1, 2))
-    print(f"waited {frames} frames for a {wait * FPS:.0f}-frame wait; every foot planted in "
-          f"{contact.all(axis=1).mean():.0%} of them; palps twitching in {(palps > 0.05).mean():.0%} (up to "
-          f"{palps.max():.2f} rad), {palps[-1]:.2f} rad on the last; next waypoint reached within "
-          f"{np.linalg.norm(ground - stops[1], axis=1).min():.2f} S")
-    assert contact.all(), "a foot is in the air during the wait"
+    contact = np.array([r.contact for r in records])
+    start, frames, planted = stand_at(stops[0], ground, centres, contact)
+    palps = np.abs(np.array([r.palps for r in records])[start:start + frames]).max(axis=(1, 2))
+    print(f"waited {frames} frames ({planted} with every foot planted) for a {wait * FPS:.0f}-frame wait; palps "
+          f"twitching in {(palps > 0.05).mean():.0%} of them (up to {palps.max():.2f} rad), {palps[-1]:.2f} rad on "
+          f"the last; next waypoint reached within {np.linalg.norm(ground - stops[1], axis=1).min():.2f} S")
     assert palps.max() > 0.05, "no twitch in a 4 s wait"
     assert palps[-3:].max() > 0.05, "no bout under way at the end of the wait: this walk no longer tests that"
-    assert abs(frames - wait * FPS) <= 1, f"stood {frames} frames for a {wait * FPS:.0f}-frame wait"
+    _check_wait("the 4 s wait", (start, frames, planted), wait)
+    assert contact[start + frames - planted:start + frames].all(), "a foot lifted during the wait"
     assert course.done and np.linalg.norm(ground - stops[1], axis=1).min() <= REACH_S, "it did not go on"
 
 
@@ -376,7 +395,7 @@ def test_baked_waypoints_in_a_custom_order_with_waits_play_without_the_addon(add
     rig = _spider((0.0, 0.0, 0.0), surface=floor, waypoints=waypoints, seed=2)
     result = _bake_and_measure(rig, floor, 276, tmp_path)
     ground = np.array(result["ground"])
-    runs = still_runs(np.array(result["centres"]), SPAN)
+    centres, contact = np.array(result["centres"]), np.array(result["contact"], bool)
     first = []
     for name in "BAC":
         point, wait = stops[name]
@@ -384,11 +403,11 @@ def test_baked_waypoints_in_a_custom_order_with_waits_play_without_the_addon(add
         reached = np.flatnonzero(dist <= REACH_S)
         assert reached.size, f"waypoint {name} never reached (closest {dist.min():.2f} S)"
         first.append(int(reached[0]))
-        stood = [n for f, n in runs if dist[f] <= REACH_S]
-        print(f"baked waypoint {name}: reached at frame {reached[0] + 1}, closest {dist.min():.3f} S, stood {stood} "
-              f"frames (wait {wait * FPS:.0f})")
+        stand = stand_at(point, ground, centres, contact, SPAN)
+        print(f"baked waypoint {name}: reached at frame {reached[0] + 1}, closest {dist.min():.3f} S, stood "
+              f"{stand[1]} frames ({stand[2]} with every foot planted; wait {wait * FPS:.0f})")
         if wait > 0.0:
-            assert stood and abs(max(stood) - wait * FPS) <= WAIT_SLACK_FRAMES
+            _check_wait(f"baked waypoint {name}", stand, wait)
     assert first == sorted(first), f"reached out of order (B, A, C): frames {first}"
 
 

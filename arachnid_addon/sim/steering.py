@@ -188,7 +188,7 @@ def _follow_course(spider: Spider, state: SpiderState, dt: float, paused: bool) 
     speed = spider.cruise(state.steps + 1)
     course = state.course
     aim, remaining = course.steer(np.array(ground), dt, p.steering.arrive_tolerance_share * spider.S,
-                                  p.steering.lookahead_share * spider.S)
+                                  p.steering.lookahead_share * spider.S, planted=not state.gait.swinging.any())
     if course.done:
         state.course = None
         if p.target_path is not None:
