@@ -446,6 +446,11 @@ def targets_table(results: dict) -> list[str]:
         ok12 = [n for n in walks if not _clearance_failures(scenes[n])]
         rows.append(["#12 targets: legs apart (`check_clearance_targets`, not in the walk figures' result)",
                      "every scene", f"{len(ok12)} of {len(walks)} scenes", _pass(len(ok12) == len(walks))])
+    directed = results.get("direct") or {}
+    if directed:
+        ok = [n for n, r in directed.items() if not r["failures"]]
+        rows.append(["directed walks (#14): walk figures, body within 0.25 S of the path, waypoints in order",
+                     "every walk", f"{len(ok)} of {len(directed)} walks", _pass(len(ok) == len(directed))])
     creatures = {n: r for n, r in results.get("creatures", {}).items()}
     if creatures:
         walks = [w for r in creatures.values() for w in r["walks"].values() if "figures" in w]
@@ -499,6 +504,10 @@ def markdown(results: dict) -> str:
         lines += ["## Gait realism", ""] + gait_table(scenes) + [""]
         lines += ["### Leg phases", ""] + phase_table(scenes) + [""]
         lines += ["## Bake survives without the add-on", ""] + consistency_table(scenes) + [""]
+    if results.get("direct"):
+        from . import direct
+
+        lines += ["## Directed walks: paths and waypoints (issue #14)", ""] + direct.markdown(results["direct"]) + [""]
     creatures = results.get("creatures")
     if creatures:
         lines += ["## Creatures: every species and adopted rig", ""]

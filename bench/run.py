@@ -1,6 +1,7 @@
 """Arachnid's benchmark: bake spiders through the installed extension on every test scene, measure the baked
 animation in a Blender without the add-on, and time the bake, the live preview and the simulation core; then
-every generated species and adopted user rig on four scenes (``bench/creatures.py``, ``--no-creatures`` skips it).
+every generated species and adopted user rig on four scenes (``bench/creatures.py``, ``--no-creatures`` skips it),
+and the directed walks of issue #14 (paths and waypoints, ``bench/direct.py``, ``--no-direct`` skips them).
 
 Usage: ``python bench/run.py --out out/bench`` (after ``tools/build_zip.py``; ``make bench`` does both).
 ``--quick`` is a short development run. Writes ``results.md``, ``results.json``, plots and one Cycles still
@@ -66,6 +67,8 @@ def parse_args() -> argparse.Namespace:
                         help="skip the creatures section (every species and adopted rig on four scenes)")
     parser.add_argument("--creatures", default="", help="comma-separated creatures to run (default: all: "
                         "huntsman, wolf, harvestman, ant, spider8, insect6, spider8_fbx, crab10)")
+    parser.add_argument("--no-direct", action="store_true",
+                        help="skip the directed walks of issue #14 (paths and waypoints; bench/direct.py)")
     parser.add_argument("--no-render", action="store_true", help="skip the Cycles stills")
     parser.add_argument("--no-speed", action="store_true", help="skip preview, profile and scaling runs")
     parser.add_argument("--no-issue13", action="store_true",
@@ -114,7 +117,8 @@ def main() -> int:
     meta = {"quick": args.quick, "blender": bpy.app.version_string, "python": platform.python_version(),
             "machine": platform.machine(), "cpus": os.cpu_count(), "zip": str(zip_path), "commit": _git_commit(),
             "date": time.strftime("%Y-%m-%d %H:%M:%S"), "warnings": [warning] if warning else []}
-    results: dict = {"meta": meta, "scenes": {}, "creatures": {}, "speed": {}, "issue13": None, "errors": {}}
+    results: dict = {"meta": meta, "scenes": {}, "creatures": {}, "direct": {}, "speed": {}, "issue13": None,
+                     "errors": {}}
     for case in cases.bench_cases(cfg, SPAN):
         if wanted and case.name not in wanted:
             continue
@@ -128,6 +132,18 @@ def main() -> int:
             results["errors"][case.name] = traceback.format_exc()
             print(results["errors"][case.name], file=sys.stderr)
         print(f"           done in {time.perf_counter() - t0:.1f} s", flush=True)
+    if not args.no_direct:
+        from bench import direct
+
+        print(f"[{time.perf_counter() - t_start:6.1f} s] directed walks (issue #14)", flush=True)
+        t0 = time.perf_counter()
+        try:
+            results["direct"], errors = direct.run_all(out, SPAN, FPS, log=lambda text: print(text, flush=True))
+            results["errors"].update(errors)
+        except Exception:
+            results["errors"]["direct"] = traceback.format_exc()
+            print(results["errors"]["direct"], file=sys.stderr)
+        results["meta"]["direct_s"] = time.perf_counter() - t0
     if not args.no_creatures:
         from bench import creatures
 
