@@ -20,6 +20,7 @@ from arachnid_addon.sim.behaviour import PauseSettings, PauseState, pause_step
 from arachnid_addon.sim.model import Spider, SpiderParams
 from arachnid_addon.sim.path_follow import PathFollower
 from arachnid_addon.sim.simulate import Simulation
+from arachnid_addon.sim.steering import SteeringSettings
 from arachnid_addon.sim.world import World
 from evaluation.metrics import check_issue_targets, nearest_surface, to_recording, walk_figures
 from tests import scenes
@@ -133,6 +134,28 @@ def test_a_path_zig_zagging_on_the_floor_is_followed_start_to_end():
     # It walked the zig-zag, not straight along it: it passed every corner.
     for corner in np.array(ZIGZAG)[1:-1]:
         assert np.linalg.norm(ground[:, :2] - corner[:2], axis=1).min() < NEAR_PATH_S
+
+
+def test_corners_are_turns_on_the_surface_not_folds_over_its_edges():
+    """The corners that slow the body: the zig-zag's four 90-degree turns (taken at about 1 S/s), while the room
+    path, folding 90 degrees over the floor-wall and wall-ceiling edges, turns only where it turns on the wall
+    and the ceiling (no corner slows it)."""
+    floor = World.build(scenes.plane(1.0).vertices, scenes.plane(1.0).triangles)
+    line = direct.surface_polyline(floor, np.array(ZIGZAG), 1.0)
+    turns = direct.course_turns(floor, line, direct.CORNERS.fold_cos)
+    np.testing.assert_allclose(np.sort(turns)[-3:], np.pi / 2, atol=1e-4)
+    assert np.sort(turns)[-4] < 1e-4
+    at, speeds = direct.corner_limits(line, turns, 1.0, SteeringSettings().turn_rate_rad, direct.CORNERS)
+    assert 0.9 < speeds.min() < 1.1 and at.size
+    room = World.build(scenes.cube_inside(1.0).vertices, scenes.cube_inside(1.0).triangles)
+    line = direct.surface_polyline(room, np.array(WALL), 1.0)
+    turns = direct.course_turns(room, line, direct.CORNERS.fold_cos)
+    seg = np.diff(line, axis=0)
+    seg /= np.linalg.norm(seg, axis=1, keepdims=True)
+    bends = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", seg[:-1], seg[1:]), -1.0, 1.0)))  # in 3D
+    assert bends.max() > 80.0, "the room path does not fold over an edge"
+    assert np.degrees(turns).max() < 50.0, f"a fold counted as a {np.degrees(turns).max():.0f}-degree turn"
+    assert direct.corner_limits(line, turns, 1.0, SteeringSettings().turn_rate_rad, direct.CORNERS)[1].min() > 1.5
 
 
 def test_a_path_from_the_floor_up_a_wall_and_across_the_ceiling_of_a_room():

@@ -46,6 +46,37 @@ WINDOW_SHARE = 1.5
 comes back near itself (a zig-zag, an out-and-back to a waypoint) is never cut short."""
 
 
+@dataclass(frozen=True)
+class CornerSettings:
+    """How the body slows before the sharp corners of a course, so that it turns round them (at its top turn
+    rate, ``SteeringSettings.turn_rate_rad``) without straying from the course.
+
+    window_share : S of arclength either side of a point over which the turns of the course add up into a corner
+        there.
+    cut_share : S by which the body may cut a corner: its turning circle at the corner's speed cuts a corner
+        of turn ``a`` by ``r (1 / cos(a / 2) - 1)``, ``r`` the speed over the turn rate.
+    min_turn_rad : corners turning less than this (radians) never slow the body.
+    min_speed_share : the slowest a corner makes the body, in S per second.
+    look_share : S ahead of the body that corners are looked for.
+    brake_share : the deceleration the limit allows toward a corner, as a share of the steering's
+        (``SteeringSettings.accel_share`` cruising speeds per second).
+    fold_cos : segments whose surface normals differ by more than this (cosine) cross an edge of the surface:
+        the course folds there rather than turns.
+    """
+
+    window_share: float = 0.5
+    cut_share: float = 0.25
+    min_turn_rad: float = math.radians(20.0)
+    min_speed_share: float = 0.2
+    look_share: float = 1.5
+    brake_share: float = 0.5
+    fold_cos: float = math.cos(math.radians(10.0))
+
+
+CORNERS = CornerSettings()
+"""The corner slowing of every course."""
+
+
 class CourseError(ValueError):
     """A path or waypoint that cannot be walked; ``waypoint`` is the index of the waypoint at fault (in
     visiting order), None when the path is."""
@@ -67,6 +98,9 @@ class Course:
     path_span : (start, end) arclengths of the path on the course, or None without a path.
     target_found : a target was routed to from the course's end (a target that does not move is then the
         course's last leg); None without a target.
+    corners : (C,) arclengths (metres) of the course's sharp corners, ascending; corner_speeds : (C,) the
+        fastest (m/s) the body may take each (see :class:`CornerSettings`); brake : the deceleration (m/s^2)
+        allowed toward them; look : how far ahead (metres) they are looked for.
     next_stop : index of the next stop not yet reached.  wait_left : seconds still to stand at the last.
     done : the end of the course was reached (never, round a loop).
     """
@@ -76,6 +110,10 @@ class Course:
     waits: np.ndarray = field(default_factory=lambda: np.zeros(0))
     path_span: tuple[float, float] | None = None
     target_found: bool | None = None
+    corners: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    corner_speeds: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    brake: float = math.inf
+    look: float = 0.0
     next_stop: int = 0
     wait_left: float = 0.0
     done: bool = False
@@ -84,6 +122,25 @@ class Course:
     def points(self) -> np.ndarray:
         """(K, 3) the course polyline."""
         return self.follower.points
+
+    def speed_limit(self) -> float:
+        """The fastest (m/s) the body may go at its progress on the course so that it can still slow to each
+        sharp corner ahead within ``look`` (inf with none)."""
+        if len(self.corners) == 0:
+            return math.inf
+        f = self.follower
+        s = f.wrap(f.progress)
+        ahead = [(s, s + self.look, s)]  # (from, to, where the distance is counted from) in arclength
+        if f.loop_from is not None and s + self.look > f.total:  # past the loop's end: its start again
+            origin = f.loop_from - (f.total - s)
+            ahead.append((f.loop_from, origin + self.look, origin))
+        limit = math.inf
+        for lo, hi, origin in ahead:
+            i, j = np.searchsorted(self.corners, [lo, hi])
+            if j > i:
+                gap = np.maximum(self.corners[i:j] - origin, 0.0)
+                limit = min(limit, float(np.sqrt(self.corner_speeds[i:j] ** 2 + 2.0 * self.brake * gap).min()))
+        return limit
 
     def steer(self, here: np.ndarray, dt: float, tolerance: float, lookahead: float, planted: bool = True
               ) -> tuple[np.ndarray | None, float]:
@@ -139,11 +196,24 @@ def on_surface(world: World, a: np.ndarray, b: np.ndarray, step: float, toleranc
                for p in (a + (b - a) * (np.arange(1, n) / n)[:, None]).tolist())
 
 
+def fold_point(a: np.ndarray, na: np.ndarray, b: np.ndarray, nb: np.ndarray) -> np.ndarray | None:
+    """Where a line over the surface from ``a`` (3,) on a face of unit normal ``na`` (3,) to ``b`` on a face of
+    normal ``nb`` crosses the edge between the two faces: the point of their planes' common line nearest the
+    middle of ``a`` and ``b`` (3,); None for faces (nearly) parallel."""
+    axis = np.cross(na, nb)
+    size2 = float(axis @ axis)
+    if size2 < 1e-6:
+        return None
+    on_both = np.linalg.lstsq(np.stack([na, nb]), np.array([na @ a, nb @ b]), rcond=None)[0]
+    return on_both + axis * (float((0.5 * (a + b) - on_both) @ axis) / size2)
+
+
 def surface_polyline(world: World, points: np.ndarray, span: float, closed: bool = False,
                      reach: float | None = None) -> np.ndarray:
     """A curve's points (K, 3) as they lie over the surface: resampled every ``SAMPLE_STEP_SHARE`` S,
-    projected onto the nearest surface point, consecutive samples not joined on the surface joined by the
-    surface route (``reach``: the widest gap it may jump, metres; default the spider's, 0.3 S).
+    projected onto the nearest surface point, consecutive samples not joined on the surface joined straight
+    over the edge between their faces where that lies on the surface (a fold: a concave or convex edge), else
+    by the surface route (``reach``: the widest gap it may jump, metres; default the spider's, 0.3 S).
 
     Raises CourseError when a sample lies farther than ``PATH_NEAR_SHARE`` S from the surface, or two
     samples are joined by no route.
@@ -153,10 +223,14 @@ def surface_polyline(world: World, points: np.ndarray, span: float, closed: bool
     if len(samples) == 0:
         raise CourseError("the path has no points")
     projected = np.empty_like(samples)
+    normals = np.zeros_like(samples)
     distance = np.empty(len(samples))
     for k, p in enumerate(samples):
         hit = world.surface.nearest(p)
-        projected[k], distance[k] = (p, math.inf) if hit is None else (hit.point, hit.distance)
+        if hit is None:
+            projected[k], distance[k] = p, math.inf
+        else:
+            projected[k], normals[k], distance[k] = hit.point, hit.normal, hit.distance
     limit = PATH_NEAR_SHARE * span
     if distance.max() > limit:
         k = int(np.argmax(distance))
@@ -165,13 +239,18 @@ def surface_polyline(world: World, points: np.ndarray, span: float, closed: bool
                           "of the surface")
     eps = 1e-6 * span
     keep = np.concatenate([[True], np.linalg.norm(np.diff(projected, axis=0), axis=1) > eps])
-    projected = projected[keep]
+    projected, normals = projected[keep], normals[keep]
     if len(projected) == 1:
         return projected
     step, tolerance = 0.25 * SAMPLE_STEP_SHARE * span, ON_SURFACE_SHARE * span
     out = [projected[:1]]
-    for a, b in zip(projected[:-1], projected[1:], strict=True):
+    for a, b, na, nb in zip(projected[:-1], projected[1:], normals[:-1], normals[1:], strict=True):
         if not on_surface(world, a, b, step, tolerance):
+            fold = fold_point(a, na, b, nb)
+            if fold is not None and on_surface(world, a, fold, step, tolerance) \
+                    and on_surface(world, fold, b, step, tolerance):
+                out += [fold[None], b[None]]  # straight over the edge between their two faces
+                continue
             route = world.route(a, b, reach)
             if route is None:
                 raise CourseError(f"no route over the surface joins the path from {_fmt(a)} to {_fmt(b)} "
@@ -197,6 +276,49 @@ def _rotate_loop(loop: np.ndarray, point: np.ndarray) -> np.ndarray:
     k = int(np.argmin(np.linalg.norm(ring - point, axis=1)))
     ring = np.concatenate([ring[k:], ring[:k]])
     return np.concatenate([ring, ring[:1]])
+
+
+def course_turns(world: World, points: np.ndarray, fold_cos: float) -> np.ndarray:
+    """(K,) the turn (radians, unsigned) of the polyline ``points`` (K, 3) at each point, in the surface's tangent
+    plane: the angle between its segments in and out projected onto the plane of the surface under them; none
+    at the ends, nor where the two segments lie on faces that differ by more than ``fold_cos`` (an edge of the
+    surface: the course folds over it)."""
+    turns = np.zeros(len(points))
+    if len(points) < 3:
+        return turns
+    seg = np.diff(points, axis=0)
+    normals = []
+    for mid in (points[:-1] + 0.5 * seg).tolist():
+        hit = world.surface.nearest(np.array(mid))
+        normals.append(np.zeros(3) if hit is None else np.asarray(hit.normal, dtype=np.float64))
+    normals = np.array(normals)
+    n_in, n_out = normals[:-1], normals[1:]
+    same = np.abs(np.einsum("ij,ij->i", n_in, n_out)) >= fold_cos
+    d_in = seg[:-1] - np.einsum("ij,ij->i", seg[:-1], n_out)[:, None] * n_out
+    d_out = seg[1:] - np.einsum("ij,ij->i", seg[1:], n_out)[:, None] * n_out
+    size = np.linalg.norm(d_in, axis=1) * np.linalg.norm(d_out, axis=1)
+    cos = np.einsum("ij,ij->i", d_in, d_out) / np.where(size > 0.0, size, 1.0)
+    turns[1:-1] = np.where(same & (size > 0.0), np.arccos(np.clip(cos, -1.0, 1.0)), 0.0)
+    return turns
+
+
+def corner_limits(points: np.ndarray, turns: np.ndarray, span: float, turn_rate: float,
+                  settings: CornerSettings) -> tuple[np.ndarray, np.ndarray]:
+    """The sharp corners of a course polyline ``points`` (K, 3) with ``turns`` (K,) radians at its points: their
+    arclengths (C,) metres and the fastest (C,) m/s the body may take each, turning at most ``turn_rate``
+    rad/s: the turns within ``window_share`` S of a point (behind and ahead: the body slows before the corner and
+    stays slow until it has turned) add up to its corner, of turn ``a``, taken at
+    ``turn_rate * cut / (1 / cos(a / 2) - 1)`` (``cut``: ``cut_share`` S), at least ``min_speed_share`` S/s."""
+    cumulative = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    turned = np.concatenate([[0.0], np.cumsum(turns)])  # turned[k]: the turns at points before k
+    reach = settings.window_share * span
+    begin = np.searchsorted(cumulative, cumulative - reach, side="left")
+    end = np.searchsorted(cumulative, cumulative + reach, side="right")
+    corner = turned[end] - turned[begin]
+    sharp = np.flatnonzero(corner > settings.min_turn_rad)
+    half = np.minimum(corner[sharp], math.pi * 0.999) / 2.0
+    speed = turn_rate * settings.cut_share * span / (1.0 / np.cos(half) - 1.0)
+    return cumulative[sharp], np.maximum(speed, settings.min_speed_share * span)
 
 
 def build_course(world: World, spider: Spider, start: np.ndarray) -> tuple[Course | None, np.ndarray]:
@@ -269,7 +391,11 @@ def build_course(world: World, spider: Spider, start: np.ndarray) -> tuple[Cours
     if loop_from is not None and (length - loop_from) <= 1e-9 * max(S, 1e-12):
         loop_from = None  # a loop of no length: it ends there
     follower = PathFollower(points, window=WINDOW_SHARE * S, loop_from=loop_from)
-    return Course(follower, np.array(stops), np.array(waits), path_span, target_found), end
+    c = CORNERS
+    corners, speeds = corner_limits(follower.points, course_turns(world, follower.points, c.fold_cos), S,
+                                    p.steering.turn_rate_rad, c)
+    return Course(follower, np.array(stops), np.array(waits), path_span, target_found, corners, speeds,
+                  c.brake_share * p.steering.accel_share * p.speed, c.look_share * S), end
 
 
 def _waits(p, n: int) -> tuple[float, ...]:
