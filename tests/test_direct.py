@@ -122,18 +122,28 @@ def _path_checks(name, fig, ground, line, end):
         assert np.linalg.norm(ground[-1] - end) <= REACH_S, f"{name}: the path's end was not reached"
 
 
-def test_a_path_zig_zagging_on_the_floor_is_followed_start_to_end():
-    """Four 90-degree corners floating 0.05 S over the floor: every walk figure met, the body within 0.25 S
-    of the projected path all the way, ending at its end."""
+@pytest.mark.parametrize("speed", [1.0, 1.5])
+def test_a_path_zig_zagging_on_the_floor_is_followed_start_to_end(speed):
+    """Four 90-degree corners floating 0.05 S over the floor, at 1 and 1.5 S/s: every walk figure met, the body
+    within 0.25 S of the projected path all the way (at 1.5 S/s it slows before each corner and takes it at
+    about 1 S/s), ending at its end."""
     scene = scenes.plane(1.0)
-    world, course, _records, fig, ground = walk(scene, 264, start=(-3.0, 0.5, 0.005), path=chain(ZIGZAG))
+    world, course, _records, fig, ground = walk(scene, 264, start=(-3.0, 0.5, 0.005), path=chain(ZIGZAG),
+                                                speed=speed)
     line = direct.surface_polyline(world, np.array(ZIGZAG), 1.0)
     assert np.abs(line[:, 2]).max() < 1e-6, "the projected path is not on the floor"
     assert course.done, "the spider did not reach the end of the path"
-    _path_checks("zig-zag", fig, ground, line, line[-1])
+    _path_checks(f"zig-zag at {speed:g} S/s", fig, ground, line, line[-1])
     # It walked the zig-zag, not straight along it: it passed every corner.
-    for corner in np.array(ZIGZAG)[1:-1]:
+    corners = np.array(ZIGZAG)[1:-1]
+    for corner in corners:
         assert np.linalg.norm(ground[:, :2] - corner[:2], axis=1).min() < NEAR_PATH_S
+    body_speed = np.r_[0.0, np.linalg.norm(np.diff(ground, axis=0), axis=1) * FPS]
+    at_corner = np.linalg.norm(ground[:, None, :2] - corners[None, :, :2], axis=2).min(axis=1) < 0.3
+    print(f"zig-zag at {speed:g} S/s: {body_speed[at_corner].max():.2f} S/s at most within 0.3 S of a corner, "
+          f"{body_speed.max():.2f} S/s at most")
+    assert body_speed.max() > 0.9 * speed, "it never walked at its speed"
+    assert body_speed[at_corner].max() < 1.15, "it took a corner too fast"
 
 
 def test_corners_are_turns_on_the_surface_not_folds_over_its_edges():

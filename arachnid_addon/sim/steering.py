@@ -197,8 +197,8 @@ def _follow_course(spider: Spider, state: SpiderState, dt: float, paused: bool) 
             state.arrived = True
     if aim is None or paused or speed <= 0.0:
         return _ZERO.copy()
-    return arrive_velocity(tangent(Vector(aim) - ground, state.walker.normal), remaining, speed, spider.S,
-                           p.steering)
+    return arrive_velocity(tangent(Vector(aim) - ground, state.walker.normal), remaining,
+                           min(speed, course.speed_limit()), spider.S, p.steering)
 
 
 def _follow_moving_target(world: World, spider: Spider, state: SpiderState) -> None:
