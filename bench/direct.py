@@ -45,7 +45,7 @@ MEASURE_SCRIPT = ROOT / "bench" / "measure_blend.py"
 NEAR_PATH_S = test_direct.NEAR_PATH_S
 REACH_S = test_direct.REACH_S
 WAIT_SLACK_FRAMES = test_direct.WAIT_SLACK_FRAMES
-#: Cruising speed, leg spans per second.
+#: Cruising speed, leg spans per second (unless a walk says otherwise).
 SPEED_S = 1.0
 #: A cyclic path is walked round at least this many times after joining it.
 MIN_LAPS = 1.0
@@ -68,6 +68,7 @@ class DirectCase:
     start: tuple[float, float, float] | None = None
     heading_deg: float = 0.0
     seed: int = 1
+    speed: float = SPEED_S  # S/s
 
 
 def direct_cases() -> list[DirectCase]:
@@ -75,6 +76,9 @@ def direct_cases() -> list[DirectCase]:
     return [
         DirectCase("path_zigzag", "a path zig-zagging on the floor (four 90° corners)", test_scenes.plane, 264,
                    path=tuple(test_direct.ZIGZAG), start=(-3.0, 0.5, test_scenes.SIDE_OFFSET_S), heading_deg=-45.0),
+        DirectCase("path_zigzag_fast", "the zig-zag at 1.5 S/s (slowing before each corner)", test_scenes.plane, 200,
+                   path=tuple(test_direct.ZIGZAG), start=(-3.0, 0.5, test_scenes.SIDE_OFFSET_S), heading_deg=-45.0,
+                   speed=1.5),
         DirectCase("path_room", "a path floor → wall → ceiling inside a room (4 S cube)", test_scenes.cube_inside, 300,
                    path=tuple(test_direct.WALL), heading_deg=-90.0),
         DirectCase("path_loop_box", "a cyclic path round a box on a floor, walked until the bake ends",
@@ -129,7 +133,7 @@ def run_case(case: DirectCase, out: pathlib.Path, span: float, fps: int) -> dict
     surface = bpy.data.collections[bs.SURFACE_COLLECTION]
     start = sc.start if case.start is None else np.array(case.start) * span
     rig = bs.add_spider(start, sc.start_up, span, surface, None, case.seed, math.radians(case.heading_deg))
-    rig.arachnid.speed = SPEED_S * span
+    rig.arachnid.speed = case.speed * span
     path_m = None if case.path is None else np.array(case.path, float) * span
     if path_m is not None:
         rig.arachnid.path = _curve("Path", path_m, case.cyclic)
@@ -157,7 +161,8 @@ def run_case(case: DirectCase, out: pathlib.Path, span: float, fps: int) -> dict
     bvh = BVHTree.FromPolygons(sc.vertices.tolist(), sc.triangles.tolist(), all_triangles=True)
     ground = nearest_surface(bvh, centres)[0]
     result: dict[str, Any] = {
-        "notes": case.notes, "frames": case.frames, "triangles": int(len(sc.triangles)), "span": span,
+        "notes": case.notes, "speed_S": case.speed, "frames": case.frames, "triangles": int(len(sc.triangles)),
+        "span": span,
         "figures": rig_result["figures"], "failures": list(rig_result["failures"]),
         "addon_absent": not measured["addon"]["addons"] and not measured["addon"]["settings_registered"]
         and not measured["addon"]["handlers"],
@@ -295,15 +300,16 @@ def markdown(results: dict) -> list[str]:
     from .report import _mark, _num, _ok, _pct, _table
 
     t = IssueTargets()
-    header = ["walk", "frames", "≥4 feet", "≥3 feet", "slip ratio", "foot depth S", "body inside fr", "joints inside",
-              "tilt ≤30°", "turn °/fr", "body to projected path max / mean S", "course", "result", "bake ms / frame"]
+    header = ["walk", "S/s", "frames", "≥4 feet", "≥3 feet", "slip ratio", "foot depth S", "body inside fr",
+              "joints inside", "tilt ≤30°", "turn °/fr", "body to projected path max / mean S", "course", "result",
+              "bake ms / frame"]
     rows = []
     for name, r in results.items():
         f, p = r["figures"], r.get("path")
         gap = "–" if p is None else _mark(f"{p['gap_max_S']:.3f} / {p['gap_mean_S']:.3f}",
                                           _ok(p["gap_max_S"], NEAR_PATH_S))
         rows.append([
-            name, str(r["frames"]),
+            name, f"{r['speed_S']:g}", str(r["frames"]),
             _mark(_pct(f["contact4_share"]), _ok(f["contact4_share"], t.contact4_share, False)),
             _mark(_pct(f["contact3_share"]), _ok(f["contact3_share"], t.contact3_share, False)),
             _mark(_num(f["slip_ratio"]), _ok(f["slip_ratio"], t.slip_ratio)),
@@ -316,18 +322,17 @@ def markdown(results: dict) -> list[str]:
             f"{r['bake_ms_per_frame']:.1f}",
         ])
     misses = [f"- **{name}**: {failure}" for name, r in results.items() for failure in r["failures"]]
-    legend = (f"Issue #14 (`bench/direct.py`; `--no-direct` skips it): each walk baked through the installed extension "
-              f"(leg span 0.25 m, {SPEED_S:g} S/s, 24 fps) and measured in a Blender without the add-on; the path is a "
-              "poly curve floating 0.05 S off the surface, the waypoints empties in a collection (the walks of "
-              "`tests/test_direct.py`). Walk figures and their marks as in the walk table (`check_issue_targets`). "
-              "Body to projected path: the body centre's nearest surface point on every frame against the curve as "
-              "projected onto the surface (`sim.direct.surface_polyline`) and the surface route that leads to it from "
-              f"the start (limit {NEAR_PATH_S:g} S). Course: the path's end reached within "
-              f"{REACH_S:g} S, laps round a cyclic path (at least {MIN_LAPS:g}), each waypoint reached within "
-              f"{REACH_S:g} S in order "
-              f"(the first frame within it, the closest approach) and the longest stand there (body still): "
-              f"its frames with every foot planted within {WAIT_SLACK_FRAMES} frames of the wait, after at most "
-              f"{test_direct.SETTLE_FRAMES} of a foot finishing its step. Bake: the whole operator call over its "
-              "frames (one run).")
+    legend = (f"Issue #14 (`bench/direct.py`; `--no-direct` skips it): each walk baked through the installed "
+              f"extension (leg span 0.25 m, {SPEED_S:g} S/s unless stated, 24 fps) and measured in a Blender "
+              "without the add-on; the path is a poly curve floating 0.05 S off the surface, the waypoints empties "
+              "in a collection (the walks of `tests/test_direct.py`). Walk figures and their marks as in the walk "
+              "table (`check_issue_targets`). Body to projected path: the body centre's nearest surface point on "
+              "every frame against the curve as projected onto the surface (`sim.direct.surface_polyline`) and the "
+              f"surface route that leads to it from the start (limit {NEAR_PATH_S:g} S). Course: the path's end "
+              f"reached within {REACH_S:g} S, laps round a cyclic path (at least {MIN_LAPS:g}), each waypoint "
+              f"reached within {REACH_S:g} S in order (the first frame within it, the closest approach) and the "
+              "longest stand there (body still): its frames with every foot planted within "
+              f"{WAIT_SLACK_FRAMES} frames of the wait, after at most {test_direct.SETTLE_FRAMES} of a foot "
+              "finishing its step. Bake: the whole operator call over its frames (one run).")
     return _table(header, rows) + ["", legend, "", "Misses:", ""] + (misses or ["- none: every directed walk meets "
                                                                              "every target"])
