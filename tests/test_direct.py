@@ -125,8 +125,8 @@ def _path_checks(name, fig, ground, line, end):
 @pytest.mark.parametrize("speed", [1.0, 1.5])
 def test_a_path_zig_zagging_on_the_floor_is_followed_start_to_end(speed):
     """Four 90-degree corners floating 0.05 S over the floor, at 1 and 1.5 S/s: every walk figure met, the body
-    within 0.25 S of the projected path all the way (at 1.5 S/s it slows before each corner and takes it at
-    about 1 S/s), ending at its end."""
+    within 0.25 S of the projected path all the way (it slows before each corner, to below 1 S/s within
+    0.3 S of it), ending at its end."""
     scene = scenes.plane(1.0)
     world, course, _records, fig, ground = walk(scene, 264, start=(-3.0, 0.5, 0.005), path=chain(ZIGZAG),
                                                 speed=speed)
@@ -143,29 +143,40 @@ def test_a_path_zig_zagging_on_the_floor_is_followed_start_to_end(speed):
     print(f"zig-zag at {speed:g} S/s: {body_speed[at_corner].max():.2f} S/s at most within 0.3 S of a corner, "
           f"{body_speed.max():.2f} S/s at most")
     assert body_speed.max() > 0.9 * speed, "it never walked at its speed"
-    assert body_speed[at_corner].max() < 1.15, "it took a corner too fast"
+    assert body_speed[at_corner].max() < 1.0, "it took a corner too fast"
+
+
+# Over a box on a floor: up its side (a concave edge at the floor), over its rim (convex) onto the top, a 10-degree
+# turn there.
+OVER_BOX = [(-3.5, 0.0, 0.05), (-1.05, 0.0, 0.05), (-1.05, 0.0, 1.55), (0.6, 0.3, 1.55)]
+
+
+def _corners(scene, points):
+    """(arclengths, slowest speeds S/s) of the sharp corners of ``points`` projected onto ``scene`` (S = 1 m)."""
+    world = World.build(scene.vertices, scene.triangles)
+    line = direct.surface_polyline(world, np.array(points), 1.0)
+    at, turns = direct.course_turns(world, line, direct.CORNERS.step_share, direct.CORNERS.fold_cos)
+    return direct.corner_limits(at, turns, 1.0, SteeringSettings().turn_rate_rad, direct.CORNERS), line
 
 
 def test_corners_are_turns_on_the_surface_not_folds_over_its_edges():
-    """The corners that slow the body: the zig-zag's four 90-degree turns (taken at about 1 S/s), while the room
-    path, folding 90 degrees over the floor-wall and wall-ceiling edges, turns only where it turns on the wall
-    and the ceiling (no corner slows it)."""
-    floor = World.build(scenes.plane(1.0).vertices, scenes.plane(1.0).triangles)
-    line = direct.surface_polyline(floor, np.array(ZIGZAG), 1.0)
-    turns = direct.course_turns(floor, line, direct.CORNERS.fold_cos)
-    np.testing.assert_allclose(np.sort(turns)[-3:], np.pi / 2, atol=1e-4)
-    assert np.sort(turns)[-4] < 1e-4
-    at, speeds = direct.corner_limits(line, turns, 1.0, SteeringSettings().turn_rate_rad, direct.CORNERS)
-    assert 0.9 < speeds.min() < 1.1 and at.size
-    room = World.build(scenes.cube_inside(1.0).vertices, scenes.cube_inside(1.0).triangles)
-    line = direct.surface_polyline(room, np.array(WALL), 1.0)
-    turns = direct.course_turns(room, line, direct.CORNERS.fold_cos)
-    seg = np.diff(line, axis=0)
-    seg /= np.linalg.norm(seg, axis=1, keepdims=True)
-    bends = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", seg[:-1], seg[1:]), -1.0, 1.0)))  # in 3D
-    assert bends.max() > 80.0, "the room path does not fold over an edge"
-    assert np.degrees(turns).max() < 50.0, f"a fold counted as a {np.degrees(turns).max():.0f}-degree turn"
-    assert direct.corner_limits(line, turns, 1.0, SteeringSettings().turn_rate_rad, direct.CORNERS)[1].min() > 1.5
+    """The corners that slow the body: the zig-zag's three 90-degree turns (each taken at about 0.75 S/s), while
+    paths that fold 90 degrees over edges, the room's floor-wall and wall-ceiling, a box's foot and rim, turn
+    only where they turn on a face (no corner slows them)."""
+    (at, speeds), line = _corners(scenes.plane(1.0), ZIGZAG)
+    corners = np.cumsum(np.linalg.norm(np.diff(np.array(ZIGZAG)[:, :2], axis=0), axis=1))[:-1]
+    assert speeds.size and 0.7 < speeds.min() < 0.8
+    for corner in corners:  # slow from 0.5 S before each corner to 0.5 S after it, and nowhere else
+        near = np.abs(at - corner) <= 0.55
+        assert near.any() and 0.7 < speeds[near].min() < 0.8
+    assert (np.abs(at[:, None] - corners[None]).min(axis=1) <= 0.55).all()
+    for scene, points in ((scenes.cube_inside(1.0), WALL), (scenes.floor_box(1.0), OVER_BOX)):
+        (at, speeds), line = _corners(scene, points)
+        seg = np.diff(line, axis=0)
+        seg /= np.linalg.norm(seg, axis=1, keepdims=True)
+        bends = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", seg[:-1], seg[1:]), -1.0, 1.0)))  # in 3D
+        assert bends.max() > 80.0, "the path does not fold over an edge"
+        assert speeds.size == 0 or speeds.min() > 1.5, f"a fold slows the body to {speeds.min():.2f} S/s"
 
 
 def test_a_path_from_the_floor_up_a_wall_and_across_the_ceiling_of_a_room():

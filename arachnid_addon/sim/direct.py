@@ -4,7 +4,8 @@ surface, then walked by a :class:`~.path_follow.PathFollower` with stops and wai
 A **path** is a curve given as world-space points (one chain per spline). It is resampled finely, each
 sample is projected onto the nearest surface point (the curve floats near the surface: over edges, up walls,
 across ceilings), and consecutive projected samples that are not joined by a straight segment on the
-surface (a concave corner between floor and wall, a gap between objects) are joined by the surface route
+surface are joined straight over the edge between their two faces (a concave corner between floor and wall, a
+convex one over a box's rim) where that lies on the surface, else (a gap between objects) by the surface route
 (:meth:`.world.World.route`), so the whole polyline lies on the surface.
 
 **Waypoints** are world points visited in order, each with a wait (seconds): the route to each is today's
@@ -15,6 +16,10 @@ waypoint, and the route to a target that does not move. A closed path (a cyclic 
 and no target after it) is walked round and round until the bake ends, starting from its point nearest the
 spider; followed by anything, it is walked once round. A moving target is routed to (as without a course)
 once the course is done.
+
+Before the sharp corners of the course (turns in the surface's tangent plane, not folds over its edges) the body
+slows, so that turning at its top turn rate it keeps to the course (:class:`CornerSettings`,
+:meth:`Course.speed_limit`). At a waypoint it stands for the wait with every foot planted.
 
 Pure numpy + mathutils. Lengths in metres; ``S`` is the spider's leg span.
 """
@@ -51,6 +56,7 @@ class CornerSettings:
     """How the body slows before the sharp corners of a course, so that it turns round them (at its top turn
     rate, ``SteeringSettings.turn_rate_rad``) without straying from the course.
 
+    step_share : S of arclength between the points the course's turns are read at.
     window_share : S of arclength either side of a point over which the turns of the course add up into a corner
         there.
     cut_share : S by which the body may cut a corner: its turning circle at the corner's speed cuts a corner
@@ -64,8 +70,9 @@ class CornerSettings:
         the course folds there rather than turns.
     """
 
+    step_share: float = 0.05
     window_share: float = 0.5
-    cut_share: float = 0.25
+    cut_share: float = 0.2
     min_turn_rad: float = math.radians(20.0)
     min_speed_share: float = 0.2
     look_share: float = 1.5
@@ -278,47 +285,56 @@ def _rotate_loop(loop: np.ndarray, point: np.ndarray) -> np.ndarray:
     return np.concatenate([ring, ring[:1]])
 
 
-def course_turns(world: World, points: np.ndarray, fold_cos: float) -> np.ndarray:
-    """(K,) the turn (radians, unsigned) of the polyline ``points`` (K, 3) at each point, in the surface's tangent
-    plane: the angle between its segments in and out projected onto the plane of the surface under them; none
-    at the ends, nor where the two segments lie on faces that differ by more than ``fold_cos`` (an edge of the
-    surface: the course folds over it)."""
-    turns = np.zeros(len(points))
-    if len(points) < 3:
-        return turns
-    seg = np.diff(points, axis=0)
-    normals = []
-    for mid in (points[:-1] + 0.5 * seg).tolist():
+def course_turns(world: World, points: np.ndarray, step: float, fold_cos: float) -> tuple[np.ndarray, np.ndarray]:
+    """The turns of the polyline ``points`` (K, 3) in the surface's tangent plane, read every ``step`` metres of
+    arclength (so that a run of a sample or two along an edge, where the projection of a curve bends round a
+    convex corner, is no turn): the arclengths (M,) metres and the turn (M,) radians, unsigned, at each, the
+    angle between the chords in and out projected onto the plane of the surface under the chord out; none at
+    the ends, nor where the two chords lie on faces whose normals differ by more than ``fold_cos`` (cosine: an
+    edge of the surface, which the course folds over)."""
+    cumulative = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    total = float(cumulative[-1])
+    at = np.linspace(0.0, total, max(2, math.ceil(total / step) + 1))
+    turns = np.zeros(len(at))
+    if len(at) < 3 or total <= 0.0:
+        return at, turns
+    grid = np.stack([np.interp(at, cumulative, points[:, i]) for i in range(3)], axis=1)
+    chord = np.diff(grid, axis=0)
+    normals = np.zeros_like(chord)
+    for k, mid in enumerate((grid[:-1] + 0.5 * chord).tolist()):
         hit = world.surface.nearest(np.array(mid))
-        normals.append(np.zeros(3) if hit is None else np.asarray(hit.normal, dtype=np.float64))
-    normals = np.array(normals)
+        if hit is not None:
+            normals[k] = hit.normal
     n_in, n_out = normals[:-1], normals[1:]
     same = np.abs(np.einsum("ij,ij->i", n_in, n_out)) >= fold_cos
-    d_in = seg[:-1] - np.einsum("ij,ij->i", seg[:-1], n_out)[:, None] * n_out
-    d_out = seg[1:] - np.einsum("ij,ij->i", seg[1:], n_out)[:, None] * n_out
+    d_in = chord[:-1] - np.einsum("ij,ij->i", chord[:-1], n_out)[:, None] * n_out
+    d_out = chord[1:] - np.einsum("ij,ij->i", chord[1:], n_out)[:, None] * n_out
     size = np.linalg.norm(d_in, axis=1) * np.linalg.norm(d_out, axis=1)
     cos = np.einsum("ij,ij->i", d_in, d_out) / np.where(size > 0.0, size, 1.0)
     turns[1:-1] = np.where(same & (size > 0.0), np.arccos(np.clip(cos, -1.0, 1.0)), 0.0)
-    return turns
+    return at, turns
 
 
-def corner_limits(points: np.ndarray, turns: np.ndarray, span: float, turn_rate: float,
-                  settings: CornerSettings) -> tuple[np.ndarray, np.ndarray]:
-    """The sharp corners of a course polyline ``points`` (K, 3) with ``turns`` (K,) radians at its points: their
+def corner_limits(at: np.ndarray, turns: np.ndarray, span: float, turn_rate: float, settings: CornerSettings,
+                  stops: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The sharp corners of a course with ``turns`` (M,) radians at arclengths ``at`` (M,) metres, ascending: their
     arclengths (C,) metres and the fastest (C,) m/s the body may take each, turning at most ``turn_rate``
     rad/s: the turns within ``window_share`` S of a point (behind and ahead: the body slows before the corner and
     stays slow until it has turned) add up to its corner, of turn ``a``, taken at
-    ``turn_rate * cut / (1 / cos(a / 2) - 1)`` (``cut``: ``cut_share`` S), at least ``min_speed_share`` S/s."""
-    cumulative = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    turned = np.concatenate([[0.0], np.cumsum(turns)])  # turned[k]: the turns at points before k
+    ``turn_rate * cut / (1 / cos(a / 2) - 1)`` (``cut``: ``cut_share`` S), at least ``min_speed_share`` S/s.
+    Turns within ``window_share`` S of ``stops`` (arclengths, metres) are left out: the body stops there and sets
+    off again from standing."""
     reach = settings.window_share * span
-    begin = np.searchsorted(cumulative, cumulative - reach, side="left")
-    end = np.searchsorted(cumulative, cumulative + reach, side="right")
+    if stops is not None and len(stops):
+        turns = np.where(np.abs(at[:, None] - np.asarray(stops)[None]).min(axis=1) <= reach, 0.0, turns)
+    turned = np.concatenate([[0.0], np.cumsum(turns)])  # turned[k]: the turns before point k
+    begin = np.searchsorted(at, at - reach, side="left")
+    end = np.searchsorted(at, at + reach, side="right")
     corner = turned[end] - turned[begin]
     sharp = np.flatnonzero(corner > settings.min_turn_rad)
     half = np.minimum(corner[sharp], math.pi * 0.999) / 2.0
     speed = turn_rate * settings.cut_share * span / (1.0 / np.cos(half) - 1.0)
-    return cumulative[sharp], np.maximum(speed, settings.min_speed_share * span)
+    return at[sharp], np.maximum(speed, settings.min_speed_share * span)
 
 
 def build_course(world: World, spider: Spider, start: np.ndarray) -> tuple[Course | None, np.ndarray]:
@@ -392,8 +408,8 @@ def build_course(world: World, spider: Spider, start: np.ndarray) -> tuple[Cours
         loop_from = None  # a loop of no length: it ends there
     follower = PathFollower(points, window=WINDOW_SHARE * S, loop_from=loop_from)
     c = CORNERS
-    corners, speeds = corner_limits(follower.points, course_turns(world, follower.points, c.fold_cos), S,
-                                    p.steering.turn_rate_rad, c)
+    corners, speeds = corner_limits(*course_turns(world, follower.points, c.step_share * S, c.fold_cos), S,
+                                    p.steering.turn_rate_rad, c, np.array(stops))
     return Course(follower, np.array(stops), np.array(waits), path_span, target_found, corners, speeds,
                   c.brake_share * p.steering.accel_share * p.speed, c.look_share * S), end
 
