@@ -214,3 +214,28 @@ def test_a_baked_spider_turns_to_face_a_keyframed_look_at_empty(addon):
         cos = forward @ to / (np.linalg.norm(forward) * np.linalg.norm(to))
         worst = max(worst, math.degrees(math.acos(min(1.0, max(-1.0, cos)))))
     assert worst < 15.0, f"faced the empty within {worst:.1f} degrees only"
+
+
+def test_the_preview_faces_a_look_at_object_moved_by_a_constraint_where_the_bake_does(addon):
+    """Look At an empty that only a constraint moves (it copies a keyframed empty): the bake reads it at its first
+    frame, and so does the live preview, entered at a late frame and scrubbed back."""
+    from tests.test_preview import _bake_and_compare, _preview_poses
+    from tests.test_shell import add_spider
+
+    bpy.ops.mesh.primitive_plane_add(size=4.0)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 60
+    leader = bpy.data.objects.new("Leader", None)
+    scene.collection.objects.link(leader)
+    for frame, location in ((1, (0.5, 0.0, 0.05)), (60, (-0.5, 0.1, 0.05))):
+        leader.location = location
+        leader.keyframe_insert("location", frame=frame)
+    fly = bpy.data.objects.new("Fly", None)
+    scene.collection.objects.link(fly)
+    fly.constraints.new("COPY_LOCATION").target = leader
+    rig = add_spider(location=(0.0, 0.0, 0.0), span=0.25, speed=0.0, pause=False, seed=3)
+    rig.arachnid.look_at = fly
+    scene.frame_set(60)
+    poses = _preview_poses([rig], (60, 30, 10, 45))
+    assert np.abs(poses[60][0] - poses[10][0]).max() > 1e-3, "the preview did not turn the spider"
+    _bake_and_compare([rig], poses, 60)

@@ -157,18 +157,17 @@ def moves_by_itself(obj) -> bool:
 
 
 def time_dependent(scene, view_layer, rig, memo: dict | None = None) -> bool:
-    """Whether what a walk of ``rig`` reads (its surface, its target, its path and waypoints) may be elsewhere
-    at the start frame than now: then the preview reads it at the start frame. A keyframed target needs no jump
-    (its path is sampled from its keys), but one moved by constraints, drivers or a bone does; the path and the
-    waypoints are read once, so anything that moves them does. ``memo``: see :func:`_surface`."""
+    """Whether what a walk of ``rig`` reads (its surface, its target and Look At object, its path and waypoints)
+    may be elsewhere at the start frame than now: then the preview reads it at the start frame. A keyframed
+    target or Look At object needs no jump (its path is sampled from its keys), but one moved by constraints,
+    drivers or a bone does; the path and the waypoints are read once, so anything that moves them does.
+    ``memo``: see :func:`_surface`."""
     try:
         if any(moves_by_itself(o) for o in scene_io.direction_objects(rig, scene)):
             return True
     except InputError:
         pass  # a bad path or waypoints collection: the preview reports it when it reads them
-    target = scene_io.live_target(rig, scene)
-    if target is not None:
-        obj = target
+    for obj in (scene_io.live_target(rig, scene), scene_io.in_scene(rig.arachnid.look_at, scene)):
         while obj is not None:
             anim = obj.animation_data
             if len(obj.constraints) or obj.parent_type not in {"OBJECT"} and obj.parent is not None or (
