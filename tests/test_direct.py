@@ -208,6 +208,28 @@ def test_a_cyclic_path_round_a_box_is_walked_round_and_round():
     assert laps > 1.2, f"only {laps:.2f} laps"
 
 
+def test_a_square_cyclic_path_is_walked_round_at_1_5_spans_a_second_slowing_at_every_corner():
+    """A closed square (3 S a side) joined at one of its corners, at 1.5 S/s: on every lap the body slows for
+    each corner, the one where the loop closes too, and stays within 0.25 S of the path."""
+    square = [(-1.5, -1.5, 0.05), (1.5, -1.5, 0.05), (1.5, 1.5, 0.05), (-1.5, 1.5, 0.05)]
+    world, course, _records, fig, ground = walk(scenes.plane(1.0), 600, start=(-3.0, -3.0, 0.005),
+                                                path=chain(square), path_cyclic=(True,), speed=1.5)
+    line = direct.surface_polyline(world, np.array(square), 1.0, closed=True)
+    np.testing.assert_allclose(course.points[1], square[0][:2] + (0.0,), atol=1e-6)  # joined at a corner
+    _path_checks("square loop at 1.5 S/s", fig, ground, np.concatenate([course.points[:2], line]), None)
+    body_speed = np.r_[0.0, np.linalg.norm(np.diff(ground, axis=0), axis=1) * FPS]
+    joined = np.flatnonzero(gaps_to_polyline(ground, line) < 0.05)[0]
+    corners = np.array(square)[:, :2]
+    near = np.linalg.norm(ground[joined:, None, :2] - corners[None], axis=2) < 0.3  # (frames, corners)
+    for k in range(4):
+        passes = np.count_nonzero(np.diff(np.r_[False, near[:, k]].astype(int)) == 1)  # times it came near it
+        fastest = body_speed[joined:][near[:, k]].max()
+        print(f"corner {k + 1}: passed {passes} times, at most {fastest:.2f} S/s")
+        assert passes >= 2, f"corner {k + 1} passed {passes} times: not twice round"
+        assert fastest < 1.0, f"corner {k + 1} taken at {fastest:.2f} S/s"
+    assert body_speed.max() > 1.4, "it never walked at its speed"
+
+
 def test_a_path_then_a_target():
     """A path and a target: the path first, start to end, then on to the target."""
     scene = scenes.plane(1.0)

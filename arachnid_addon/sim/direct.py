@@ -407,11 +407,31 @@ def build_course(world: World, spider: Spider, start: np.ndarray) -> tuple[Cours
     if loop_from is not None and (length - loop_from) <= 1e-9 * max(S, 1e-12):
         loop_from = None  # a loop of no length: it ends there
     follower = PathFollower(points, window=WINDOW_SHARE * S, loop_from=loop_from)
+    corners, speeds = _corners(world, follower, S, p.steering.turn_rate_rad, np.array(stops))
     c = CORNERS
-    corners, speeds = corner_limits(*course_turns(world, follower.points, c.step_share * S, c.fold_cos), S,
-                                    p.steering.turn_rate_rad, c, np.array(stops))
     return Course(follower, np.array(stops), np.array(waits), path_span, target_found, corners, speeds,
                   c.brake_share * p.steering.accel_share * p.speed, c.look_share * S), end
+
+
+def _corners(world: World, follower: PathFollower, span: float, turn_rate: float, stops: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`corner_limits` of a course's polyline (a loop read on past its end into its start, so that a corner
+    where it closes counts; those beyond the end are put back at the loop's start)."""
+    c = CORNERS
+    points, total = follower.points, follower.total
+    if follower.loop_from is not None:
+        cumulative = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+        ring = points[np.searchsorted(cumulative, follower.loop_from - 1e-9 * max(total, 1.0)):]
+        ahead = np.searchsorted(cumulative[-len(ring):] - cumulative[-len(ring)],
+                                (c.window_share + 2.0 * c.step_share) * span) + 1
+        points = np.concatenate([points, ring[1:ahead + 1]])
+    at, speeds = corner_limits(*course_turns(world, points, c.step_share * span, c.fold_cos), span, turn_rate, c,
+                               stops)
+    if follower.loop_from is not None:
+        at = np.where(at > total, at - (total - follower.loop_from), at)
+        order = np.argsort(at, kind="stable")
+        at, speeds = at[order], speeds[order]
+    return at, speeds
 
 
 def _waits(p, n: int) -> tuple[float, ...]:
