@@ -31,7 +31,7 @@ from mathutils.bvhtree import BVHTree  # noqa: E402
 
 from bench.gait import LEGS, gait_figures  # noqa: E402
 from evaluation.metrics import FOOT, Recording, check_issue_targets, surface_distance, walk_figures  # noqa: E402
-from evaluation.readback import RigReader  # noqa: E402
+from evaluation.readback import RigReader, adopted_skin, skin_leg_radii  # noqa: E402
 from evaluation.scene import addon_state, read_surface  # noqa: E402
 
 
@@ -76,7 +76,8 @@ def main() -> int:
     for k, (reader, target, surface) in enumerate(zip(readers, job["targets"], surfaces, strict=True)):
         rec = reader.recording(fps, target)
         bvh = bvhs[surface]
-        fig = walk_figures(rec, bvh)
+        skin = adopted_skin(reader.rig)  # an adopted rig's legs are as thick as its own skin
+        fig = walk_figures(rec, bvh, leg_radii=None if skin is None else skin_leg_radii(reader.rig, skin))
         result["rigs"][reader.rig.name] = {
             "figures": fig, "failures": check_issue_targets(fig),
             "gait": gait_figures(rec.contact, fps) if rec.contact.shape[1] == len(LEGS) else None,

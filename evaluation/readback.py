@@ -140,3 +140,62 @@ def read_walk(scene, rig, frames, target=None) -> Recording:
         scene.frame_set(int(f))
         reader.read()
     return reader.recording(scene.render.fps / scene.render.fps_base, target)
+
+
+#: Share of a bone's skin vertices its radius encloses (the rest, spines and claws, stick out of the capsule).
+SKIN_RADIUS_QUANTILE = 0.9
+
+
+def skin_leg_radii(rig, skin, quantile: float = SKIN_RADIUS_QUANTILE) -> np.ndarray:
+    """(L, B) the radius of each leg bone's skin in leg spans S (issue #12 measures an adopted rig's leg
+    clearance with its own skin, not a generated spider's tubes), in the recording's leg and bone order
+    (legs of fewer bones padded with zero-length bones of radius 0).
+
+    Per bone: the rest-pose distance from its centre line (head to tail, world space) of the ``skin``
+    vertices it drives most (its vertex group holds their largest weight), the ``quantile`` of them. A bone
+    that drives no vertex takes the radius of the nearest bone of its leg that does (0 if none does).
+    """
+    reader = RigReader(rig)
+    mw_rig = np.array(rig.matrix_world)
+    bones = rig.data.bones
+    co = np.empty(len(skin.data.vertices) * 3)
+    skin.data.vertices.foreach_get("co", co)
+    co = np.c_[co.reshape(-1, 3), np.ones(len(skin.data.vertices))] @ np.array(skin.matrix_world).T
+    names = [g.name for g in skin.vertex_groups]
+    owner = np.full(len(co), -1)
+    best = np.zeros(len(co))
+    for v in skin.data.vertices:
+        for g in v.groups:
+            if g.weight > best[v.index]:
+                best[v.index], owner[v.index] = g.weight, g.group
+    width = max(len(chain) for chain in reader.chains)
+    radii = np.zeros((len(reader.chains), width))
+    for leg, chain in enumerate(reader.chains):
+        found = np.full(len(chain), np.nan)
+        for b, name in enumerate(chain):
+            if name not in names:
+                continue
+            pts = co[owner == names.index(name), :3]
+            if not len(pts):
+                continue
+            head = (mw_rig @ np.append(np.array(bones[name].head_local), 1.0))[:3]
+            tail = (mw_rig @ np.append(np.array(bones[name].tail_local), 1.0))[:3]
+            axis = tail - head
+            t = np.clip((pts - head) @ axis / max(float(axis @ axis), 1e-30), 0.0, 1.0)
+            dist = np.linalg.norm(pts - (head + t[:, None] * axis), axis=1)
+            found[b] = np.quantile(dist, quantile)
+        have = np.flatnonzero(np.isfinite(found))
+        for b in range(len(chain)):
+            radii[leg, b] = found[have[np.argmin(np.abs(have - b))]] if have.size else 0.0
+    return radii / reader.span
+
+
+def adopted_skin(rig):
+    """The skin of an adopted ``rig`` (a mesh deformed by it through an Armature modifier), or None for a
+    generated spider (its leg tubes are known exactly: ``evaluation.clearance``) or a rig with no skin."""
+    if not stored_settings(rig)["adopted"]:
+        return None
+    for obj in rig.children_recursive:
+        if obj.type == "MESH" and any(m.type == "ARMATURE" and m.object == rig for m in obj.modifiers):
+            return obj
+    return None

@@ -12,7 +12,9 @@ their ``failures`` against the issue's targets (``check_issue_targets``); ``skin
 largest distance (in S, over several frames) from a foot-tip vertex of the deformed skin to the foot bone's
 tail and from any vertex of a foot's group to where the bone carries it; ``channels``, the ``matrix_basis`` of
 the listed bones at the first, middle and last frame; ``contacts``, the rig's ``contact_*`` properties, and
-``contact_swings``, how many leg-frames they mark as swinging; ``read_span``, the span the read-back found.
+``contact_swings``, how many leg-frames they mark as swinging; ``read_span``, the span the read-back found;
+``leg_radii_S``, the skin's leg bone radii (:func:`evaluation.readback.skin_leg_radii`) the leg clearance figures
+are measured with.
 A walk that cannot be read gets ``{"error": traceback}`` instead; the others are still measured. The walks are
 read with the listed skins hidden (bones need no deformed mesh, and a detailed skin costs most of a frame change).
 """
@@ -33,7 +35,7 @@ import numpy as np  # noqa: E402
 from mathutils.bvhtree import BVHTree  # noqa: E402
 
 from evaluation.metrics import check_issue_targets, walk_figures  # noqa: E402
-from evaluation.readback import read_walk  # noqa: E402
+from evaluation.readback import read_walk, skin_leg_radii  # noqa: E402
 from evaluation.scene import addon_state, read_surface  # noqa: E402
 from tests.user_rigs import foot_vertices, skin_errors  # noqa: E402
 
@@ -69,7 +71,8 @@ def measure(walk: dict, skins=()) -> dict:
     with hidden([s for s in skins if s != skin]):
         with hidden([skin]):
             rec = read_walk(scene, rig, range(start, end + 1), walk["target"])
-        fig = walk_figures(rec, bvh)
+        radii = skin_leg_radii(rig, skin)
+        fig = walk_figures(rec, bvh, leg_radii=radii)
         feet = foot_vertices(rig, skin, walk["feet"])
         tip = group = 0.0
         for share in SKIN_AT:
@@ -83,7 +86,7 @@ def measure(walk: dict, skins=()) -> dict:
     contacts = sorted(k for k in rig.keys() if k.startswith("contact_"))  # noqa: SIM118 (ID properties)
     return {"figures": fig, "failures": check_issue_targets(fig), "skin_tip_S": tip / span,
             "skin_group_S": group / span, "channels": channels, "read_span": rec.span, "contacts": contacts,
-            "contact_swings": int((~rec.contact).sum())}
+            "contact_swings": int((~rec.contact).sum()), "leg_radii_S": radii.tolist()}
 
 
 def main() -> int:

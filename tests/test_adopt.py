@@ -732,3 +732,24 @@ def test_a_posed_root_above_the_body_carries_nothing_away(addon):
     feet = [rig.matrix_world @ rig.pose.bones[tip].tail for name, _r, tip in expected_legs("spider8")
             if rig[f"contact_{name}"] > 0.5]
     assert len(feet) >= 4 and max(abs(f.z) for f in feet) < 0.01 * span, [round(f.z / span, 3) for f in feet]
+
+
+@pytest.mark.parametrize("kind", ["spider8", "spider8_fbx", "insect6"])
+def test_an_adopted_rigs_leg_clearance_is_measured_with_its_own_skin(campaign, kind):
+    """Issue #12 for adopted rigs: the clearance between legs is measured with the radii of the user's own
+    skin (each leg bone's spindle, read from the vertices it drives), not a generated spider's tubes: every
+    leg bone's measured radius is the spindle it was built with, within 3 %, however the rig is scaled."""
+    res = _kind(campaign, kind)
+    assert "measured" in res, res.get("measure_error") or res.get("errors")
+    design = user_rigs._spider_design(8) if kind.startswith("spider8") else user_rigs._insect_design()
+    built = sorted({b.radius for b in design if b.radius > 0 and b.name not in {"body", "root"}})
+    design_span = user_rigs.leg_span(user_rigs.foot_tips(design))
+    for walk in WALKS:
+        m = res["measured"]["walks"].get(f"{kind}.{walk}")
+        if m is None or "error" in m:
+            continue  # reported by the walk's own test
+        radii = np.array(m["leg_radii_S"])
+        assert radii.shape[0] == len(expected_legs(kind)), radii.shape
+        # Every leg of these designs has the same spindles, thickest at the hip: built in that order.
+        want = np.array(built[::-1]) / design_span * SPANS[kind] / m["read_span"]
+        np.testing.assert_allclose(radii, np.broadcast_to(want, radii.shape), rtol=0.03, err_msg=walk)
