@@ -38,18 +38,17 @@ class IKSettings:
 
 
 def _fill_jacobian(J: np.ndarray, axes: np.ndarray, ey: np.ndarray, ez: np.ndarray, rel: np.ndarray,
-                   chain_y: np.ndarray, chain_z: np.ndarray) -> None:
+                   to_tip: np.ndarray) -> None:
     """The foot's position Jacobian (N, 3, B + 2) into ``J``: each hip axis (``axes`` (N, 3, 3), columns yaw
     about the mount's Z, pitch, roll) crossed with the foot ``rel`` (N, 3); each hinge's column from the
-    leg plane's axes ``ey``, ``ez`` (N, 3) and the chain points (N, B) in that plane."""
-    a0, a1, a2 = axes[:, 0], axes[:, 1], axes[:, 2]
-    r0, r1, r2 = rel[:, 0:1], rel[:, 1:2], rel[:, 2:3]
-    J[:, 0, 0:3] = a1 * r2 - a2 * r1
-    J[:, 1, 0:3] = a2 * r0 - a0 * r2
-    J[:, 2, 0:3] = a0 * r1 - a1 * r0
-    tip_y, tip_z = chain_y[:, -1:], chain_z[:, -1:]
-    dy, dz = tip_y - chain_y[:, :-1], tip_z - chain_z[:, :-1]  # (N, B - 1) from each hinge to the tip
-    J[:, :, 3:] = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
+    leg plane's axes ``ey``, ``ez`` (N, 3) and ``to_tip`` (N, 2, B - 1), the (y, z) offsets in that plane
+    from each hinge to the tip."""
+    # Row i of the cross products: axes' row i+1 times rel[i+2] minus axes' row i+2 times rel[i+1].
+    J[:, :, 0:3] = axes[:, _NEXT] * rel[:, _AFTER, None] - axes[:, _AFTER] * rel[:, _NEXT, None]
+    J[:, :, 3:] = ez[:, :, None] * to_tip[:, None, 0] - ey[:, :, None] * to_tip[:, None, 1]
+
+
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])  # the cyclic successors of components 0, 1, 2
 
 
 def _priority_step(J: np.ndarray, lam2: np.ndarray, foot_err: np.ndarray, joint_err: np.ndarray) -> np.ndarray:
@@ -79,8 +78,8 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 # Cofactors of a 3x3 matrix flattened row-major (a0..a8): entries 00 01 02 11 12 22 of its adjugate, each
 # a[P] * a[Q] - a[R] * a[T]; for a symmetric matrix these six fill the whole (symmetric) adjugate.
-_COF_P, _COF_Q = np.array([4, 2, 1, 0, 2, 0]), np.array([8, 7, 5, 8, 3, 4])
-_COF_R, _COF_T = np.array([5, 1, 2, 2, 0, 1]), np.array([7, 8, 4, 6, 5, 3])
+# The four factors P, Q, R, T of the six cofactors, gathered by one index (rows of 6).
+_COF_PQRT = np.array([4, 2, 1, 0, 2, 0, 8, 7, 5, 8, 3, 4, 5, 1, 2, 2, 0, 1, 7, 8, 4, 6, 5, 3])
 _SYM = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])  # the six unique entries back to a full 3x3, row-major
 
 
@@ -91,7 +90,8 @@ def _solve_sym3(A: np.ndarray, r: np.ndarray) -> np.ndarray:
     np.linalg.solve on many tiny systems.
     """
     a = A.reshape(-1, 9)
-    cof = a[:, _COF_P] * a[:, _COF_Q] - a[:, _COF_R] * a[:, _COF_T]  # (N, 6)
+    f = a[:, _COF_PQRT].reshape(-1, 4, 6)
+    cof = f[:, 0] * f[:, 1] - f[:, 2] * f[:, 3]  # (N, 6)
     det = np.einsum("ni,ni->n", a[:, :3], cof[:, :3])
     return np.einsum("nij,nj->ni", cof[:, _SYM].reshape(-1, 3, 3), r) / det[:, None]
 
@@ -126,6 +126,8 @@ class IKSolver:
         leg = self.lengths.sum(axis=1)
         self.reach = leg  # (N,) metres: the leg stretched straight
         self._lambda2 = (self.settings.damping_share * leg) ** 2
+        self._lam2_3 = self._lambda2[:, None, None] * np.eye(3)  # (N, 3, 3) the squared damping
+        self._lengths_yz = self.lengths[:, None, :]  # (N, 1, B) for the chain's y and z at once
         self._tol = self.settings.tolerance_share * leg
 
     @classmethod
@@ -175,62 +177,69 @@ class IKSolver:
         A leg left far from its target (stuck against its limits in a folded pose) is solved again from
         the comfortable pose, and the better of the two solutions is kept (``restart``).
         """
-        theta = np.clip(np.array(angles, float), self.joint_min, self.joint_max)
+        # (Clipping as minimum(maximum()): the same numbers as np.clip, without its Python wrappers; this
+        # loop runs a few times a leg every frame, so numpy's per-call cost is most of its time.)
+        jmin, jmax = self.joint_min, self.joint_max
+        theta = np.minimum(np.maximum(np.asarray(angles, float), jmin), jmax)
         targets = np.asarray(targets, float)
-        if theta.shape != self.joint_min.shape or targets.shape != self.hips.shape:
+        if theta.shape != jmin.shape or targets.shape != self.hips.shape:
             raise ValueError(f"angles {theta.shape} / targets {targets.shape} do not match {self.hips.shape[0]} legs")
         n = theta.shape[0]
         gain = self.settings.comfort_gain
         max_step = self.settings.max_step_rad
         stall = self.settings.stall_ratio
+        cmin, cmax, tol = self.comfort_min, self.comfort_max, self._tol
         mx, my, mz = self.mounts[:, :, 0], self.mounts[:, :, 1], self.mounts[:, :, 2]
-        lam2 = self._lambda2[:, None, None] * np.eye(3)
-        lengths = self.lengths
+        lam2 = self._lam2_3
+        lengths = self._lengths_yz
         goal = targets - self.hips
-        bones = lengths.shape[1]
+        bones = self.lengths.shape[1]
         J = np.empty((n, 3, bones + 2))
         # The angles whose cosines and sines the chain needs: the three hip angles, then the leg plane's
         # cumulative hinge angles (0 for the coxa, which lies along the plane's Y).
         ang = np.zeros((n, bones + 3))
+        cs = np.empty((n, 2, bones + 3))  # cosines (row 0) and sines (row 1) of ang
+        cos, sin = cs[:, 0], cs[:, 1]
         axes = np.empty((n, 3, 3))  # columns: the three hip axes in the body frame
         axes[:, :, 0] = mz
         active = np.ones(n, dtype=bool)
         residual = None
         for it in range(iterations + 1):
             ang[:, :3] = theta[:, :3]
-            np.cumsum(theta[:, 3:], axis=1, out=ang[:, 4:])
-            c, s = np.cos(ang), np.sin(ang)
-            ca, sa, cb, sb, cc, sc = c[:, 0:1], s[:, 0:1], c[:, 1:2], s[:, 1:2], c[:, 2:3], s[:, 2:3]
+            np.add.accumulate(theta[:, 3:], axis=1, out=ang[:, 4:])  # = np.cumsum, without its wrapper
+            np.cos(ang, out=cos)
+            np.sin(ang, out=sin)
+            ca, sa, cb, sb, cc, sc = cos[:, 0:1], sin[:, 0:1], cos[:, 1:2], sin[:, 1:2], cos[:, 2:3], sin[:, 2:3]
             # Columns of mount @ Rz(yaw) @ Rx(pitch) @ Ry(roll), in closed form (see skeleton.hip_rotation).
+            my_ca, mx_sa = my * ca, mx * sa
             pitch_axis = mx * ca + my * sa
-            ey = (my * ca - mx * sa) * cb + mz * sb
-            ez = pitch_axis * sc + ((mx * sa - my * ca) * sb + mz * cb) * cc
-            chain_y = np.cumsum(lengths * c[:, 3:], axis=1)  # joints 1..B in the leg plane
-            chain_z = np.cumsum(lengths * s[:, 3:], axis=1)
-            tip_y, tip_z = chain_y[:, -1:], chain_z[:, -1:]
-            rel = tip_y * ey + tip_z * ez
+            ey = (my_ca - mx_sa) * cb + mz * sb
+            ez = pitch_axis * sc + ((mx_sa - my_ca) * sb + mz * cb) * cc
+            chain = np.add.accumulate(lengths * cs[:, :, 3:], axis=2)  # (N, 2, B): joints 1..B, leg plane y, z
+            tip = chain[:, :, -1:]
+            rel = tip[:, 0] * ey + tip[:, 1] * ez
             err = goal - rel
             previous, residual = residual, np.sqrt(np.einsum("ij,ij->i", err, err))
             # Converged legs stay put, and so do legs that stopped improving (stuck against a limit or out
             # of reach): a leg's result never depends on its batch.
-            active &= residual >= self._tol
+            active &= residual >= tol
             if previous is not None:
                 active &= residual < stall * previous
-            if it == iterations or not active.any():
+            if it == iterations or not np.count_nonzero(active):
                 break
             axes[:, :, 1], axes[:, :, 2] = pitch_axis, ey  # (N, component, axis)
-            _fill_jacobian(J, axes, ey, ez, rel, chain_y, chain_z)
+            _fill_jacobian(J, axes, ey, ez, rel, tip - chain[:, :, :-1])
             # Damped least squares toward the target, with the comfort spring in the task's null space:
             # step = J^T (J J^T + l^2)^-1 (err - J spring) + spring. (A contiguous J^T: numpy's batched
             # matmul is three times slower on a transposed view.)
-            spring = gain * (np.clip(theta, self.comfort_min, self.comfort_max) - theta)
+            spring = gain * (np.minimum(np.maximum(theta, cmin), cmax) - theta)
             x = _solve_sym3(J @ np.ascontiguousarray(J.transpose(0, 2, 1)) + lam2,
                             err - np.einsum("nij,nj->ni", J, spring))
             step = np.einsum("nji,nj->ni", J, x) + spring
             # No joint moves more than max_step in one iteration; converged and stalled legs not at all.
-            biggest = np.maximum(np.abs(step).max(axis=1), max_step)
+            biggest = np.maximum(np.maximum.reduce(np.abs(step), axis=1), max_step)
             step *= (active * (max_step / biggest))[:, None]
-            theta = np.clip(theta + step, self.joint_min, self.joint_max)
+            theta = np.minimum(np.maximum(theta + step, jmin), jmax)
         if restart:
             self._restart_stuck(theta, residual, targets, iterations)
         return theta, residual
