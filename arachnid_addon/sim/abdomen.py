@@ -49,8 +49,10 @@ def bend_abdomens(world: World, spiders: list[Spider], states: list[SpiderState]
     # Positive pitch bends the abdomen ventrally. Following the back feet over a crest bends it up (up to
     # about 30 degrees); in a concave corner it may only droop a little, or it would touch the floor.
     a = [sp.params.abdomen for sp in spiders]
-    target = np.clip(np.array([x.elevation_gain for x in a]) * elevation, -np.array([x.dorsal_max_rad for x in a]),
-                     np.array([x.ventral_max_rad for x in a])).tolist()
+    # (np.clip's arithmetic, without its Python wrappers: per step on one value a spider.)
+    target = np.minimum(np.maximum(np.array([x.elevation_gain for x in a]) * elevation,
+                                   -np.array([x.dorsal_max_rad for x in a])),
+                        np.array([x.ventral_max_rad for x in a])).tolist()
     for spider, state, goal in zip(spiders, states, target, strict=True):
         ease = spider.params.abdomen.ease
         state.abdomen_pitch = _abdomen_clear(world, spider, state,

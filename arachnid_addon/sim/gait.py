@@ -122,7 +122,9 @@ def duty_factor(settings: GaitSettings | GaitTable, speed_share):
         lo = np.where(settings.wave, settings.duty_wave_run, settings.duty_run)
         hi = np.where(settings.wave, settings.duty_wave_walk, settings.duty_walk)
     span = np.maximum(settings.run_speed_share - settings.walk_speed_share, 1e-6)
-    t = np.clip((speed_share - settings.walk_speed_share) / span, 0.0, 1.0)
+    # (np.minimum(np.maximum()) is np.clip's arithmetic without its Python wrappers: these run every step
+    # on arrays of one value a spider, where numpy's per-call cost is all of the time.)
+    t = np.minimum(np.maximum((speed_share - settings.walk_speed_share) / span, 0.0), 1.0)
     return hi + (lo - hi) * t
 
 
@@ -130,9 +132,9 @@ def stride_frequency(settings: GaitSettings | GaitTable, speed_share, stride_sca
     """Cycles per second at ``speed_share`` S/s: speed over stride length, within bounds (arrays: (N,))."""
     walk = settings.walk_speed_share
     # running spiders lengthen their stride too
-    longer = 1.0 + 0.25 * np.clip((speed_share - walk) / walk, 0.0, 2.0)
+    longer = 1.0 + 0.25 * np.minimum(np.maximum((speed_share - walk) / walk, 0.0), 2.0)
     stride = settings.stride_share * stride_scale * longer
-    return np.clip(speed_share / stride, settings.min_frequency_hz, settings.max_frequency_hz)
+    return np.minimum(np.maximum(speed_share / stride, settings.min_frequency_hz), settings.max_frequency_hz)
 
 
 def time_step(table: GaitTable, foot_speed: np.ndarray, span: np.ndarray, cruise: np.ndarray, phase: np.ndarray,
@@ -153,8 +155,8 @@ def time_step(table: GaitTable, foot_speed: np.ndarray, span: np.ndarray, cruise
     freq = np.minimum(freq, (1.0 - duty) / table.min_swing_s)  # a swing must fit in its window of the cycle
     # Feet land on frames: a swing lasts a whole number of steps, and the cycle is fitted to it so the
     # duty factor stays what the gait asks for.
-    swing_s = np.clip((1.0 - duty) / freq, table.min_swing_s, table.max_swing_s)
-    swing_steps = np.maximum(2, np.round(swing_s / dt)).astype(np.int64)
+    swing_s = np.minimum(np.maximum((1.0 - duty) / freq, table.min_swing_s), table.max_swing_s)
+    swing_steps = np.maximum(2, np.rint(swing_s / dt)).astype(np.int64)  # (rint: np.round's own rounding)
     freq = np.where(moving, (1.0 - duty) / (swing_steps * dt), freq)
     phase = phase + np.where(moving, freq * dt, 0.0)
     return moving, duty, freq, swing_steps, phase, phase_offsets_many(table, duty)
@@ -170,7 +172,7 @@ def phase_offsets_many(table: GaitTable, duty: np.ndarray) -> np.ndarray:
     """
     # Small enough that a set's swings fit in its half cycle: the two sets do not overlap.
     steps = max(int(table.wave_rank.max()), 1)
-    lag = np.clip((0.5 - (1.0 - duty) - table.set_gap) / float(steps), 0.0, table.lag_max)
+    lag = np.minimum(np.maximum((0.5 - (1.0 - duty) - table.set_gap) / float(steps), 0.0), table.lag_max)
     alternating = (0.5 * table.set_b + lag[:, None] * table.wave_rank) % 1.0
     return np.where(table.wave[:, None], table.wave_offsets, alternating)
 
@@ -218,8 +220,9 @@ def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarra
     (N, L) bool. At most one of any neighbouring pair is in the air afterwards; back legs go first.
     """
     leg_phase = phase[:, None] - offsets
-    cycle = np.floor(leg_phase).astype(np.int64)
-    frac = leg_phase - cycle
+    floor = np.floor(leg_phase)
+    cycle = floor.astype(np.int64)
+    frac = leg_phase - floor  # (the same numbers as subtracting the int cycle: it converts back exactly)
     window = frac < np.minimum(1.0 - duty + table.window_extra, table.window_max)[:, None]
     fresh = cycle > done_cycle
     due = moving[:, None] & window & fresh
@@ -227,9 +230,9 @@ def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarra
     missed = moving[:, None] & ~window & fresh & ~swinging
     done_cycle[missed] = cycle[missed]
     lift = np.zeros(swinging.shape, dtype=bool)
-    rows = np.flatnonzero(want.any(axis=1))
-    if rows.size == 0:
+    if not np.count_nonzero(want):
         return lift
+    rows = np.flatnonzero(want.any(axis=1))
     want, reflex_r, urgent_r = want[rows], reflex[rows], urgent[rows]
     airborne = swinging[rows].copy()
     waiting = reflex_r & ~swinging[rows]

@@ -23,27 +23,28 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
 
     feet : (N, 8, 3) world, metres; origins (N, 3); frames (N, 3, 3) body frames (columns right, forward, up).
     """
+    c = leg_table(spiders)
+    n = c.legs.n_legs
     angles = np.concatenate([s.angles for s in states])
     targets = np.matmul(feet - origins[:, None, :], frames).reshape(-1, 3)  # feet in each body frame
     wanted = targets.copy()
     # A foot left out of reach is drawn toward its hip (so the leg lifts clear instead of diving through
     # the surface) until the gait's reflex steps it.
-    reach = np.repeat([sp.tuning.reach_clamp for sp in spiders], len(states[0].feet)) * solver.reach
+    reach = (c.reach_clamp * solver.reach.reshape(len(states), n)).reshape(-1)
     rel = targets - solver.hips
     dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
     far = dist > reach
-    if far.any():
+    if np.count_nonzero(far):
         targets[far] = solver.hips[far] + rel[far] * (reach[far] / dist[far])[:, None]
     angles, residual = solver.solve(angles, targets, iterations=iterations)
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual)
-    angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual)
+    angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual, frames)
     # The residual the gait and the strain see: how far each foot is from where it should be, not from
     # the eased target the solver was given (the two differ only where the target was moved).
     moved = np.flatnonzero((targets != wanted).any(axis=1))
     if moved.size:
         off = solver.joints(moved, angles[moved])[:, -1] - wanted[moved]
         residual[moved] = np.sqrt(np.einsum("ij,ij->i", off, off))
-    n = leg_table(spiders).legs.n_legs
     for k, state in enumerate(states):
         state.angles = angles[k * n:(k + 1) * n]
         state.residual = residual[k * n:(k + 1) * n]
@@ -70,7 +71,7 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
     n = c.legs.n_legs
     scale = np.repeat(c.span, n)
     candidates = np.flatnonzero(residual.reshape(len(states), n) > c.edge_miss)
-    for _round in range(2):
+    for _round in range(2 if candidates.size else 0):
         if candidates.size == 0:
             break
         joints = solver.joints(candidates, angles[candidates])
@@ -97,17 +98,18 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
     return angles, residual
 
 
-def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, angles, targets, residual):
+def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, angles, targets, residual, frames):
     """Planted legs whose bones pass through the surface (a knee dipping into an edge): lift the joint
     out, keeping the foot where it is, and mark the leg so the gait steps it next (a reflex).
 
     Only legs at risk are tested (a foot on a surface turned away from the body, or a missed target): on
-    open ground this costs nothing; at an edge it is up to four rays per leg.
+    open ground this costs nothing; at an edge it is up to four rays per leg. ``frames`` (N, 3, 3): the
+    body frames of the ``states``.
     """
     fix_rows, fix_joint, fix_target = [], [], []
     # Planted legs on a face turned away from the body, or that missed their target; swinging legs
     # bound for such a face (their knee can dip into the corner on the way). All spiders at once.
-    ups = np.array([st.frame[:, 2] for st in states])[:, None, :]  # (N, 1, 3)
+    ups = frames[:, None, :, 2]  # (N, 1, 3)
     swinging = np.array([st.gait.swinging for st in states])
     normals = np.where(swinging[:, :, None], np.array([st.swing_end_normal for st in states]),
                        np.array([st.foot_normals for st in states]))

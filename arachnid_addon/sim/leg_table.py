@@ -26,6 +26,7 @@ class LegTable:
     hips: np.ndarray
     neutral: np.ndarray
     reach: np.ndarray
+    reach_clamp: np.ndarray  # (N, 1) share of each leg's straight length a foot target is held within
     reflex_reach: np.ndarray
     miss_reflex: np.ndarray
     miss_urgent: np.ndarray
@@ -67,6 +68,7 @@ def leg_table(spiders: list[Spider]) -> LegTable:
     consts = LegTable(
         list(spiders), legs, np.array([sp.skeleton.hips for sp in spiders]),
         np.array([sp.skeleton.neutral_feet for sp in spiders]), np.array([sp.reach for sp in spiders]),
+        col(lambda sp: sp.tuning.reach_clamp),
         np.array([sp.tuning.reach_reflex * sp.reach for sp in spiders]),
         col(lambda sp: sp.tuning.miss_reflex_share * sp.S), col(lambda sp: sp.tuning.miss_urgent_share * sp.S),
         col(lambda sp: sp.tuning.drift_still_share * sp.S), col(lambda sp: sp.tuning.strain_start),
