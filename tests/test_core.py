@@ -258,6 +258,29 @@ def test_wave_gait_steps_back_to_front_along_each_side():
         assert len(lifts) >= 8 and in_order >= 0.7, f"{side} side lift order {lifts}"
 
 
+def test_lift_choice_is_the_same_for_one_spider_as_in_a_crowd():
+    """Which legs start a swing does not depend on how many spiders step together: a few spiders choose one
+    by one, a crowd rank by rank over all of them. Random legs wanting to lift, some in the air, some
+    reflex or urgent: the same legs lift both ways, and none beside a leg in the air unless urgent."""
+    rng = np.random.default_rng(5)
+    m = 64
+    table = gait_mod.GaitTable.of([gait_mod.GaitSettings()] * m, [1.0] * m, SPIDER_LEGS)
+    swinging = rng.random((m, 8)) < 0.2
+    want = (rng.random((m, 8)) < 0.6) & ~swinging
+    reflex = want & (rng.random((m, 8)) < 0.3)
+    urgent = reflex & (rng.random((m, 8)) < 0.3)
+    urgency = np.where(reflex, 10.0, 0.0) + rng.random((m, 8))
+    waiting = reflex & ~swinging
+    crowd = gait_mod._pick_many(table.neighbours, want, urgency, swinging.copy(), waiting, reflex, urgent)
+    for k in range(m):
+        alone = gait_mod._pick(table.neighbour_lists, want[k].tolist(), urgency[k].tolist(), swinging[k].tolist(),
+                               waiting[k].tolist(), reflex[k].tolist(), urgent[k].tolist())
+        assert alone == crowd[k].tolist(), f"spider {k}: {alone} alone, {crowd[k].tolist()} in the crowd"
+    routine = crowd & ~urgent
+    beside = (routine | swinging)[:, :, None] & routine[:, None, :] & table.neighbours
+    assert crowd.any() and not beside.any(), "a routine swing started beside a leg in the air"
+
+
 def test_duty_factor_falls_and_frequency_rises_with_speed():
     settings = gait_mod.GaitSettings()
     assert gait_mod.duty_factor(settings, 1.0) == pytest.approx(0.68)

@@ -80,6 +80,7 @@ class GaitTable:
     wave_rank: np.ndarray  # (L,) place of each leg in its side's back-to-front wave (the back pair is 0)
     wave_offsets: np.ndarray  # (L,) offsets of the WAVE pattern, cycles
     neighbours: np.ndarray  # (L, L) bool, legs that should not swing together
+    neighbour_lists: tuple  # (L,) tuples of each leg's neighbours (the same as ``neighbours``, for Python loops)
 
     @classmethod
     def of(cls, settings: list[GaitSettings], stride_scales, legs: LegLayout) -> GaitTable:
@@ -103,7 +104,8 @@ class GaitTable:
                    col("min_frequency_hz"), col("max_frequency_hz"), col("min_swing_s"), col("max_swing_s"),
                    col("duty_wave_walk"), col("duty_wave_run"), col("moving_share"), col("window_extra"),
                    col("window_max"), col("set_gap"), col("lag_max"),
-                   ((legs.pair + legs.side) % 2).astype(float), rank, wave_offsets, neighbours)
+                   ((legs.pair + legs.side) % 2).astype(float), rank, wave_offsets, neighbours,
+                   tuple(tuple(np.flatnonzero(row).tolist()) for row in neighbours))
 
 
 PATTERNS = ("TETRAPOD", "WAVE")
@@ -177,6 +179,45 @@ def phase_offsets_many(table: GaitTable, duty: np.ndarray) -> np.ndarray:
     return np.where(table.wave[:, None], table.wave_offsets, alternating)
 
 
+_ROWS_ONE_BY_ONE = 24
+"""Up to this many spiders choose their legs one by one in Python (on so few, cheaper than numpy's
+per-call cost of the rank-by-rank pass over all of them; the same choices)."""
+
+
+def _pick_many(neighbours: np.ndarray, want: np.ndarray, urgency: np.ndarray, airborne: np.ndarray,
+               waiting: np.ndarray, reflex: np.ndarray, urgent: np.ndarray) -> np.ndarray:
+    """(M, L) bool, the legs of M spiders that start a swing (see :func:`legs_to_lift_many`): the wanted
+    legs (``want`` (M, L) bool) are visited by falling ``urgency`` (M, L), one rank at a time for all
+    spiders; one goes unless a neighbour (``neighbours`` (L, L) bool) is ``airborne`` (M, L, updated in
+    place), or, for a routine swing, a neighbour is ``waiting`` for a reflex step; ``urgent`` legs go anyway."""
+    # Legs that do not want to lift change nothing: only the wanted ones are visited (sorted last here).
+    order = np.argsort(np.where(want, -urgency, np.inf), axis=1)
+    picked = np.zeros_like(want)
+    at = np.arange(len(want))
+    for rank in range(int(want.sum(axis=1).max())):
+        leg = order[:, rank]
+        near = neighbours[leg]  # (M, L)
+        # A leg that must step soon has priority: its neighbours do not start a routine swing meanwhile.
+        held = (airborne & near).any(axis=1) | (~reflex[at, leg] & (waiting & near).any(axis=1))
+        go = want[at, leg] & (~held | urgent[at, leg])
+        picked[at[go], leg[go]] = True
+        airborne[at[go], leg[go]] = True
+    return picked
+
+
+def _pick(neighbour_lists: tuple, want: list, urgency: list, airborne: list, waiting: list, reflex: list,
+          urgent: list) -> list:
+    """One spider's row of :func:`_pick_many`, in Python lists (L,) (``airborne`` updated in place); the
+    same order (a stable sort of the same keys) and the same rules."""
+    picked = [False] * len(want)
+    for leg in sorted((k for k, w in enumerate(want) if w), key=lambda k: -urgency[k]):
+        near = neighbour_lists[leg]
+        held = any(airborne[j] for j in near) or (not reflex[leg] and any(waiting[j] for j in near))
+        if not held or urgent[leg]:
+            picked[leg] = airborne[leg] = True
+    return picked
+
+
 @dataclass
 class GaitState:
     """Per-leg stepping state.
@@ -237,21 +278,14 @@ def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarra
     airborne = swinging[rows].copy()
     waiting = reflex_r & ~swinging[rows]
     # Reflex first, then by how far into the window a leg is; ties: back legs first. The legs are visited
-    # in that order, one rank at a time for all spiders.
+    # in that order.
     urgency = np.where(reflex_r, 10.0, 0.0) + frac[rows] + 0.001 * (table.wave_rank.max() - table.wave_rank)
-    # Legs that do not want to lift change nothing: only the wanted ones are visited (sorted last here).
-    order = np.argsort(np.where(want, -urgency, np.inf), axis=1)
-    picked = np.zeros_like(want)
-    at = np.arange(len(rows))
-    for rank in range(int(want.sum(axis=1).max())):
-        leg = order[:, rank]
-        near = table.neighbours[leg]  # (M, L)
-        # A leg that must step soon has priority: its neighbours do not start a routine swing meanwhile.
-        held = (airborne & near).any(axis=1) | (~reflex_r[at, leg] & (waiting & near).any(axis=1))
-        go = want[at, leg] & (~held | urgent_r[at, leg])
-        picked[at[go], leg[go]] = True
-        airborne[at[go], leg[go]] = True
-    lift[rows] = picked
+    if len(rows) <= _ROWS_ONE_BY_ONE:
+        lift[rows] = [_pick(table.neighbour_lists, *lists) for lists in zip(
+            want.tolist(), urgency.tolist(), airborne.tolist(), waiting.tolist(), reflex_r.tolist(),
+            urgent_r.tolist(), strict=True)]
+    else:
+        lift[rows] = _pick_many(table.neighbours, want, urgency, airborne, waiting, reflex_r, urgent_r)
     done = lift & due
     done_cycle[done] = cycle[done]
     return lift
