@@ -281,6 +281,23 @@ def test_lift_choice_is_the_same_for_one_spider_as_in_a_crowd():
     assert crowd.any() and not beside.any(), "a routine swing started beside a leg in the air"
 
 
+def test_gait_timing_is_the_same_for_one_spider_as_in_a_crowd():
+    """A few spiders are timed one by one, a crowd all at once: the same duty factors, frequencies, swing
+    lengths, phases and leg offsets to the last bit, for both patterns, standing, walking and running."""
+    rng = np.random.default_rng(9)
+    m = 40
+    settings = [gait_mod.GaitSettings(pattern="WAVE" if k % 3 == 0 else "TETRAPOD") for k in range(m)]
+    table = gait_mod.GaitTable.of(settings, rng.uniform(0.7, 1.3, m), SPIDER_LEGS)
+    span = rng.uniform(0.1, 2.0, m)
+    speed = span * np.where(rng.random(m) < 0.2, 0.0, rng.uniform(0.0, 6.0, m))
+    args = (speed, span, span * rng.uniform(0.2, 3.0, m), rng.uniform(0.0, 30.0, m), 1.0 / 24.0)
+    crowd = gait_mod.time_step(table, *args)
+    each = gait_mod._time_step_each(table, *args)
+    for name, a, b in zip(("moving", "duty", "freq", "swing_steps", "phase", "offsets"), crowd, each, strict=True):
+        assert a.dtype == b.dtype and np.array_equal(a, b), f"{name}: {a} in a crowd, {b} one by one"
+    assert crowd[0].any() and not crowd[0].all() and (crowd[1][crowd[0]] < 0.68).any()
+
+
 def test_duty_factor_falls_and_frequency_rises_with_speed():
     settings = gait_mod.GaitSettings()
     assert gait_mod.duty_factor(settings, 1.0) == pytest.approx(0.68)

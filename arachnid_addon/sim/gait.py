@@ -9,7 +9,7 @@ every other pair, alternating sides) and a metachronal wave, back to front on ea
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -80,7 +80,10 @@ class GaitTable:
     wave_rank: np.ndarray  # (L,) place of each leg in its side's back-to-front wave (the back pair is 0)
     wave_offsets: np.ndarray  # (L,) offsets of the WAVE pattern, cycles
     neighbours: np.ndarray  # (L, L) bool, legs that should not swing together
-    neighbour_lists: tuple  # (L,) tuples of each leg's neighbours (the same as ``neighbours``, for Python loops)
+    # Derived, for Python loops over few spiders: (L,) tuples of each leg's neighbours, and (N,) each
+    # spider's fields above as Python numbers (a dict by field name).
+    neighbour_lists: tuple = field(init=False, repr=False, compare=False)
+    rows: tuple = field(init=False, repr=False, compare=False)
 
     @classmethod
     def of(cls, settings: list[GaitSettings], stride_scales, legs: LegLayout) -> GaitTable:
@@ -104,11 +107,25 @@ class GaitTable:
                    col("min_frequency_hz"), col("max_frequency_hz"), col("min_swing_s"), col("max_swing_s"),
                    col("duty_wave_walk"), col("duty_wave_run"), col("moving_share"), col("window_extra"),
                    col("window_max"), col("set_gap"), col("lag_max"),
-                   ((legs.pair + legs.side) % 2).astype(float), rank, wave_offsets, neighbours,
-                   tuple(tuple(np.flatnonzero(row).tolist()) for row in neighbours))
+                   ((legs.pair + legs.side) % 2).astype(float), rank, wave_offsets, neighbours)
+
+    def __post_init__(self):
+        object.__setattr__(self, "neighbour_lists",
+                           tuple(tuple(np.flatnonzero(row).tolist()) for row in self.neighbours))
+        per_spider = [f for f in _PER_SPIDER if f != "wave"]
+        columns = [getattr(self, f).tolist() for f in per_spider]
+        rows = tuple({"wave": bool(w), **dict(zip(per_spider, values, strict=True))}
+                     for w, *values in zip(self.wave.tolist(), *columns, strict=True))
+        object.__setattr__(self, "rows", rows)
 
 
 PATTERNS = ("TETRAPOD", "WAVE")
+_PER_SPIDER = ("wave", "stride_share", "walk_speed_share", "run_speed_share", "duty_walk", "duty_run",
+               "min_frequency_hz", "max_frequency_hz", "min_swing_s", "max_swing_s", "duty_wave_walk",
+               "duty_wave_run", "moving_share", "window_extra", "window_max", "set_gap", "lag_max")
+_ONE_BY_ONE = 8
+"""Up to this many spiders are timed one by one in Python floats (on so few, cheaper than numpy's per-call
+cost; the same numbers: the same IEEE operations in the same order)."""
 
 
 def duty_factor(settings: GaitSettings | GaitTable, speed_share):
@@ -150,6 +167,8 @@ def time_step(table: GaitTable, foot_speed: np.ndarray, span: np.ndarray, cruise
     duty factors, (N,) stride frequencies (Hz), (N,) int steps a swing lasts, (N,) the phases after the
     step, and (N, L) the legs' phase offsets.
     """
+    if len(foot_speed) <= _ONE_BY_ONE:
+        return _time_step_each(table, foot_speed, span, cruise, phase, dt)
     speed_share = foot_speed / span
     moving = (foot_speed > table.moving_share * cruise) & (foot_speed > 1e-6)
     duty = duty_factor(table, speed_share)
@@ -162,6 +181,45 @@ def time_step(table: GaitTable, foot_speed: np.ndarray, span: np.ndarray, cruise
     freq = np.where(moving, (1.0 - duty) / (swing_steps * dt), freq)
     phase = phase + np.where(moving, freq * dt, 0.0)
     return moving, duty, freq, swing_steps, phase, phase_offsets_many(table, duty)
+
+
+def _time_step_each(table: GaitTable, foot_speed: np.ndarray, span: np.ndarray, cruise: np.ndarray,
+                    phase: np.ndarray, dt: float):
+    """:func:`time_step` (the same arguments and results) one spider at a time in Python floats: the same
+    operations as :func:`duty_factor`, :func:`stride_frequency`, :func:`time_step` and
+    :func:`phase_offsets_many` on arrays, in the same order (min(max()) for a clip, round() for np.rint:
+    both round half to even)."""
+    steps = float(max(int(table.wave_rank.max()), 1))
+    set_b, wave_rank, wave_offsets = table.set_b.tolist(), table.wave_rank.tolist(), table.wave_offsets.tolist()
+    out = []
+    for g, fs, sp, cr, ph in zip(table.rows, foot_speed.tolist(), span.tolist(), cruise.tolist(), phase.tolist(),
+                                 strict=True):
+        speed_share = fs / sp
+        moving = fs > g["moving_share"] * cr and fs > 1e-6
+        lo = g["duty_wave_run"] if g["wave"] else g["duty_run"]
+        hi = g["duty_wave_walk"] if g["wave"] else g["duty_walk"]
+        walk = g["walk_speed_share"]
+        t = min(max((speed_share - walk) / max(g["run_speed_share"] - walk, 1e-6), 0.0), 1.0)
+        duty = hi + (lo - hi) * t
+        share = max(speed_share, 1e-3)
+        longer = 1.0 + 0.25 * min(max((share - walk) / walk, 0.0), 2.0)
+        stride = g["stride_share"] * 1.0 * longer
+        freq = min(max(share / stride, g["min_frequency_hz"]), g["max_frequency_hz"])
+        freq = min(freq, (1.0 - duty) / g["min_swing_s"])
+        swing_s = min(max((1.0 - duty) / freq, g["min_swing_s"]), g["max_swing_s"])
+        swing_steps = max(2, round(swing_s / dt))
+        if moving:
+            freq = (1.0 - duty) / (swing_steps * dt)
+        ph = ph + (freq * dt if moving else 0.0)
+        if g["wave"]:
+            offsets = wave_offsets
+        else:
+            lag = min(max((0.5 - (1.0 - duty) - g["set_gap"]) / steps, 0.0), g["lag_max"])
+            offsets = [(0.5 * b + lag * r) % 1.0 for b, r in zip(set_b, wave_rank, strict=True)]
+        out.append((moving, duty, freq, swing_steps, ph, offsets))
+    moving, duty, freq, swing_steps, phase, offsets = zip(*out, strict=True)
+    return (np.array(moving, dtype=bool), np.array(duty), np.array(freq), np.array(swing_steps, dtype=np.int64),
+            np.array(phase), np.array(offsets))
 
 
 def phase_offsets_many(table: GaitTable, duty: np.ndarray) -> np.ndarray:
