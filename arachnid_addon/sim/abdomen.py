@@ -10,6 +10,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from mathutils import Vector
 
+from .leg_table import leg_table
+
 
 @dataclass(frozen=True)
 class AbdomenSettings:
@@ -48,11 +50,9 @@ def bend_abdomens(world: World, spiders: list[Spider], states: list[SpiderState]
     elevation = np.arctan2(dz, np.maximum(dy, 1e-6))
     # Positive pitch bends the abdomen ventrally. Following the back feet over a crest bends it up (up to
     # about 30 degrees); in a concave corner it may only droop a little, or it would touch the floor.
-    a = [sp.params.abdomen for sp in spiders]
+    c = leg_table(spiders)
     # (np.clip's arithmetic, without its Python wrappers: per step on one value a spider.)
-    target = np.minimum(np.maximum(np.array([x.elevation_gain for x in a]) * elevation,
-                                   -np.array([x.dorsal_max_rad for x in a])),
-                        np.array([x.ventral_max_rad for x in a])).tolist()
+    target = np.minimum(np.maximum(c.abdomen_gain * elevation, -c.abdomen_dorsal_max), c.abdomen_ventral_max).tolist()
     for spider, state, goal in zip(spiders, states, target, strict=True):
         ease = spider.params.abdomen.ease
         state.abdomen_pitch = _abdomen_clear(world, spider, state,

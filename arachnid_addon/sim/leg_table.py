@@ -3,6 +3,7 @@ phase, the leg IK and the body's strain (cached for the last list of spiders ste
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -43,6 +44,9 @@ class LegTable:
     drift_stride: np.ndarray  # (N,) and the other drift allowances (see SpiderTuning), metres
     drift_min: np.ndarray
     drift_slack: np.ndarray
+    abdomen_gain: np.ndarray  # (N,) the abdomen bend's settings (see abdomen.AbdomenSettings), stacked
+    abdomen_dorsal_max: np.ndarray
+    abdomen_ventral_max: np.ndarray
 
 
 _cache: list[LegTable] = []
@@ -54,8 +58,7 @@ def leg_table(spiders: list[Spider]) -> LegTable:
     Raises ValueError when their leg layouts differ (such spiders are stepped in separate simulations).
     """
     cached = _cache[0] if _cache else None
-    if cached is not None and len(cached.spiders) == len(spiders) and all(
-            a is b for a, b in zip(cached.spiders, spiders, strict=True)):
+    if cached is not None and len(cached.spiders) == len(spiders) and all(map(operator.is_, cached.spiders, spiders)):
         return cached
 
     def col(f):
@@ -78,6 +81,7 @@ def leg_table(spiders: list[Spider]) -> LegTable:
         *(np.array([f(sp) for sp in spiders], dtype=float) for f in (
             lambda sp: sp.S, lambda sp: max(sp.params.speed, 1e-6), lambda sp: sp.tuning.turn_rate_foot_share * sp.S,
             lambda sp: sp.tuning.drift_stride, lambda sp: sp.tuning.drift_min_share * sp.S,
-            lambda sp: sp.tuning.drift_slack_share * sp.S)))
+            lambda sp: sp.tuning.drift_slack_share * sp.S, lambda sp: sp.params.abdomen.elevation_gain,
+            lambda sp: sp.params.abdomen.dorsal_max_rad, lambda sp: sp.params.abdomen.ventral_max_rad)))
     _cache[:] = [consts]
     return consts
