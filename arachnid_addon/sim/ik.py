@@ -129,6 +129,7 @@ class IKSolver:
         self._lam2_3 = self._lambda2[:, None, None] * np.eye(3)  # (N, 3, 3) the squared damping
         self._lengths_yz = self.lengths[:, None, :]  # (N, 1, B) for the chain's y and z at once
         self._tol = self.settings.tolerance_share * leg
+        self._restart_at = self.settings.restart_share * self.lengths.sum(axis=1)  # (N,) metres
 
     @classmethod
     def concat(cls, solvers: list[IKSolver]) -> IKSolver:
@@ -247,8 +248,8 @@ class IKSolver:
     def _restart_stuck(self, theta: np.ndarray, residual: np.ndarray, targets: np.ndarray, iterations: int) -> None:
         """Legs left far from their targets, solved again from the comfortable pose; the better of the two
         solutions is kept (``theta`` (N, B + 2) and ``residual`` (N,) updated in place)."""
-        stuck = residual > self.settings.restart_share * self.lengths.sum(axis=1)
-        if not stuck.any():
+        stuck = residual > self._restart_at
+        if not np.count_nonzero(stuck):
             return
         sub = self.subset(stuck)
         comfort = 0.5 * (sub.comfort_min + sub.comfort_max)
