@@ -265,8 +265,9 @@ def _pick_many(neighbours: np.ndarray, want: np.ndarray, urgency: np.ndarray, ai
 
 def _pick(neighbour_lists: tuple, want: list, urgency: list, airborne: list, waiting: list, reflex: list,
           urgent: list) -> list:
-    """One spider's row of :func:`_pick_many`, in Python lists (L,) (``airborne`` updated in place); the
-    same order (a stable sort of the same keys) and the same rules."""
+    """One spider's row of :func:`_pick_many`, in Python lists (L,) (``airborne`` updated in place): the
+    same rules, the legs in the same order (the same keys sorted; no two legs of a spider share one, their
+    phase offsets differ)."""
     picked = [False] * len(want)
     for leg in sorted((k for k, w in enumerate(want) if w), key=lambda k: -urgency[k]):
         near = neighbour_lists[leg]
