@@ -44,7 +44,9 @@ def _fill_jacobian(J: np.ndarray, axes: np.ndarray, ey: np.ndarray, ez: np.ndarr
     leg plane's axes ``ey``, ``ez`` (N, 3) and ``to_tip`` (N, 2, B - 1), the (y, z) offsets in that plane
     from each hinge to the tip."""
     # Row i of the cross products: axes' row i+1 times rel[i+2] minus axes' row i+2 times rel[i+1].
-    J[:, :, 0:3] = axes[:, _NEXT] * rel[:, _AFTER, None] - axes[:, _AFTER] * rel[:, _NEXT, None]
+    # (take: cheaper than fancy indexing on these small arrays; the same values.)
+    J[:, :, 0:3] = axes.take(_NEXT, axis=1) * rel.take(_AFTER, axis=1)[:, :, None] \
+        - axes.take(_AFTER, axis=1) * rel.take(_NEXT, axis=1)[:, :, None]
     J[:, :, 3:] = ez[:, :, None] * to_tip[:, None, 0] - ey[:, :, None] * to_tip[:, None, 1]
 
 
@@ -212,10 +214,11 @@ class IKSolver:
             np.sin(ang, out=sin)
             ca, sa, cb, sb, cc, sc = cos[:, 0:1], sin[:, 0:1], cos[:, 1:2], sin[:, 1:2], cos[:, 2:3], sin[:, 2:3]
             # Columns of mount @ Rz(yaw) @ Rx(pitch) @ Ry(roll), in closed form (see skeleton.hip_rotation).
-            my_ca, mx_sa = my * ca, mx * sa
             pitch_axis = mx * ca + my * sa
-            ey = (my_ca - mx_sa) * cb + mz * sb
-            ez = pitch_axis * sc + ((mx_sa - my_ca) * sb + mz * cb) * cc
+            d = my * ca - mx * sa
+            ey = d * cb + mz * sb
+            # (mz cb - d sb is the same number as (-d) sb + mz cb: IEEE negation and sums are exact that way)
+            ez = pitch_axis * sc + (mz * cb - d * sb) * cc
             chain = np.add.accumulate(lengths * cs[:, :, 3:], axis=2)  # (N, 2, B): joints 1..B, leg plane y, z
             tip = chain[:, :, -1:]
             rel = tip[:, 0] * ey + tip[:, 1] * ez
