@@ -281,6 +281,24 @@ def test_lift_choice_is_the_same_for_one_spider_as_in_a_crowd():
     assert crowd.any() and not beside.any(), "a routine swing started beside a leg in the air"
 
 
+def test_lift_timing_is_the_same_for_one_spider_as_in_a_crowd():
+    """The whole lift decision (swing windows, missed cycles, reflexes, the choice) one spider at a time and
+    for a crowd at once: the same legs lift and the same cycles are marked done, over random states."""
+    rng = np.random.default_rng(11)
+    m = 40
+    table = gait_mod.GaitTable.of([gait_mod.GaitSettings()] * m, [1.0] * m, SPIDER_LEGS)
+    duty = rng.uniform(0.5, 0.7, m)
+    phase = rng.uniform(0.0, 20.0, m)
+    args = (phase, None, rng.random((m, 8)) < 0.2, gait_mod.phase_offsets_many(table, duty), duty,
+            rng.random(m) < 0.8, rng.random((m, 8)) < 0.15, rng.random((m, 8)) < 0.05)
+    done = np.floor(phase)[:, None].astype(np.int64) - rng.integers(0, 2, (m, 8))
+    crowd_done, alone_done = done.copy(), done.copy()
+    crowd = gait_mod.legs_to_lift_many(table, args[0], crowd_done, *args[2:])
+    alone = gait_mod._legs_to_lift_each(table, args[0], alone_done, *args[2:])
+    assert crowd.any() and (crowd_done != done).any()
+    assert np.array_equal(crowd, alone) and np.array_equal(crowd_done, alone_done)
+
+
 def test_gait_timing_is_the_same_for_one_spider_as_in_a_crowd():
     """A few spiders are timed one by one, a crowd all at once: the same duty factors, frequencies, swing
     lengths, phases and leg offsets to the last bit, for both patterns, standing, walking and running."""

@@ -9,6 +9,7 @@ every other pair, alternating sides) and a metachronal wave, back to front on ea
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -124,8 +125,8 @@ _PER_SPIDER = ("wave", "stride_share", "walk_speed_share", "run_speed_share", "d
                "min_frequency_hz", "max_frequency_hz", "min_swing_s", "max_swing_s", "duty_wave_walk",
                "duty_wave_run", "moving_share", "window_extra", "window_max", "set_gap", "lag_max")
 _ONE_BY_ONE = 8
-"""Up to this many spiders are timed one by one in Python floats (on so few, cheaper than numpy's per-call
-cost; the same numbers: the same IEEE operations in the same order)."""
+"""Up to this many spiders are timed, and choose the legs that lift, one by one in Python numbers (on so few,
+cheaper than numpy's per-call cost; the same numbers: the same IEEE operations in the same order)."""
 
 
 def duty_factor(settings: GaitSettings | GaitTable, speed_share):
@@ -319,6 +320,8 @@ def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarra
     -------
     (N, L) bool. At most one of any neighbouring pair is in the air afterwards; back legs go first.
     """
+    if len(phase) <= _ONE_BY_ONE:
+        return _legs_to_lift_each(table, phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent)
     leg_phase = phase[:, None] - offsets
     floor = np.floor(leg_phase)
     cycle = floor.astype(np.int64)
@@ -347,4 +350,39 @@ def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarra
         lift[rows] = _pick_many(table.neighbours, want, urgency, airborne, waiting, reflex_r, urgent_r)
     done = lift & due
     done_cycle[done] = cycle[done]
+    return lift
+
+
+def _legs_to_lift_each(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarray, swinging: np.ndarray,
+                       offsets: np.ndarray, duty: np.ndarray, moving: np.ndarray, reflex: np.ndarray,
+                       urgent: np.ndarray) -> np.ndarray:
+    """:func:`legs_to_lift_many` (the same arguments and results, ``done_cycle`` updated in place) one
+    spider at a time in Python numbers: the same operations in the same order."""
+    rank_bias = (0.001 * (table.wave_rank.max() - table.wave_rank)).tolist()
+    lift = np.zeros(swinging.shape, dtype=bool)
+    for k, (g, ph, offs, done, air, wants_reflex, is_urgent, d, runs) in enumerate(zip(
+            table.rows, phase.tolist(), offsets.tolist(), done_cycle.tolist(), swinging.tolist(), reflex.tolist(),
+            urgent.tolist(), duty.tolist(), moving.tolist(), strict=True)):
+        limit = min(1.0 - d + g["window_extra"], g["window_max"])
+        want, urgency, due, cycles = [], [], [], []
+        for leg, offset in enumerate(offs):
+            leg_phase = ph - offset
+            floor = math.floor(leg_phase)
+            frac = leg_phase - floor
+            window = frac < limit
+            fresh = floor > done[leg]
+            due.append(runs and window and fresh)
+            want.append((due[-1] or wants_reflex[leg]) and not air[leg])
+            if runs and not window and fresh and not air[leg]:
+                done[leg] = floor  # missed this cycle's window
+            urgency.append((10.0 if wants_reflex[leg] else 0.0) + frac + rank_bias[leg])
+            cycles.append(floor)
+        if any(want):
+            waiting = [r and not a for r, a in zip(wants_reflex, air, strict=True)]
+            picked = _pick(table.neighbour_lists, want, urgency, list(air), waiting, wants_reflex, is_urgent)
+            lift[k] = picked
+            for leg, go in enumerate(picked):
+                if go and due[leg]:
+                    done[leg] = cycles[leg]
+        done_cycle[k] = done
     return lift
