@@ -220,7 +220,7 @@ def creature_table(creatures: dict) -> list[str]:
               "legs or more within 0.03 S of the surface (4 of 8, 3 of 6, 5 of 10), ≥½−1 one fewer. Target error: "
               "the largest final distance of the target walks, with how many reached it. Leg clearance, legs "
               "touching, neighbour fr and #12 targets: issue #12 (`check_clearance_targets`; adopted rigs are "
-              "measured with the huntsman mesh's tube radii resampled to their bones, not their own skin). Bake: "
+              "measured with their own skin's leg radii, `evaluation.readback.skin_leg_radii`). Bake: "
               "the whole `bpy.ops.arachnid.bake` call of one rig alone over its frames, the fastest of the repeats, "
               "each from scratch, over one downward `BVHTree.ray_cast` on that walk's own surface timed just "
               "before it (the plane, room and box have 8-14 triangles, on which a ray cast takes a few tenths of a "
