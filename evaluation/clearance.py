@@ -39,9 +39,8 @@ from functools import cache
 
 import numpy as np
 
-from arachnid_addon.sim.body_mesh import BODY_STYLES, BodyStyle
-from arachnid_addon.sim.mesh_shapes import tube_profile
-from arachnid_addon.sim.skeleton import SPECIES, LegLayout, Skeleton, build_skeleton, leg_layout
+from arachnid_addon.sim.body_mesh import BodyStyle, leg_thickness, leg_tube_radii, style_tube_radii
+from arachnid_addon.sim.skeleton import SPECIES, LegLayout, build_skeleton, leg_layout
 
 #: Shares of the skeleton's semi-axes the render mesh's shells use (``body_mesh._add_cephalothorax`` and
 #: ``_add_abdomen``): (length, width, height above, height below), and the abdomen shell's forward shift
@@ -55,36 +54,10 @@ BODY_SAMPLES = 9
 SPECIES_MATCH_TOL = 0.02
 
 
-def style_radii(style: BodyStyle, n_bones: int | None = None) -> np.ndarray:
-    """(B,) the largest ring radius of each leg bone's tube in spans S, for a leg of average thickness: the
-    bulged proximal joint of the tube ``body_mesh._add_legs`` builds (``mesh_shapes.tube_profile``; it does not
-    depend on the bone's length). Resampled to ``n_bones`` when the style has another number of bones."""
-    radii = []
-    for seg, (r0, r1) in enumerate(style.leg_radii):
-        _s, r, _t = tube_profile(1.0, r0, r1, style.leg_cap_rings, style.joint_bulge,
-                                 tip_inside=seg == len(style.leg_radii) - 1)
-        radii.append(float(r.max()))
-    radii = np.array(radii)
-    if n_bones is not None and n_bones != len(radii):
-        radii = np.interp(np.linspace(0.0, len(radii) - 1.0, n_bones), np.arange(len(radii)), radii)
-    return radii
-
-
-def _thickness(reach: np.ndarray) -> np.ndarray:
-    """The mesh's leg thickness factor (``body_mesh._add_legs``): thicker on the longer legs."""
-    return np.sqrt(reach / reach.mean())
-
-
-def leg_bone_radii(skeleton: Skeleton, style: BodyStyle | None = None) -> np.ndarray:
-    """(L, B) radius of each leg bone's tube in the render mesh, in spans S: the largest ring radius of the tube
-    ``body_mesh._add_legs`` builds (the bulged proximal joint, thicker on longer legs), so a capsule of this
-    radius round the bone's centre line encloses the tube.
-
-    ``style`` defaults to the species' body style, as in ``body_mesh.build_body_mesh``.
-    """
-    style = style or BODY_STYLES.get(skeleton.species.name, BodyStyle())
-    n_bones = skeleton.lengths.shape[1]
-    return _thickness(skeleton.reach)[:, None] * style_radii(style, n_bones)[None, :]
+#: The render mesh's leg tube radii (the sim's own, :mod:`arachnid_addon.sim.body_mesh`): style_radii (B,) and
+#: leg_bone_radii (L, B), in spans.
+style_radii = style_tube_radii
+leg_bone_radii = leg_tube_radii
 
 
 @cache
@@ -120,7 +93,7 @@ def default_leg_radii(leg_joints: np.ndarray, span: float) -> np.ndarray:
         return _species_table(name)[1].copy()
     lengths = _recorded_lengths(leg_joints, span)
     reach = lengths.sum(axis=1)
-    thickness = _thickness(reach) if np.all(reach > 0.0) else np.ones(len(reach))
+    thickness = leg_thickness(reach) if np.all(reach > 0.0) else np.ones(len(reach))
     return thickness[:, None] * style_radii(BodyStyle(), lengths.shape[1])[None, :]
 
 

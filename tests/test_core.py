@@ -632,3 +632,34 @@ def test_a_wandering_spider_does_not_ride_along_a_convex_edge():
         assert not check_issue_targets(fig)
         riding += _edge_riding_frames(records, 1.5, 1.0)
     assert riding <= 24, riding
+
+
+def test_segment_gaps_finds_the_closest_points_of_two_segments():
+    """The leg solve's segment distance (used to keep neighbouring legs apart) agrees with a dense search over
+    both segments, for random segments, parallel ones and ones shrunk to points."""
+    from arachnid_addon.sim.leg_ik import segment_gaps
+
+    rng = np.random.default_rng(4)
+    p0, p1, q0, q1 = (rng.normal(size=(200, 3)) for _ in range(4))
+    q1[:20] = q0[:20] + (p1[:20] - p0[:20]) * 0.7  # parallel
+    p1[20:30] = p0[20:30]  # a point against a segment
+    dist, cp, cq, s = segment_gaps(p0, p1, q0, q1)
+    u = np.linspace(0.0, 1.0, 401)
+    a = p0[:, None] + (p1 - p0)[:, None] * u[None, :, None]  # (200, 401, 3)
+    b = q0[:, None] + (q1 - q0)[:, None] * u[None, :, None]
+    brute = np.linalg.norm(a[:, :, None] - b[:, None, :], axis=-1).min(axis=(1, 2))
+    step = (np.linalg.norm(p1 - p0, axis=1) + np.linalg.norm(q1 - q0, axis=1)) / 400.0  # the search's grid
+    assert np.all(dist <= brute + 1e-12) and np.all(brute - dist <= step), (brute - dist).max()
+    np.testing.assert_allclose(np.linalg.norm(cp - cq, axis=1), dist, atol=1e-12)
+    np.testing.assert_allclose(cp, p0 + (p1 - p0) * s[:, None], atol=1e-12)
+
+
+@pytest.mark.parametrize("species", ["huntsman", "wolf"])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_neighbouring_legs_are_kept_apart_where_the_feet_gather_at_edges(species, seed):
+    """Issue #12's IK term: walking over a cube's edges, where the feet gather, the leg solve moves the joint
+    of a leg nearest a same-side neighbour's bones apart (the foot kept where it is), so the leg tubes touch
+    in at most 1 % of frames (before: 1.7-7.1 %), and every walk figure still holds."""
+    _world, _spider, _records, fig = walk(SCENES["cube_outside"], frames=240, seed=seed, species=species)
+    assert not check_issue_targets(fig)
+    assert fig["legs_touching_share"] <= 0.01, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])

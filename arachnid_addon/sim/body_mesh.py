@@ -336,7 +336,7 @@ def _add_legs(out: _Builder, skeleton: Skeleton, bones: dict, style: BodyStyle) 
     """Tapered spiny tubes, thicker on the longer legs, with dark bands before the knees and dark feet (an
     insect's: smooth and dark)."""
     reach = skeleton.reach
-    thickness = np.sqrt(reach / reach.mean())
+    thickness = leg_thickness(reach)
     feature = _feature_size(skeleton)
     segment_names = skeleton.segment_names
     insect = skeleton.species.head_length > 0.0
@@ -396,3 +396,33 @@ def _tube(head: np.ndarray, tail: np.ndarray, z_axis: np.ndarray, r0: float, r1:
     s, r, t = tube_profile(length, r0, r1, style.leg_cap_rings, style.joint_bulge, tip_inside)
     shell = lathe(head, frame, s, r, r, r, style.leg_sides)
     return shell, np.concatenate([[t[0]], np.repeat(t[1:-1], style.leg_sides), [t[-1]]])
+
+
+def style_tube_radii(style: BodyStyle, n_bones: int | None = None) -> np.ndarray:
+    """(B,) the largest ring radius of each leg bone's tube in spans S, for a leg of average thickness: the
+    bulged proximal joint of the tube :func:`_add_legs` builds (``mesh_shapes.tube_profile``; it does not depend
+    on the bone's length). Resampled to ``n_bones`` when the style has another number of bones."""
+    radii = []
+    for seg, (r0, r1) in enumerate(style.leg_radii):
+        _s, r, _t = tube_profile(1.0, r0, r1, style.leg_cap_rings, style.joint_bulge,
+                                 tip_inside=seg == len(style.leg_radii) - 1)
+        radii.append(float(r.max()))
+    radii = np.array(radii)
+    if n_bones is not None and n_bones != len(radii):
+        radii = np.interp(np.linspace(0.0, len(radii) - 1.0, n_bones), np.arange(len(radii)), radii)
+    return radii
+
+
+def leg_thickness(reach: np.ndarray) -> np.ndarray:
+    """(L,) the mesh's leg thickness factor for legs of ``reach`` (L,) (any unit): thicker on longer legs."""
+    return np.sqrt(reach / reach.mean())
+
+
+def leg_tube_radii(skeleton: Skeleton, style: BodyStyle | None = None) -> np.ndarray:
+    """(L, B) radius of each leg bone's tube in the render mesh, in spans S: the largest ring radius of the tube
+    :func:`_add_legs` builds (the bulged proximal joint, thicker on longer legs), so a capsule of this radius
+    round the bone's centre line encloses the tube. ``style`` defaults to the species' body style, as in
+    :func:`build_body_mesh`; a rig that is not a generated species gets the default style's."""
+    style = style or BODY_STYLES.get(skeleton.species.name, BodyStyle())
+    n_bones = skeleton.lengths.shape[1]
+    return leg_thickness(skeleton.reach)[:, None] * style_tube_radii(style, n_bones)[None, :]

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import gait as gait_mod
+from .body_mesh import leg_tube_radii
 from .skeleton import LegLayout
 
 if TYPE_CHECKING:
@@ -47,6 +48,7 @@ class LegTable:
     abdomen_gain: np.ndarray  # (N,) the abdomen bend's settings (see abdomen.AbdomenSettings), stacked
     abdomen_dorsal_max: np.ndarray
     abdomen_ventral_max: np.ndarray
+    tube_radii: np.ndarray  # (N, L, B) each leg bone's render tube radius, metres (body_mesh.leg_tube_radii)
 
 
 _cache: list[LegTable] = []
@@ -82,6 +84,7 @@ def leg_table(spiders: list[Spider]) -> LegTable:
             lambda sp: sp.S, lambda sp: max(sp.params.speed, 1e-6), lambda sp: sp.tuning.turn_rate_foot_share * sp.S,
             lambda sp: sp.tuning.drift_stride, lambda sp: sp.tuning.drift_min_share * sp.S,
             lambda sp: sp.tuning.drift_slack_share * sp.S, lambda sp: sp.params.abdomen.elevation_gain,
-            lambda sp: sp.params.abdomen.dorsal_max_rad, lambda sp: sp.params.abdomen.ventral_max_rad)))
+            lambda sp: sp.params.abdomen.dorsal_max_rad, lambda sp: sp.params.abdomen.ventral_max_rad)),
+        np.array([leg_tube_radii(sp.skeleton) * sp.S for sp in spiders]))
     _cache[:] = [consts]
     return consts
