@@ -16,7 +16,7 @@ from collections import OrderedDict
 import bpy
 
 from ..sim.simulate import Simulation
-from . import keys, posing, scene_io, session
+from . import keys, motion, posing, scene_io, session
 from .scene_io import InputError
 
 _MAX_CACHED_FRAMES = 20000
@@ -159,6 +159,13 @@ def busy() -> bool:
     return _busy[0]
 
 
+def _evaluated(depsgraph, jumped: bool):
+    """What reads a deforming surface at the current frame (see ``motion.SurfaceMotion.now``): after a jump to
+    the start frame and back, the context's depsgraph (evaluated there already); else the handler's, or None
+    (under a render: fetching the context's would evaluate the scene and renew every cache)."""
+    return bpy.context.evaluated_depsgraph_get if jumped else depsgraph
+
+
 def pose_spiders(scene, depsgraph=None) -> None:
     """Pose every previewed, unbaked spider of ``scene`` at the current frame."""
     if _busy[0]:
@@ -184,8 +191,14 @@ def pose_spiders(scene, depsgraph=None) -> None:
         live = {tuple(cache_id(rig) for rig, _key in members) for members, _cached in groups}
         for gid in [g for g in _groups if g not in live]:
             del _groups[gid]  # rigs regrouped, deleted or baked: their cache goes
+        surfaces: dict = {}  # a moving surface read once, at this frame (the jump above evaluated it again)
         for members, cached in groups:
             for rig, prepared, rec in _records(scene, members, cached):
+                try:
+                    rec = motion.carried(prepared, rec, scene, _evaluated(depsgraph, jump), surfaces)
+                except InputError as exc:
+                    errors[cache_id(rig)] = str(exc)
+                    continue
                 errors.pop(cache_id(rig), None)
                 posing.apply_pose(rig, prepared.mapper, rec)
     finally:

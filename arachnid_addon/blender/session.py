@@ -16,7 +16,7 @@ from ..sim.model import Spider, SpiderParams, SpiderState, start_state
 from ..sim.pose import PoseMapper
 from ..sim.rig_pose import AdoptedPoseMapper
 from ..sim.world import World
-from . import adopted, scene_io
+from . import adopted, motion, scene_io
 from .scene_io import InputError
 
 #: Bumped whenever a surface object changes geometry or moves (see the handlers in ``handler``).
@@ -125,6 +125,7 @@ def _world(depsgraph, objects, key: SurfaceKey) -> World:
 def clear_worlds() -> None:
     _worlds.clear()
     SELF_UPDATING.clear()
+    motion.clear()
 
 
 #: Objects seen updated by two frame changes in a row with nobody editing them (deformed through a
@@ -192,6 +193,7 @@ class Prepared:
     mapper: PoseMapper | AdoptedPoseMapper
     key: SimKey
     write: bool = True  # False for spiders that only take part in a bake (others keep their distance)
+    motion: motion.SurfaceMotion | None = None  # a surface that moves by itself (see ``motion``), else None
 
 
 def prepare_key(scene, view_layer, rig, frames: tuple[int, int] | None = None, memo: dict | None = None) -> SimKey:
@@ -226,6 +228,11 @@ def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = 
     key, surface = _key_and_surface(scene, view_layer, rig, frames, memo)
     params = key.params
     world = _world(depsgraph, surface.objects, key.surface)
+    moves = None
+    if surface.moving:  # simulated in the surface's first-frame space, carried onto it frame by frame
+        moves = motion.for_surface(key.surface, surface.objects, world, depsgraph, SELF_UPDATING)
+        first, last = frames if frames is not None else (scene.frame_start, scene.frame_end)
+        params = motion.surface_frame_params(scene, moves, params, first, last)
     if params.creature is not None:
         origin, forward, up = adopted.start_pose(rig, params.creature)
     else:
@@ -248,4 +255,4 @@ def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = 
         mapper = adopted.mapper_for(rig, spider)
     else:
         mapper = PoseMapper(spider.skeleton, np.array(rig.matrix_world, dtype=np.float64), rest=spider.rig_skeleton)
-    return Prepared(rig.name, rig.session_uid, world, spider, state, mapper, key)
+    return Prepared(rig.name, rig.session_uid, world, spider, state, mapper, key, motion=moves)

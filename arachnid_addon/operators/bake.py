@@ -12,7 +12,7 @@ import bpy
 import numpy as np
 from bpy.props import IntProperty
 
-from ..blender import adopted, keys, posing, scene_io, session
+from ..blender import adopted, keys, motion, posing, scene_io, session
 from ..blender.scene_io import InputError
 from ..sim.simulate import Simulation
 
@@ -43,7 +43,7 @@ def _prepare_all(op, context):
         problem = keys.bake_conflict(rig) or scene_io.linked_problem(rig) or posing.rig_problem(rig)
         if problem:
             raise InputError(problem)
-    with scene_io.at_frame(context.scene, start):
+    with scene_io.at_frame(context.scene, start, evaluate=True):  # keys set since the last frame change count
         return rigs, start, end, _simulations(context, rigs, start, end)
 
 
@@ -187,8 +187,11 @@ class ARACHNID_OT_bake(bpy.types.Operator):
         return result
 
     def _finish(self, context, start, end, sims, t0):
-        t_write = time.perf_counter()
+        t_carry = time.perf_counter()
         try:
+            motion.carry_bake(context.scene, sims, start)  # walks on moving surfaces, frame by frame
+            t_write = time.perf_counter()
+            LAST_TIMING["carry_s"] = t_write - t_carry
             count = _write(context, start, sims)
         except ValueError as exc:
             self.report({"WARNING"}, str(exc))

@@ -1,0 +1,224 @@
+"""Surfaces that move or deform over time, as the bake and the preview read them frame by frame.
+
+A walk on a surface that moves by itself is simulated on the surface as it is at the walk's first frame (its
+own frame: steering, wander, route and footholds happen there) and each frame's record is carried onto the
+surface as that frame evaluates it (see ``sim.moving``):
+
+* when every surface object moves by one common rigid transform (keys, parents, constraints, drivers) and
+  none deforms, by that transform (read from the objects' world matrices: nothing is read from the meshes);
+* otherwise (an armature, shape keys, a Wave or another time-dependent modifier, objects moving differently,
+  a scale animation) by the evaluated vertices of that frame, which must be the same triangles as at the
+  start: a surface whose triangles change (a Remesh whose result changes, a Geometry Nodes scatter that
+  grows) is refused with a message naming it.
+
+A static surface never gets here (``session`` builds no motion for it): its walk is what it always was.
+Targets and Look At points are mapped the other way: their world positions on each frame into the surface's
+start frame, so a spider on a turntable walks to a target that stands beside it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from mathutils.bvhtree import BVHTree
+
+from ..sim.moving import Deformation, MotionSettings, carry_rigid, common_transform, to_surface_frame
+from ..sim.surface import canonical_triangles
+from . import scene_io
+from .scene_io import InputError
+
+#: Shape-key, mesh-data and modifier animation: the object's mesh changes over time (not only its matrix).
+_DEFORMING_MODIFIERS = {"WAVE", "NODES", "OCEAN", "DYNAMIC_PAINT", "CLOTH", "SOFT_BODY", "FLUID", "EXPLODE",
+                        "PARTICLE_SYSTEM", "MESH_CACHE", "MESH_SEQUENCE_CACHE", "ARMATURE", "HOOK",
+                        "SURFACE_DEFORM", "MESH_DEFORM", "LATTICE", "CURVE", "COLLISION", "DISPLACE",
+                        "SHRINKWRAP", "CAST", "SIMPLE_DEFORM", "SMOOTH", "LAPLACIANDEFORM", "WARP"}
+
+
+def deforms_by_itself(obj, self_updating: set[str]) -> bool:
+    """Whether ``obj``'s evaluated mesh (not only its world matrix) may change over time: keyed shape keys or
+    mesh data, modifiers that deform over time, or an object seen updating by itself (``self_updating``,
+    names; see ``session.SELF_UPDATING``)."""
+    if obj.name in self_updating:
+        return True
+    data = obj.data
+    if data is not None and getattr(data, "animation_data", None) is not None:
+        return True
+    keys_anim = getattr(getattr(data, "shape_keys", None), "animation_data", None)
+    if keys_anim is not None:
+        return True
+    return any(m.type in _DEFORMING_MODIFIERS for m in getattr(obj, "modifiers", ()))
+
+
+class SurfaceMotion:
+    """How one surface moves from the walk's first frame: its objects and their world matrices there, its
+    triangles there, and (deforming) the :class:`~..sim.moving.Deformation` of the simulated surface.
+
+    Built at the first frame (the scene evaluated there) by :func:`for_surface`.
+    """
+
+    def __init__(self, objects, world, depsgraph, self_updating: set[str],
+                 settings: MotionSettings | None = None):
+        self.names = tuple(o.name for o in objects)
+        self.starts = [np.array(o.matrix_world, dtype=np.float64) for o in objects]
+        self.deforms = any(deforms_by_itself(o, self_updating) for o in objects)
+        self.settings = settings or MotionSettings()
+        verts, tris = scene_io.read_surface(depsgraph, objects)
+        self.n_vertices = len(verts)
+        self.topology = canonical_triangles(tris)
+        self.deformation = Deformation(world.surface, self.settings)
+
+    def objects(self, scene) -> list:
+        """The surface objects in ``scene`` now; raises InputError when one is gone (a modal bake)."""
+        found = [scene.objects.get(name) for name in self.names]
+        missing = [name for name, obj in zip(self.names, found, strict=True) if obj is None]
+        if missing:
+            raise InputError(f"The surface object {missing[0]} was removed or renamed during the bake; "
+                             "nothing was written")
+        return found
+
+    def now(self, scene, depsgraph) -> FrameSurface | None:
+        """The surface as the scene is evaluated now (at the frame wanted). ``depsgraph``: the evaluated
+        depsgraph, or a function returning it (fetched only when a deformed mesh must be read: fetching it may
+        evaluate the scene), or None when it must not be fetched (then None for a deforming surface)."""
+        objects = self.objects(scene)
+        if not self.deforms:
+            t = common_transform(self.starts, [np.array(o.matrix_world, dtype=np.float64) for o in objects],
+                                 self.settings.rigid_tol)
+            if t is not None:
+                still = np.abs(t - np.eye(4)).max() <= self.settings.rigid_tol
+                return FrameSurface(self, None if still else t, None)
+        if callable(depsgraph):
+            depsgraph = depsgraph()
+        if depsgraph is None:
+            return None
+        verts, tris = scene_io.read_surface(depsgraph, objects)
+        if len(verts) != self.n_vertices or not np.array_equal(canonical_triangles(tris), self.topology):
+            raise InputError(f"The surface ({', '.join(self.names)}) changes its triangles between frames "
+                             f"(frame {scene.frame_current} has {len(tris)} where the first frame had "
+                             f"{len(self.topology)}): Arachnid walks on surfaces that move and deform but keep "
+                             "their triangles; apply or fix the modifier that rebuilds the mesh, or bake the "
+                             "frames where it holds still")
+        if np.array_equal(verts, self.deformation.rest.vertices):
+            return FrameSurface(self, None, None)
+        return FrameSurface(self, None, verts)
+
+
+class FrameSurface:
+    """The surface of one frame relative to the walk's first frame: unmoved, moved rigidly by ``transform``
+    (4, 4), or deformed to ``vertices`` (V, 3, world)."""
+
+    __slots__ = ("motion", "transform", "vertices", "_bvh")
+
+    def __init__(self, motion: SurfaceMotion, transform: np.ndarray | None, vertices: np.ndarray | None):
+        self.motion, self.transform, self.vertices = motion, transform, vertices
+        self._bvh = None
+
+    def carry(self, spider, rec):
+        """The frame record ``rec`` (simulated on the first frame's surface) on this frame's surface."""
+        if self.transform is not None:
+            return carry_rigid(rec, self.transform)
+        if self.vertices is not None:
+            return self.motion.deformation.carry(spider, rec, self.vertices)
+        return rec
+
+    def to_surface(self, points: np.ndarray) -> np.ndarray:
+        """World points (N, 3) of this frame in the surface's first-frame world space (N, 3)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if self.transform is not None:
+            return to_surface_frame(points, self.transform)
+        if self.vertices is not None:
+            if self._bvh is None:
+                tris = self.motion.deformation.triangles
+                self._bvh = BVHTree.FromPolygons(self.vertices.tolist(), tris.tolist(), all_triangles=True)
+            return self.motion.deformation.to_rest(points, self.vertices, self._bvh)
+        return points
+
+
+_motions: dict = {}
+_MAX_MOTIONS = 4
+
+
+def for_surface(key, objects, world, depsgraph, self_updating: set[str]) -> SurfaceMotion:
+    """The motion of the surface of these ``objects`` fingerprinted ``key`` (``session.SurfaceKey``) whose
+    first-frame world is ``world``; built once per key (the scene evaluated at the first frame)."""
+    found = _motions.get(key)
+    if found is None or found.deformation.rest is not world.surface:
+        if len(_motions) >= _MAX_MOTIONS:
+            _motions.pop(next(iter(_motions)))
+        found = _motions[key] = SurfaceMotion(objects, world, depsgraph, self_updating)
+    return found
+
+
+def clear() -> None:
+    _motions.clear()
+
+
+def surface_frame_params(scene, motion: SurfaceMotion, params, first: int, last: int):
+    """``params`` with its target and Look At (world points, frame by frame from ``first``) mapped into the
+    surface's first-frame world space over ``first``..``last``; ``params`` itself when it follows neither.
+    Evaluates the scene at every frame of the range and leaves it at ``first``; not while a render runs (the
+    preview's walk is then provisional, rebuilt after it: the render must not see frames jump)."""
+    import bpy
+
+    wanted = [(name, getattr(params, name), getattr(params, f"{name}_path"))
+              for name in ("target", "look_at") if getattr(params, name) is not None]
+    if not wanted or bpy.app.is_job_running("RENDER"):
+        return params
+    n = last - first + 1
+    paths = {name: np.array([path[min(k, len(path) - 1)] if path is not None else point for k in range(n)],
+                            dtype=np.float64) for name, point, path in wanted}
+    mapped = {name: np.empty_like(p) for name, p in paths.items()}
+    try:
+        for k, frame in enumerate(range(first, first + n)):
+            scene.frame_set(frame)
+            surface = motion.now(scene, bpy.context.evaluated_depsgraph_get)
+            for name, p in paths.items():
+                mapped[name][k] = surface.to_surface(p[k])[0]
+    finally:
+        scene.frame_set(first)
+    changes = {}
+    for name in mapped:
+        pts = tuple(tuple(float(c) for c in row) for row in mapped[name])
+        changes[name] = pts[0]
+        changes[f"{name}_path"] = pts
+    return dataclasses.replace(params, **changes)
+
+
+def carry_bake(scene, sims, start: int) -> None:
+    """Carry the kept records of every written spider of ``sims`` ([(group of session.Prepared, Simulation)])
+    onto its surface frame by frame from ``start`` (the scene evaluated at each; put back at its frame after).
+    Raises InputError (nothing written yet) when a surface's triangles change."""
+    import bpy
+
+    jobs = [(p, sim.spiders[i], sim.records[i]) for group, sim in sims for i, p in enumerate(group)
+            if p.write and p.motion is not None]
+    if not jobs:
+        return
+    count = max(len(records) for _p, _sp, records in jobs)
+    current, subframe = scene.frame_current, scene.frame_subframe
+    try:
+        for k in range(count):
+            scene.frame_set(start + k)
+            depsgraph = bpy.context.evaluated_depsgraph_get()
+            surfaces: dict[int, FrameSurface | None] = {}
+            for p, spider, records in jobs:
+                surface = surfaces.get(id(p.motion))
+                if surface is None:
+                    surface = surfaces[id(p.motion)] = p.motion.now(scene, depsgraph)
+                records[k] = surface.carry(spider, records[k])
+    finally:
+        scene.frame_set(current, subframe=subframe)
+
+
+def carried(prepared, rec, scene, depsgraph, memo: dict):
+    """The preview's record ``rec`` of ``prepared`` (a session.Prepared) on its surface as the scene is
+    evaluated now (``depsgraph``: see :meth:`SurfaceMotion.now`; with None a deforming surface is not read and
+    ``rec`` is returned as simulated); ``memo`` (a dict for one moment) reads each moving surface once."""
+    motion = prepared.motion
+    if motion is None:
+        return rec
+    if id(motion) not in memo:
+        memo[id(motion)] = motion.now(scene, depsgraph)
+    surface = memo[id(motion)]
+    return rec if surface is None else surface.carry(prepared.spider, rec)

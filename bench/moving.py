@@ -1,0 +1,226 @@
+"""Moving and deforming surfaces (issue #15): the scenes, built with Blender's own tools, and their cost.
+
+Four scenes of the issue, each a surface collection ``Moving`` with one spider wandering on it: a turntable
+spinning at 30 deg/s, a box sliding and tilting, an arm (a tube bent by an armature) that lifts, a plane with a
+Wave modifier. ``tests/test_moving.py`` bakes them and measures the keys; :func:`main` times the bakes (the
+surface sampled and the records carried frame by frame) against the same walk on the surface held still.
+
+Usage: ``.venv/bin/python -m bench.moving [--frames 96] [--repeat 3]`` (prints one JSON line per scene).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import time
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+COLLECTION = "Moving"
+SPAN = 0.25
+FPS = 24
+
+
+def _collection():
+    coll = bpy.data.collections.new(COLLECTION)
+    bpy.context.scene.collection.children.link(coll)
+    return coll
+
+
+def _mesh(name: str, verts, faces, coll):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([tuple(map(float, v)) for v in verts], [], [tuple(map(int, f)) for f in faces])
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    coll.objects.link(obj)
+    return obj
+
+
+def _key(owner, path: str, frame: int) -> None:
+    """A linear key (a steady spin, a steady slide) on ``owner``'s ``path`` at ``frame``."""
+    edit = bpy.context.preferences.edit
+    keep, edit.keyframe_new_interpolation_type = edit.keyframe_new_interpolation_type, "LINEAR"
+    try:
+        owner.keyframe_insert(path, frame=frame)
+    finally:
+        edit.keyframe_new_interpolation_type = keep
+
+
+def _spider(location, **settings):
+    bpy.context.scene.cursor.location = location
+    assert bpy.ops.arachnid.spider_add(span=SPAN) == {"FINISHED"}
+    rig = bpy.context.active_object
+    rig.arachnid.surface = bpy.data.collections[COLLECTION]
+    rig.arachnid.pause = False
+    for key, value in settings.items():
+        setattr(rig.arachnid, key, value)
+    return rig
+
+
+def turntable(frames: int):
+    """A disc of radius 1.2 m turning about +Z at 30 deg/s (linear keys), a spider near its middle."""
+    coll = _collection()
+    n = 32
+    ring = [(1.2 * math.cos(2 * math.pi * k / n), 1.2 * math.sin(2 * math.pi * k / n)) for k in range(n)]
+    verts = [(x, y, 0.0) for x, y in ring] + [(x, y, -0.1) for x, y in ring]
+    faces = [tuple(range(n)), tuple(range(2 * n - 1, n - 1, -1))]
+    faces += [(k, k + n, (k + 1) % n + n, (k + 1) % n) for k in range(n)]
+    table = _mesh("Turntable", verts, faces, coll)
+    _key(table, "rotation_euler", 1)
+    table.rotation_euler.z = math.radians(30.0) * frames / FPS
+    _key(table, "rotation_euler", 1 + frames)
+    return _spider((0.3, -0.2, 0.0), seed=3), table
+
+
+def sliding_box(frames: int):
+    """A 2.4 x 2.4 x 0.3 m box sliding 0.6 m along +X while it tilts 15 deg about Y and 10 deg about X."""
+    coll = _collection()
+    bpy.ops.mesh.primitive_cube_add(size=1.0)
+    box = bpy.context.active_object
+    box.name = "Box"
+    box.data.transform(Matrix.Diagonal((2.4, 2.4, 0.3, 1.0)) @ Matrix.Translation((0.0, 0.0, -0.5)))
+    for c in list(box.users_collection):
+        c.objects.unlink(box)
+    coll.objects.link(box)
+    _key(box, "location", 1)
+    _key(box, "rotation_euler", 1)
+    box.location = (0.6, 0.0, 0.2)
+    box.rotation_euler = (math.radians(10.0), math.radians(15.0), 0.0)
+    _key(box, "location", 1 + frames)
+    _key(box, "rotation_euler", 1 + frames)
+    return _spider((0.0, 0.0, 0.0), seed=1), box
+
+
+def lifting_arm(frames: int, rings: int = 41, segments: int = 20, radius: float = 0.3, length: float = 3.0):
+    """An arm: a closed tube along X (radius 0.3 m, 3 m) skinned to two bones meeting at x = 0; the forearm
+    (x > 0) lifts 45 deg over the walk. A spider on top, just past the elbow."""
+    coll = _collection()
+    xs = np.linspace(-length / 2, length / 2, rings)
+    verts = [(x, radius * math.cos(2 * math.pi * k / segments), radius * math.sin(2 * math.pi * k / segments))
+             for x in xs for k in range(segments)]
+    faces = [(i * segments + k, i * segments + (k + 1) % segments, (i + 1) * segments + (k + 1) % segments,
+              (i + 1) * segments + k) for i in range(rings - 1) for k in range(segments)]
+    faces += [tuple(range(segments - 1, -1, -1)), tuple(range((rings - 1) * segments, rings * segments))]
+    arm = _mesh("Arm", verts, faces, coll)
+    data = bpy.data.armatures.new("Skeleton")
+    rig = bpy.data.objects.new("Skeleton", data)
+    bpy.context.scene.collection.objects.link(rig)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    upper = data.edit_bones.new("upper")
+    upper.head, upper.tail = (-length / 2, 0.0, 0.0), (0.0, 0.0, 0.0)
+    fore = data.edit_bones.new("fore")
+    fore.head, fore.tail = (0.0, 0.0, 0.0), (length / 2, 0.0, 0.0)
+    fore.parent = upper
+    bpy.ops.object.mode_set(mode="OBJECT")
+    groups = {name: arm.vertex_groups.new(name=name) for name in ("upper", "fore")}
+    blend = 0.35  # the elbow bends smoothly over this length either side of the joint
+    for i, v in enumerate(arm.data.vertices):
+        w = min(max((v.co.x + blend) / (2 * blend), 0.0), 1.0)
+        w = w * w * (3 - 2 * w)
+        groups["fore"].add([i], w, "REPLACE")
+        groups["upper"].add([i], 1.0 - w, "REPLACE")
+    mod = arm.modifiers.new("Armature", "ARMATURE")
+    mod.object = rig
+    pb = rig.pose.bones["fore"]
+    pb.rotation_mode = "XYZ"
+    pb.keyframe_insert("rotation_euler", frame=1)
+    pb.rotation_euler.x = math.radians(45.0)  # about the bone's X: the forearm's tip rises (+Z)
+    pb.keyframe_insert("rotation_euler", frame=1 + frames)
+    return _spider((0.35, 0.0, radius), seed=2, body_height=1.0), arm
+
+
+def wave_plane(frames: int):
+    """A 3 x 3 m grid (30 x 30 quads) with a Wave modifier: rings up to 0.1 m high, 1.5 m apart, travelling
+    outward from beside the spider."""
+    coll = _collection()
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=30, y_subdivisions=30, size=3.0)
+    plane = bpy.context.active_object
+    plane.name = "Sea"
+    for c in list(plane.users_collection):
+        c.objects.unlink(plane)
+    coll.objects.link(plane)
+    wave = plane.modifiers.new("Wave", "WAVE")
+    wave.height, wave.width, wave.narrowness, wave.speed = 0.1, 1.5, 1.5, 0.02
+    wave.start_position_x, wave.start_position_y = -1.0, -0.5
+    return _spider((0.0, 0.0, 0.0), seed=4), plane
+
+
+SCENES = {"turntable": turntable, "sliding_box": sliding_box, "lifting_arm": lifting_arm, "wave_plane": wave_plane}
+
+
+def build(name: str, frames: int):
+    """An empty scene with scene ``name`` of :data:`SCENES` over frames 1..1 + ``frames``: (rig, surface object)."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = FPS, 1.0
+    scene.frame_start, scene.frame_end = 1, 1 + frames
+    found = SCENES[name](frames)
+    scene.frame_set(1)
+    return found
+
+
+def _bake(rig, frames: int) -> float:
+    bpy.ops.object.select_all(action="DESELECT")
+    rig.select_set(True)
+    bpy.context.view_layer.objects.active = rig
+    t0 = time.perf_counter()
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=1 + frames) == {"FINISHED"}
+    return time.perf_counter() - t0
+
+
+def _still(obj) -> None:
+    """``obj`` held as it is at frame 1: its animation (and its armature's) removed."""
+    bpy.context.scene.frame_set(1)
+    for owner in (obj, *[m.object for m in obj.modifiers if m.type == "ARMATURE"]):
+        if owner.animation_data is not None:
+            owner.animation_data_clear()
+    for m in list(obj.modifiers):
+        if m.type == "WAVE":
+            m.time_offset, m.speed = 0.0, 0.0
+            m.use_normal = m.use_normal  # keep the modifier (a wave standing still is read once... if static)
+
+
+def main() -> int:
+    from bench.run import install_addon  # noqa: F401  (the same installed zip the other benches use)
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=96)
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    from bench import run
+
+    run.install_addon(run.ROOT / "out" / "arachnid.zip") if hasattr(run, "ROOT") else None
+    for name in SCENES:
+        moving, still = [], []
+        for _ in range(args.repeat):
+            rig, obj = build(name, args.frames)
+            moving.append(_bake(rig, args.frames))
+            timing = dict(_timing())
+            rig, obj = build(name, args.frames)
+            _still(obj)
+            still.append(_bake(rig, args.frames))
+        spider_frames = args.frames + 1
+        print(json.dumps({"scene": name, "frames": spider_frames,
+                          "moving_ms_per_spider_frame": 1e3 * statistics.median(moving) / spider_frames,
+                          "still_ms_per_spider_frame": 1e3 * statistics.median(still) / spider_frames,
+                          "carry_ms_per_frame": 1e3 * timing.get("carry_s", 0.0) / spider_frames,
+                          "spread": [round(min(moving), 3), round(max(moving), 3)]}))
+    return 0
+
+
+def _timing() -> dict:
+    import sys
+
+    for name, module in sys.modules.items():
+        if name.endswith("arachnid_addon.operators.bake"):
+            return module.LAST_TIMING
+    return {}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,198 @@
+"""Walks on moving and deforming surfaces (issue #15), baked through the operator and measured on the keys
+after save and reload in a Blender without the add-on, against the surface as it is in each frame: planted feet
+stay on their spot of the surface (<= 0.02 S in its own frame), nothing inside, half the feet or more down in
+>= 90 % of frames, tilt p90 <= 30 deg. The scenes are bench/moving.py's."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import bpy
+import numpy as np
+import pytest
+
+from arachnid_addon.sim.behaviour import PauseSettings
+from bench import moving
+from tests.test_shell import cancelled, pose_snapshot, select_only
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+FRAMES = 72
+
+
+def _measure(tmp_path, rig, name: str) -> dict:
+    path = tmp_path / f"{name}.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    out = subprocess.run([sys.executable, str(ROOT / "tests" / "measure_moving.py"), str(path), rig.name, "1",
+                          str(1 + FRAMES), moving.COLLECTION], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout.split("RESULT", 1)[1])
+    assert not result["addon_loaded"]
+    return result
+
+
+@pytest.mark.parametrize("name", list(moving.SCENES))
+def test_a_spider_stays_planted_on_a_moving_surface(addon, tmp_path, name):
+    rig, _surface = moving.build(name, FRAMES)
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=1 + FRAMES) == {"FINISHED"}
+    result = _measure(tmp_path, rig, name)
+    fig = result["figures"]
+    print(name, {k: round(v, 5) if isinstance(v, float) else v for k, v in fig.items()})
+    assert not result["failures"], result["failures"]
+    # The surface did carry the spider: its planted feet travelled in the world while staying put on it.
+    assert fig["surface_travel_max_S"] > 0.3
+    assert fig["world_foot_travel_max_S"] > 20 * fig["planted_drift_max_S"]
+
+
+def test_the_walk_on_a_turntable_is_the_walk_on_the_table_held_still_turned_with_it(addon):
+    """Steering and wander happen in the surface's own frame: the body's place on the table, frame by frame,
+    is the one it has on a table that does not turn."""
+    frames = 48
+    rig, table = moving.build("turntable", frames)
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=1 + frames) == {"FINISHED"}
+    scene = bpy.context.scene
+    spun = []
+    for frame in range(1, 2 + frames, 8):
+        scene.frame_set(frame)
+        on_table = table.matrix_world.inverted() @ (rig.matrix_world @ rig.pose.bones["root"].head)
+        spun.append(list(on_table))
+    rig, table = moving.build("turntable", frames)
+    table.animation_data_clear()
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=1 + frames) == {"FINISHED"}
+    scene = bpy.context.scene
+    still = []
+    for frame in range(1, 2 + frames, 8):
+        scene.frame_set(frame)
+        still.append(list(rig.matrix_world @ rig.pose.bones["root"].head))
+    assert np.linalg.norm(np.diff(still, axis=0), axis=1).sum() > 0.1, "the spider did not walk"
+    np.testing.assert_allclose(spun, still, atol=1e-4)
+
+
+def test_the_preview_on_a_deforming_surface_is_scrub_safe_and_agrees_with_the_bake(addon):
+    rig, _arm = moving.build("lifting_arm", 60)
+    scene = bpy.context.scene
+    poses = {}
+    for frame in (1, 20, 45, 61, 30, 45, 5):  # played forward, then jumped back and forth
+        scene.frame_set(frame)
+        snap = pose_snapshot(rig)
+        if frame in poses:
+            np.testing.assert_allclose(snap, poses[frame], atol=1e-9, err_msg=f"frame {frame} changed")
+        poses[frame] = snap
+    assert np.abs(poses[61] - poses[1]).max() > 1e-2, "the preview did not move the rig"
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=61) == {"FINISHED"}
+    for frame, snap in poses.items():
+        scene.frame_set(frame)
+        np.testing.assert_allclose(pose_snapshot(rig), snap, atol=2e-5, err_msg=f"frame {frame}")
+
+
+def test_a_target_beside_a_turntable_is_walked_to_in_the_tables_frame(addon):
+    """A target on the table (parented to it) is reached where it is on the table, however far it turned."""
+    frames = 96
+    rig, table = moving.build("turntable", frames)
+    target = bpy.data.objects.new("Mark", None)
+    bpy.context.scene.collection.objects.link(target)
+    target.location = (-0.5, 0.5, 0.0)
+    target.parent = table
+    rig.arachnid.target = target
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=1 + frames) == {"FINISHED"}
+    scene = bpy.context.scene
+    scene.frame_set(1 + frames)
+    root = rig.matrix_world @ rig.pose.bones["root"].head
+    assert (root - target.matrix_world.translation).length < 0.25, "the target on the table was not reached"
+
+
+def test_a_surface_whose_triangles_change_is_refused_and_nothing_changes(addon, capfd):
+    """A waving sheet decimated more and more (a keyed Decimate ratio): its triangles differ from frame to
+    frame. The bake says so and writes nothing (the feet cannot keep to triangles that are gone)."""
+    rig, plane = moving.build("wave_plane", 24)
+    decimate = plane.modifiers.new("Decimate", "DECIMATE")
+    decimate.keyframe_insert("ratio", frame=1)
+    decimate.ratio = 0.5
+    decimate.keyframe_insert("ratio", frame=25)
+    bpy.context.scene.frame_set(1)
+    select_only(rig)
+    cancelled(capfd, ["changes its triangles", "sea"], frame_start=1, frame_end=25)
+    assert rig.animation_data is None or rig.animation_data.action is None
+
+
+# ---------------------------------------------------------------------------------------- the pure carrying
+
+
+def _sheet(n: int = 24, size: float = 3.0):
+    """A flat (n x n quads) sheet of ``size`` metres at z = 0: vertices (V, 3) and triangles (T, 3)."""
+    from tests.scenes import _grid_triangles
+
+    c = np.linspace(-size / 2, size / 2, n + 1)
+    gx, gy = np.meshgrid(c, c, indexing="ij")
+    return np.stack([gx, gy, np.zeros_like(gx)], axis=-1).reshape(-1, 3), _grid_triangles(n, n)
+
+
+def _walked(frames: int = 30):
+    """A spider wandering ``frames`` frames on the flat sheet: (world, spider, its records)."""
+    from arachnid_addon.sim.model import Spider, SpiderParams
+    from arachnid_addon.sim.simulate import simulate
+    from arachnid_addon.sim.world import World
+
+    verts, tris = _sheet()
+    world = World.build(verts, tris)
+    spider = Spider(SpiderParams(span=0.25, seed=5, pause=PauseSettings(enabled=False)))
+    return world, spider, simulate(world, [spider], [np.array([0.0, 0.0, 0.01])], frames, 24.0)[0]
+
+
+def _rotation(axis, angle):
+    from mathutils import Matrix
+
+    return np.array(Matrix.Rotation(angle, 3, axis))
+
+
+def test_a_rigidly_moved_sheet_carries_the_spider_as_the_rigid_transform_does():
+    from arachnid_addon.sim.moving import Deformation, carry_rigid
+
+    world, spider, records = _walked()
+    t = np.eye(4)
+    t[:3, :3] = _rotation((0.3, -0.5, 0.8), 1.1)
+    t[:3, 3] = (0.4, -1.2, 2.0)
+    moved = world.surface.vertices @ t[:3, :3].T + t[:3, 3]
+    deformation = Deformation(world.surface)
+    for rec in records[::7]:
+        rigid, deformed = carry_rigid(rec, t), deformation.carry(spider, rec, moved)
+        np.testing.assert_allclose(deformed.origin, rigid.origin, atol=1e-6)
+        np.testing.assert_allclose(deformed.frame, rigid.frame, atol=1e-6)
+        np.testing.assert_allclose(deformed.leg_joints, rigid.leg_joints, atol=1e-5)
+
+
+def test_a_bent_sheet_keeps_planted_feet_on_their_triangle_and_the_legs_reach_them():
+    from arachnid_addon.sim.moving import Deformation
+
+    world, spider, records = _walked()
+    verts = world.surface.vertices
+    bent = verts.copy()
+    bent[:, 2] = 0.25 * np.sin(1.3 * verts[:, 0]) + 0.1 * verts[:, 1] ** 2  # hills and a trough
+    deformation = Deformation(world.surface)
+    rec = records[-1]
+    feet = rec.leg_joints[:, -1]
+    anchors = deformation.anchor(feet)
+    carried = deformation.carry(spider, rec, bent)
+    placed, _turns = deformation.place(anchors, bent)
+    # Every foot went to the same place of the same triangle, deformed ...
+    corners = bent[deformation.triangles[anchors.tri]]
+    on_triangle = np.einsum("nk,nkj->nj", anchors.bary, corners)
+    planted = rec.contact
+    assert planted.sum() >= 4
+    np.testing.assert_allclose(placed[planted], on_triangle[planted], atol=2e-3 * spider.S)
+    # ... the legs were solved again to reach it ...
+    reached = np.linalg.norm(carried.leg_joints[:, -1] - placed, axis=1)
+    assert reached[planted].max() < 0.01 * spider.S, reached
+    assert np.abs(carried.angles - rec.angles).max() > 1e-3, "the legs were not solved again"
+    # ... and carrying back to the flat sheet gives the feet where they were planted.
+    np.testing.assert_allclose(deformation.to_rest(placed, bent), feet, atol=1e-5)
+    # The body rides the surface under it: its up follows the bent surface's normal there.
+    hit = deformation.anchor(rec.origin[None])
+    _p, turn = deformation.place(hit, bent)
+    np.testing.assert_allclose(carried.frame[:, 2], turn[0] @ rec.frame[:, 2], atol=1e-9)
+    assert np.degrees(np.arccos(np.clip(carried.frame[:, 2] @ rec.frame[:, 2], -1, 1))) > 2.0
