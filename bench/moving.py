@@ -5,7 +5,8 @@ spinning at 30 deg/s, a box sliding and tilting, an arm (a tube bent by an armat
 Wave modifier. ``tests/test_moving.py`` bakes them and measures the keys; :func:`main` times the bakes (the
 surface sampled and the records carried frame by frame) against the same walk on the surface held still.
 
-Usage: ``.venv/bin/python -m bench.moving [--frames 96] [--repeat 3]`` (prints one JSON line per scene).
+Usage: ``make zip; .venv/bin/python -m bench.moving [--frames 96] [--repeat 3]`` (one JSON line per scene: the
+bake's and the preview's cost moving and held still, see :func:`measure`).
 """
 
 from __future__ import annotations
@@ -13,12 +14,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import pathlib
 import statistics
+import sys
+import tempfile
 import time
 
-import bpy
-import numpy as np
-from mathutils import Matrix
+if __name__ == "__main__":  # run as a script: an isolated user folder for the installed zip
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="arachnid-bench-user-"))
+
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+from mathutils import Matrix  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+ADDON_MODULE = "bl_ext.user_default.arachnid"
 
 COLLECTION = "Moving"
 SPAN = 0.25
@@ -164,62 +175,88 @@ def build(name: str, frames: int):
     return found
 
 
-def _bake(rig, frames: int) -> float:
+def _select(rig) -> None:
     bpy.ops.object.select_all(action="DESELECT")
     rig.select_set(True)
     bpy.context.view_layer.objects.active = rig
+
+
+def _bake(rig, frames: int) -> tuple[float, dict]:
+    """Seconds of one bake of ``rig`` over 1..1 + ``frames`` (caches emptied first) and its phase timings."""
+    _addon("blender.preview").clear_caches()
+    _select(rig)
     t0 = time.perf_counter()
     assert bpy.ops.arachnid.bake(frame_start=1, frame_end=1 + frames) == {"FINISHED"}
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, dict(_addon("operators.bake").LAST_TIMING)
 
 
-def _still(obj) -> None:
-    """``obj`` held as it is at frame 1: its animation (and its armature's) removed."""
+def _preview(rig, frames: int) -> float:
+    """Seconds a frame of the live preview takes, stepping forward one frame at a time from the start."""
+    scene = bpy.context.scene
+    _addon("blender.preview").clear_caches()
+    rig.arachnid.preview = True
+    scene.frame_set(1)
+    t0 = time.perf_counter()
+    for frame in range(2, 2 + frames):
+        scene.frame_set(frame)
+    return (time.perf_counter() - t0) / frames
+
+
+def hold_still(obj) -> None:
+    """``obj`` made a static mesh of its shape at frame 1: its animation (and its armature's) removed, its
+    deforming modifiers applied. The same walk on a surface that does not move, for comparison."""
     bpy.context.scene.frame_set(1)
-    for owner in (obj, *[m.object for m in obj.modifiers if m.type == "ARMATURE"]):
+    armatures = [m.object for m in obj.modifiers if m.type == "ARMATURE"]
+    bpy.context.view_layer.objects.active = obj
+    for m in list(obj.modifiers):
+        bpy.ops.object.modifier_apply(modifier=m.name)
+    for owner in (obj, *armatures):
         if owner.animation_data is not None:
             owner.animation_data_clear()
-    for m in list(obj.modifiers):
-        if m.type == "WAVE":
-            m.time_offset, m.speed = 0.0, 0.0
-            m.use_normal = m.use_normal  # keep the modifier (a wave standing still is read once... if static)
+
+
+def _addon(module: str):
+    return sys.modules[f"{ADDON_MODULE}.arachnid_addon.{module}"]
+
+
+def measure(name: str, frames: int, repeat: int) -> dict:
+    """Bake and preview cost of scene ``name`` moving and held still (median of ``repeat`` bakes, ms per
+    spider-frame; the spider-frames are the frames baked, 1 + ``frames``)."""
+    rows = {}
+    for kind in ("moving", "still"):
+        bakes, carry, previews = [], [], []
+        for _ in range(repeat):
+            rig, obj = build(name, frames)
+            if kind == "still":
+                hold_still(obj)
+            seconds, timing = _bake(rig, frames)
+            bakes.append(seconds)
+            carry.append(timing.get("carry_s", 0.0))
+            rig, obj = build(name, frames)
+            if kind == "still":
+                hold_still(obj)
+            previews.append(_preview(rig, min(frames, 48)))
+        n = 1 + frames
+        rows[kind] = {"bake_ms_per_spider_frame": round(1e3 * statistics.median(bakes) / n, 3),
+                      "bake_spread_ms": [round(1e3 * min(bakes) / n, 3), round(1e3 * max(bakes) / n, 3)],
+                      "carry_ms_per_frame": round(1e3 * statistics.median(carry) / n, 3),
+                      "preview_ms_per_frame": round(1e3 * statistics.median(previews), 3)}
+    return {"scene": name, "frames": 1 + frames, **rows}
 
 
 def main() -> int:
-    from bench.run import install_addon  # noqa: F401  (the same installed zip the other benches use)
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--zip", default=str(ROOT / "out" / "arachnid.zip"), help="the extension zip (make zip)")
     parser.add_argument("--frames", type=int, default=96)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--scenes", default=",".join(SCENES))
     args = parser.parse_args()
-    from bench import run
-
-    run.install_addon(run.ROOT / "out" / "arachnid.zip") if hasattr(run, "ROOT") else None
-    for name in SCENES:
-        moving, still = [], []
-        for _ in range(args.repeat):
-            rig, obj = build(name, args.frames)
-            moving.append(_bake(rig, args.frames))
-            timing = dict(_timing())
-            rig, obj = build(name, args.frames)
-            _still(obj)
-            still.append(_bake(rig, args.frames))
-        spider_frames = args.frames + 1
-        print(json.dumps({"scene": name, "frames": spider_frames,
-                          "moving_ms_per_spider_frame": 1e3 * statistics.median(moving) / spider_frames,
-                          "still_ms_per_spider_frame": 1e3 * statistics.median(still) / spider_frames,
-                          "carry_ms_per_frame": 1e3 * timing.get("carry_s", 0.0) / spider_frames,
-                          "spread": [round(min(moving), 3), round(max(moving), 3)]}))
+    result = bpy.ops.extensions.package_install_files(filepath=args.zip, repo="user_default", enable_on_install=True)
+    if result != {"FINISHED"}:
+        sys.exit(f"could not install {args.zip}: {result}")
+    for name in args.scenes.split(","):
+        print(json.dumps(measure(name, args.frames, args.repeat)), flush=True)
     return 0
-
-
-def _timing() -> dict:
-    import sys
-
-    for name, module in sys.modules.items():
-        if name.endswith("arachnid_addon.operators.bake"):
-            return module.LAST_TIMING
-    return {}
 
 
 if __name__ == "__main__":
