@@ -17,7 +17,7 @@ import numpy as np
 from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
-from .metrics import FOOT, Recording, walk_figures
+from .metrics import FOOT, Recording, body_frames, walk_figures
 
 
 def _frames(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
@@ -71,6 +71,8 @@ def moving_figures(rec: Recording, surfaces: list[tuple[np.ndarray, np.ndarray]]
     * ``tilt_p90_deg`` : 90th percentile over frames of the body's tilt from the normal of that frame's surface
       at the body centre's nearest point; ``tilt_share_30`` the share within 30 degrees.
     * ``surface_travel_max_S`` : the farthest any surface vertex moves from the first frame (the surface moved).
+    * ``max_turn_deg`` : the largest frame-to-frame turn of the body frame in the world (the surface's own turn
+      included); ``max_jump_S`` : the largest frame-to-frame move of the body centre.
     """
     n = rec.frames
     if len(surfaces) != n:
@@ -103,6 +105,10 @@ def moving_figures(rec: Recording, surfaces: list[tuple[np.ndarray, np.ndarray]]
     drift = np.array(drift) / rec.span if drift else np.zeros(1)
     tilt = np.array([f["mean_tilt_deg"] for f in per])
     moved = max(float(np.linalg.norm(v - first, axis=1).max()) for v, _t in surfaces)
+    frames = body_frames(rec.body_up, rec.body_forward)
+    relative = np.einsum("fji,fjk->fik", frames[:-1], frames[1:])
+    cos_turn = np.clip((np.trace(relative, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    jump = np.linalg.norm(np.diff(rec.body_center, axis=0), axis=1)
     return {
         "frames": n,
         "planted_drift_max_S": float(drift.max()),
@@ -115,6 +121,8 @@ def moving_figures(rec: Recording, surfaces: list[tuple[np.ndarray, np.ndarray]]
         "tilt_p90_deg": float(np.percentile(tilt, 90)),
         "tilt_share_30": float(np.mean(tilt <= 30.0)),
         "surface_travel_max_S": moved / rec.span,
+        "max_turn_deg": float(np.degrees(np.arccos(cos_turn)).max()) if n > 1 else 0.0,
+        "max_jump_S": float(jump.max()) / rec.span if n > 1 else 0.0,
         "any_nan": bool(any(f["any_nan"] for f in per)),
     }
 
@@ -131,6 +139,8 @@ def moving_failures(fig: dict[str, Any], drift_S: float = 0.02, tilt_p90_deg: fl
         out.append(f"half the feet down in only {fig['contact4_share']:.1%} of frames")
     if not fig["tilt_p90_deg"] <= tilt_p90_deg:
         out.append(f"tilt p90 {fig['tilt_p90_deg']:.1f} deg (limit {tilt_p90_deg} deg)")
+    if not fig["max_turn_deg"] <= 15.0 or not fig["max_jump_S"] <= 0.5:
+        out.append(f"the body turns {fig['max_turn_deg']:.1f} deg or jumps {fig['max_jump_S']:.2f} S in one frame")
     if fig["any_nan"]:
         out.append("NaN in the walk")
     return out

@@ -196,3 +196,48 @@ def test_a_bent_sheet_keeps_planted_feet_on_their_triangle_and_the_legs_reach_th
     _p, turn = deformation.place(hit, bent)
     np.testing.assert_allclose(carried.frame[:, 2], turn[0] @ rec.frame[:, 2], atol=1e-9)
     assert np.degrees(np.arccos(np.clip(carried.frame[:, 2] @ rec.frame[:, 2], -1, 1))) > 2.0
+
+
+# ---------------------------------------------------------------------------------------------- the cost
+
+
+@pytest.mark.parametrize(("name", "reads"), [("static", 1), ("turntable", 2), ("wave_plane", 2 + 25)])
+def test_meshes_are_read_again_only_where_the_surface_deforms(addon, name, reads):
+    """A static surface is read once (no per-frame cost); a rigidly moving one once more at the start (its
+    triangles) and then only its objects' matrices; a deforming one on every frame."""
+    scene_io = sys.modules[addon + ".arachnid_addon.blender.scene_io"]
+    preview = sys.modules[addon + ".arachnid_addon.blender.preview"]
+    if name == "static":
+        rig, surface = moving.build("turntable", 24)
+        surface.animation_data_clear()
+    else:
+        rig, surface = moving.build(name, 24)
+    rig.arachnid.preview = False
+    preview.clear_caches()
+    calls, read = [], scene_io.read_surface
+
+    def counting(*args, **kwargs):
+        calls.append(args)
+        return read(*args, **kwargs)
+
+    scene_io.read_surface = counting
+    try:
+        select_only(rig)
+        assert bpy.ops.arachnid.bake(frame_start=1, frame_end=25) == {"FINISHED"}
+    finally:
+        scene_io.read_surface = read
+    assert len(calls) == reads
+
+
+def test_objects_moving_differently_carry_the_spider_on_its_own(addon, tmp_path):
+    """Two objects in the surface collection, the turntable spinning and a slab beside it standing still: no
+    common rigid transform, so each frame's vertices are read; the spider stays planted on the turning table."""
+    rig, _table = moving.build("turntable", FRAMES)
+    slab = moving._mesh("Slab", [(2.0, -1.0, 0.0), (3.0, -1.0, 0.0), (3.0, 1.0, 0.0), (2.0, 1.0, 0.0)],
+                        [(0, 1, 2, 3)], bpy.data.collections[moving.COLLECTION])
+    assert slab.name in bpy.data.collections[moving.COLLECTION].objects
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=1 + FRAMES) == {"FINISHED"}
+    result = _measure(tmp_path, rig, "two_objects")
+    assert not result["failures"], result["failures"]
+    assert result["figures"]["world_foot_travel_max_S"] > 0.2
