@@ -43,7 +43,10 @@ def _prepare_all(op, context):
         problem = keys.bake_conflict(rig) or scene_io.linked_problem(rig) or posing.rig_problem(rig)
         if problem:
             raise InputError(problem)
-    with scene_io.at_frame(context.scene, start, evaluate=True):  # keys set since the last frame change count
+    # Where something the walk reads moves by itself, the first frame is evaluated even when the scene is at it
+    # (keys set since the last frame change count); a static scene is read as it is.
+    moving = any(session.time_dependent(context.scene, context.view_layer, rig) for rig in rigs)
+    with scene_io.at_frame(context.scene, start, evaluate=moving):
         return rigs, start, end, _simulations(context, rigs, start, end)
 
 
