@@ -219,19 +219,40 @@ def _addon(module: str):
     return sys.modules[f"{ADDON_MODULE}.arachnid_addon.{module}"]
 
 
+def figures(rig, frames: int) -> dict:
+    """The walk baked on ``rig`` measured as ``tests/test_moving.py`` measures it (``evaluation.moving``): every
+    frame 1..1 + ``frames`` against the surface as that frame evaluates it (in this Blender, add-on enabled)."""
+    from arachnid_addon.sim.surface import canonical_triangles
+    from evaluation.moving import moving_failures, moving_figures
+    from evaluation.readback import RigReader
+    from evaluation.scene import read_surface
+
+    scene = bpy.context.scene
+    reader, surfaces = RigReader(rig), []
+    for frame in range(1, 2 + frames):
+        scene.frame_set(frame)
+        reader.read()
+        verts, tris = read_surface(bpy.data.collections[COLLECTION], leave_out=[rig])
+        surfaces.append((verts, canonical_triangles(tris)))
+    fig = moving_figures(reader.recording(FPS), surfaces)
+    return {**fig, "failures": moving_failures(fig)}
+
+
 def measure(name: str, frames: int, repeat: int) -> dict:
     """Bake and preview cost of scene ``name`` moving and held still (median of ``repeat`` bakes, ms per
-    spider-frame; the spider-frames are the frames baked, 1 + ``frames``)."""
-    rows = {}
+    spider-frame; the spider-frames are the frames baked, 1 + ``frames``), and the moving walk's figures."""
+    rows: dict = {"scene": name, "frames": 1 + frames}
     for kind in ("moving", "still"):
         bakes, carry, previews = [], [], []
-        for _ in range(repeat):
+        for k in range(repeat):
             rig, obj = build(name, frames)
             if kind == "still":
                 hold_still(obj)
             seconds, timing = _bake(rig, frames)
             bakes.append(seconds)
             carry.append(timing.get("carry_s", 0.0))
+            if kind == "moving" and k == 0:
+                rows["figures"] = figures(rig, frames)
             rig, obj = build(name, frames)
             if kind == "still":
                 hold_still(obj)
@@ -241,7 +262,39 @@ def measure(name: str, frames: int, repeat: int) -> dict:
                       "bake_spread_ms": [round(1e3 * min(bakes) / n, 3), round(1e3 * max(bakes) / n, 3)],
                       "carry_ms_per_frame": round(1e3 * statistics.median(carry) / n, 3),
                       "preview_ms_per_frame": round(1e3 * statistics.median(previews), 3)}
-    return {"scene": name, "frames": 1 + frames, **rows}
+    return rows
+
+
+def run_all(frames: int = 96, repeat: int = 3, names=None, log=print) -> list[dict]:
+    """:func:`measure` for every scene of :data:`SCENES` (or ``names``), logging each row as it comes."""
+    rows = []
+    for name in names or SCENES:
+        rows.append(measure(name, frames, repeat))
+        log(json.dumps(rows[-1]))
+    return rows
+
+
+def markdown(rows: list[dict]) -> list[str]:
+    """The bench report's section for :func:`run_all`'s rows."""
+    lines = ["## Moving and deforming surfaces (issue #15)", "",
+             "One spider wandering on each surface of `bench/moving.py`; the bake and the preview moving and with "
+             "the surface held still (its animation removed, its modifiers applied at frame 1). Median ms per "
+             "spider-frame (spread); carrying: sampling the surface and carrying the records, per frame. The "
+             "figures are measured against the surface as each frame evaluates it, the planted feet in its own "
+             "frame.", "",
+             "| scene | bake moving | of which carrying | bake still | preview moving / still | planted drift max "
+             "| ≥ half the feet down | inside (body frames / joints) | tilt p90 | misses |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        m, s, f = r["moving"], r["still"], r.get("figures", {})
+        lines.append(f"| {r['scene']} | {m['bake_ms_per_spider_frame']:.2f} ({m['bake_spread_ms'][0]:.2f}-"
+                     f"{m['bake_spread_ms'][1]:.2f}) | {m['carry_ms_per_frame']:.2f} | "
+                     f"{s['bake_ms_per_spider_frame']:.2f} | {m['preview_ms_per_frame']:.2f} / "
+                     f"{s['preview_ms_per_frame']:.2f} | {f.get('planted_drift_max_S', float('nan')):.4f} S | "
+                     f"{f.get('contact4_share', float('nan')):.0%} | {f.get('body_inside_frames')} / "
+                     f"{f.get('joint_inside_share', float('nan')):.0%} | {f.get('tilt_p90_deg', float('nan')):.1f}° | "
+                     f"{'; '.join(f.get('failures', [])) or 'none'} |")
+    return lines + [""]
 
 
 def main() -> int:
@@ -254,8 +307,8 @@ def main() -> int:
     result = bpy.ops.extensions.package_install_files(filepath=args.zip, repo="user_default", enable_on_install=True)
     if result != {"FINISHED"}:
         sys.exit(f"could not install {args.zip}: {result}")
-    for name in args.scenes.split(","):
-        print(json.dumps(measure(name, args.frames, args.repeat)), flush=True)
+    rows = run_all(args.frames, args.repeat, args.scenes.split(","), log=lambda text: print(text, flush=True))
+    print("\n".join(markdown(rows)))
     return 0
 
 

@@ -523,6 +523,10 @@ def markdown(results: dict) -> str:
         from . import issue13
 
         lines += issue13.markdown(results["issue13"])
+    if results.get("moving"):
+        from . import moving
+
+        lines += moving.markdown(results["moving"])
     lines += ["## Speed", ""]
     if scenes:
         lines += ["### Bake", ""] + bake_table(scenes) + [""]

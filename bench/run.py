@@ -74,6 +74,8 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--no-issue13", action="store_true",
                         help="skip issue #13's speed section (whole bakes, preview and triangle scaling on the "
                         "Clouds grid; bench/issue13.py)")
+    parser.add_argument("--no-moving", action="store_true",
+                        help="skip issue #15's moving and deforming surfaces (bench/moving.py)")
     return parser.parse_args()
 
 
@@ -178,6 +180,16 @@ def main() -> int:
             results["errors"]["issue13"] = traceback.format_exc()
             print(results["errors"]["issue13"], file=sys.stderr)
         results["meta"]["issue13_s"] = time.perf_counter() - t0
+    if not args.no_moving:
+        from bench import moving
+
+        print(f"[{time.perf_counter() - t_start:6.1f} s] issue #15 moving surfaces", flush=True)
+        try:
+            results["moving"] = moving.run_all(72 if args.quick else 96, 1 if args.quick else 3,
+                                               log=lambda text: print(text, flush=True))
+        except Exception:
+            results["errors"]["moving"] = traceback.format_exc()
+            print(results["errors"]["moving"], file=sys.stderr)
     results["meta"]["total_s"] = time.perf_counter() - t_start
     text = report.write(results, out)
     print(text)
