@@ -90,7 +90,8 @@ def test_the_preview_on_a_deforming_surface_is_scrub_safe_and_agrees_with_the_ba
 
 
 def test_a_target_beside_a_turntable_is_walked_to_in_the_tables_frame(addon):
-    """A target on the table (parented to it) is reached where it is on the table, however far it turned."""
+    """A target on the table (parented to it) is reached where it is on the table, however far it turned; the
+    preview shows the same walk."""
     frames = 96
     rig, table = moving.build("turntable", frames)
     target = bpy.data.objects.new("Mark", None)
@@ -98,9 +99,16 @@ def test_a_target_beside_a_turntable_is_walked_to_in_the_tables_frame(addon):
     target.location = (-0.5, 0.5, 0.0)
     target.parent = table
     rig.arachnid.target = target
+    scene = bpy.context.scene
+    preview = {}
+    for frame in (40, 1 + frames, 20):
+        scene.frame_set(frame)
+        preview[frame] = pose_snapshot(rig)
     select_only(rig)
     assert bpy.ops.arachnid.bake(frame_start=1, frame_end=1 + frames) == {"FINISHED"}
-    scene = bpy.context.scene
+    for frame, snap in preview.items():
+        scene.frame_set(frame)
+        np.testing.assert_allclose(pose_snapshot(rig), snap, atol=2e-5, err_msg=f"frame {frame}")
     scene.frame_set(1 + frames)
     root = rig.matrix_world @ rig.pose.bones["root"].head
     assert (root - target.matrix_world.translation).length < 0.25, "the target on the table was not reached"
@@ -196,6 +204,30 @@ def test_a_bent_sheet_keeps_planted_feet_on_their_triangle_and_the_legs_reach_th
     _p, turn = deformation.place(hit, bent)
     np.testing.assert_allclose(carried.frame[:, 2], turn[0] @ rec.frame[:, 2], atol=1e-9)
     assert np.degrees(np.arccos(np.clip(carried.frame[:, 2] @ rec.frame[:, 2], -1, 1))) > 2.0
+
+
+def test_a_triangle_squashed_to_nothing_carries_its_points_without_turning_them():
+    from arachnid_addon.sim.moving import Deformation
+
+    world, spider, records = _walked(4)
+    rec = records[-1]
+    deformation = Deformation(world.surface)
+    anchors = deformation.anchor(rec.origin[None])
+    squashed = world.surface.vertices.copy()
+    corners = deformation.triangles[anchors.tri[0]]
+    squashed[corners] = squashed[corners].mean(axis=0) + (0.0, 0.0, 0.3)  # the triangle under the body: a point
+    carried = deformation.carry(spider, rec, squashed)
+    assert np.isfinite(carried.leg_joints).all()
+    np.testing.assert_allclose(carried.frame, rec.frame, atol=1e-12)
+    np.testing.assert_allclose(carried.origin, squashed[corners[0]] + (rec.origin - _rest_point(deformation, rec)),
+                               atol=1e-9)
+
+
+def _rest_point(deformation, rec):
+    """The rest surface point under the body origin of ``rec``."""
+    a = deformation.anchor(rec.origin[None])
+    corners = deformation.rest.vertices[deformation.triangles[a.tri[0]]]
+    return a.bary[0] @ corners
 
 
 # ---------------------------------------------------------------------------------------------- the cost

@@ -34,8 +34,9 @@ def _frame_range(op, scene) -> tuple[int, int]:
 def _prepare_all(op, context):
     """Validate everything and build the simulations; raises InputError before anything is changed.
 
-    The scene is read as it is at the bake's first frame (a target moved by a constraint, an animated
-    floor), whatever frame it is at now; it is put back at its frame afterwards.
+    The scene is read as it is at the bake's first frame (a target moved by a constraint), whatever frame it is
+    at now; it is put back at its frame afterwards. A surface that moves by itself is walked on in its own frame
+    (as it is at the first frame) and the records carried onto it frame by frame before writing (``motion``).
     """
     rigs = scene_io.selected_spiders(context)
     start, end = _frame_range(op, context.scene)

@@ -154,11 +154,16 @@ class Deformation:
 
     def place(self, anchors: Anchors, vertices: np.ndarray, frames: np.ndarray | None = None):
         """Where ``anchors`` are on the surface deformed to ``vertices`` (V, 3): points (N, 3) and the rotation
-        (N, 3, 3) that the deformation turned each one's triangle by. ``frames``: the deformed triangles'
-        frames (:func:`triangle_frames`), computed when None."""
+        (N, 3, 3) that the deformation turned each one's triangle by (none for a triangle squashed to no area).
+        ``frames``: the deformed triangles' frames (:func:`triangle_frames`), computed when None."""
         tri = anchors.tri
         corners = vertices[self.triangles[tri]]
         frames = triangle_frames(vertices, self.triangles[tri]) if frames is None else frames[tri]
+        # A triangle squashed to no area has no frame: it keeps the one it had at the start (no turn).
+        flat = np.abs(np.linalg.det(frames) - 1.0) > 1e-6
+        if flat.any():
+            frames = frames.copy()
+            frames[flat] = self.rest_frames[tri[flat]]
         points = np.einsum("nk,nkj->nj", anchors.bary, corners) + np.einsum("nij,nj->ni", frames, anchors.offset)
         turn = frames @ np.transpose(self.rest_frames[tri], (0, 2, 1))
         return points, turn
