@@ -4,8 +4,9 @@ Frame N always looks the same however the timeline got there (playing, jumping, 
 are kept at checkpoints from the scene's start frame and recomputed only when something the simulation
 depends on changes (settings, surface geometry, rig placement, frame rate, start frame). The scene is read
 as it is at the start frame, as the bake reads it; on a surface that moves by itself the cached frames are in
-the surface's own frame and each is carried onto the surface as the current frame evaluates it (``motion``). Memory is bounded: a checkpoint every
-``CHECKPOINT_EVERY`` frames, at most ``MAX_RECORDS`` frame records per group, and only live groups kept.
+the surface's own frame and each is carried onto the surface as the current frame evaluates it (``motion``).
+Memory is bounded: a checkpoint every ``CHECKPOINT_EVERY`` frames, at most ``MAX_RECORDS`` frame records per
+group, and only live groups kept.
 """
 
 from __future__ import annotations
