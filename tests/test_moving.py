@@ -273,3 +273,34 @@ def test_objects_moving_differently_carry_the_spider_on_its_own(addon, tmp_path)
     result = _measure(tmp_path, rig, "two_objects")
     assert not result["failures"], result["failures"]
     assert result["figures"]["world_foot_travel_max_S"] > 0.2
+
+
+def test_a_render_of_the_preview_on_a_keyed_turntable_shows_the_carried_walk(addon, tmp_path):
+    """Under a render the scene is not evaluated for the preview's handler: a surface moved only by keys is
+    placed from its keys, so each rendered frame shows the spider where the preview and the bake put it."""
+    rig, _table = moving.build("turntable", 24)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 4
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = 1
+    scene.render.resolution_x = scene.render.resolution_y = 16
+    scene.render.filepath = str(tmp_path / "frame_")
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    rendered = {}
+
+    def seen(scene, *_args):
+        rendered[scene.frame_current] = pose_snapshot(rig)
+
+    scene.frame_set(1)
+    bpy.app.handlers.render_post.append(seen)
+    try:
+        bpy.ops.render.render(animation=True)
+    finally:
+        bpy.app.handlers.render_post.remove(seen)
+    assert sorted(rendered) == [1, 2, 3, 4]
+    for frame, snap in rendered.items():
+        scene.frame_set(frame)
+        np.testing.assert_allclose(snap, pose_snapshot(rig), atol=1e-6, err_msg=f"frame {frame}")
+    assert np.abs(rendered[4] - rendered[1]).max() > 1e-3

@@ -25,7 +25,7 @@ from mathutils.bvhtree import BVHTree
 
 from ..sim.moving import Deformation, MotionSettings, carry_rigid, common_transform, to_surface_frame
 from ..sim.surface import canonical_triangles
-from . import scene_io
+from . import keys, scene_io
 from .scene_io import InputError
 
 #: Shape-key, mesh-data and modifier animation: the object's mesh changes over time (not only its matrix).
@@ -50,6 +50,41 @@ def deforms_by_itself(obj, self_updating: set[str]) -> bool:
     return any(m.type in _DEFORMING_MODIFIERS for m in getattr(obj, "modifiers", ()))
 
 
+def keyed_chain(obj) -> list | None:
+    """``obj`` and its parents as [(object, its transform fcurves)] when nothing but keyframes on location,
+    rotation and scale moves them (no constraints, drivers, NLA strips, delta transforms, or parents other
+    than objects): their world matrix on any frame is then their keys evaluated there, with no scene
+    evaluation. None otherwise."""
+    chain = []
+    while obj is not None:
+        anim = obj.animation_data
+        if len(obj.constraints) or (anim is not None and (len(anim.drivers) or len(anim.nla_tracks))):
+            return None
+        if any(abs(v) > 0.0 for v in (*obj.delta_location, *obj.delta_rotation_euler)) or \
+                tuple(obj.delta_rotation_quaternion) != (1.0, 0.0, 0.0, 0.0) or tuple(obj.delta_scale) != (1, 1, 1):
+            return None
+        fcurves = scene_io.transform_fcurves(obj)
+        action = anim.action if anim is not None else None
+        if action is not None:
+            every = keys.fcurves_of(obj, action) or ()
+            if any(fc.data_path.startswith("delta_") for fc in every):
+                return None
+        chain.append((obj, fcurves))
+        if obj.parent is not None and obj.parent_type != "OBJECT":
+            return None
+        obj = obj.parent
+    return chain
+
+
+def keyed_matrix(chain: list, frame: float) -> np.ndarray:
+    """(4, 4) the world matrix at ``frame`` of the first object of ``chain`` (from :func:`keyed_chain`)."""
+    world = None
+    for obj, fcurves in reversed(chain):
+        local = scene_io._local_matrix_at(obj, fcurves, frame)  # as a keyed target's path is sampled
+        world = local if world is None else world @ obj.matrix_parent_inverse @ local
+    return np.array(world, dtype=np.float64)
+
+
 class SurfaceMotion:
     """How one surface moves from the walk's first frame: its objects and their world matrices there, its
     triangles there, and (deforming) the :class:`~..sim.moving.Deformation` of the simulated surface.
@@ -57,12 +92,21 @@ class SurfaceMotion:
     Built at the first frame (the scene evaluated there) by :func:`for_surface`.
     """
 
-    def __init__(self, objects, world, depsgraph, self_updating: set[str],
+    def __init__(self, scene, objects, world, depsgraph, self_updating: set[str],
                  settings: MotionSettings | None = None):
         self.names = tuple(o.name for o in objects)
         self.starts = [np.array(o.matrix_world, dtype=np.float64) for o in objects]
         self.deforms = any(deforms_by_itself(o, self_updating) for o in objects)
         self.settings = settings or MotionSettings()
+        # Moved only by keys: their matrices on any frame without evaluating the scene (checked against the
+        # evaluated ones here, at the first frame).
+        chains = None if self.deforms else [keyed_chain(o) for o in objects]
+        frame = scene.frame_current + scene.frame_subframe
+        if chains is not None and (any(c is None for c in chains) or any(
+                np.abs(keyed_matrix(c, frame) - m).max() > 1e-5 * (1.0 + np.abs(m[:3, 3]).max())
+                for c, m in zip(chains, self.starts, strict=True))):
+            chains = None
+        self.chains = chains
         verts, tris = scene_io.read_surface(depsgraph, objects)
         self.n_vertices = len(verts)
         self.topology = canonical_triangles(tris)
@@ -77,14 +121,29 @@ class SurfaceMotion:
                              "nothing was written")
         return found
 
-    def now(self, scene, depsgraph) -> FrameSurface | None:
+    @property
+    def keyed(self) -> bool:
+        """Whether only keys move the surface (rigidly or not, it is read without evaluating the scene)."""
+        return self.chains is not None
+
+    def matrices(self, scene, objects, frame: float | None = None) -> list[np.ndarray]:
+        """The surface objects' (4, 4) world matrices at ``frame`` (default: the scene's current frame): from
+        their keys when only keys move them (right even where the scene is not evaluated at that frame, as under
+        a render), else as evaluated (then ``frame`` must be the current one)."""
+        if self.chains is not None:
+            frame = scene.frame_current + scene.frame_subframe if frame is None else frame
+            return [keyed_matrix(chain, frame) for chain in self.chains]
+        return [np.array(o.matrix_world, dtype=np.float64) for o in objects]
+
+    def now(self, scene, depsgraph, frame: float | None = None) -> FrameSurface | None:
         """The surface as the scene is evaluated now (at the frame wanted). ``depsgraph``: the evaluated
         depsgraph, or a function returning it (fetched only when a deformed mesh must be read: fetching it may
-        evaluate the scene), or None when it must not be fetched (then None for a deforming surface)."""
+        evaluate the scene), or None when it must not be fetched: then None where the meshes must be read.
+        ``frame``: only for a surface that only keys move (:attr:`keyed`), the frame wanted when the scene is not
+        evaluated there (None: the current one)."""
         objects = self.objects(scene)
         if not self.deforms:
-            t = common_transform(self.starts, [np.array(o.matrix_world, dtype=np.float64) for o in objects],
-                                 self.settings.rigid_tol)
+            t = common_transform(self.starts, self.matrices(scene, objects, frame), self.settings.rigid_tol)
             if t is not None:
                 still = np.abs(t - np.eye(4)).max() <= self.settings.rigid_tol
                 return FrameSurface(self, None if still else t, None)
@@ -139,14 +198,14 @@ _motions: dict = {}
 _MAX_MOTIONS = 4
 
 
-def for_surface(key, objects, world, depsgraph, self_updating: set[str]) -> SurfaceMotion:
+def for_surface(scene, key, objects, world, depsgraph, self_updating: set[str]) -> SurfaceMotion:
     """The motion of the surface of these ``objects`` fingerprinted ``key`` (``session.SurfaceKey``) whose
-    first-frame world is ``world``; built once per key (the scene evaluated at the first frame)."""
+    first-frame world is ``world``; built once per key (``scene`` evaluated at the first frame)."""
     found = _motions.get(key)
     if found is None or found.deformation.rest is not world.surface:
         if len(_motions) >= _MAX_MOTIONS:
             _motions.pop(next(iter(_motions)))
-        found = _motions[key] = SurfaceMotion(objects, world, depsgraph, self_updating)
+        found = _motions[key] = SurfaceMotion(scene, objects, world, depsgraph, self_updating)
     return found
 
 
@@ -169,14 +228,19 @@ def surface_frame_params(scene, motion: SurfaceMotion, params, first: int, last:
     paths = {name: np.array([path[min(k, len(path) - 1)] if path is not None else point for k in range(n)],
                             dtype=np.float64) for name, point, path in wanted}
     mapped = {name: np.empty_like(p) for name, p in paths.items()}
+    moved = False
     try:
         for k, frame in enumerate(range(first, first + n)):
-            scene.frame_set(frame)
-            surface = motion.now(scene, bpy.context.evaluated_depsgraph_get)
+            surface = _surface_at(scene, motion, frame)
+            if surface is None:
+                scene.frame_set(frame)
+                moved = True
+                surface = motion.now(scene, bpy.context.evaluated_depsgraph_get)
             for name, p in paths.items():
                 mapped[name][k] = surface.to_surface(p[k])[0]
     finally:
-        scene.frame_set(first)
+        if moved:
+            scene.frame_set(first)
     changes = {}
     for name in mapped:
         pts = tuple(tuple(float(c) for c in row) for row in mapped[name])
@@ -197,18 +261,29 @@ def carry_bake(scene, sims, start: int) -> None:
         return
     count = max(len(records) for _p, _sp, records in jobs)
     current, subframe = scene.frame_current, scene.frame_subframe
+    evaluated = None  # the frame the scene was last evaluated at here
     try:
         for k in range(count):
-            scene.frame_set(start + k)
-            depsgraph = bpy.context.evaluated_depsgraph_get()
-            surfaces: dict[int, FrameSurface | None] = {}
+            surfaces: dict[int, FrameSurface] = {}
             for p, spider, records in jobs:
                 surface = surfaces.get(id(p.motion))
                 if surface is None:
-                    surface = surfaces[id(p.motion)] = p.motion.now(scene, depsgraph)
+                    surface = _surface_at(scene, p.motion, start + k)
+                    if surface is None:  # the scene evaluated at this frame (once for every surface)
+                        if evaluated != start + k:
+                            scene.frame_set(start + k)
+                            evaluated = start + k
+                        surface = p.motion.now(scene, bpy.context.evaluated_depsgraph_get)
+                    surfaces[id(p.motion)] = surface
                 records[k] = surface.carry(spider, records[k])
     finally:
-        scene.frame_set(current, subframe=subframe)
+        if evaluated is not None:
+            scene.frame_set(current, subframe=subframe)
+
+
+def _surface_at(scene, motion: SurfaceMotion, frame: int) -> FrameSurface | None:
+    """The surface at ``frame`` without evaluating the scene, where only keys move it rigidly; else None."""
+    return motion.now(scene, None, frame) if motion.keyed else None
 
 
 def carried(prepared, rec, scene, depsgraph, memo: dict):
