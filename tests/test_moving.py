@@ -4,6 +4,7 @@ stay on their spot of the surface (<= 0.02 S in its own frame), nothing inside, 
 >= 90 % of frames, tilt p90 <= 30 deg. The scenes are bench/moving.py's."""
 
 import json
+import math
 import pathlib
 import subprocess
 import sys
@@ -304,3 +305,27 @@ def test_a_render_of_the_preview_on_a_keyed_turntable_shows_the_carried_walk(add
         scene.frame_set(frame)
         np.testing.assert_allclose(snap, pose_snapshot(rig), atol=1e-6, err_msg=f"frame {frame}")
     assert np.abs(rendered[4] - rendered[1]).max() > 1e-3
+
+
+@pytest.mark.parametrize("how", ["parent", "constraint"])
+def test_a_table_turned_by_its_parent_or_a_constraint_carries_the_spider(addon, tmp_path, how):
+    """The turntable's spin moved off the table: onto a keyed parent (placed from its keys) or onto an empty
+    the table copies its rotation from with a constraint (placed from the evaluated matrices)."""
+    rig, table = moving.build("turntable", FRAMES)
+    driver = bpy.data.objects.new("Spinner", None)
+    bpy.context.scene.collection.objects.link(driver)
+    table.animation_data_clear()
+    table.rotation_euler.z = 0.0
+    moving._key(driver, "rotation_euler", 1)
+    driver.rotation_euler.z = math.radians(30.0) * FRAMES / moving.FPS
+    moving._key(driver, "rotation_euler", 1 + FRAMES)
+    if how == "parent":
+        table.parent = driver
+    else:
+        table.constraints.new("COPY_ROTATION").target = driver
+    bpy.context.scene.frame_set(1)
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=1 + FRAMES) == {"FINISHED"}
+    result = _measure(tmp_path, rig, how)
+    assert not result["failures"], result["failures"]
+    assert result["figures"]["world_foot_travel_max_S"] > 0.2
