@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import bpy
 import numpy as np
 from mathutils.bvhtree import BVHTree
 
@@ -218,8 +219,6 @@ def surface_frame_params(scene, motion: SurfaceMotion, params, first: int, last:
     surface's first-frame world space over ``first``..``last``; ``params`` itself when it follows neither.
     Evaluates the scene at every frame of the range and leaves it at ``first``; not while a render runs (the
     preview's walk is then provisional, rebuilt after it: the render must not see frames jump)."""
-    import bpy
-
     wanted = [(name, getattr(params, name), getattr(params, f"{name}_path"))
               for name in ("target", "look_at") if getattr(params, name) is not None]
     if not wanted or bpy.app.is_job_running("RENDER"):
@@ -228,6 +227,20 @@ def surface_frame_params(scene, motion: SurfaceMotion, params, first: int, last:
     paths = {name: np.array([path[min(k, len(path) - 1)] if path is not None else point for k in range(n)],
                             dtype=np.float64) for name, point, path in wanted}
     mapped = {name: np.empty_like(p) for name, p in paths.items()}
+    from .preview import held  # (preview imports this module)
+
+    with held():  # the frames visited pose no previewed spider
+        _map_paths(scene, motion, paths, mapped, first, n)
+    changes = {}
+    for name in mapped:
+        pts = tuple(tuple(float(c) for c in row) for row in mapped[name])
+        changes[name] = pts[0]
+        changes[f"{name}_path"] = pts
+    return dataclasses.replace(params, **changes)
+
+
+def _map_paths(scene, motion: SurfaceMotion, paths: dict, mapped: dict, first: int, n: int) -> None:
+    """``mapped[name][k]`` = ``paths[name][k]`` (world, frame ``first + k``) in the surface's first-frame space."""
     moved = False
     try:
         for k, frame in enumerate(range(first, first + n)):
@@ -241,24 +254,23 @@ def surface_frame_params(scene, motion: SurfaceMotion, params, first: int, last:
     finally:
         if moved:
             scene.frame_set(first)
-    changes = {}
-    for name in mapped:
-        pts = tuple(tuple(float(c) for c in row) for row in mapped[name])
-        changes[name] = pts[0]
-        changes[f"{name}_path"] = pts
-    return dataclasses.replace(params, **changes)
 
 
 def carry_bake(scene, sims, start: int) -> None:
     """Carry the kept records of every written spider of ``sims`` ([(group of session.Prepared, Simulation)])
     onto its surface frame by frame from ``start`` (the scene evaluated at each; put back at its frame after).
     Raises InputError (nothing written yet) when a surface's triangles change."""
-    import bpy
-
     jobs = [(p, sim.spiders[i], sim.records[i]) for group, sim in sims for i, p in enumerate(group)
             if p.write and p.motion is not None]
     if not jobs:
         return
+    from .preview import held  # (preview imports this module)
+
+    with held():  # the frames visited pose no previewed spider (the rigs being baked among them)
+        _carry_records(scene, jobs, start)
+
+
+def _carry_records(scene, jobs, start: int) -> None:
     count = max(len(records) for _p, _sp, records in jobs)
     current, subframe = scene.frame_current, scene.frame_subframe
     evaluated = None  # the frame the scene was last evaluated at here

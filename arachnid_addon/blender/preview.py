@@ -161,6 +161,17 @@ def busy() -> bool:
     return _busy[0]
 
 
+@contextlib.contextmanager
+def held():
+    """No posing inside the block: frames visited to read a moving surface (``motion``) leave the spiders be."""
+    was = _busy[0]
+    _busy[0] = True
+    try:
+        yield
+    finally:
+        _busy[0] = was
+
+
 def _evaluated(depsgraph, jumped: bool):
     """What reads a deforming surface at the current frame (see ``motion.SurfaceMotion.now``): after a jump to
     the start frame and back, the context's depsgraph (evaluated there already); else the handler's, or None
