@@ -329,3 +329,29 @@ def test_a_table_turned_by_its_parent_or_a_constraint_carries_the_spider(addon, 
     result = _measure(tmp_path, rig, how)
     assert not result["failures"], result["failures"]
     assert result["figures"]["world_foot_travel_max_S"] > 0.2
+
+
+def test_objects_moving_together_are_one_rigid_motion_even_far_from_the_origin():
+    from arachnid_addon.sim.moving import common_transform
+
+    rng = np.random.default_rng(3)
+    t = np.eye(4)
+    t[:3, :3] = _rotation((0.2, 0.9, -0.4), 0.7)
+    t[:3, 3] = (3.0, -2.0, 1.0)
+    starts = []
+    for _ in range(3):
+        m = np.eye(4)
+        m[:3, :3] = _rotation(rng.normal(size=3), rng.uniform(0, 3))
+        m[:3, 3] = rng.uniform(-1000.0, 1000.0, 3)
+        starts.append(m)
+    nows = [(t @ m).astype(np.float32).astype(np.float64) for m in starts]  # as Blender stores them
+    starts32 = [m.astype(np.float32).astype(np.float64) for m in starts]
+    found = common_transform(starts32, nows)
+    assert found is not None
+    np.testing.assert_allclose(found, t, atol=1e-3)
+    apart = list(nows)
+    apart[1] = apart[1].copy()
+    apart[1][:3, 3] += (0.0, 0.0, 0.01)  # one object 1 cm off the others' motion
+    assert common_transform(starts32, apart) is None
+    scaled = [m @ np.diag([1.1, 1.1, 1.1, 1.0]) for m in nows]  # a scale animation: not rigid
+    assert common_transform(starts32, scaled) is None

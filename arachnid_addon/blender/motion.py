@@ -5,7 +5,9 @@ own frame: steering, wander, route and footholds happen there) and each frame's 
 surface as that frame evaluates it (see ``sim.moving``):
 
 * when every surface object moves by one common rigid transform (keys, parents, constraints, drivers) and
-  none deforms, by that transform (read from the objects' world matrices: nothing is read from the meshes);
+  none deforms, by that transform (nothing is read from the meshes): from the keys where only keys move the
+  objects (no scene evaluation: the bake visits no frame, a render of the preview is right), else from the
+  objects' evaluated world matrices;
 * otherwise (an armature, shape keys, a Wave or another time-dependent modifier, objects moving differently,
   a scale animation) by the evaluated vertices of that frame, which must be the same triangles as at the
   start: a surface whose triangles change (a Remesh whose result changes, a Geometry Nodes scatter that
@@ -108,6 +110,8 @@ class SurfaceMotion:
                 for c, m in zip(chains, self.starts, strict=True))):
             chains = None
         self.chains = chains
+        if chains is not None:  # the start as the keys give it: at the first frame the surface has not moved
+            self.starts = [keyed_matrix(c, frame) for c in chains]
         verts, tris = scene_io.read_surface(depsgraph, objects)
         self.n_vertices = len(verts)
         self.topology = canonical_triangles(tris)

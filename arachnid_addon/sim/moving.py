@@ -32,8 +32,10 @@ class MotionSettings:
     """Tunables of carrying a walk onto a moving surface.
 
     rigid_tol : two objects' frame transforms (start-frame world -> this frame's world, (4, 4)) differing by at
-        most this (largest entry, metres or unitless) move as one rigid body; a transform whose 3 x 3 part is
-        this close to a rotation is rigid, and one this close to the identity does not move the surface.
+        most this (rotation entries; translations: this times 1 + the largest coordinate of the objects'
+        positions, as single-precision matrices are exact to about that) move as one rigid body; a transform
+        whose 3 x 3 part is this close to a rotation is rigid, and one this close to the identity does not
+        move the surface.
     ik_iterations : iterations of the leg solve that reaches the carried feet (the walk's own per-frame solve
         uses 8, from last frame's angles; this one starts from the simulated angles, already close).
     still_share : carried feet this close (shares of the leg span S) to where the simulated legs put them in
@@ -58,13 +60,15 @@ def common_transform(starts: list[np.ndarray], nows: list[np.ndarray],
     when they moved differently or not rigidly. ``starts``, ``nows``: each object's (4, 4) world matrix at the
     start frame and now, in the same order."""
     found = None
+    size = 1.0 + max(max(np.abs(np.asarray(m, float)[:3, 3]).max() for m in starts),
+                     max(np.abs(np.asarray(m, float)[:3, 3]).max() for m in nows))
     for start, now in zip(starts, nows, strict=True):
         t = np.asarray(now, float) @ np.linalg.inv(np.asarray(start, float))
         if found is None:
             if not is_rigid(t, tol):
                 return None
             found = t
-        elif np.abs(t - found).max() > tol:
+        elif np.abs(t[:3, :3] - found[:3, :3]).max() > tol or np.abs(t[:3, 3] - found[:3, 3]).max() > tol * size:
             return None
     return found
 
