@@ -296,7 +296,8 @@ def moving_parent(rig) -> str | None:
             what = "has constraints" if len(obj.constraints) else "is animated"
             whose = "it" if obj is rig else f"its parent {obj.name}"
             return (f"{rig.name} would be carried along while it walks: {whose} {what}. Clear the parent "
-                    "(Alt+P, keep transform) or the constraints, then bake")
+                    "(Alt+P, keep transform) or the constraints, then bake (a spider on a moving surface rides "
+                    "it by itself: no parent needed)")
         obj = obj.parent
     return None
 
