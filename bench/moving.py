@@ -164,25 +164,45 @@ def wave_plane(frames: int):
 SCENES = {"turntable": turntable, "sliding_box": sliding_box, "lifting_arm": lifting_arm, "wave_plane": wave_plane}
 
 
-def build(name: str, frames: int):
-    """An empty scene with scene ``name`` of :data:`SCENES` over frames 1..1 + ``frames``: (rig, surface object)."""
+#: Scenes roomy enough for a crowd: a square grid of spiders this far apart (metres) round the origin.
+CROWD_SCENES = {"turntable": 0.45, "wave_plane": 0.6}
+
+
+def build(name: str, frames: int, spiders: int = 1):
+    """An empty scene with scene ``name`` of :data:`SCENES` over frames 1..1 + ``frames``: (rig, surface object).
+    ``spiders`` > 1 (a scene of :data:`CROWD_SCENES`): that many on a square grid round the origin, the first
+    one ``rig`` (see :func:`spider_rigs` for all)."""
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     scene.render.fps, scene.render.fps_base = FPS, 1.0
     scene.frame_start, scene.frame_end = 1, 1 + frames
-    found = SCENES[name](frames)
+    rig, obj = SCENES[name](frames)
+    if spiders > 1:
+        side = math.ceil(math.sqrt(spiders))
+        gap = CROWD_SCENES[name]
+        spots = [((i - (side - 1) / 2) * gap, (j - (side - 1) / 2) * gap) for i in range(side) for j in range(side)]
+        rig.location = (*spots[0], 0.0)
+        for k, (x, y) in enumerate(spots[1:spiders], start=1):
+            _spider((x, y, 0.0), seed=10 + k)
     scene.frame_set(1)
-    return found
+    return rig, obj
+
+
+def spider_rigs() -> list:
+    """Every spider rig of the scene (the ones :func:`build` added)."""
+    return [o for o in bpy.context.scene.objects if o.type == "ARMATURE" and o.arachnid.is_spider]
 
 
 def _select(rig) -> None:
     bpy.ops.object.select_all(action="DESELECT")
-    rig.select_set(True)
+    for other in spider_rigs():
+        other.select_set(True)
     bpy.context.view_layer.objects.active = rig
 
 
 def _bake(rig, frames: int) -> tuple[float, dict]:
-    """Seconds of one bake of ``rig`` over 1..1 + ``frames`` (caches emptied first) and its phase timings."""
+    """Seconds of one bake of every spider of the scene (``rig`` active) over 1..1 + ``frames`` (caches emptied
+    first) and its phase timings."""
     _addon("blender.preview").clear_caches()
     _select(rig)
     t0 = time.perf_counter()
@@ -191,10 +211,12 @@ def _bake(rig, frames: int) -> tuple[float, dict]:
 
 
 def _preview(rig, frames: int) -> float:
-    """Seconds a frame of the live preview takes, stepping forward one frame at a time from the start."""
+    """Seconds a frame of the live preview takes (every spider of the scene), stepping forward one frame at a
+    time from the start."""
     scene = bpy.context.scene
     _addon("blender.preview").clear_caches()
-    rig.arachnid.preview = True
+    for other in spider_rigs():
+        other.arachnid.preview = True
     scene.frame_set(1)
     t0 = time.perf_counter()
     for frame in range(2, 2 + frames):
@@ -238,38 +260,53 @@ def figures(rig, frames: int) -> dict:
     return {**fig, "failures": moving_failures(fig)}
 
 
-def measure(name: str, frames: int, repeat: int) -> dict:
-    """Bake and preview cost of scene ``name`` moving and held still (median of ``repeat`` bakes, ms per
-    spider-frame; the spider-frames are the frames baked, 1 + ``frames``), and the moving walk's figures."""
-    rows: dict = {"scene": name, "frames": 1 + frames}
+def _worst(figs: list[dict]) -> dict:
+    """The worst of several spiders' :func:`figures`, figure by figure, and all their misses."""
+    low = ("contact4_share", "tilt_share_30", "world_foot_travel_max_S")
+    out = {k: (min if k in low else max)(f[k] for f in figs) for k, v in figs[0].items()
+           if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    out["failures"] = [msg for f in figs for msg in f["failures"]]
+    return out
+
+
+def measure(name: str, frames: int, repeat: int, spiders: int = 1) -> dict:
+    """Bake and preview cost of scene ``name`` moving and held still with ``spiders`` spiders (median of
+    ``repeat`` bakes, ms per spider-frame; the spider-frames are the frames baked, 1 + ``frames``, times the
+    spiders; the preview per frame), and the moving walk's figures (the worst spider's)."""
+    rows: dict = {"scene": name if spiders == 1 else f"{name} x{spiders}", "frames": 1 + frames,
+                  "spiders": spiders}
     for kind in ("moving", "still"):
         bakes, carry, previews = [], [], []
         for k in range(repeat):
-            rig, obj = build(name, frames)
+            rig, obj = build(name, frames, spiders)
             if kind == "still":
                 hold_still(obj)
             seconds, timing = _bake(rig, frames)
             bakes.append(seconds)
             carry.append(timing.get("carry_s", 0.0))
-            if kind == "moving" and k == 0:
-                rows["figures"] = figures(rig, frames)
-            rig, obj = build(name, frames)
+            if k == 0:  # the same walks measured on the surface moving and held still
+                rows["figures" if kind == "moving" else "still_figures"] = _worst(
+                    [figures(r, frames) for r in spider_rigs()])
+            rig, obj = build(name, frames, spiders)
             if kind == "still":
                 hold_still(obj)
             previews.append(_preview(rig, min(frames, 48)))
-        n = 1 + frames
+        n = (1 + frames) * spiders
         rows[kind] = {"bake_ms_per_spider_frame": round(1e3 * statistics.median(bakes) / n, 3),
                       "bake_spread_ms": [round(1e3 * min(bakes) / n, 3), round(1e3 * max(bakes) / n, 3)],
-                      "carry_ms_per_frame": round(1e3 * statistics.median(carry) / n, 3),
+                      "carry_ms_per_frame": round(1e3 * statistics.median(carry) / (1 + frames), 3),
                       "preview_ms_per_frame": round(1e3 * statistics.median(previews), 3)}
     return rows
 
 
-def run_all(frames: int = 96, repeat: int = 3, names=None, log=print) -> list[dict]:
-    """:func:`measure` for every scene of :data:`SCENES` (or ``names``), logging each row as it comes."""
+def run_all(frames: int = 96, repeat: int = 3, names=None, log=print, crowd: int = 16) -> list[dict]:
+    """:func:`measure` for every scene of :data:`SCENES` (or ``names``) with one spider, then those of
+    :data:`CROWD_SCENES` with ``crowd`` spiders (0: none), logging each row as it comes."""
     rows = []
-    for name in names or SCENES:
-        rows.append(measure(name, frames, repeat))
+    jobs = [(name, 1) for name in names or SCENES]
+    jobs += [(name, crowd) for name in CROWD_SCENES if crowd > 1 and name in (names or SCENES)]
+    for name, spiders in jobs:
+        rows.append(measure(name, frames, repeat, spiders))
         log(json.dumps(rows[-1]))
     return rows
 
@@ -277,20 +314,23 @@ def run_all(frames: int = 96, repeat: int = 3, names=None, log=print) -> list[di
 def markdown(rows: list[dict]) -> list[str]:
     """The bench report's section for :func:`run_all`'s rows."""
     lines = ["## Moving and deforming surfaces (issue #15)", "",
-             "One spider wandering on each surface of `bench/moving.py`; the bake and the preview moving and with "
-             "the surface held still (its animation removed, its modifiers applied at frame 1). Median ms per "
-             "spider-frame (spread); carrying: sampling the surface and carrying the records, per frame. The "
-             "figures are measured against the surface as each frame evaluates it, the planted feet in its own "
-             "frame.", "",
+             "Spiders wandering on each surface of `bench/moving.py` (one; `x16`: sixteen on a grid); the bake "
+             "and the preview moving and with the surface held still (its animation removed, its modifiers "
+             "applied at frame 1). Bake: median ms per spider-frame (spread); carrying: sampling the surface and "
+             "carrying the records, ms per frame (all spiders); preview: ms per frame (all spiders). The figures "
+             "are measured against the surface as each frame evaluates it, the planted feet in its own frame "
+             "(the worst spider's); in brackets the same walk's on the surface held still (what the walk itself does: "
+             "the carrying adds the difference).", "",
              "| scene | bake moving | of which carrying | bake still | preview moving / still | planted drift max "
-             "| ≥ half the feet down | inside (body frames / joints) | tilt p90 | misses |",
+             "(still) | ≥ half the feet down | inside (body frames / joints) | tilt p90 | misses |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         m, s, f = r["moving"], r["still"], r.get("figures", {})
         lines.append(f"| {r['scene']} | {m['bake_ms_per_spider_frame']:.2f} ({m['bake_spread_ms'][0]:.2f}-"
                      f"{m['bake_spread_ms'][1]:.2f}) | {m['carry_ms_per_frame']:.2f} | "
                      f"{s['bake_ms_per_spider_frame']:.2f} | {m['preview_ms_per_frame']:.2f} / "
-                     f"{s['preview_ms_per_frame']:.2f} | {f.get('planted_drift_max_S', float('nan')):.4f} S | "
+                     f"{s['preview_ms_per_frame']:.2f} | {f.get('planted_drift_max_S', float('nan')):.4f} S "
+                     f"({r.get('still_figures', {}).get('planted_drift_max_S', float('nan')):.4f} S) | "
                      f"{f.get('contact4_share', float('nan')):.0%} | {f.get('body_inside_frames')} / "
                      f"{f.get('joint_inside_share', float('nan')):.0%} | {f.get('tilt_p90_deg', float('nan')):.1f}° | "
                      f"{'; '.join(f.get('failures', [])) or 'none'} |")
@@ -303,11 +343,13 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=96)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--scenes", default=",".join(SCENES))
+    parser.add_argument("--crowd", type=int, default=16, help="spiders of the crowd rows (0: none)")
     args = parser.parse_args()
     result = bpy.ops.extensions.package_install_files(filepath=args.zip, repo="user_default", enable_on_install=True)
     if result != {"FINISHED"}:
         sys.exit(f"could not install {args.zip}: {result}")
-    rows = run_all(args.frames, args.repeat, args.scenes.split(","), log=lambda text: print(text, flush=True))
+    rows = run_all(args.frames, args.repeat, args.scenes.split(","), log=lambda text: print(text, flush=True),
+                   crowd=args.crowd)
     print("\n".join(markdown(rows)))
     return 0
 

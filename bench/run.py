@@ -186,7 +186,7 @@ def main() -> int:
         print(f"[{time.perf_counter() - t_start:6.1f} s] issue #15 moving surfaces", flush=True)
         try:
             results["moving"] = moving.run_all(72 if args.quick else 96, 1 if args.quick else 3,
-                                               log=lambda text: print(text, flush=True))
+                                               log=lambda text: print(text, flush=True), crowd=4 if args.quick else 16)
         except Exception:
             results["errors"]["moving"] = traceback.format_exc()
             print(results["errors"]["moving"], file=sys.stderr)
