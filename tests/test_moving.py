@@ -355,3 +355,28 @@ def test_objects_moving_together_are_one_rigid_motion_even_far_from_the_origin()
     assert common_transform(starts32, apart) is None
     scaled = [m @ np.diag([1.1, 1.1, 1.1, 1.0]) for m in nows]  # a scale animation: not rigid
     assert common_transform(starts32, scaled) is None
+
+
+def test_a_target_above_a_waving_sheet_is_reached_and_the_preview_agrees(addon):
+    """The target's world position on each frame is carried back into the sheet's first frame through the
+    triangle under it: the spider walks to where the target is over the waves."""
+    frames = 96
+    rig, _sheet = moving.build("wave_plane", frames)
+    target = bpy.data.objects.new("Buoy", None)
+    bpy.context.scene.collection.objects.link(target)
+    target.location = (0.9, 0.4, 0.05)
+    rig.arachnid.target = target
+    scene = bpy.context.scene
+    preview = {}
+    for frame in (50, 1 + frames):
+        scene.frame_set(frame)
+        preview[frame] = pose_snapshot(rig)
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=1 + frames) == {"FINISHED"}
+    for frame, snap in preview.items():
+        scene.frame_set(frame)
+        np.testing.assert_allclose(pose_snapshot(rig), snap, atol=2e-5, err_msg=f"frame {frame}")
+    scene.frame_set(1 + frames)
+    root = rig.matrix_world @ rig.pose.bones["root"].head
+    gap = (root - target.matrix_world.translation)
+    assert (gap.x ** 2 + gap.y ** 2) ** 0.5 < moving.SPAN, f"{gap.length:.3f} m from the target"
