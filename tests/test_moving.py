@@ -222,6 +222,11 @@ def test_a_triangle_squashed_to_nothing_carries_its_points_without_turning_them(
     np.testing.assert_allclose(carried.frame, rec.frame, atol=1e-12)
     np.testing.assert_allclose(carried.origin, squashed[corners[0]] + (rec.origin - _rest_point(deformation, rec)),
                                atol=1e-9)
+    # A point on a triangle with no area has finite barycentric coordinates (its first corner).
+    from arachnid_addon.sim.moving import _barycentric
+
+    point = np.array([[1.0, 2.0, 3.0]])
+    np.testing.assert_array_equal(_barycentric(point, np.repeat(point[:, None], 3, axis=1)), [[1.0, 0.0, 0.0]])
 
 
 def _rest_point(deformation, rec):

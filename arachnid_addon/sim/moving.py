@@ -112,7 +112,8 @@ class Anchors:
 
 
 def _barycentric(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """Barycentric coordinates (N, 3) of ``points`` (N, 3) lying in their triangles ``corners`` (N, 3, 3)."""
+    """Barycentric coordinates (N, 3) of ``points`` (N, 3) lying in their triangles ``corners`` (N, 3, 3)
+    ((1, 0, 0) in a triangle with no area)."""
     a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
     v0, v1, v2 = b - a, c - a, points - a
     d00 = np.einsum("ij,ij->i", v0, v0)
@@ -121,6 +122,7 @@ def _barycentric(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
     d20 = np.einsum("ij,ij->i", v2, v0)
     d21 = np.einsum("ij,ij->i", v2, v1)
     den = d00 * d11 - d01 * d01
+    den = np.where(np.abs(den) > 1e-300, den, np.inf)  # a triangle with no area: its first corner
     v = (d11 * d20 - d01 * d21) / den
     w = (d00 * d21 - d01 * d20) / den
     return np.stack([1.0 - v - w, v, w], axis=1)
@@ -206,6 +208,8 @@ class Deformation:
             loc, _normal, index, _dist = bvh.find_nearest(Vector(p))
             tri[i], near[i] = index, loc
         frames = triangle_frames(vertices, self.triangles[tri])
+        flat = np.abs(np.linalg.det(frames) - 1.0) > 1e-6  # squashed to no area: no turn (see place)
+        frames[flat] = self.rest_frames[tri[flat]]
         offset = np.einsum("nji,nj->ni", frames, points - near)
         bary = _barycentric(near, vertices[self.triangles[tri]])
         rest = np.einsum("nk,nkj->nj", bary, self.rest.vertices[self.triangles[tri]])
