@@ -46,7 +46,8 @@ def _prepare_all(op, context):
             raise InputError(problem)
     # Where something the walk reads moves by itself, the first frame is evaluated even when the scene is at it
     # (keys set since the last frame change count); a static scene is read as it is.
-    moving = any(session.time_dependent(context.scene, context.view_layer, rig) for rig in rigs)
+    memo: dict = {}  # each surface's objects listed once for all the rigs on it
+    moving = any(session.time_dependent(context.scene, context.view_layer, rig, memo) for rig in rigs)
     with scene_io.at_frame(context.scene, start, evaluate=moving):
         return rigs, start, end, _simulations(context, rigs, start, end)
 
