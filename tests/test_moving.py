@@ -385,3 +385,24 @@ def test_a_target_above_a_waving_sheet_is_reached_and_the_preview_agrees(addon):
     root = rig.matrix_world @ rig.pose.bones["root"].head
     gap = (root - target.matrix_world.translation)
     assert (gap.x ** 2 + gap.y ** 2) ** 0.5 < moving.SPAN, f"{gap.length:.3f} m from the target"
+
+
+def test_the_frames_a_bake_visits_on_a_deforming_surface_pose_no_previewed_spider(addon):
+    """The bake evaluates the scene at every frame to read a waving sheet: the live preview must not pose (and
+    re-simulate) the spiders there, the very rigs being baked among them."""
+    posing = sys.modules[addon + ".arachnid_addon.blender.posing"]
+    rig, _sheet = moving.build("wave_plane", 48)
+    assert rig.arachnid.preview
+    calls, apply = [], posing.apply_pose
+
+    def counting(*args, **kwargs):
+        calls.append(bpy.context.scene.frame_current)
+        return apply(*args, **kwargs)
+
+    posing.apply_pose = counting
+    try:
+        select_only(rig)
+        assert bpy.ops.arachnid.bake(frame_start=1, frame_end=49) == {"FINISHED"}
+    finally:
+        posing.apply_pose = apply
+    assert len(calls) <= 2, f"the preview posed the spider {len(calls)} times during the bake"
