@@ -1,9 +1,10 @@
 """Moving and deforming surfaces (issue #15): the scenes, built with Blender's own tools, and their cost.
 
-Four scenes of the issue, each a surface collection ``Moving`` with one spider wandering on it: a turntable
+The four scenes of the issue, each a surface collection ``Moving`` with one spider wandering on it: a turntable
 spinning at 30 deg/s, a box sliding and tilting, an arm (a tube bent by an armature) that lifts, a plane with a
-Wave modifier. ``tests/test_moving.py`` bakes them and measures the keys; :func:`main` times the bakes (the
-surface sampled and the records carried frame by frame) against the same walk on the surface held still.
+Wave modifier; and a floor whose shape key raises a hill under the spider. ``tests/test_moving.py`` bakes them
+and measures the keys; :func:`main` times the bakes (the surface sampled and the records carried frame by frame)
+against the same walk on the surface held still, and crowds on two of them.
 
 Usage: ``make zip; .venv/bin/python -m bench.moving [--frames 96] [--repeat 3]`` (one JSON line per scene: the
 bake's and the preview's cost moving and held still, see :func:`measure`).
@@ -161,7 +162,30 @@ def wave_plane(frames: int):
     return _spider((0.0, 0.0, 0.0), seed=4), plane
 
 
-SCENES = {"turntable": turntable, "sliding_box": sliding_box, "lifting_arm": lifting_arm, "wave_plane": wave_plane}
+def rising_bump(frames: int):
+    """A 2.4 x 2.4 m grid (24 x 24 quads) with a shape key that raises a round hill 0.25 m high (0.45 m
+    standard width) under the spider, keyed from 0 to 1 over the walk."""
+    coll = _collection()
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=24, y_subdivisions=24, size=2.4)
+    floor = bpy.context.active_object
+    floor.name = "Floor"
+    for c in list(floor.users_collection):
+        c.objects.unlink(floor)
+    coll.objects.link(floor)
+    floor.shape_key_add(name="Basis")
+    bump = floor.shape_key_add(name="Bump")
+    for point in bump.data:
+        x, y = point.co.x - 0.35, point.co.y
+        point.co.z += 0.25 * math.exp(-(x * x + y * y) / (2 * 0.45**2))
+    bump.value = 0.0
+    bump.keyframe_insert("value", frame=1)
+    bump.value = 1.0
+    bump.keyframe_insert("value", frame=1 + frames)
+    return _spider((0.1, 0.05, 0.0), seed=6), floor
+
+
+SCENES = {"turntable": turntable, "sliding_box": sliding_box, "lifting_arm": lifting_arm, "wave_plane": wave_plane,
+          "rising_bump": rising_bump}
 
 
 #: Scenes roomy enough for a crowd: a square grid of spiders this far apart (metres) round the origin.
@@ -226,7 +250,8 @@ def _preview(rig, frames: int) -> float:
 
 def hold_still(obj) -> None:
     """``obj`` made a static mesh of its shape at frame 1: its animation (and its armature's) removed, its
-    deforming modifiers applied. The same walk on a surface that does not move, for comparison."""
+    deforming modifiers applied, its shape keys (at 0 there) removed. The same walk on a surface that does not
+    move, for comparison."""
     bpy.context.scene.frame_set(1)
     armatures = [m.object for m in obj.modifiers if m.type == "ARMATURE"]
     bpy.context.view_layer.objects.active = obj
@@ -235,6 +260,8 @@ def hold_still(obj) -> None:
     for owner in (obj, *armatures):
         if owner.animation_data is not None:
             owner.animation_data_clear()
+    if obj.data.shape_keys is not None:  # keyed from 0 at frame 1: the basis is the shape there
+        obj.shape_key_clear()
 
 
 def _addon(module: str):
