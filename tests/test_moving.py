@@ -406,3 +406,24 @@ def test_the_frames_a_bake_visits_on_a_deforming_surface_pose_no_previewed_spide
     finally:
         posing.apply_pose = apply
     assert len(calls) <= 2, f"the preview posed the spider {len(calls)} times during the bake"
+
+
+def test_an_adopted_rig_rides_the_lifting_arm(addon, tmp_path):
+    """A user's rig adopted as a walker (its own bones keyed) is carried like a generated spider."""
+    from tests import user_rigs
+
+    rig, _arm = moving.build("lifting_arm", FRAMES)
+    start = tuple(rig.location)
+    rig.arachnid.preview = False  # the generated spider parked out of the way
+    rig.location = (50.0, 50.0, 50.0)
+    bpy.ops.object.select_all(action="DESELECT")
+    user, _skin = user_rigs.spider8("Adopted", moving.SPAN, start)
+    select_only(user)
+    assert bpy.ops.arachnid.rig_adopt() == {"FINISHED"}
+    user.arachnid.surface = bpy.data.collections[moving.COLLECTION]
+    user.arachnid.pause = False
+    bpy.context.scene.frame_set(1)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=1 + FRAMES) == {"FINISHED"}
+    result = _measure(tmp_path, user, "adopted")
+    assert not result["failures"], result["failures"]
+    assert result["figures"]["world_foot_travel_max_S"] > 0.2
