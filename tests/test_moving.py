@@ -427,3 +427,26 @@ def test_an_adopted_rig_rides_the_lifting_arm(addon, tmp_path):
     result = _measure(tmp_path, user, "adopted")
     assert not result["failures"], result["failures"]
     assert result["figures"]["world_foot_travel_max_S"] > 0.2
+
+
+def test_spiders_carried_together_are_carried_as_each_alone():
+    from arachnid_addon.sim.model import Spider, SpiderParams
+    from arachnid_addon.sim.moving import Deformation
+    from arachnid_addon.sim.simulate import simulate
+    from arachnid_addon.sim.world import World
+
+    verts, tris = _sheet()
+    world = World.build(verts, tris)
+    spiders = [Spider(SpiderParams(span=0.25, seed=k, pause=PauseSettings(enabled=False))) for k in (1, 2, 3)]
+    starts = [np.array([x, 0.0, 0.01]) for x in (-0.6, 0.0, 0.6)]
+    records = simulate(world, spiders, starts, 20, 24.0)
+    bent = verts.copy()
+    bent[:, 2] = 0.3 * np.sin(1.7 * verts[:, 0] + 0.4 * verts[:, 1])
+    deformation = Deformation(world.surface)
+    together = deformation.carry_all(spiders, [r[-1] for r in records], bent)
+    for spider, recs, both in zip(spiders, records, together, strict=True):
+        alone = deformation.carry(spider, recs[-1], bent)
+        np.testing.assert_allclose(both.angles, alone.angles, atol=1e-12)
+        np.testing.assert_allclose(both.origin, alone.origin, atol=1e-12)
+        np.testing.assert_allclose(both.frame, alone.frame, atol=1e-12)
+        assert np.abs(both.angles - recs[-1].angles).max() > 1e-4  # the legs were solved again

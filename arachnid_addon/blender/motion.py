@@ -26,6 +26,7 @@ import bpy
 import numpy as np
 from mathutils.bvhtree import BVHTree
 
+from ..sim.ik import IKSolver
 from ..sim.moving import Deformation, MotionSettings, carry_rigid, common_transform, to_surface_frame
 from ..sim.surface import canonical_triangles
 from . import keys, scene_io
@@ -186,6 +187,13 @@ class FrameSurface:
             return self.motion.deformation.carry(spider, rec, self.vertices)
         return rec
 
+    def carry_all(self, spiders: list, recs: list, solver=None) -> list:
+        """:meth:`carry` for several spiders (legs solved in one batch; ``solver``: see
+        ``Deformation.carry_all``)."""
+        if self.vertices is not None:
+            return self.motion.deformation.carry_all(spiders, recs, self.vertices, solver)
+        return [self.carry(spider, rec) for spider, rec in zip(spiders, recs, strict=True)]
+
     def to_surface(self, points: np.ndarray) -> np.ndarray:
         """World points (N, 3) of this frame in the surface's first-frame world space (N, 3)."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -275,23 +283,32 @@ def carry_bake(scene, sims, start: int) -> None:
 
 
 def _carry_records(scene, jobs, start: int) -> None:
+    # The spiders on each moving surface, carried together (one leg solve a frame for all of them).
+    by_motion: dict[int, list] = {}
+    for job in jobs:
+        by_motion.setdefault(id(job[0].motion), []).append(job)
+    groups = []
+    for members in by_motion.values():
+        spiders = [spider for _p, spider, _records in members]
+        solver = spiders[0].solver if len(spiders) == 1 else IKSolver.concat([sp.solver for sp in spiders])
+        groups.append((members[0][0].motion, spiders, [records for _p, _sp, records in members], solver))
     count = max(len(records) for _p, _sp, records in jobs)
     current, subframe = scene.frame_current, scene.frame_subframe
     evaluated = None  # the frame the scene was last evaluated at here
     try:
         for k in range(count):
-            surfaces: dict[int, FrameSurface] = {}
-            for p, spider, records in jobs:
-                surface = surfaces.get(id(p.motion))
-                if surface is None:
-                    surface = _surface_at(scene, p.motion, start + k)
-                    if surface is None:  # the scene evaluated at this frame (once for every surface)
-                        if evaluated != start + k:
-                            scene.frame_set(start + k)
-                            evaluated = start + k
-                        surface = p.motion.now(scene, bpy.context.evaluated_depsgraph_get)
-                    surfaces[id(p.motion)] = surface
-                records[k] = surface.carry(spider, records[k])
+            for motion, spiders, records, solver in groups:
+                surface = _surface_at(scene, motion, start + k)
+                if surface is None:  # the scene evaluated at this frame (once for every surface)
+                    if evaluated != start + k:
+                        scene.frame_set(start + k)
+                        evaluated = start + k
+                    surface = motion.now(scene, bpy.context.evaluated_depsgraph_get)
+                alive = [i for i, recs in enumerate(records) if k < len(recs)]
+                carried = surface.carry_all([spiders[i] for i in alive], [records[i][k] for i in alive],
+                                            solver if len(alive) == len(spiders) else None)
+                for i, rec in zip(alive, carried, strict=True):
+                    records[i][k] = rec
     finally:
         if evaluated is not None:
             scene.frame_set(current, subframe=subframe)

@@ -181,18 +181,44 @@ class Deformation:
 
         ``spider`` : the :class:`~.model.Spider` of ``rec`` (its skeleton and IK solver).
         """
-        skel = rec.skeleton
-        joints, _ = leg_fk(skel.hips, skel.mounts, skel.lengths, rec.angles)
-        feet = rec.origin + joints[:, -1] @ rec.frame.T  # (L, 3) rest space
-        anchors = self.anchor(np.vstack([rec.origin, feet]))
-        points, turns = self.place(anchors, np.asarray(vertices, float))
-        origin = points[0]
-        frame = turns[0] @ rec.frame
-        local = (points[1:] - origin) @ frame
-        angles = rec.angles
-        if np.abs(local - joints[:, -1]).max() > self.settings.still_share * spider.S:
-            angles, _residual = spider.solver.solve(rec.angles, local, iterations=self.settings.ik_iterations)
-        return FrameRecord(skel, origin, frame, angles, rec.abdomen_pitch, rec.palps, rec.contact)
+        return self.carry_all([spider], [rec], vertices, spider.solver)[0]
+
+    def carry_all(self, spiders: list, recs: list[FrameRecord], vertices: np.ndarray, solver=None) -> list:
+        """:meth:`carry` for several spiders' records of one frame, their legs solved in one batch (``solver``:
+        their IK solvers concatenated in this order, ``IKSolver.concat``; built when None). A leg's solution
+        does not depend on its batch, so each record is what :meth:`carry` gives it alone."""
+        vertices = np.asarray(vertices, float)
+        feet, tips = [], []
+        for rec in recs:
+            skel = rec.skeleton
+            joints, _ = leg_fk(skel.hips, skel.mounts, skel.lengths, rec.angles)
+            tips.append(joints[:, -1])
+            feet.append(rec.origin + joints[:, -1] @ rec.frame.T)  # (L, 3) rest space
+        counts = [len(f) for f in feet]
+        anchors = self.anchor(np.vstack([np.vstack([rec.origin, f]) for rec, f in zip(recs, feet, strict=True)]))
+        points, turns = self.place(anchors, vertices)
+        placed, locals_, moved = [], [], []
+        at = 0
+        for spider, rec, tip, count in zip(spiders, recs, tips, counts, strict=True):
+            origin, frame = points[at], turns[at] @ rec.frame
+            local = (points[at + 1:at + 1 + count] - origin) @ frame
+            at += 1 + count
+            placed.append((origin, frame))
+            locals_.append(local)
+            moved.append(np.abs(local - tip).max() > self.settings.still_share * spider.S)
+        solved = [rec.angles for rec in recs]
+        if any(moved):
+            if solver is None:
+                from .ik import IKSolver
+
+                solver = spiders[0].solver if len(spiders) == 1 else IKSolver.concat([sp.solver for sp in spiders])
+            angles, _residual = solver.solve(np.concatenate([rec.angles for rec in recs]), np.concatenate(locals_),
+                                             iterations=self.settings.ik_iterations)
+            starts = np.cumsum([0, *counts])
+            solved = [angles[a:b] if m else rec.angles
+                      for a, b, m, rec in zip(starts[:-1], starts[1:], moved, recs, strict=True)]
+        return [FrameRecord(rec.skeleton, origin, frame, angles, rec.abdomen_pitch, rec.palps, rec.contact)
+                for rec, (origin, frame), angles in zip(recs, placed, solved, strict=True)]
 
     def to_rest(self, points: np.ndarray, vertices: np.ndarray, bvh: BVHTree | None = None) -> np.ndarray:
         """World points (N, 3) of a frame whose surface is deformed to ``vertices`` (V, 3) carried back to the
