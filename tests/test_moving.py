@@ -239,10 +239,10 @@ def _rest_point(deformation, rec):
 # ---------------------------------------------------------------------------------------------- the cost
 
 
-@pytest.mark.parametrize(("name", "reads"), [("static", 1), ("turntable", 2), ("wave_plane", 2 + 25)])
+@pytest.mark.parametrize(("name", "reads"), [("static", 1), ("turntable", 1), ("wave_plane", 1 + 25)])
 def test_meshes_are_read_again_only_where_the_surface_deforms(addon, name, reads):
-    """A static surface is read once (no per-frame cost); a rigidly moving one once more at the start (its
-    triangles) and then only its objects' matrices; a deforming one on every frame."""
+    """A static surface is read once (no per-frame cost), and so is a rigidly moving one (then only its
+    objects' matrices); a deforming one on every frame."""
     scene_io = sys.modules[addon + ".arachnid_addon.blender.scene_io"]
     preview = sys.modules[addon + ".arachnid_addon.blender.preview"]
     if name == "static":
@@ -450,3 +450,28 @@ def test_spiders_carried_together_are_carried_as_each_alone():
         np.testing.assert_allclose(both.origin, alone.origin, atol=1e-12)
         np.testing.assert_allclose(both.frame, alone.frame, atol=1e-12)
         assert np.abs(both.angles - recs[-1].angles).max() > 1e-4  # the legs were solved again
+
+
+def test_the_triangles_of_a_frame_are_checked_against_the_first_frames_whatever_their_order():
+    """Blender lists a mesh's triangles in any order, and the simulated surface has dropped those with no
+    area: a frame with the same triangles passes however listed; one more, one fewer or another does not."""
+    from types import SimpleNamespace
+
+    from arachnid_addon.blender.motion import SurfaceMotion
+    from arachnid_addon.sim.surface import Surface
+
+    verts, tris = _sheet(4, 1.0)
+    verts = np.vstack([verts, verts[:1]])  # a vertex at the first one's place ...
+    tris = np.vstack([tris, [[0, 1, len(verts) - 1]]])  # ... and a triangle with no area (dropped)
+    surface = Surface(verts, tris)
+    assert surface.dropped == 1
+    motion = SimpleNamespace(deformation=SimpleNamespace(rest=surface))
+    same = SurfaceMotion._same_triangles
+    shuffled = np.random.default_rng(0).permutation(tris)[:, [1, 2, 0]]
+    assert same(motion, verts, shuffled)
+    assert not same(motion, verts, tris[:-1])  # one fewer
+    assert not same(motion, verts, np.vstack([tris, tris[:1]]))  # one more
+    other = tris.copy()
+    other[3] = (other[3][0], other[3][2], other[4][2])
+    assert not same(motion, verts, other)
+    assert not same(motion, verts[:-1], tris[:-1])

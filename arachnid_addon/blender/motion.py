@@ -90,14 +90,13 @@ def keyed_matrix(chain: list, frame: float) -> np.ndarray:
 
 
 class SurfaceMotion:
-    """How one surface moves from the walk's first frame: its objects and their world matrices there, its
-    triangles there, and (deforming) the :class:`~..sim.moving.Deformation` of the simulated surface.
+    """How one surface moves from the walk's first frame: its objects and their world matrices there, and the
+    :class:`~..sim.moving.Deformation` of the simulated surface (its triangles are the first frame's).
 
     Built at the first frame (the scene evaluated there) by :func:`for_surface`.
     """
 
-    def __init__(self, scene, objects, world, depsgraph, self_updating: set[str],
-                 settings: MotionSettings | None = None):
+    def __init__(self, scene, objects, world, self_updating: set[str], settings: MotionSettings | None = None):
         self.names = tuple(o.name for o in objects)
         self.starts = [np.array(o.matrix_world, dtype=np.float64) for o in objects]
         self.deforms = any(deforms_by_itself(o, self_updating) for o in objects)
@@ -113,9 +112,6 @@ class SurfaceMotion:
         self.chains = chains
         if chains is not None:  # the start as the keys give it: at the first frame the surface has not moved
             self.starts = [keyed_matrix(c, frame) for c in chains]
-        verts, tris = scene_io.read_surface(depsgraph, objects)
-        self.n_vertices = len(verts)
-        self.topology = canonical_triangles(tris)
         self.deformation = Deformation(world.surface, self.settings)
 
     def objects(self, scene) -> list:
@@ -126,6 +122,20 @@ class SurfaceMotion:
             raise InputError(f"The surface object {missing[0]} was removed or renamed during the bake; "
                              "nothing was written")
         return found
+
+    def _same_triangles(self, verts: np.ndarray, tris: np.ndarray) -> bool:
+        """Whether ``verts`` (V, 3) and ``tris`` (T, 3), read at some frame, are the first frame's vertices
+        (their number) and triangles (any order): the simulated surface's, and as many dropped for no area."""
+        rest = self.deformation.rest
+        canon = canonical_triangles(tris)
+        if len(verts) != len(rest.vertices) or len(canon) != len(rest.triangles) + rest.dropped:
+            return False
+        if not rest.dropped:
+            return bool(np.array_equal(canon, rest.triangles))
+        n = len(verts)
+        keys = (canon[:, 0] * n + canon[:, 1]) * n + canon[:, 2]
+        kept = (rest.triangles[:, 0] * n + rest.triangles[:, 1]) * n + rest.triangles[:, 2]
+        return bool(np.isin(kept, keys).all())
 
     @property
     def keyed(self) -> bool:
@@ -158,12 +168,13 @@ class SurfaceMotion:
         if depsgraph is None:
             return None
         verts, tris = scene_io.read_surface(depsgraph, objects)
-        if len(verts) != self.n_vertices or not np.array_equal(canonical_triangles(tris), self.topology):
+        if not self._same_triangles(verts, tris):
+            rest = self.deformation.rest
             raise InputError(f"The surface ({', '.join(self.names)}) changes its triangles between frames "
                              f"(frame {scene.frame_current} has {len(tris)} where the first frame had "
-                             f"{len(self.topology)}): Arachnid walks on surfaces that move and deform but keep "
-                             "their triangles; apply or fix the modifier that rebuilds the mesh, or bake the "
-                             "frames where it holds still")
+                             f"{len(rest.triangles) + rest.dropped}): Arachnid walks on surfaces that move and "
+                             "deform but keep their triangles; apply or fix the modifier that rebuilds the mesh, "
+                             "or bake the frames where it holds still")
         if np.array_equal(verts, self.deformation.rest.vertices):
             return FrameSurface(self, None, None)
         return FrameSurface(self, None, verts)
@@ -211,14 +222,14 @@ _motions: dict = {}
 _MAX_MOTIONS = 4
 
 
-def for_surface(scene, key, objects, world, depsgraph, self_updating: set[str]) -> SurfaceMotion:
+def for_surface(scene, key, objects, world, self_updating: set[str]) -> SurfaceMotion:
     """The motion of the surface of these ``objects`` fingerprinted ``key`` (``session.SurfaceKey``) whose
     first-frame world is ``world``; built once per key (``scene`` evaluated at the first frame)."""
     found = _motions.get(key)
     if found is None or found.deformation.rest is not world.surface:
         if len(_motions) >= _MAX_MOTIONS:
             _motions.pop(next(iter(_motions)))
-        found = _motions[key] = SurfaceMotion(scene, objects, world, depsgraph, self_updating)
+        found = _motions[key] = SurfaceMotion(scene, objects, world, self_updating)
     return found
 
 
