@@ -1,7 +1,9 @@
 """Walks on moving and deforming surfaces (issue #15), baked through the operator and measured on the keys
 after save and reload in a Blender without the add-on, against the surface as it is in each frame: planted feet
 stay on their spot of the surface (<= 0.02 S in its own frame), nothing inside, half the feet or more down in
->= 90 % of frames, tilt p90 <= 30 deg. The scenes are bench/moving.py's."""
+>= 90 % of frames, tilt p90 <= 30 deg. The scenes are bench/moving.py's. Besides: the preview (scrubbing, agreeing
+with the bake, under a render), targets, refusals, what is read and when, and the pure carrying (sim/moving.py)
+on arrays."""
 
 import json
 import math
