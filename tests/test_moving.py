@@ -254,18 +254,18 @@ def test_meshes_are_read_again_only_where_the_surface_deforms(addon, name, reads
         rig, surface = moving.build(name, 24)
     rig.arachnid.preview = False
     preview.clear_caches()
-    calls, read = [], scene_io.read_surface
+    calls, read = [], scene_io._mesh_arrays  # every evaluated mesh read goes through it
 
     def counting(*args, **kwargs):
         calls.append(args)
         return read(*args, **kwargs)
 
-    scene_io.read_surface = counting
+    scene_io._mesh_arrays = counting
     try:
         select_only(rig)
         assert bpy.ops.arachnid.bake(frame_start=1, frame_end=25) == {"FINISHED"}
     finally:
-        scene_io.read_surface = read
+        scene_io._mesh_arrays = read
     assert len(calls) == reads
 
 
@@ -468,6 +468,7 @@ def test_the_triangles_of_a_frame_are_checked_against_the_first_frames_whatever_
     surface = Surface(verts, tris)
     assert surface.dropped == 1
     motion = SimpleNamespace(deformation=SimpleNamespace(rest=surface))
+    motion._keys = lambda triangles: SurfaceMotion._keys(motion, triangles)
     same = SurfaceMotion._same_triangles
     shuffled = np.random.default_rng(0).permutation(tris)[:, [1, 2, 0]]
     assert same(motion, verts, shuffled)
@@ -477,3 +478,46 @@ def test_the_triangles_of_a_frame_are_checked_against_the_first_frames_whatever_
     other[3] = (other[3][0], other[3][2], other[4][2])
     assert not same(motion, verts, other)
     assert not same(motion, verts[:-1], tris[:-1])
+
+
+@pytest.mark.parametrize(("beside", "reads"), [("slab", 0), ("sheet", 25)])
+def test_only_the_objects_that_deform_are_read_again(addon, beside, reads):
+    """A turntable beside a still slab (two objects moving differently, neither deforming) is carried with no
+    mesh read at all, each object placed by its own matrix; beside a waving sheet, only the sheet is read, once
+    a frame (the table and a large still floor are not)."""
+    scene_io = sys.modules[addon + ".arachnid_addon.blender.scene_io"]
+    rig, _table = moving.build("turntable", 24)
+    coll = bpy.data.collections[moving.COLLECTION]
+    if beside == "slab":
+        moving._mesh("Slab", [(2.0, -1.0, 0.0), (3.0, -1.0, 0.0), (3.0, 1.0, 0.0), (2.0, 1.0, 0.0)], [(0, 1, 2, 3)],
+                     coll)
+    else:
+        bpy.ops.mesh.primitive_grid_add(x_subdivisions=8, y_subdivisions=8, size=1.0, location=(3.0, 0.0, 0.0))
+        sheet = bpy.context.active_object
+        for c in list(sheet.users_collection):
+            c.objects.unlink(sheet)
+        coll.objects.link(sheet)
+        sheet.modifiers.new("Wave", "WAVE").speed = 0.05
+        bpy.ops.mesh.primitive_grid_add(x_subdivisions=150, y_subdivisions=150, size=1.0, location=(0.0, 4.0, 0.0))
+        floor = bpy.context.active_object
+        for c in list(floor.users_collection):
+            c.objects.unlink(floor)
+        coll.objects.link(floor)
+    bpy.context.scene.frame_set(1)
+    rig.arachnid.preview = False
+    sys.modules[addon + ".arachnid_addon.blender.preview"].clear_caches()
+    calls, read = [], scene_io._mesh_arrays
+
+    def counting(ev, matrix):
+        calls.append(ev.name)
+        return read(ev, matrix)
+
+    scene_io._mesh_arrays = counting
+    try:
+        select_only(rig)
+        assert bpy.ops.arachnid.bake(frame_start=1, frame_end=25) == {"FINISHED"}
+    finally:
+        scene_io._mesh_arrays = read
+    objects = len(coll.objects)
+    assert len(calls) == objects + reads, calls  # the world at the first frame, then the deforming sheet alone
+    assert set(calls[objects:]) <= {"Grid"}

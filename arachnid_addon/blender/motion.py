@@ -96,10 +96,12 @@ class SurfaceMotion:
     Built at the first frame (the scene evaluated there) by :func:`for_surface`.
     """
 
-    def __init__(self, scene, objects, world, self_updating: set[str], settings: MotionSettings | None = None):
+    def __init__(self, scene, objects, world, depsgraph, self_updating: set[str],
+                 settings: MotionSettings | None = None):
         self.names = tuple(o.name for o in objects)
         self.starts = [np.array(o.matrix_world, dtype=np.float64) for o in objects]
-        self.deforms = any(deforms_by_itself(o, self_updating) for o in objects)
+        self.deforming = [deforms_by_itself(o, self_updating) for o in objects]
+        self.deforms = any(self.deforming)
         self.settings = settings or MotionSettings()
         # Moved only by keys: their matrices on any frame without evaluating the scene (checked against the
         # evaluated ones here, at the first frame).
@@ -113,6 +115,21 @@ class SurfaceMotion:
         if chains is not None:  # the start as the keys give it: at the first frame the surface has not moved
             self.starts = [keyed_matrix(c, frame) for c in chains]
         self.deformation = Deformation(world.surface, self.settings)
+        # Each object's vertices in the simulated surface (None when instances or meshes without faces make the
+        # blocks unknowable): an object that does not deform is placed by its own matrix, never read again.
+        self.blocks = _vertex_blocks(objects, depsgraph, len(world.surface.vertices))
+        self._block_triangles = None if self.blocks is None else [
+            self._keys(world.surface.triangles[(world.surface.triangles[:, 0] >= a)
+                                               & (world.surface.triangles[:, 0] < b)]) for a, b in self.blocks]
+
+    def _keys(self, triangles: np.ndarray) -> np.ndarray:
+        """One integer per canonical triangle (T, 3) of this surface's vertex indices; above 2**21 vertices (three
+        indices no longer fit one int64) one row each, compared as rows."""
+        n = len(self.deformation.rest.vertices)
+        if n < 2**21:
+            return (triangles[:, 0] * n + triangles[:, 1]) * n + triangles[:, 2]
+        rows = np.ascontiguousarray(triangles, dtype=np.int64)
+        return rows.view(np.dtype((np.void, 24))).ravel()
 
     def objects(self, scene) -> list:
         """The surface objects in ``scene`` now; raises InputError when one is gone (a modal bake)."""
@@ -132,10 +149,44 @@ class SurfaceMotion:
             return False
         if not rest.dropped:
             return bool(np.array_equal(canon, rest.triangles))
-        n = len(verts)
-        keys = (canon[:, 0] * n + canon[:, 1]) * n + canon[:, 2]
-        kept = (rest.triangles[:, 0] * n + rest.triangles[:, 1]) * n + rest.triangles[:, 2]
-        return bool(np.isin(kept, keys).all())
+        return bool(np.isin(self._keys(rest.triangles), self._keys(canon)).all())
+
+    def _block_vertices(self, scene, objects, depsgraph, frame) -> np.ndarray | None:
+        """(V, 3) the surface's vertices now, object by object: an object that does not deform placed by its
+        matrix (its first-frame vertices moved with it), one that does read from its evaluated mesh (checked to
+        keep its triangles). None when a mesh must be read and ``depsgraph`` is None (see :meth:`now`)."""
+        rest = self.deformation.rest.vertices
+        nows = self.matrices(scene, objects, frame)
+        parts = []
+        for k, (obj, (a, b)) in enumerate(zip(objects, self.blocks, strict=True)):
+            if b == a:
+                continue
+            if not self.deforming[k]:
+                t = nows[k] @ np.linalg.inv(self.starts[k])
+                parts.append(rest[a:b] if np.abs(t - np.eye(4)).max() <= self.settings.rigid_tol
+                             else rest[a:b] @ t[:3, :3].T + t[:3, 3])
+                continue
+            if callable(depsgraph):
+                depsgraph = depsgraph()
+            if depsgraph is None:
+                return None
+            found = scene_io._mesh_arrays(obj.evaluated_get(depsgraph), obj.matrix_world)  # as read_surface
+            verts, tris = found if found is not None else (np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
+            kept = self._block_triangles[k]
+            canon = canonical_triangles(tris + a) if len(tris) else tris
+            if len(verts) != b - a or not len(kept) <= len(canon) <= len(kept) + self.deformation.rest.dropped \
+                    or not np.isin(kept, self._keys(canon)).all():
+                self._refuse(scene, len(tris), obj.name)
+            parts.append(verts)
+        return np.concatenate(parts)
+
+    def _refuse(self, scene, count: int, name: str | None = None) -> None:
+        rest = self.deformation.rest
+        raise InputError(f"The surface ({name or ', '.join(self.names)}) changes its triangles between frames "
+                         f"(frame {scene.frame_current} has {count} where the first frame had "
+                         f"{len(rest.triangles) + rest.dropped if name is None else 'others'}): Arachnid walks on "
+                         "surfaces that move and deform but keep their triangles; apply or fix the modifier that "
+                         "rebuilds the mesh, or bake the frames where it holds still")
 
     @property
     def keyed(self) -> bool:
@@ -163,18 +214,18 @@ class SurfaceMotion:
             if t is not None:
                 still = np.abs(t - np.eye(4)).max() <= self.settings.rigid_tol
                 return FrameSurface(self, None if still else t, None)
-        if callable(depsgraph):
-            depsgraph = depsgraph()
-        if depsgraph is None:
-            return None
-        verts, tris = scene_io.read_surface(depsgraph, objects)
-        if not self._same_triangles(verts, tris):
-            rest = self.deformation.rest
-            raise InputError(f"The surface ({', '.join(self.names)}) changes its triangles between frames "
-                             f"(frame {scene.frame_current} has {len(tris)} where the first frame had "
-                             f"{len(rest.triangles) + rest.dropped}): Arachnid walks on surfaces that move and "
-                             "deform but keep their triangles; apply or fix the modifier that rebuilds the mesh, "
-                             "or bake the frames where it holds still")
+        if self.blocks is not None:
+            verts = self._block_vertices(scene, objects, depsgraph, frame)
+            if verts is None:
+                return None
+        else:
+            if callable(depsgraph):
+                depsgraph = depsgraph()
+            if depsgraph is None:
+                return None
+            verts, tris = scene_io.read_surface(depsgraph, objects)
+            if not self._same_triangles(verts, tris):
+                self._refuse(scene, len(tris))
         if np.array_equal(verts, self.deformation.rest.vertices):
             return FrameSurface(self, None, None)
         return FrameSurface(self, None, verts)
@@ -222,14 +273,30 @@ _motions: dict = {}
 _MAX_MOTIONS = 4
 
 
-def for_surface(scene, key, objects, world, self_updating: set[str]) -> SurfaceMotion:
+def _vertex_blocks(objects, depsgraph, total: int) -> list[tuple[int, int]] | None:
+    """Where each of ``objects``' vertices are in the surface ``scene_io.read_surface`` reads from them (``total``
+    vertices): [(first, end)] per object in order; None when the objects are not all meshes or something else
+    adds vertices (instances they make)."""
+    if any(o.type != "MESH" for o in objects):
+        return None
+    counts = []
+    for obj in objects:
+        mesh = obj.evaluated_get(depsgraph).data
+        counts.append(len(mesh.vertices) if len(mesh.polygons) else 0)  # read_surface skips meshes without faces
+    if sum(counts) != total:
+        return None
+    ends = np.cumsum(counts)
+    return [(int(e - c), int(e)) for c, e in zip(counts, ends, strict=True)]
+
+
+def for_surface(scene, key, objects, world, depsgraph, self_updating: set[str]) -> SurfaceMotion:
     """The motion of the surface of these ``objects`` fingerprinted ``key`` (``session.SurfaceKey``) whose
     first-frame world is ``world``; built once per key (``scene`` evaluated at the first frame)."""
     found = _motions.get(key)
     if found is None or found.deformation.rest is not world.surface:
         if len(_motions) >= _MAX_MOTIONS:
             _motions.pop(next(iter(_motions)))
-        found = _motions[key] = SurfaceMotion(scene, objects, world, self_updating)
+        found = _motions[key] = SurfaceMotion(scene, objects, world, depsgraph, self_updating)
     return found
 
 

@@ -230,7 +230,7 @@ def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = 
     world = _world(depsgraph, surface.objects, key.surface)
     moves = None
     if surface.moving:  # simulated in the surface's first-frame space, carried onto it frame by frame
-        moves = motion.for_surface(scene, key.surface, surface.objects, world, SELF_UPDATING)
+        moves = motion.for_surface(scene, key.surface, surface.objects, world, depsgraph, SELF_UPDATING)
         first, last = frames if frames is not None else (scene.frame_start, scene.frame_end)
         params = motion.surface_frame_params(scene, moves, params, first, last)
     if params.creature is not None:
