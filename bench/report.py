@@ -464,6 +464,14 @@ def targets_table(results: dict) -> list[str]:
         ok12 = [w for w in walks if not w["clearance_failures"]]
         rows.append(["creatures: #12 targets (`check_clearance_targets`)", "every walk of every creature",
                      f"{len(ok12)} of {total} walks", _pass(len(ok12) == total)])
+    matrix = (results.get("issue12") or {}).get("summary", {}).get("all")
+    if matrix:
+        c = results["issue12"]["config"]
+        text = (f"#12 matrix (`bench/issue12.py`: every bench scene, {len(c['spans'])} sizes, {len(c['seeds'])} seeds, "
+                f"{' and '.join(c['modes'])}, {len(c['species'])} species): legs never touch, none through the body, "
+                "no neighbour swing, slip ≤ 0.02, feet ≥ −0.005 S, walk figures of today")
+        every, walks = matrix["marks"]["every"], matrix["walks"]
+        rows.append([text, "every walk", f"{every} of {walks} walks", _pass(every == walks)])
     return _table(["issue target", "limit", "measured", "result"], rows)
 
 
@@ -527,6 +535,10 @@ def markdown(results: dict) -> str:
         from . import moving
 
         lines += moving.markdown(results["moving"])
+    if results.get("issue12"):
+        from . import issue12
+
+        lines += issue12.markdown(results["issue12"])
     lines += ["## Speed", ""]
     if scenes:
         lines += ["### Bake", ""] + bake_table(scenes) + [""]

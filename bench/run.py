@@ -1,7 +1,8 @@
 """Arachnid's benchmark: bake spiders through the installed extension on every test scene, measure the baked
 animation in a Blender without the add-on, and time the bake, the live preview and the simulation core; then
 every generated species and adopted user rig on four scenes (``bench/creatures.py``, ``--no-creatures`` skips it),
-and the directed walks of issue #14 (paths and waypoints, ``bench/direct.py``, ``--no-direct`` skips them).
+the directed walks of issue #14 (paths and waypoints, ``bench/direct.py``, ``--no-direct`` skips them), and issue
+#12's matrix of walks on the simulation core (``bench/issue12.py``, ``--no-issue12`` skips it).
 
 Usage: ``python bench/run.py --out out/bench`` (after ``tools/build_zip.py``; ``make bench`` does both).
 ``--quick`` is a short development run. Writes ``results.md``, ``results.json``, plots and one Cycles still
@@ -11,6 +12,7 @@ per scene into the out folder and prints the Markdown at the end.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import pathlib
 import platform
@@ -76,6 +78,9 @@ def parse_args() -> argparse.Namespace:
                         "Clouds grid; bench/issue13.py)")
     parser.add_argument("--no-moving", action="store_true",
                         help="skip issue #15's moving and deforming surfaces (bench/moving.py)")
+    parser.add_argument("--no-issue12", action="store_true",
+                        help="skip issue #12's matrix (every bench scene x 3 sizes x 5 seeds x wander/target x 4 "
+                        "species on the simulation core; bench/issue12.py)")
     return parser.parse_args()
 
 
@@ -120,7 +125,7 @@ def main() -> int:
             "machine": platform.machine(), "cpus": os.cpu_count(), "zip": str(zip_path), "commit": _git_commit(),
             "date": time.strftime("%Y-%m-%d %H:%M:%S"), "warnings": [warning] if warning else []}
     results: dict = {"meta": meta, "scenes": {}, "creatures": {}, "direct": {}, "speed": {}, "issue13": None,
-                     "errors": {}}
+                     "issue12": None, "errors": {}}
     for case in cases.bench_cases(cfg, SPAN):
         if wanted and case.name not in wanted:
             continue
@@ -190,6 +195,21 @@ def main() -> int:
         except Exception:
             results["errors"]["moving"] = traceback.format_exc()
             print(results["errors"]["moving"], file=sys.stderr)
+    if not args.no_issue12:
+        from bench import issue12
+
+        print(f"[{time.perf_counter() - t_start:6.1f} s] issue #12 matrix (simulation core)", flush=True)
+        t0 = time.perf_counter()
+        i12 = issue12.Config.quick() if args.quick else issue12.Config()
+        i12 = dataclasses.replace(i12, dense_triangles=cfg.dense_triangles, crowd=cfg.crowd,
+                                  crowd_triangles=cfg.crowd_triangles)  # the bench's own 1M terrain and crowd
+        try:
+            results["issue12"] = issue12.run_all(i12, log=lambda text: print(text, flush=True))
+            results["errors"].update(results["issue12"]["errors"])
+        except Exception:
+            results["errors"]["issue12"] = traceback.format_exc()
+            print(results["errors"]["issue12"], file=sys.stderr)
+        results["meta"]["issue12_s"] = time.perf_counter() - t0
     results["meta"]["total_s"] = time.perf_counter() - t_start
     text = report.write(results, out)
     print(text)
