@@ -274,7 +274,7 @@ def _row_cells(key: str, s: dict) -> list[str]:
     return [*key.split("/"), str(n), f"{s['walk_figures_met']}",
             f"{_pct(s['touching_mean'])} / {_pct(s['touching_max'])}",
             str(s["zero_touching"]), "–" if s["clearance_min_S"] is None else f"{s['clearance_min_S']:+.4f}",
-            f"{s['swing_sum']} / {s['swing_max']}", f"{s['slip_max']:.3f}", f"{s['depth_max_S']:.4f}",
+            f"{s['swing_sum']} / {s['swing_max']}", f"{s['slip_max']:.4f}", f"{s['depth_max_S']:.4f}",
             f"{_pct(s['through_mean'])} / {_pct(s['through_max'])}",
             " ".join("✓" if m[k] == n else "✗" for k, _ in MARKS)]
 
