@@ -270,7 +270,7 @@ def _spread(spider: Spider, state: SpiderState, leg: int, offset: Vector, ground
     for other, is_front in ((spider.front_leg[leg], True), (spider.back_leg[leg], False)):
         if other < 0:
             continue
-        foot = Vector(state.swing_end[other] if state.gait.swinging[other] else state.feet[other])
+        foot = Vector((state.swing_end[other] if state.gait.swinging[other] else state.feet[other]).tolist())
         hx, hy, hz = spider.hip_rows[other]
         theirs = _bearing(sign, foot - (origin + right * hx + forward * hy + up * hz), right, forward,
                           spider.rest_bearing[other])
@@ -297,9 +297,10 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
     swing_time = swing_steps * dt
     stance_time = duty / freq if moving else 0.0
     lead = state.velocity * (swing_time + 0.5 * stance_time)
-    future_origin = Vector(state.origin) + lead
-    landing = Vector(state.origin) + state.velocity * swing_time  # where the body is when the foot lands
-    up, forward = Vector(state.frame[:, 2]), Vector(state.frame[:, 1])
+    origin = Vector(state.origin.tolist())  # (numpy rows reach Vectors quicker through lists)
+    future_origin = origin + lead
+    landing = origin + state.velocity * swing_time  # where the body is when the foot lands
+    _right, forward, up = (Vector(axis) for axis in state.frame.T.tolist())
     # Turning: aim where the neutral foot will be once the body has turned on.
     yaw = clamp(state.yaw_rate * (swing_time + 0.5 * stance_time), -t.turn_lead_max_rad, t.turn_lead_max_rad)
     right_f, forward_f, up_f = frame_axes(up, Quaternion(up, yaw) @ forward, forward)
@@ -307,11 +308,13 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
     yaw_land = clamp(state.yaw_rate * swing_time, -t.turn_lead_max_rad, t.turn_lead_max_rad)
     land_axes = frame_axes(up, Quaternion(up, yaw_land) @ forward, forward)
     surface, walker = world.surface, state.walker
+    ground = walker.ground  # (the body's walker does not move while its feet are placed)
+    hips_rows = hips_world.tolist()
     for leg in legs.tolist():
         nx, ny, nz = spider.neutral_rows[leg]
         hx, hy, hz = spider.hip_rows[leg]
         offset = right_f * nx + forward_f * ny + up_f * nz + lead
-        hip_now = Vector(hips_world[leg])
+        hip_now = Vector(hips_rows[leg])
         hip_future = future_origin + right_f * hx + forward_f * hy + up_f * hz
         # The prediction is a straight line: at a wall it can end inside the geometry. Then judge the
         # foothold from the hip as it is now (it is always on the spider's side).
@@ -319,21 +322,24 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         ahead_len = ahead.length
         if ahead_len > 1e-9 and surface.ray(hip_now, ahead / ahead_len, ahead_len) is not None:
             hip_future = hip_now
-        offset = _spread(spider, state, leg, offset, walker.ground, landing, land_axes)
-        hit = find_foothold(surface, walker.ground, walker.normal, offset, hip_future, t.reach_land * reach[leg],
+        offset = _spread(spider, state, leg, offset, ground, landing, land_axes)
+        hit = find_foothold(surface, ground, walker.normal, offset, hip_future, t.reach_land * reach[leg],
                             spider.probe_radius)
         if hit is None:
             continue
         foot = state.feet[leg]
-        if (hit.point - Vector(foot)).length < t.settled_share * spider.S:
+        foot_v = Vector(foot.tolist())
+        if (hit.point - foot_v).length < t.settled_share * spider.S:
             continue  # already there: no step needed
         g.swinging[leg] = True
         g.swing_t[leg] = 0.0
         g.swing_time[leg] = swing_time
         state.swing_start[leg] = foot
-        state.swing_end[leg] = hit.point
-        state.swing_end_normal[leg] = hit.normal
+        state.swing_end[leg] = hit.point[:]  # (a tuple: quicker into numpy than the Vector itself)
+        state.swing_end_normal[leg] = hit.normal[:]
         height = spider.step_height * (1.0 if moving else t.standing_step_height)
-        n_start = state.foot_normals[leg] if Vector(state.foot_normals[leg]).dot(up) > -0.5 else up
-        state.swing_ctrl[leg] = swing_control(surface, foot, hit.point, n_start, hit.normal, height, hip_now,
+        n_start = Vector(state.foot_normals[leg].tolist())
+        if not n_start.dot(up) > -0.5:
+            n_start = up
+        state.swing_ctrl[leg] = swing_control(surface, foot_v, hit.point, n_start, hit.normal, height, hip_now,
                                               edge_height=0.5 * t.step_height_share * spider.S)
