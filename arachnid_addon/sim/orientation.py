@@ -78,8 +78,10 @@ class PolygonTracker:
             if len(self._corners) > self._CACHE:
                 self._corners.clear()
             s = self._surface
-            corners = self._corners[tri] = tuple(s.vertices[s.triangles[tri]].tolist())
-        point = intersect_ray_tri(*corners, down, origin, True)
+            # Kept as Vectors (the single-precision values intersect_ray_tri would make of the rows each call).
+            corners = self._corners[tri] = tuple(Vector(row) for row in s.vertices[s.triangles[tri]].tolist())
+        a, b, c = corners
+        point = intersect_ray_tri(a, b, c, down, origin, True)
         if point is None:
             return None
         dist = (point - origin).length
@@ -280,7 +282,7 @@ def orient_body(world: World, spider: Spider, state: SpiderState, dt: float, str
     rolling = target.dot(walker.normal) < math.cos(math.radians(t.sensor_trust_deg))
     if rolling:
         target = walker.normal
-    previous_forward = Vector(state.frame[:, 1])
+    previous_forward = Vector(state.frame[:, 1].tolist())  # (a list reaches a Vector quicker than a numpy row)
     heading = state.velocity / speed if speed > 1e-9 else previous_forward
     wall = wall_ahead(world.surface, center, tangent(heading, up), up, t.wall_probe_ball * spider.ball)
     if wall is not None:
