@@ -188,11 +188,11 @@ def _move_swings(states: list[SpiderState], feet: np.ndarray, swinging: np.ndarr
     landed = swinging & (swing_t >= 1.0 - 1e-9)
     feet[landed] = swing_end[landed]
     swinging &= ~landed
-    for k, (state, g) in enumerate(zip(states, gaits, strict=True)):
+    for k, (state, g, any_landed) in enumerate(zip(states, gaits, landed.any(axis=1).tolist(), strict=True)):
         g.swing_t[:] = swing_t[k]
         g.swinging[:] = swinging[k]
         state.feet[:] = feet[k]
-        if landed[k].any():
+        if any_landed:
             state.foot_normals[landed[k]] = state.swing_end_normal[landed[k]]
 
 
@@ -237,10 +237,11 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
     urgent = (blocked | (residual > c.miss_urgent)) & ~swinging
     done_cycle = np.array([g.done_cycle for g in gaits])
     lift = gait_mod.legs_to_lift_many(table, phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent)
+    lifting = lift.any(axis=1).tolist()
     for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
         state.stretch = stretch[k]
         state.gait.done_cycle[:] = done_cycle[k]
-        if lift[k].any():
+        if lifting[k]:
             _lift_legs(world, spider, state, np.flatnonzero(lift[k]), hips_world[k], dt, bool(moving[k]),
                        float(duty[k]), float(freq[k]), int(swing_steps[k]))
     return feet, origins, frames
