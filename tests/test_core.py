@@ -316,6 +316,31 @@ def test_gait_timing_is_the_same_for_one_spider_as_in_a_crowd():
     assert crowd[0].any() and not crowd[0].all() and (crowd[1][crowd[0]] < 0.68).any()
 
 
+def test_leg_strain_is_the_worst_planted_legs_share():
+    """The strain that slows a body is, per spider, the largest over its planted legs of the stretch past
+    ``strain_start`` (over ``strain_span``) and the IK miss (over ``miss_strain_share`` S), each limited to
+    0..1; legs in the air do not count, and a spider with none planted is not strained. Random states."""
+    from arachnid_addon.sim.body import leg_strains
+
+    rng = np.random.default_rng(5)
+    spiders = [Spider(SpiderParams(span=float(s), seed=k)) for k, s in enumerate(rng.uniform(0.2, 1.5, 12))]
+    terrain = scenes.noise_terrain(1.0)
+    world = World.build(terrain.vertices, terrain.triangles)
+    states = Simulation(world, spiders, [np.array([2.5 * k - 14.0, 0.0, 2.0]) for k in range(12)], FPS).states
+    for k, st in enumerate(states):
+        st.stretch = rng.uniform(0.6, 0.92 if k % 2 else 1.1, 8)
+        st.residual = np.where(rng.random(8) < 0.3, rng.uniform(0.0, 0.015 if k % 2 else 0.05, 8) * spiders[k].S, 0.0)
+        st.gait.swinging[:] = rng.random(8) < (1.0 if k == 0 else 0.4)
+    got = leg_strains(spiders, states)
+    for k, (sp, st) in enumerate(zip(spiders, states, strict=True)):
+        t = sp.tuning
+        shares = [max(min(max((s - t.strain_start) / t.strain_span, 0.0), 1.0),
+                      min(max(r / (t.miss_strain_share * sp.S), 0.0), 1.0))
+                  for s, r, up in zip(st.stretch, st.residual, st.gait.swinging, strict=True) if not up]
+        assert got[k] == pytest.approx(max(shares, default=0.0), abs=1e-12), f"spider {k}"
+    assert got[0] == 0.0 and max(got) > 0.0 and any(0.0 < g < 1.0 for g in got) and max(got) <= 1.0
+
+
 def test_duty_factor_falls_and_frequency_rises_with_speed():
     settings = gait_mod.GaitSettings()
     assert gait_mod.duty_factor(settings, 1.0) == pytest.approx(0.68)

@@ -14,29 +14,32 @@ from .behaviour import pause_step
 from .leg_table import leg_table
 from .orientation import orient_body
 from .steering import desired_velocity, integrate, tangent
+from .surface import clamp
 
 if TYPE_CHECKING:
     from .model import Spider, SpiderState
     from .world import World
 
 
-def leg_strains(spiders: list[Spider], states: list[SpiderState]) -> np.ndarray:
-    """(N,) 0..1 per spider: how close its worst planted foot is to leaving its reach (or how far the IK
-    missed it). Uses the stretch the legs' bookkeeping measured at the end of the last step (same body,
-    same feet)."""
+def leg_strains(spiders: list[Spider], states: list[SpiderState]) -> list[float]:
+    """N floats 0..1, one per spider: how close its worst planted foot is to leaving its reach (or how far
+    the IK missed it). Uses the stretch the legs' bookkeeping measured at the end of the last step (same
+    body, same feet)."""
     c = leg_table(spiders)
     planted = ~np.array([st.gait.swinging for st in states])
     stretch = np.array([st.stretch for st in states])
     residual = np.array([st.residual for st in states])
-    strain = np.clip((stretch - c.strain_start) / c.strain_span, 0.0, 1.0)
-    miss = np.clip(residual / c.miss_strain, 0.0, 1.0)
-    return np.where(planted, np.maximum(strain, miss), 0.0).max(axis=1)
+    # Limiting to 0..1 never reorders two numbers, so the worst of the limited shares is the worst share
+    # limited: one clamp per spider instead of np.clip over every leg (microseconds a call).
+    worst = np.where(planted, np.maximum((stretch - c.strain_start) / c.strain_span, residual / c.miss_strain),
+                     0.0).max(axis=1)
+    return [clamp(w, 0.0, 1.0) for w in worst.tolist()]
 
 
 def advance_bodies(world: World, spiders: list[Spider], states: list[SpiderState], dt: float) -> None:
     """Behaviour, steering, locomotion and orientation of the bodies for one step of ``dt`` seconds (the
     polygon sensor's tests for all of them together)."""
-    strains = leg_strains(spiders, states).tolist()
+    strains = leg_strains(spiders, states)
     speeds = [_move_body(world, sp, st, dt, strain) for sp, st, strain in zip(spiders, states, strains, strict=True)]
     # The polygon test runs every few steps, as in the paper ("every set number of simulation steps").
     sensing = []
