@@ -170,8 +170,10 @@ def swing_point(start: np.ndarray, ctrl: np.ndarray, end: np.ndarray, t: np.ndar
 
     start, ctrl, end : (N, 3), or (1, 3) to sample one arc at every ``t``. Returns (N, 3).
     """
-    u = (0.5 - 0.5 * np.cos(np.pi * np.clip(t, 0.0, 1.0)))[:, None]
-    return (1 - u) ** 2 * start + 2 * u * (1 - u) * ctrl + u ** 2 * end
+    # (np.minimum of np.maximum is np.clip's result for a fraction of its per-call cost)
+    u = (0.5 - 0.5 * np.cos(np.pi * np.minimum(np.maximum(t, 0.0), 1.0)))[:, None]
+    v = 1 - u
+    return v ** 2 * start + 2 * u * v * ctrl + u ** 2 * end
 
 
 def _move_swings(states: list[SpiderState], feet: np.ndarray, swinging: np.ndarray, dt: float) -> None:
@@ -179,12 +181,11 @@ def _move_swings(states: list[SpiderState], feet: np.ndarray, swinging: np.ndarr
     ``swinging`` (N, L) are updated in place, and so are the states."""
     gaits = [st.gait for st in states]
     swing_t = np.array([g.swing_t for g in gaits])
-    swing_time = np.array([g.swing_time for g in gaits])
     swing_end = np.array([st.swing_end for st in states])
-    swing_t[swinging] += dt / swing_time[swinging]
+    t = swing_t[swinging] + dt / np.array([g.swing_time for g in gaits])[swinging]  # (M,) the swinging legs'
+    swing_t[swinging] = t
     feet[swinging] = swing_point(np.array([st.swing_start for st in states])[swinging],
-                                 np.array([st.swing_ctrl for st in states])[swinging], swing_end[swinging],
-                                 swing_t[swinging])
+                                 np.array([st.swing_ctrl for st in states])[swinging], swing_end[swinging], t)
     landed = swinging & (swing_t >= 1.0 - 1e-9)
     feet[landed] = swing_end[landed]
     swinging &= ~landed
