@@ -521,3 +521,75 @@ def test_only_the_objects_that_deform_are_read_again(addon, beside, reads):
     objects = len(coll.objects)
     assert len(calls) == objects + reads, calls  # the world at the first frame, then the deforming sheet alone
     assert set(calls[objects:]) <= {"Grid"}
+
+
+def _keyed_turntable(modifier: str, setting: str, first: float, last: float, frames: int = 24):
+    """The turntable held still (its own animation removed), with a ``modifier`` whose ``setting`` is keyed
+    from ``first`` at frame 1 to ``last`` at frame 1 + ``frames``: only the modifier's keys change it."""
+    rig, table = moving.build("turntable", frames)
+    table.animation_data_clear()
+    mod = table.modifiers.new(modifier.title(), modifier)
+    setattr(mod, setting, first)
+    mod.keyframe_insert(setting, frame=1)
+    setattr(mod, setting, last)
+    mod.keyframe_insert(setting, frame=1 + frames)
+    bpy.context.scene.frame_set(1)
+    return rig, table, mod
+
+
+def test_a_surface_changed_only_by_a_keyed_modifier_setting_is_walked_as_it_deforms(addon):
+    """A Solidify whose thickness is keyed from 0.05 to 0.3 m: the table top rises under the spider. Only the
+    modifier's keys change the mesh (no transform keys, no time-dependent modifier), and the bake still reads
+    it each frame: at the last frame every planted foot is on the raised top (before, the surface was taken
+    for still and the feet stayed 0.2 m inside it)."""
+    from mathutils.bvhtree import BVHTree
+
+    rig, table, mod = _keyed_turntable("SOLIDIFY", "thickness", 0.05, 0.3)
+    mod.offset = 1.0
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=25) == {"FINISHED"}
+    scene = bpy.context.scene
+    scene.frame_set(25)
+    ev = table.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    mesh = ev.to_mesh()
+    mesh.calc_loop_triangles()
+    mw = table.matrix_world
+    bvh = BVHTree.FromPolygons([mw @ v.co for v in mesh.vertices], [t.vertices[:] for t in mesh.loop_triangles])
+    ev.to_mesh_clear()
+    span = moving.SPAN
+    gaps = []
+    for leg in rig.arachnid.legs:
+        if rig[f"contact_{leg.name}"] > 0.5:
+            tip = rig.matrix_world @ rig.pose.bones[leg.tip_bone].tail
+            gaps.append(bvh.find_nearest(tip)[3] / span)
+    assert len(gaps) >= 4 and max(gaps) <= 0.02, gaps
+
+
+def test_a_surface_whose_triangles_change_by_a_keyed_modifier_alone_is_refused(addon, capfd):
+    """A keyed Decimate ratio on a table that does not otherwise move: its triangles differ from frame to
+    frame; the bake says so and writes nothing (before, the table was taken for still and baked)."""
+    rig, table, _mod = _keyed_turntable("DECIMATE", "ratio", 1.0, 0.3)
+    select_only(rig)
+    cancelled(capfd, ["changes its triangles", table.name.lower()], frame_start=1, frame_end=25)
+    assert rig.animation_data is None or rig.animation_data.action is None
+
+
+def test_a_generated_spider_and_an_adopted_rig_bake_together_on_a_deforming_surface(addon):
+    """Spiders with legs of different bone counts (a generated huntsman, five; the user's spider rig, four)
+    baked together on the waving sheet: each is carried with its own kind (one leg batch holds one leg shape;
+    before, the bake failed with numpy's message about array dimensions)."""
+    from tests import user_rigs
+
+    rig, _sheet = moving.build("wave_plane", 24)
+    x, y, z = rig.location
+    user, _skin = user_rigs.spider8("Adopted", moving.SPAN, (x + 0.6, y, z))
+    select_only(user)
+    assert bpy.ops.arachnid.rig_adopt() == {"FINISHED"}
+    user.arachnid.surface = bpy.data.collections[moving.COLLECTION]
+    bpy.ops.object.select_all(action="DESELECT")
+    rig.select_set(True)
+    user.select_set(True)
+    bpy.context.view_layer.objects.active = rig
+    bpy.context.scene.frame_set(1)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=24) == {"FINISHED"}
+    assert user.animation_data.action is not None and rig.animation_data.action is not None

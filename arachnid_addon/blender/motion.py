@@ -32,19 +32,35 @@ from ..sim.surface import canonical_triangles
 from . import keys, scene_io
 from .scene_io import InputError
 
-#: Shape-key, mesh-data and modifier animation: the object's mesh changes over time (not only its matrix).
-_DEFORMING_MODIFIERS = {"WAVE", "NODES", "OCEAN", "DYNAMIC_PAINT", "CLOTH", "SOFT_BODY", "FLUID", "EXPLODE",
-                        "PARTICLE_SYSTEM", "MESH_CACHE", "MESH_SEQUENCE_CACHE", "ARMATURE", "HOOK",
-                        "SURFACE_DEFORM", "MESH_DEFORM", "LATTICE", "CURVE", "COLLISION", "DISPLACE",
-                        "SHRINKWRAP", "CAST", "SIMPLE_DEFORM", "SMOOTH", "LAPLACIANDEFORM", "WARP"}
+#: Modifiers whose result follows other objects or textures (a Displace by an animated empty's coordinates, a
+#: Shrinkwrap onto a moving target): on a surface that moves, they may deform it too. With
+#: ``scene_io.TIME_MODIFIERS`` (those that change by themselves) they mark an object whose mesh is read again.
+_FOLLOWING_MODIFIERS = {"DISPLACE", "SHRINKWRAP", "CAST", "SIMPLE_DEFORM", "SMOOTH", "LAPLACIANDEFORM", "WARP"}
+_DEFORMING_MODIFIERS = scene_io.TIME_MODIFIERS | _FOLLOWING_MODIFIERS
+
+#: Object properties whose animation moves the object without changing its mesh.
+_TRANSFORM_PATHS = {"location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale",
+                    "delta_location", "delta_rotation_euler", "delta_rotation_quaternion", "delta_scale"}
 
 
 def deforms_by_itself(obj, self_updating: set[str]) -> bool:
-    """Whether ``obj``'s evaluated mesh (not only its world matrix) may change over time: keyed shape keys or
-    mesh data, modifiers that deform over time, or an object seen updating by itself (``self_updating``,
-    names; see ``session.SELF_UPDATING``)."""
+    """Whether ``obj``'s evaluated mesh (not only its world matrix) may change over time: keys or drivers on
+    anything of it but its transform (a modifier's settings), NLA strips, keyed shape keys or mesh data,
+    modifiers that deform over time or follow other objects, or an object seen updating by itself
+    (``self_updating``, names; see ``session.SELF_UPDATING``)."""
     if obj.name in self_updating:
         return True
+    # Keys or drivers on anything but the transform (a modifier's setting, a custom property a driver reads):
+    # the mesh may change with them (a keyed Solidify thickness, a Decimate ratio).
+    anim = obj.animation_data
+    if anim is not None:
+        if any(d.data_path not in _TRANSFORM_PATHS for d in anim.drivers):
+            return True
+        if anim.action is not None and any(fc.data_path not in _TRANSFORM_PATHS
+                                           for fc in keys.fcurves_of(obj, anim.action) or ()):
+            return True
+        if len(anim.nla_tracks):
+            return True
     data = obj.data
     if data is not None and getattr(data, "animation_data", None) is not None:
         return True
@@ -111,9 +127,10 @@ class SurfaceMotion:
                 np.abs(keyed_matrix(c, frame) - m).max() > 1e-5 * (1.0 + np.abs(m[:3, 3]).max())
                 for c, m in zip(chains, self.starts, strict=True))):
             chains = None
-        self.chains = chains
         if chains is not None:  # the start as the keys give it: at the first frame the surface has not moved
             self.starts = [keyed_matrix(c, frame) for c in chains]
+        # Only the chains' lengths are kept (see :meth:`matrices`): no fcurve outlives this call.
+        self.chains = None if chains is None else [[None] * len(c) for c in chains]
         self.deformation = Deformation(world.surface, self.settings)
         # Each object's vertices in the simulated surface (None when instances or meshes without faces make the
         # blocks unknowable): an object that does not deform is placed by its own matrix, never read again.
@@ -157,6 +174,8 @@ class SurfaceMotion:
         keep its triangles). None when a mesh must be read and ``depsgraph`` is None (see :meth:`now`)."""
         rest = self.deformation.rest.vertices
         nows = self.matrices(scene, objects, frame)
+        if nows is None:
+            return None
         parts = []
         for k, (obj, (a, b)) in enumerate(zip(objects, self.blocks, strict=True)):
             if b == a:
@@ -188,6 +207,14 @@ class SurfaceMotion:
                          "surfaces that move and deform but keep their triangles; apply or fix the modifier that "
                          "rebuilds the mesh, or bake the frames where it holds still")
 
+    def decided_alike(self, objects, self_updating: set[str]) -> bool:
+        """Whether ``objects`` would be judged as when this motion was built: the same objects deforming, and
+        moved by keys alone or not (cheap: nothing is evaluated)."""
+        deforming = [deforms_by_itself(o, self_updating) for o in objects]
+        if deforming != self.deforming:
+            return False
+        return self.deforms or (self.chains is not None) == all(keyed_chain(o) is not None for o in objects)
+
     @property
     def keyed(self) -> bool:
         """Whether only keys move the surface (rigidly or not, it is read without evaluating the scene)."""
@@ -196,10 +223,17 @@ class SurfaceMotion:
     def matrices(self, scene, objects, frame: float | None = None) -> list[np.ndarray]:
         """The surface objects' (4, 4) world matrices at ``frame`` (default: the scene's current frame): from
         their keys when only keys move them (right even where the scene is not evaluated at that frame, as under
-        a render), else as evaluated (then ``frame`` must be the current one)."""
+        a render), else as evaluated; None when ``frame`` is not the current one and the keys alone no longer
+        place them (edited since: the scene must be evaluated there)."""
         if self.chains is not None:
             frame = scene.frame_current + scene.frame_subframe if frame is None else frame
-            return [keyed_matrix(chain, frame) for chain in self.chains]
+            # The chains are found again from the objects each time: this motion is cached across operator
+            # calls, and an undo or an edit may have freed the fcurves found when it was built.
+            chains = [keyed_chain(o) for o in objects]
+            if all(c is not None and len(c) == len(old) for c, old in zip(chains, self.chains, strict=True)):
+                return [keyed_matrix(chain, frame) for chain in chains]
+            if frame != scene.frame_current + scene.frame_subframe:
+                return None  # no longer moved by keys alone: the scene must be evaluated at that frame
         return [np.array(o.matrix_world, dtype=np.float64) for o in objects]
 
     def now(self, scene, depsgraph, frame: float | None = None) -> FrameSurface | None:
@@ -210,7 +244,10 @@ class SurfaceMotion:
         evaluated there (None: the current one)."""
         objects = self.objects(scene)
         if not self.deforms:
-            t = common_transform(self.starts, self.matrices(scene, objects, frame), self.settings.rigid_tol)
+            matrices = self.matrices(scene, objects, frame)
+            if matrices is None:
+                return None
+            t = common_transform(self.starts, matrices, self.settings.rigid_tol)
             if t is not None:
                 still = np.abs(t - np.eye(4)).max() <= self.settings.rigid_tol
                 return FrameSurface(self, None if still else t, None)
@@ -293,7 +330,9 @@ def for_surface(scene, key, objects, world, depsgraph, self_updating: set[str]) 
     """The motion of the surface of these ``objects`` fingerprinted ``key`` (``session.SurfaceKey``) whose
     first-frame world is ``world``; built once per key (``scene`` evaluated at the first frame)."""
     found = _motions.get(key)
-    if found is None or found.deformation.rest is not world.surface:
+    # What decided how it moves (which objects deform, whether keys alone move it) may have changed since it
+    # was built with the same fingerprint (a modifier keyed, an object's animation cleared): then build it anew.
+    if found is None or found.deformation.rest is not world.surface or not found.decided_alike(objects, self_updating):
         if len(_motions) >= _MAX_MOTIONS:
             _motions.pop(next(iter(_motions)))
         found = _motions[key] = SurfaceMotion(scene, objects, world, depsgraph, self_updating)
@@ -361,10 +400,11 @@ def carry_bake(scene, sims, start: int) -> None:
 
 
 def _carry_records(scene, jobs, start: int) -> None:
-    # The spiders on each moving surface, carried together (one leg solve a frame for all of them).
-    by_motion: dict[int, list] = {}
+    # The spiders on each moving surface, carried together (one leg solve a frame for all of them whose legs
+    # have as many bones: one solver batch holds one leg shape).
+    by_motion: dict[tuple, list] = {}
     for job in jobs:
-        by_motion.setdefault(id(job[0].motion), []).append(job)
+        by_motion.setdefault((id(job[0].motion), job[1].solver.lengths.shape[1]), []).append(job)
     groups = []
     for members in by_motion.values():
         spiders = [spider for _p, spider, _records in members]

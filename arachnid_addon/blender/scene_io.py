@@ -24,6 +24,11 @@ FAR_FROM_ORIGIN_SPANS = 1.0e4
 """Farther than this many leg spans from the world origin, Blender's single-precision geometry (its BVH)
 is coarser than a thousandth of a span: a walk there is refused."""
 
+#: Modifiers whose result may change from frame to frame by themselves (a surface with one may move).
+TIME_MODIFIERS = frozenset({"WAVE", "NODES", "OCEAN", "DYNAMIC_PAINT", "CLOTH", "SOFT_BODY", "FLUID", "EXPLODE",
+                            "PARTICLE_SYSTEM", "MESH_CACHE", "MESH_SEQUENCE_CACHE", "ARMATURE", "HOOK",
+                            "SURFACE_DEFORM", "MESH_DEFORM", "LATTICE", "CURVE", "COLLISION"})
+
 
 class InputError(ValueError):
     """Bad input, with a message meant for the user's status bar."""

@@ -132,10 +132,7 @@ def clear_worlds() -> None:
 #: dependency: a Displace driven by an animated empty, a Shrinkwrap onto a moving target): time-dependent.
 SELF_UPDATING: set[str] = set()
 
-#: Modifiers whose result may change from frame to frame by themselves.
-_TIME_MODIFIERS = {"WAVE", "NODES", "OCEAN", "DYNAMIC_PAINT", "CLOTH", "SOFT_BODY", "FLUID", "EXPLODE",
-                   "PARTICLE_SYSTEM", "MESH_CACHE", "MESH_SEQUENCE_CACHE", "ARMATURE", "HOOK", "SURFACE_DEFORM",
-                   "MESH_DEFORM", "LATTICE", "CURVE", "COLLISION"}
+
 
 
 def moves_by_itself(obj) -> bool:
@@ -151,7 +148,7 @@ def moves_by_itself(obj) -> bool:
         keys_anim = getattr(getattr(obj.data, "shape_keys", None), "animation_data", None)
         if data_anim is not None or keys_anim is not None or len(obj.constraints):
             return True
-        if any(m.type in _TIME_MODIFIERS for m in getattr(obj, "modifiers", ())):
+        if any(m.type in scene_io.TIME_MODIFIERS for m in getattr(obj, "modifiers", ())):
             return True
         obj = obj.parent
     return False
