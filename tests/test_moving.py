@@ -593,3 +593,26 @@ def test_a_generated_spider_and_an_adopted_rig_bake_together_on_a_deforming_surf
     bpy.context.scene.frame_set(1)
     assert bpy.ops.arachnid.bake(frame_start=1, frame_end=24) == {"FINISHED"}
     assert user.animation_data.action is not None and rig.animation_data.action is not None
+
+
+def test_a_render_of_the_preview_on_a_deforming_surface_leaves_the_preview_as_it_was(addon):
+    """While a render runs the preview cannot put the scene at the start frame, so it reads the waving sheet
+    where it is; that reading must not be kept as the start frame's: once the render is over the previewed pose
+    at a frame is what it was before (before the fix it was off by 0.005 m until the caches were emptied)."""
+    preview = sys.modules[addon + ".arachnid_addon.blender.preview"]
+    rig, _sheet = moving.build("wave_plane", 48)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 49
+    scene.frame_set(1)
+    scene.frame_set(30)
+    before = pose_snapshot(rig)
+    preview.clear_caches()
+    preview.rendering[0] = True  # as the render_init handler sets it
+    try:
+        scene.frame_set(30)
+    finally:
+        preview.rendering[0] = False
+    scene.frame_set(31)
+    scene.frame_set(30)
+    after = pose_snapshot(rig)
+    np.testing.assert_allclose(after, before, atol=1e-5)

@@ -326,9 +326,12 @@ def _vertex_blocks(objects, depsgraph, total: int) -> list[tuple[int, int]] | No
     return [(int(e - c), int(e)) for c, e in zip(counts, ends, strict=True)]
 
 
-def for_surface(scene, key, objects, world, depsgraph, self_updating: set[str]) -> SurfaceMotion:
+def for_surface(scene, key, objects, world, depsgraph, self_updating: set[str], keep: bool = True) -> SurfaceMotion:
     """The motion of the surface of these ``objects`` fingerprinted ``key`` (``session.SurfaceKey``) whose
-    first-frame world is ``world``; built once per key (``scene`` evaluated at the first frame)."""
+    first-frame world is ``world``; built once per key (``scene`` evaluated at the first frame), and cached only
+    with ``keep`` (False: the scene is not at that frame, as under a render)."""
+    if not keep:
+        return SurfaceMotion(scene, objects, world, depsgraph, self_updating)
     found = _motions.get(key)
     # What decided how it moves (which objects deform, whether keys alone move it) may have changed since it
     # was built with the same fingerprint (a modifier keyed, an object's animation cleared): then build it anew.

@@ -120,7 +120,7 @@ def _group(scene, view_layer, depsgraph, members, provisional: bool = False) -> 
         prepared, kept = [], []
         for rig, _key in members:
             try:
-                prepared.append(session.prepare(scene, view_layer, depsgraph, rig))
+                prepared.append(session.prepare(scene, view_layer, depsgraph, rig, provisional=provisional))
                 kept.append(cache_id(rig))
             except InputError as exc:
                 errors[cache_id(rig)] = str(exc)

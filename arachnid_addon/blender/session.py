@@ -104,8 +104,9 @@ def world_for(depsgraph, objects, frame: int) -> tuple[World, SurfaceKey]:
     return _world(depsgraph, objects, key), key
 
 
-def _world(depsgraph, objects, key: SurfaceKey) -> World:
-    """The world of ``objects`` fingerprinted ``key`` (see :func:`world_for`)."""
+def _world(depsgraph, objects, key: SurfaceKey, keep: bool = True) -> World:
+    """The world of ``objects`` fingerprinted ``key`` (see :func:`world_for`); one read now is cached only with
+    ``keep`` (False: the scene is not at the frame the key names, as under a render)."""
     world = _worlds.get(key)
     if world is None:
         t0 = time.perf_counter()
@@ -116,6 +117,8 @@ def _world(depsgraph, objects, key: SurfaceKey) -> World:
             raise InputError(f"Cannot walk on {', '.join(o.name for o in objects)}: {exc}") from exc
         finally:
             SURFACE_SECONDS[0] += time.perf_counter() - t0
+        if not keep:
+            return world
         if len(_worlds) >= _MAX_WORLDS:
             _worlds.pop(next(iter(_worlds)))
         _worlds[key] = world
@@ -218,16 +221,18 @@ def _start_frame(scene, frames) -> int:
 
 
 def prepare(scene, view_layer, depsgraph, rig, frames: tuple[int, int] | None = None,
-            memo: dict | None = None) -> Prepared:
+            memo: dict | None = None, provisional: bool = False) -> Prepared:
     """Validate ``rig``'s settings and surface and build its start state for a simulation of ``frames``
     (first, last; default the scene's range); raises InputError on bad input. ``memo``: see
-    :func:`_surface`."""
+    :func:`_surface`. ``provisional``: the scene could not be put at the start frame (a render is running):
+    the surface read now is used but not cached under the start frame's fingerprint."""
     key, surface = _key_and_surface(scene, view_layer, rig, frames, memo)
     params = key.params
-    world = _world(depsgraph, surface.objects, key.surface)
+    world = _world(depsgraph, surface.objects, key.surface, keep=not provisional)
     moves = None
     if surface.moving:  # simulated in the surface's first-frame space, carried onto it frame by frame
-        moves = motion.for_surface(scene, key.surface, surface.objects, world, depsgraph, SELF_UPDATING)
+        moves = motion.for_surface(scene, key.surface, surface.objects, world, depsgraph, SELF_UPDATING,
+                                   keep=not provisional)
         first, last = frames if frames is not None else (scene.frame_start, scene.frame_end)
         params = motion.surface_frame_params(scene, moves, params, first, last)
     if params.creature is not None:
