@@ -38,9 +38,8 @@ from .scene_io import InputError
 _FOLLOWING_MODIFIERS = {"DISPLACE", "SHRINKWRAP", "CAST", "SIMPLE_DEFORM", "SMOOTH", "LAPLACIANDEFORM", "WARP"}
 _DEFORMING_MODIFIERS = scene_io.TIME_MODIFIERS | _FOLLOWING_MODIFIERS
 
-#: Object properties whose animation moves the object without changing its mesh.
-_TRANSFORM_PATHS = {"location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale",
-                    "delta_location", "delta_rotation_euler", "delta_rotation_quaternion", "delta_scale"}
+#: Object properties whose animation moves the object without changing its mesh: its transform and the delta one.
+_MOVING_PATHS = frozenset(scene_io.TRANSFORM_PATHS) | {f"delta_{path}" for path in scene_io.TRANSFORM_PATHS}
 
 
 def deforms_by_itself(obj, self_updating: set[str]) -> bool:
@@ -54,9 +53,9 @@ def deforms_by_itself(obj, self_updating: set[str]) -> bool:
     # the mesh may change with them (a keyed Solidify thickness, a Decimate ratio).
     anim = obj.animation_data
     if anim is not None:
-        if any(d.data_path not in _TRANSFORM_PATHS for d in anim.drivers):
+        if any(d.data_path not in _MOVING_PATHS for d in anim.drivers):
             return True
-        if anim.action is not None and any(fc.data_path not in _TRANSFORM_PATHS
+        if anim.action is not None and any(fc.data_path not in _MOVING_PATHS
                                            for fc in keys.fcurves_of(obj, anim.action) or ()):
             return True
         if len(anim.nla_tracks):
@@ -130,7 +129,7 @@ class SurfaceMotion:
         if chains is not None:  # the start as the keys give it: at the first frame the surface has not moved
             self.starts = [keyed_matrix(c, frame) for c in chains]
         # Only the chains' lengths are kept (see :meth:`matrices`): no fcurve outlives this call.
-        self.chains = None if chains is None else [[None] * len(c) for c in chains]
+        self.chain_lengths = None if chains is None else [len(c) for c in chains]
         self.deformation = Deformation(world.surface, self.settings)
         # Each object's vertices in the simulated surface (None when instances or meshes without faces make the
         # blocks unknowable): an object that does not deform is placed by its own matrix, never read again.
@@ -213,24 +212,24 @@ class SurfaceMotion:
         deforming = [deforms_by_itself(o, self_updating) for o in objects]
         if deforming != self.deforming:
             return False
-        return self.deforms or (self.chains is not None) == all(keyed_chain(o) is not None for o in objects)
+        return self.deforms or (self.chain_lengths is not None) == all(keyed_chain(o) is not None for o in objects)
 
     @property
     def keyed(self) -> bool:
         """Whether only keys move the surface (rigidly or not, it is read without evaluating the scene)."""
-        return self.chains is not None
+        return self.chain_lengths is not None
 
     def matrices(self, scene, objects, frame: float | None = None) -> list[np.ndarray]:
         """The surface objects' (4, 4) world matrices at ``frame`` (default: the scene's current frame): from
         their keys when only keys move them (right even where the scene is not evaluated at that frame, as under
         a render), else as evaluated; None when ``frame`` is not the current one and the keys alone no longer
         place them (edited since: the scene must be evaluated there)."""
-        if self.chains is not None:
+        if self.chain_lengths is not None:
             frame = scene.frame_current + scene.frame_subframe if frame is None else frame
             # The chains are found again from the objects each time: this motion is cached across operator
             # calls, and an undo or an edit may have freed the fcurves found when it was built.
             chains = [keyed_chain(o) for o in objects]
-            if all(c is not None and len(c) == len(old) for c, old in zip(chains, self.chains, strict=True)):
+            if all(c is not None and len(c) == n for c, n in zip(chains, self.chain_lengths, strict=True)):
                 return [keyed_matrix(chain, frame) for chain in chains]
             if frame != scene.frame_current + scene.frame_subframe:
                 return None  # no longer moved by keys alone: the scene must be evaluated at that frame

@@ -316,7 +316,7 @@ def _near_origin(name: str, point, span: float) -> None:
                          "move the scene nearer the origin")
 
 
-_TRANSFORM_PATHS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale")
+TRANSFORM_PATHS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale")
 
 
 def transform_fcurves(obj) -> list:
@@ -324,7 +324,7 @@ def transform_fcurves(obj) -> list:
     anim = obj.animation_data
     action = anim.action if anim is not None else None
     fcurves = keys.fcurves_of(obj, action) if action is not None else None
-    return [fc for fc in fcurves or () if fc.data_path in _TRANSFORM_PATHS and not fc.mute]
+    return [fc for fc in fcurves or () if fc.data_path in TRANSFORM_PATHS and not fc.mute]
 
 
 def _local_matrix_at(obj, fcurves, frame: float):
@@ -378,7 +378,7 @@ def _animation_signature(obj, fcurves) -> tuple:
     signatures = [keys.fcurve_signature(fc) for fc in fcurves]
     # The channels no key drives (the keyed ones show the current frame's value: not part of the path).
     driven = {(fc.data_path, fc.array_index) for fc in fcurves}
-    static = tuple(round(float(v), 9) for path in _TRANSFORM_PATHS
+    static = tuple(round(float(v), 9) for path in TRANSFORM_PATHS
                    for i, v in enumerate(getattr(obj, path)) if (path, i) not in driven)
     parent = tuple(round(v, 9) for row in obj.matrix_parent_inverse for v in row)
     held = obj.parent.matrix_world if obj.parent is not None and obj.parent_type != "OBJECT" else ()
