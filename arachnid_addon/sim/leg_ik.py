@@ -150,8 +150,7 @@ def _keep_knees_apart(spiders, states, solver: IKSolver, angles, targets, residu
     close are solved again (two rounds: the null-space step moves a joint only part of the way)."""
     c = leg_table(spiders)
     n_spiders, n = len(states), c.legs.n_legs
-    side = c.legs.side
-    pairs = np.array([(a, b) for a, b in c.legs.neighbour_pairs if side[a] == side[b]])
+    pairs = c.same_side_pairs
     if pairs.size == 0:
         return angles, residual
     allowed = residual + np.repeat(KNEE_SPACING.slack_share * c.span, n)  # (N*L,) the most each foot may miss

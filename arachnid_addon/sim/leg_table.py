@@ -49,6 +49,7 @@ class LegTable:
     abdomen_dorsal_max: np.ndarray
     abdomen_ventral_max: np.ndarray
     tube_radii: np.ndarray  # (N, L, B) each leg bone's render tube radius, metres (body_mesh.leg_tube_radii)
+    same_side_pairs: np.ndarray  # (P, 2) int, the same-side neighbouring legs (of legs.neighbour_pairs)
 
 
 _cache: list[LegTable] = []
@@ -85,6 +86,8 @@ def leg_table(spiders: list[Spider]) -> LegTable:
             lambda sp: sp.tuning.drift_stride, lambda sp: sp.tuning.drift_min_share * sp.S,
             lambda sp: sp.tuning.drift_slack_share * sp.S, lambda sp: sp.params.abdomen.elevation_gain,
             lambda sp: sp.params.abdomen.dorsal_max_rad, lambda sp: sp.params.abdomen.ventral_max_rad)),
-        np.array([leg_tube_radii(sp.skeleton) * sp.S for sp in spiders]))
+        np.array([leg_tube_radii(sp.skeleton) * sp.S for sp in spiders]),
+        np.array([(a, b) for a, b in legs.neighbour_pairs if legs.side[a] == legs.side[b]],
+                 dtype=np.int64).reshape(-1, 2))
     _cache[:] = [consts]
     return consts

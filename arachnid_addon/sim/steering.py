@@ -250,30 +250,36 @@ def _shun_rims(world: World, spider: Spider, state: SpiderState, desired: Vector
     reach = settings.rim_probe_share * spider.S
     depth = state.walker.radius + settings.rim_depth_share * spider.S
     center, down, surface = state.walker.center, -n, world.surface
-    flat = {}
-    for sign in (1.0, -1.0):
-        hit = surface.cast(center + side * (sign * reach), down, depth)
-        if hit is not None and hit.normal.dot(n) >= settings.rim_drop_cos:
-            flat[sign] = 1.0  # ground there, about as flat as here
-        elif surface.cast(center, side * sign, reach) is not None:
-            flat[sign] = 1.0  # a wall on that side (a concave corner): the surface rises, it does not fall away
-        else:
-            flat[sign] = -1.0 if hit is None else hit.normal.dot(n)
-    if flat[1.0] == flat[-1.0]:
+    cos = settings.rim_drop_cos
+    left = _side_flatness(surface, center, side, down, n, reach, depth, cos)
+    right = _side_flatness(surface, center, -side, down, n, reach, depth, cos)
+    if left == right:
         return desired  # flat on both sides (or falling away alike): nothing to turn from
-    if min(flat.values()) >= settings.rim_drop_cos:
-        return desired
     # Turn to the flatter side: off a rim beside the body, or, astride a ridge (both sides falling away),
     # onto the face that lies nearer the body's plane.
-    away = 1.0 if flat[1.0] > flat[-1.0] else -1.0
-    if max(flat.values()) >= settings.rim_drop_cos:
+    away = 1.0 if left > right else -1.0
+    if max(left, right) >= cos:
         # A rim on one side: whether it also lies ahead decides crossing it or following it.
         ahead = surface.cast(center + heading * reach, down, depth)
-        if ahead is None or ahead.normal.dot(n) < settings.rim_drop_cos:
+        if ahead is None or ahead.normal.dot(n) < cos:
             return desired  # the edge is ahead as well: crossing it
     steered = heading + side * (away * settings.rim_gain)
     state.leaving_edge = True
     return steered / steered.length * speed
+
+
+def _side_flatness(surface, center: Vector, side: Vector, down: Vector, n: Vector, reach: float, depth: float,
+                   flat_cos: float) -> float:
+    """How flat the surface is ``reach`` metres to one ``side`` (unit (3,)) of the ball at ``center`` (3,): 1.0
+    where it is there within ``depth`` metres along ``down`` and within ``acos(flat_cos)`` of ``n``, or where a
+    wall stands on that side (a concave corner: the surface rises, it does not fall away); otherwise the
+    cosine between its normal and ``n`` (-1.0 where there is no surface)."""
+    hit = surface.cast(center + side * reach, down, depth)
+    if hit is not None and hit.normal.dot(n) >= flat_cos:
+        return 1.0
+    if surface.cast(center, side, reach) is not None:
+        return 1.0
+    return -1.0 if hit is None else hit.normal.dot(n)
 
 
 def _contain(world: World, spider: Spider, state: SpiderState, desired: Vector, n: Vector) -> Vector:
