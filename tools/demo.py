@@ -5,12 +5,10 @@ and PNG frames ``out/demo/frame_####.png``; prints what it measured.
 """
 
 import argparse
-import math
-import os
 import pathlib
-import sys
-import tempfile
 import time
+
+import render_kit  # (tools/, beside this script)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -53,28 +51,9 @@ def build_scene(bpy):
 
 
 def add_camera_and_light(bpy, scene):
-    cam_data = bpy.data.cameras.new("Camera")
-    cam_data.lens = 20
-    cam = bpy.data.objects.new("Camera", cam_data)
-    cam.location = (0.85, -0.9, 0.75)
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-    look_at = (-0.05, 0.3, 0.55)
-    direction = tuple(a - b for a, b in zip(look_at, cam.location, strict=True))
-    rot = math.atan2(direction[1], direction[0]) - math.pi / 2
-    pitch = math.atan2(direction[2], math.hypot(direction[0], direction[1]))
-    cam.rotation_euler = (math.pi / 2 + pitch, 0.0, rot)
-    light_data = bpy.data.lights.new("Lamp", type="POINT")
-    light_data.energy = 45
-    light_data.shadow_soft_size = 0.15
-    light = bpy.data.objects.new("Lamp", light_data)
-    light.location = (0.3, -0.5, 1.7)
-    scene.collection.objects.link(light)
-    world = bpy.data.worlds.new("World")
-    if not world.use_nodes:
-        world.use_nodes = True
-    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.15
-    scene.world = world
+    render_kit.aim_camera(bpy, scene, (0.85, -0.9, 0.75), (-0.05, 0.3, 0.55), lens=20)
+    render_kit.add_lamp(bpy, scene, "POINT", (0.3, -0.5, 1.7), 45, shadow_soft_size=0.15)
+    render_kit.set_world(bpy, scene, 0.15)
 
 
 def main() -> int:
@@ -86,13 +65,7 @@ def main() -> int:
     args = parser.parse_args()
     out = (ROOT / args.out / "demo").resolve()
     out.mkdir(parents=True, exist_ok=True)
-    zip_path = ROOT / args.out / "arachnid.zip"
-    if not zip_path.exists():
-        sys.exit(f"{zip_path} is missing: build it first (python tools/build_zip.py --out {args.out})")
-    os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="arachnid-demo-user-")
-    import bpy
-
-    bpy.ops.extensions.package_install_files(filepath=str(zip_path), repo="user_default", enable_on_install=True)
+    bpy = render_kit.install_addon(args.out, "arachnid-demo-user-")
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 1, args.frames
@@ -123,11 +96,7 @@ def main() -> int:
     blend = out / "demo.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
 
-    scene.render.engine = "CYCLES"
-    scene.cycles.samples = args.samples
-    scene.cycles.use_denoising = True  # OpenImageDenoise runs on the CPU
-    scene.render.resolution_x, scene.render.resolution_y = 640, 480
-    scene.render.image_settings.file_format = "PNG"
+    render_kit.cycles(scene, args.samples, (640, 480))
     for frame in [int(f) for f in args.render.split(",") if f.strip()]:
         scene.frame_set(frame)
         scene.render.filepath = str(out / f"frame_{frame:04d}.png")

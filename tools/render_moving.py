@@ -7,11 +7,10 @@ at the first frame drawn as a faint ghost so the lift shows. Prints where the bo
 """
 
 import argparse
-import math
-import os
 import pathlib
 import sys
-import tempfile
+
+import render_kit  # (tools/, beside this script)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -36,15 +35,9 @@ def main() -> int:
     parser.add_argument("--frame", type=int, default=73, help="the frame rendered")
     parser.add_argument("--image", default=str(ROOT / "docs" / "moving_arm.png"))
     args = parser.parse_args()
-    zip_path = ROOT / args.out / "arachnid.zip"
-    if not zip_path.exists():
-        sys.exit(f"{zip_path} is missing: build it first (python tools/build_zip.py --out {args.out})")
-    os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="arachnid-render-user-")
-    import bpy
-
+    bpy = render_kit.install_addon(args.out, "arachnid-render-user-")
     from bench import moving
 
-    bpy.ops.extensions.package_install_files(filepath=str(zip_path), repo="user_default", enable_on_install=True)
     rig, arm = moving.build("lifting_arm", args.frames)
     scene = bpy.context.scene
     arm.data.materials.append(_material(bpy, "Skin", (0.75, 0.55, 0.45)))
@@ -66,29 +59,11 @@ def main() -> int:
     for k in range(0, len(rec.body_center), 8):
         print("frame", 1 + k, "body", [round(float(c), 3) for c in rec.body_center[k]],
               "up", [round(float(c), 2) for c in rec.body_up[k]])
-    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    cam.data.lens = 30
-    cam.location = (0.1, 2.0, 1.0)  # on the side the spider walks round to
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-    look = (0.45, 0.2, 0.4)
-    d = [a - b for a, b in zip(look, cam.location, strict=True)]
-    cam.rotation_euler = (math.pi / 2 + math.atan2(d[2], math.hypot(d[0], d[1])), 0.0,
-                          math.atan2(d[1], d[0]) - math.pi / 2)
-    lamp = bpy.data.objects.new("Lamp", bpy.data.lights.new("Lamp", type="AREA"))
-    lamp.data.energy, lamp.data.size = 400, 2.0
-    lamp.location = (0.0, 1.5, 2.5)
-    scene.collection.objects.link(lamp)
-    world = bpy.data.worlds.new("World")
-    if not world.use_nodes:
-        world.use_nodes = True
-    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.3
-    scene.world = world
-    scene.render.engine = "CYCLES"
-    scene.cycles.samples = args.samples
-    scene.cycles.use_denoising = True
-    scene.render.resolution_x, scene.render.resolution_y = 960, 540
-    scene.render.image_settings.file_format = "PNG"
+    # On the side the spider walks round to.
+    render_kit.aim_camera(bpy, scene, (0.1, 2.0, 1.0), (0.45, 0.2, 0.4), lens=30)
+    render_kit.add_lamp(bpy, scene, "AREA", (0.0, 1.5, 2.5), 400, size=2.0)
+    render_kit.set_world(bpy, scene, 0.3)
+    render_kit.cycles(scene, args.samples, (960, 540))
     scene.frame_set(args.frame)
     scene.render.filepath = args.image
     bpy.ops.render.render(write_still=True)

@@ -8,10 +8,10 @@ and renders one Cycles frame with the spider on the wall. Prints how close the b
 
 import argparse
 import math
-import os
 import pathlib
 import sys
-import tempfile
+
+import render_kit  # (tools/, beside this script)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -71,27 +71,9 @@ def build(bpy):
     glow.node_tree.links.new(emit.outputs[0], nodes["Material Output"].inputs["Surface"])
     data.materials.append(glow)
 
-    cam_data = bpy.data.cameras.new("Camera")
-    cam_data.lens = 17
-    cam = bpy.data.objects.new("Camera", cam_data)
-    cam.location = (0.7, -0.75, 0.6)
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-    look = (-0.05, 0.75, 0.85)
-    d = [a - b for a, b in zip(look, cam.location, strict=True)]
-    cam.rotation_euler = (math.pi / 2 + math.atan2(d[2], math.hypot(d[0], d[1])), 0.0,
-                          math.atan2(d[1], d[0]) - math.pi / 2)
-    lamp_data = bpy.data.lights.new("Lamp", type="AREA")
-    lamp_data.energy = 60
-    lamp_data.size = 0.6
-    lamp = bpy.data.objects.new("Lamp", lamp_data)
-    lamp.location = (0.4, -0.3, 1.9)
-    scene.collection.objects.link(lamp)
-    world = bpy.data.worlds.new("World")
-    if not world.use_nodes:
-        world.use_nodes = True
-    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.2
-    scene.world = world
+    render_kit.aim_camera(bpy, scene, (0.7, -0.75, 0.6), (-0.05, 0.75, 0.85), lens=17)
+    render_kit.add_lamp(bpy, scene, "AREA", (0.4, -0.3, 1.9), 60, size=0.6)
+    render_kit.set_world(bpy, scene, 0.2)
     return surface, curve
 
 
@@ -103,14 +85,9 @@ def main() -> int:
     parser.add_argument("--samples", type=int, default=48)
     parser.add_argument("--image", default=str(ROOT / "docs" / "path_wall.png"))
     args = parser.parse_args()
-    zip_path = ROOT / args.out / "arachnid.zip"
-    if not zip_path.exists():
-        sys.exit(f"{zip_path} is missing: build it first (python tools/build_zip.py --out {args.out})")
-    os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="arachnid-render-user-")
-    import bpy
+    bpy = render_kit.install_addon(args.out, "arachnid-render-user-")
     import numpy as np
 
-    bpy.ops.extensions.package_install_files(filepath=str(zip_path), repo="user_default", enable_on_install=True)
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 1, args.frames
@@ -131,11 +108,7 @@ def main() -> int:
     centre = rec.body_center
     frame = args.frame or int(np.flatnonzero(centre[:, 2] > 0.8)[0]) + 1
     print(f"rendering frame {frame}: body at {np.round(centre[frame - 1], 3).tolist()}")
-    scene.render.engine = "CYCLES"
-    scene.cycles.samples = args.samples
-    scene.cycles.use_denoising = True
-    scene.render.resolution_x, scene.render.resolution_y = 960, 720
-    scene.render.image_settings.file_format = "PNG"
+    render_kit.cycles(scene, args.samples, (960, 720))
     scene.frame_set(frame)
     scene.render.filepath = args.image
     bpy.ops.render.render(write_still=True)
