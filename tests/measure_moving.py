@@ -19,7 +19,7 @@ import bpy  # noqa: E402
 from arachnid_addon.sim.surface import canonical_triangles  # noqa: E402
 from evaluation.moving import moving_failures, moving_figures  # noqa: E402
 from evaluation.readback import RigReader  # noqa: E402
-from evaluation.scene import read_surface  # noqa: E402
+from evaluation.scene import addon_state, read_surface  # noqa: E402
 
 
 def main() -> int:
@@ -27,7 +27,8 @@ def main() -> int:
     bpy.ops.wm.open_mainfile(filepath=path)
     scene = bpy.context.scene
     rig = scene.objects[rig_name]
-    loaded = any("arachnid" in key for key in bpy.context.preferences.addons.keys())  # noqa: SIM118
+    state = addon_state()
+    loaded = bool(state["addons"] or state["settings_registered"] or state["handlers"])
     reader = RigReader(rig)
     surfaces = []
     for frame in range(start, end + 1):
