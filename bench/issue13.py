@@ -42,6 +42,7 @@ from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
 from . import blender_scene as bs
+from . import timing
 
 SPAN = 0.25  # metres: S
 FPS = 24
@@ -380,25 +381,7 @@ def core_breakdown(stats: dict, steps: int) -> dict:
     """Profiled time of the simulation by sim function: each function's own time plus the library calls
     (BVH, numpy, mathutils, builtins) it makes, charged to its sim callers by call time, so the functions add
     up to the whole; by module too; the BVH queries per spider-step. ``steps``: spider-steps simulated."""
-    memo: dict[tuple, dict[str, float]] = {}
-
-    def owners(func, seen=()) -> dict[str, float]:
-        name = _sim_function(func)
-        if name is not None:
-            return {name: 1.0}
-        if func in memo:
-            return memo[func]
-        callers = stats[func][4]
-        total = sum(edge[3] for edge in callers.values())
-        out: dict[str, float] = {}
-        for caller, edge in callers.items():
-            weight = edge[3] / total if total > 0 else 1.0 / max(len(callers), 1)
-            parts = {"(other)": 1.0} if caller in seen or caller not in stats else owners(caller, (*seen, func))
-            for m, share in parts.items():
-                out[m] = out.get(m, 0.0) + weight * share
-        out = out or {"(other)": 1.0}
-        memo[func] = out
-        return out
+    owners = timing.charged_to(stats, _sim_function, "(other)")
 
     by_function: dict[str, float] = {}
     bvh = {"seconds": 0.0, "calls": 0}

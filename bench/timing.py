@@ -122,6 +122,34 @@ def _sim_module(func: tuple) -> str | None:
     return path.stem
 
 
+def charged_to(stats: dict, owner_of, other: str):
+    """For ``pstats`` ``stats``: a function giving, for any profiled function, the shares of its time to charge
+    to each owner (a dict owner -> share, summing to 1). ``owner_of(func)`` names a function's owner (a sim
+    module or function), or None for a library call (BVH, numpy, builtins), whose time goes to its owning
+    callers in proportion to the time each call took (recursively); time no owner calls goes to ``other``."""
+    memo: dict[tuple, dict[str, float]] = {}
+
+    def owners(func, seen=()) -> dict[str, float]:
+        name = owner_of(func)
+        if name is not None:
+            return {name: 1.0}
+        if func in memo:
+            return memo[func]
+        callers = stats[func][4]
+        total = sum(edge[3] for edge in callers.values())
+        out: dict[str, float] = {}
+        for caller, edge in callers.items():
+            weight = edge[3] / total if total > 0 else 1.0 / len(callers)
+            parts = {other: 1.0} if caller in seen or caller not in stats else owners(caller, (*seen, func))
+            for m, share in parts.items():
+                out[m] = out.get(m, 0.0) + weight * share
+        out = out or {other: 1.0}
+        memo[func] = out
+        return out
+
+    return owners
+
+
 def profile_run(world: World, spiders: list[Spider], starts: list, frames: int, fps: float = 24.0) -> dict:
     """cProfile a core run; time per sim module, each function's own time plus the time of the library calls
     (BVH, numpy, builtins) it makes, so the shares add up to 100 %. Also the BVH calls' own share and the
@@ -133,26 +161,7 @@ def profile_run(world: World, spiders: list[Spider], starts: list, frames: int, 
         sim.advance()
     prof.disable()
     stats = pstats.Stats(prof).stats
-    memo: dict[tuple, dict[str, float]] = {}
-
-    def owners(func, seen=()) -> dict[str, float]:
-        """Shares of ``func``'s time to charge to each sim module: its own, or its callers' (recursively)."""
-        module = _sim_module(func)
-        if module is not None:
-            return {module: 1.0}
-        if func in memo:
-            return memo[func]
-        callers = stats[func][4]
-        total = sum(edge[3] for edge in callers.values())
-        out: dict[str, float] = {}
-        for caller, edge in callers.items():
-            weight = edge[3] / total if total > 0 else 1.0 / len(callers)
-            parts = {"other": 1.0} if caller in seen or caller not in stats else owners(caller, (*seen, func))
-            for m, share in parts.items():
-                out[m] = out.get(m, 0.0) + weight * share
-        out = out or {"other": 1.0}
-        memo[func] = out
-        return out
+    owners = charged_to(stats, _sim_module, "other")
 
     by_module: dict[str, float] = {}
     bvh = {"seconds": 0.0, "calls": 0}
