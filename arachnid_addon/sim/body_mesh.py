@@ -211,13 +211,12 @@ def _add_insect_body(out: _Builder, skeleton: Skeleton, bones: dict, style: Body
         verts, loops, starts = shell.mesh(style.body_sides, style.body_rings)
         out.add((verts, loops, starts), bone, MATERIAL_BODY, base + 0.08 * mottle(verts, feature))
 
-    add(Shell(np.array([0.0, 0.0, h]), a, b, 1.1 * c, 0.8 * c, front_blunt=0.2, rear_blunt=0.3, width_slope=0.15),
-        "thorax", style.insect_shade)
+    shells = body_shells(skeleton)
+    add(shells["thorax"][0], "thorax", style.insect_shade)
     head = bones["head"]
     hl = float(np.linalg.norm(head.tail - head.head))
     centre = 0.5 * (head.head + head.tail)
-    add(Shell(centre, 0.55 * hl, 0.45 * hl, 0.38 * hl, 0.32 * hl, front_blunt=0.3, rear_blunt=0.5, width_slope=0.1),
-        "head", style.insect_shade)
+    add(shells["head"][0], "head", style.insect_shade)
     for sign in (-1.0, 1.0):  # compound eyes on the head's sides
         eye = centre + np.array([sign * 0.42 * hl, 0.12 * hl, 0.1 * hl])
         out.add(sphere(eye, 0.13 * hl, style.eye_sides, style.eye_rings, np.array([sign, 0.0, 0.0])), "head",
@@ -225,10 +224,7 @@ def _add_insect_body(out: _Builder, skeleton: Skeleton, bones: dict, style: Body
     waist = skeleton.pedicel_y + 0.5 * (-a - skeleton.pedicel_y)
     out.add(sphere(np.array([0.0, waist, h + 0.1 * c]), 0.45 * c, style.eye_sides, style.eye_rings,
                    np.array([0.0, 0.0, 1.0])), "abdomen", MATERIAL_BODY, style.insect_shade)
-    gaster = bones["abdomen"]
-    a_ab, b_ab, c_ab = skeleton.abdomen
-    add(Shell(gaster.tail + np.array([0.0, a_ab, 0.0]), a_ab, b_ab, c_ab, 0.9 * c_ab, front_blunt=0.25,
-              rear_blunt=0.1, width_slope=-0.05), "abdomen", style.insect_shade)
+    add(shells["gaster"][0], "abdomen", style.insect_shade)
     S = skeleton.span
     for side in ("L", "R"):
         jaw = bones[f"chelicera.{side}"]
@@ -242,6 +238,41 @@ def _add_insect_body(out: _Builder, skeleton: Skeleton, bones: dict, style: Body
             out.add(shell, name, MATERIAL_BODY, style.insect_shade)
 
 
+def body_shells(skeleton: Skeleton) -> dict[str, tuple[Shell, str]]:
+    """The closed shells of the body proper (not the legs, eyes or mouthparts), rest body frame, metres.
+
+    Returns ``{part: (shell, bone)}``: for a spider ``"carapace"`` and ``"belly"`` (the abdomen); for an insect
+    ``"thorax"``, ``"head"`` and ``"gaster"``. The render mesh is built from these, and the leg IK keeps the
+    legs out of them (:mod:`.body_clearance`), so both see the same body. Empty for an adopted rig (its body is
+    the user's mesh).
+    """
+    if skeleton.species.name == "adopted":
+        return {}
+    a, b, c = skeleton.cephalothorax
+    h = skeleton.body_height
+    bones = {bone.name: bone for bone in skeleton.bones}
+    a_ab, b_ab, c_ab = skeleton.abdomen
+    tail = bones["abdomen"].tail
+    if skeleton.species.head_length > 0.0:
+        head = bones["head"]
+        hl = float(np.linalg.norm(head.tail - head.head))
+        return {
+            "thorax": (Shell(np.array([0.0, 0.0, h]), a, b, 1.1 * c, 0.8 * c, front_blunt=0.2, rear_blunt=0.3,
+                             width_slope=0.15), "thorax"),
+            "head": (Shell(0.5 * (head.head + head.tail), 0.55 * hl, 0.45 * hl, 0.38 * hl, 0.32 * hl,
+                           front_blunt=0.3, rear_blunt=0.5, width_slope=0.1), "head"),
+            "gaster": (Shell(tail + np.array([0.0, a_ab, 0.0]), a_ab, b_ab, c_ab, 0.9 * c_ab, front_blunt=0.25,
+                             rear_blunt=0.1, width_slope=-0.05), "abdomen"),
+        }
+    a_mesh = 1.04 * a_ab  # tucked a little under the carapace
+    return {
+        "carapace": (Shell(np.array([0.0, 0.0, h]), a, b, 0.85 * c, 0.75 * c, front_blunt=0.35, rear_blunt=0.1,
+                           width_slope=-0.04), "thorax"),
+        "belly": (Shell(tail + np.array([0.0, a_mesh, 0.0]), a_mesh, b_ab, 0.8 * c_ab, 0.85 * c_ab,
+                        front_blunt=0.05, rear_blunt=0.05, width_slope=-0.06), "abdomen"),
+    }
+
+
 def _feature_size(skeleton: Skeleton) -> float:
     """Size of the mottling blotches, metres."""
     return 0.02 * skeleton.span
@@ -250,8 +281,7 @@ def _feature_size(skeleton: Skeleton) -> float:
 def _add_cephalothorax(out: _Builder, skeleton: Skeleton, style: BodyStyle) -> Shell:
     """Low and round, blunt in front where the eyes sit, flatter underneath (the sternum)."""
     a, b, c = skeleton.cephalothorax
-    carapace = Shell(np.array([0.0, 0.0, skeleton.body_height]), a, b, 0.85 * c, 0.75 * c,
-                      front_blunt=0.35, rear_blunt=0.1, width_slope=-0.04)
+    carapace = body_shells(skeleton)["carapace"][0]
     verts, loops, starts = carapace.mesh(style.body_sides, style.body_rings)
     rel = verts - carapace.center
     u, fx, fz = rel[:, 1] / a, rel[:, 0] / b, rel[:, 2] / c
@@ -288,9 +318,8 @@ def _add_eyes(out: _Builder, carapace: Shell, skeleton: Skeleton, style: BodySty
 def _add_abdomen(out: _Builder, skeleton: Skeleton, bone, style: BodyStyle) -> None:
     """An oval from the pedicel back to the bone's tail, tucked a little under the carapace; spinnerets."""
     a, b, c = skeleton.abdomen
-    a_mesh = 1.04 * a
-    center = bone.tail + np.array([0.0, a_mesh, 0.0])
-    belly = Shell(center, a_mesh, b, 0.8 * c, 0.85 * c, front_blunt=0.05, rear_blunt=0.05, width_slope=-0.06)
+    belly = body_shells(skeleton)["belly"][0]
+    a_mesh, center = belly.a, belly.center
     verts, loops, starts = belly.mesh(style.body_sides, style.body_rings)
     rel = verts - center
     u, fx, fz = rel[:, 1] / a_mesh, rel[:, 0] / b, rel[:, 2] / c
