@@ -596,14 +596,15 @@ def test_the_core_walks_any_number_of_legs_and_bones():
 @pytest.mark.parametrize("name", ["plane", "sphere_inside", "noise_terrain"])
 def test_legs_keep_clear_of_each_other_away_from_sharp_edges(name, species):
     """Issue #12 where the surface has no sharp edge: the bones of two legs (their render tubes) touch in at
-    most 3 % of frames, no two neighbouring legs swing together, and the hind femurs keep out of the
-    abdomen in all but a few frames (the huntsman 3 %, the heavier wolf 10 %). Before footholds kept their
-    spread and the legs were slimmed, legs touched in 10-77 % of these frames."""
+    most 3 % of frames, no two neighbouring legs swing together, and no leg bone's centre line enters the
+    body in more than one frame of the 240 (the IK moves a bone near the body out of it: before, the wolf's
+    hind femurs ran into its abdomen in up to 9.6 % of frames, the huntsman's in up to 2.1 %). Before
+    footholds kept their spread and the legs were slimmed, legs touched in 10-77 % of these frames."""
     for target in (True, False):
         _world, _spider, _records, fig = walk(SCENES[name], frames=240, target=target, species=species, seed=2)
         assert fig["legs_touching_share"] <= 0.03, (target, fig["legs_touching_share"], fig["leg_clearance_min_bones"])
         assert fig["neighbour_swing_frames"] == 0, (target, fig["neighbour_swing_frames"])
-        assert fig["leg_body_through_share"] <= (0.03 if species == "huntsman" else 0.10), (
+        assert fig["leg_body_through_share"] <= 1.0 / 240.0, (
             target, fig["leg_body_through_share"], fig["leg_body_min_bone"])
 
 

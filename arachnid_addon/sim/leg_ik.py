@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .body_clearance import keep_legs_off_body
 from .ik import IKSolver
 from .leg_table import leg_table
 from .surface import Surface, norm3
@@ -39,6 +40,8 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
         targets[far] = solver.hips[far] + rel[far] * (reach[far] / dist[far])[:, None]
     angles, residual = solver.solve(angles, targets, iterations=iterations)
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual)
+    angles, residual = keep_legs_off_body(c.shells, np.array([st.abdomen_pitch for st in states]), c.tube_radii,
+                                          c.span, solver, angles, targets, residual)
     angles, residual = _keep_knees_apart(spiders, states, solver, angles, targets, residual)
     angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual, frames)
     # The residual the gait and the strain see: how far each foot is from where it should be, not from

@@ -1,0 +1,232 @@
+"""Legs kept out of the body: an IK term that moves a leg's joint out of the body's shells, the foot kept on its
+target (issue #12: no leg bone passes through the body).
+
+The body is the render mesh's shells (:func:`.body_mesh.body_shells`), each taken as an ellipsoid with a
+height above and below its equator; the abdomen's shells turn with the abdomen's bend about the pedicel.
+A leg bone (from the femur on: the coxa is rooted in the body) whose tube comes within
+:attr:`BodyClearanceSettings.margin_share` of a shell has the chain point at its nearer end moved out along
+the shell's normal, in the foot task's null space (:meth:`.ik.IKSolver.clear_joint`); the new pose is kept only
+where the foot stays within :attr:`BodyClearanceSettings.slack_share` of where it was. On open ground a hind
+leg's femur runs beside the abdomen when the foot is far behind, and most of all as the foot lifts from there:
+that is where the term acts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .body_mesh import body_shells
+from .ik import IKSolver
+from .skeleton import Skeleton
+
+
+@dataclass(frozen=True)
+class BodyClearanceSettings:
+    """How far the legs are kept from the body (shares of the leg span S)."""
+
+    trigger_share: float = 0.0
+    """Bones whose tube comes closer than this to a shell are moved (0: touching it)."""
+    margin_share: float = 0.006
+    """The clearance they are moved out to, between the bone's tube and the shell."""
+    push_share: float = 0.004
+    """Moved this much beyond the margin, so one null-space solve gets clear."""
+    slack_share: float = 0.004
+    """The most a foot may miss its target more than before for the body's sake."""
+    min_lever: float = 0.25
+    """A joint is moved at most 1 / min_lever times as far as the point of its bone nearest the shell must."""
+    rounds: int = 2
+    """Solves per step (the null-space step moves a joint only part of the way)."""
+
+
+BODY_CLEARANCE = BodyClearanceSettings()
+
+BONE_SAMPLES = 9
+"""Points evenly along a bone (ends included) at which its distance from a shell is estimated, besides the
+bone's point nearest the shell's centre."""
+_SAMPLES = np.linspace(0.0, 1.0, BONE_SAMPLES)
+
+
+@dataclass(frozen=True)
+class ShellTable:
+    """The body shells of N spiders, padded to E shells each (rest body frame, metres).
+
+    centre (N, E, 3); semi (N, E, 4) the semi-axes x (width), y (length), z above and z below the equator;
+    on_abdomen (N, E) bool, turned with the abdomen's bend about ``pivot`` (N, 3), the pedicel; active (N, E) bool
+    (False: padding, or a rig without shells).
+    """
+
+    centre: np.ndarray
+    semi: np.ndarray
+    on_abdomen: np.ndarray
+    active: np.ndarray
+    pivot: np.ndarray
+
+    @classmethod
+    def of(cls, skeletons: list[Skeleton]) -> ShellTable:
+        shells = [list(body_shells(sk).values()) for sk in skeletons]
+        n, e = len(skeletons), max([len(s) for s in shells] + [1])
+        centre, semi = np.zeros((n, e, 3)), np.ones((n, e, 4))
+        on_abdomen, active = np.zeros((n, e), dtype=bool), np.zeros((n, e), dtype=bool)
+        for k, parts in enumerate(shells):
+            for j, (shell, bone) in enumerate(parts):
+                centre[k, j] = shell.center
+                semi[k, j] = (shell.b, shell.a, shell.c_top, shell.c_bottom)
+                on_abdomen[k, j] = bone == "abdomen"
+                active[k, j] = True
+        pivot = np.array([[0.0, sk.pedicel_y, sk.body_height] for sk in skeletons])
+        return cls(centre, semi, on_abdomen, active, pivot)
+
+
+def _posed(table: ShellTable, pitch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The shells at abdomen bends ``pitch`` (N,) radians: centres (N, E, 3) and rotations (N, E, 3, 3) (columns:
+    the shell's axes in the body frame)."""
+    c, s = np.cos(pitch), np.sin(pitch)
+    n, e = table.on_abdomen.shape
+    rot = np.zeros((n, 3, 3))
+    rot[:, 0, 0] = 1.0
+    rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = c, -s, s, c
+    rot = np.where(table.on_abdomen[:, :, None, None], rot[:, None], np.eye(3))
+    pivot = table.pivot[:, None, :]
+    centre = pivot + np.einsum("neij,nej->nei", rot, table.centre - pivot)
+    return centre, rot
+
+
+def _near(table: ShellTable, centre: np.ndarray, rot: np.ndarray, joints: np.ndarray, reach: np.ndarray,
+          first: int) -> np.ndarray:
+    """(N, L) bool: legs with a bone (from ``first`` on) that may come within ``reach`` (N, L, M) metres of a
+    shell; a cheap, conservative screen (no leg it leaves out is that close).
+
+    Each shell is bounded by the ellipsoid with its taller half-height both ways; in that ellipsoid's scaled
+    space a segment's nearest point to the centre has scaled radius k0, and every point there is at least
+    (k0 - 1) times the smallest semi-axis from the ellipsoid. ``centre`` (N, E, 3), ``rot`` (N, E, 3, 3) posed
+    shells; ``joints`` (N, L, K, 3) body frame, metres.
+    """
+    n, n_legs, k = joints.shape[:3]
+    semi = table.semi
+    axes = np.concatenate([semi[..., :2], np.maximum(semi[..., 2:3], semi[..., 3:4])], axis=-1)  # (N, E, 3)
+    to_scaled = rot / axes[:, :, None, :]  # (N, E, 3, 3): body-frame offsets to the shell's scaled space
+    scaled = (joints.reshape(n, 1, n_legs * k, 3) - centre[:, :, None, :]) @ to_scaled
+    scaled = scaled.reshape(n, -1, n_legs, k, 3)
+    h = scaled[:, :, :, first:-1]
+    d = scaled[:, :, :, first + 1:] - h
+    dd = np.einsum("...i,...i->...", d, d)
+    u = np.minimum(np.maximum(-np.einsum("...i,...i->...", h, d) / np.maximum(dd, 1e-30), 0.0), 1.0)
+    q = h + u[..., None] * d
+    k0 = np.sqrt(np.einsum("...i,...i->...", q, q))  # (N, E, L, M)
+    bound = (k0 - 1.0) * axes.min(axis=-1)[:, :, None, None]
+    return ((bound < reach[:, None]) & table.active[:, :, None, None]).any(axis=(1, 3))
+
+
+def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, active: np.ndarray,
+                    joints: np.ndarray, radii: np.ndarray, first: int):
+    """Each bone's clearance from the body's shells, for R legs.
+
+    Parameters
+    ----------
+    centre : (R, E, 3), rot (R, E, 3, 3) the posed shells of each leg's spider (:func:`_posed`), body frame;
+        semi (R, E, 4) their semi-axes x, y, z above, z below (metres); active (R, E) bool.
+    joints : (R, K, 3) leg chain points (hip .. foot) in the body frame, metres; the bones from point ``first``
+        on are measured (M of them).
+    radii : (R, K - 1) each bone's tube radius, metres.
+
+    Returns
+    -------
+    gap : (R, M) the distance from each bone's centre line to the nearest shell minus its radius, metres
+        (negative: into the body; the smallest ellipsoid distance estimate, k0 (k0 - 1) / k1, at the bone's
+        point nearest the shell's centre in its scaled space and at :data:`BONE_SAMPLES` along it); inf with no
+        shell.
+    u : (R, M) where on the bone that point is (0 head .. 1 tail).
+    normal : (R, M, 3) unit outward normal of that shell there, body frame.
+    """
+    # Every bone in every shell's own frame: (R, E, M, 3).
+    local = (joints[:, None] - centre[:, :, None]) @ rot
+    h, d = local[:, :, first:-1], local[:, :, first + 1:] - local[:, :, first:-1]
+    semi = semi[:, :, None, :]  # (R, E, 1, 4)
+    scale = np.concatenate([semi[..., :2], 0.5 * (semi[..., 2:3] + semi[..., 3:4])], axis=-1)
+    hs, ds = h / scale, d / scale
+    dd = np.einsum("...i,...i->...", ds, ds)
+    u = np.clip(-np.einsum("...i,...i->...", hs, ds) / np.where(dd > 0.0, dd, 1.0), 0.0, 1.0)
+    # The distance is estimated at that point and at BONE_SAMPLES evenly along the bone: (R, E, M, T).
+    t = np.concatenate([np.broadcast_to(_SAMPLES, u.shape + _SAMPLES.shape), u[..., None]], axis=-1)
+    q = h[..., None, :] + t[..., None] * d[..., None, :]  # (R, E, M, T, 3)
+    semi = semi[..., None, :]
+    sz = np.where(q[..., 2] >= 0.0, semi[..., 2], semi[..., 3])
+    axes = np.stack([np.broadcast_to(semi[..., 0], sz.shape), np.broadcast_to(semi[..., 1], sz.shape), sz], axis=-1)
+    g = q / axes
+    k0 = np.sqrt(np.einsum("...i,...i->...", g, g))
+    g = g / axes  # the gradient of the scaled radius, (q / axes^2)
+    k1 = np.sqrt(np.einsum("...i,...i->...", g, g))
+    dist = np.where(k1 > 0.0, k0 * (k0 - 1.0) / np.where(k1 > 0.0, k1, 1.0), -axes.min(axis=-1))
+    dist = np.where(active[:, :, None, None], dist, np.inf)
+    r, e, m, n_t = dist.shape
+    flat = dist.transpose(0, 2, 1, 3).reshape(r, m, e * n_t)
+    best = flat.argmin(axis=2)  # (R, M): the shell and sample nearest
+    shell, sample = np.divmod(best, n_t)
+    rows, bones = np.arange(r)[:, None], np.arange(m)[None, :]
+    gap = flat[rows, bones, best] - radii[:, first:]
+    normal = np.einsum("rmij,rmj->rmi", rot[rows, shell], g[rows, shell, bones, sample])
+    length = np.sqrt(np.einsum("...i,...i->...", normal, normal))
+    return gap, t[rows, shell, bones, sample], normal / np.where(length > 0.0, length, 1.0)[..., None]
+
+
+def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, span: np.ndarray,
+                       solver: IKSolver, angles: np.ndarray, targets: np.ndarray, residual: np.ndarray,
+                       settings: BodyClearanceSettings = BODY_CLEARANCE):
+    """Move leg bones that come near the body out of it, feet kept on their targets.
+
+    Parameters
+    ----------
+    table : the N spiders' shells.  pitch : (N,) abdomen bends, radians.  radii : (N, L, B) bone tube radii, m.
+    span : (N,) leg spans S, metres.  solver : the legs' IK (N * L legs).
+    angles : (N * L, B + 2) radians; targets (N * L, 3) feet in each body frame, metres; residual (N * L,) m.
+
+    Returns
+    -------
+    (angles, residual) : updated copies where a leg was moved (others as given).
+    """
+    n_spiders, n_legs, n_bones = radii.shape
+    if n_bones < 2 or not table.active.any():
+        return angles, residual
+    first = 1 if n_bones > 2 else 0  # from the femur on (a spider's coxa is rooted in its body)
+    centre, rot = _posed(table, pitch)
+    spider_of = np.repeat(np.arange(n_spiders), n_legs)
+    radii_rows = radii.reshape(-1, n_bones)
+    allowed = residual + np.repeat(settings.slack_share * span, n_legs)
+    margin = np.repeat(settings.margin_share * span, n_legs)
+    trigger = settings.trigger_share * span
+    push = np.repeat(settings.push_share * span, n_legs)
+    for _round in range(settings.rounds):
+        joints = solver.joints(np.arange(n_spiders * n_legs), angles)
+        k = joints.shape[1]
+        near = _near(table, centre, rot, joints.reshape(n_spiders, n_legs, k, 3),
+                     radii[:, :, first:] + trigger[:, None, None], first).reshape(-1)
+        if not near.any():
+            break
+        rows = np.flatnonzero(near)
+        sp = spider_of[rows]
+        gap, u, normal = bone_shell_gaps(centre[sp], rot[sp], table.semi[sp], table.active[sp], joints[rows],
+                                         radii_rows[rows], first)
+        bone = gap.argmin(axis=1)  # each leg's nearest bone
+        at = np.arange(len(rows))
+        worst = gap[at, bone]
+        close = worst < trigger[sp]
+        if not close.any():
+            break
+        rows, bone, at, worst = rows[close], bone[close], at[close], worst[close]
+        # The chain point at the bone's nearer end: never the hip, the coxa's tip (rooted in the body) or the foot.
+        where = u[at, bone]
+        point = np.clip(first + bone + (where >= 0.5), 2, k - 2)
+        # The bone turns about its other end: the point at ``where`` moves ``lever`` times as far as the joint.
+        lever = np.where(point > first + bone, where, 1.0 - where)
+        move = (margin[rows] - worst + push[rows]) / np.maximum(lever, settings.min_lever)
+        goal = joints[rows, point] + normal[at, bone] * move[:, None]
+        mask = np.zeros(len(angles), dtype=bool)
+        mask[rows] = True
+        new, res = solver.subset(mask).clear_joint(angles[mask], targets[mask], point, goal)
+        keep = res <= allowed[mask]
+        idx = rows[keep]
+        angles, residual = angles.copy(), residual.copy()
+        angles[idx], residual[idx] = new[keep], res[keep]
+    return angles, residual

@@ -1,0 +1,110 @@
+"""Issue #12: no leg bone passes through the body. The body's shells as the IK sees them
+(:mod:`arachnid_addon.sim.body_clearance`) against the render mesh and the metric's measure of them, and the
+IK term that keeps the legs out of them."""
+
+import bpy  # noqa: F401  (mathutils needs bpy imported first)
+import numpy as np
+import pytest
+
+from arachnid_addon.sim import body_clearance as bc
+from arachnid_addon.sim.body_mesh import body_shells, build_body_mesh
+from arachnid_addon.sim.leg_table import leg_table
+from arachnid_addon.sim.model import Spider, SpiderParams
+from arachnid_addon.sim.skeleton import SPECIES, build_skeleton
+from evaluation import clearance
+
+
+def _posed(spider: Spider, pitch: float):
+    table = leg_table([spider]).shells
+    centre, rot = bc._posed(table, np.array([pitch]))
+    return table, centre, rot
+
+
+@pytest.mark.parametrize("species", list(SPECIES))
+def test_the_shells_hold_the_body_mesh_of_every_species(species):
+    """The shells the IK keeps the legs out of are the render mesh's: every vertex of the carapace and belly
+    (of an insect: thorax, head and gaster) lies within 2 % of the span of the shell it belongs to."""
+    skeleton = build_skeleton(0.25, species)
+    mesh = build_body_mesh(skeleton)
+    shells = body_shells(skeleton)
+    assert len(shells) == (3 if species == "ant" else 2)
+    for shell, _bone in shells.values():
+        verts, _loops, _starts = shell.mesh(32, 16)
+        local = verts - shell.center
+        semi = np.array([shell.b, shell.a, shell.c_top, shell.c_bottom])
+        dist = clearance.ellipsoid_distance(local, np.broadcast_to(semi, local.shape[:-1] + (4,)))
+        assert np.abs(dist).max() < 0.02 * skeleton.span, np.abs(dist).max()
+        # and those vertices are the mesh's own
+        near = np.linalg.norm(mesh.vertices[:, None] - verts[None, ::37], axis=-1).min(axis=0)
+        assert near.max() < 1e-9
+
+
+def test_bone_gaps_agree_with_the_metric_and_the_screen_leaves_no_close_leg_out():
+    """On 4,000 random leg poses round a wolf spider's body (abdomen bent up to 0.3 rad): the IK's estimate
+    of each bone's clearance from the body is the walk metric's (the same estimate at the same points along
+    each bone) wherever the metric finds the bone within 0.05 S of the body, and the cheap screen the IK runs
+    first never leaves out a leg that the estimate puts within reach."""
+    rng = np.random.default_rng(7)
+    spider = Spider(SpiderParams(span=1.0, species="wolf"))
+    skel = spider.skeleton
+    radii = leg_table([spider]).tube_radii  # (1, 8, 5)
+    for trial in range(50):
+        pitch = rng.uniform(-0.3, 0.3)
+        table, centre, rot = _posed(spider, pitch)
+        legs = np.tile(np.arange(8), 10)
+        angles = rng.uniform(skel.joint_min[legs], skel.joint_max[legs])
+        joints = spider.solver.joints(legs, angles)
+        n = len(joints)
+        gap, _u, normal = bc.bone_shell_gaps(np.repeat(centre, n, 0), np.repeat(rot, n, 0),
+                                             np.repeat(table.semi, n, 0), np.repeat(table.active, n, 0), joints,
+                                             radii[0, legs], 1)
+        assert np.allclose(np.linalg.norm(normal, axis=-1), 1.0)
+        # The metric, on the same bones as one frame each, with the body points bent the same way.
+        points = skel.body_points()
+        ab = points[:, 1] < skel.pedicel_y
+        c, s = np.cos(pitch), np.sin(pitch)
+        pivot = np.array([0.0, skel.pedicel_y, skel.body_height])
+        points[ab] = (points[ab] - pivot) @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]]).T + pivot
+        metric = clearance.leg_body_clearance(joints[None], radii[0, legs], points[None])[0]
+        near = metric < 0.05
+        assert np.abs(gap - metric)[near].max() < 1e-6 * skel.span, (trial, np.abs(gap - metric)[near].max())
+        reach = radii[0, legs][:, 1:] + 0.01
+        screened = bc._near(table, centre, rot, joints[None], reach[None], 1)[0]
+        assert screened[(gap < 0.01).any(axis=1)].all(), trial
+    assert trial == 49
+
+
+@pytest.mark.parametrize("species", ["huntsman", "wolf"])
+def test_the_ik_moves_a_hind_femur_out_of_the_abdomen_and_keeps_the_foot(species):
+    """A hind leg posed with its femur swept back into the abdomen, the foot planted behind: the IK term
+    moves the femur out (its tube at most touching the shell) while the foot stays within 0.004 S of where
+    it was; a leg clear of the body is not moved at all."""
+    spider = Spider(SpiderParams(span=1.0, species=species))
+    skel = spider.skeleton
+    solver = spider.solver
+    table, centre, rot = _posed(spider, 0.0)
+    radii = leg_table([spider]).tube_radii
+    angles = skel.rest_angles.copy()
+    hind = 3  # L4
+    # Sweep the hind hip back (yaw) until its femur's centre line is inside the abdomen.
+    for yaw in np.linspace(0.0, 0.9, 46):
+        angles[hind] = skel.rest_angles[hind]
+        angles[hind, 0] = skel.rest_angles[hind, 0] - np.sign(skel.mounts[hind, 1, 1] + 1e-12) * yaw
+        joints = solver.joints(np.arange(8), angles)
+        gap, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(table.semi, 8, 0),
+                                         np.repeat(table.active, 8, 0), joints, radii[0], 1)
+        if gap[hind, 0] + radii[0, hind, 1] < 0.0:
+            break
+    assert gap[hind, 0] + radii[0, hind, 1] < 0.0, "could not pose a femur into the abdomen"
+    targets = joints[:, -1].copy()
+    residual = np.zeros(8)
+    new, res = bc.keep_legs_off_body(table, np.array([0.0]), radii, np.array([1.0]), solver, angles, targets,
+                                     residual)
+    after = solver.joints(np.arange(8), new)
+    gap2, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(table.semi, 8, 0),
+                                      np.repeat(table.active, 8, 0), after, radii[0], 1)
+    assert gap2[hind].min() >= -0.002, gap2[hind]
+    assert np.linalg.norm(after[hind, -1] - targets[hind]) <= 0.004
+    assert res[hind] <= 0.004
+    clear = gap.min(axis=1) > 0.0
+    assert np.array_equal(new[clear], angles[clear])
