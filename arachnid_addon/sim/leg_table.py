@@ -11,7 +11,6 @@ import numpy as np
 
 from . import gait as gait_mod
 from .body_clearance import ShellTable
-from .body_mesh import leg_tube_radii
 from .skeleton import LegLayout
 
 if TYPE_CHECKING:
@@ -49,7 +48,7 @@ class LegTable:
     abdomen_gain: np.ndarray  # (N,) the abdomen bend's settings (see abdomen.AbdomenSettings), stacked
     abdomen_dorsal_max: np.ndarray
     abdomen_ventral_max: np.ndarray
-    tube_radii: np.ndarray  # (N, L, B) each leg bone's render tube radius, metres (body_mesh.leg_tube_radii)
+    tube_radii: np.ndarray  # (N, L, B) each leg bone's radius, metres (Spider.leg_radii: tubes or skin)
     same_side_pairs: np.ndarray  # (P, 2) int, the same-side neighbouring legs (of legs.neighbour_pairs)
     shells: ShellTable  # the body's shells the legs are kept out of (body_clearance)
 
@@ -88,7 +87,7 @@ def leg_table(spiders: list[Spider]) -> LegTable:
             lambda sp: sp.tuning.drift_stride, lambda sp: sp.tuning.drift_min_share * sp.S,
             lambda sp: sp.tuning.drift_slack_share * sp.S, lambda sp: sp.params.abdomen.elevation_gain,
             lambda sp: sp.params.abdomen.dorsal_max_rad, lambda sp: sp.params.abdomen.ventral_max_rad)),
-        np.array([leg_tube_radii(sp.skeleton) * sp.S for sp in spiders]),
+        np.array([sp.leg_radii for sp in spiders]),
         np.array([(a, b) for a, b in legs.neighbour_pairs if legs.side[a] == legs.side[b]],
                  dtype=np.int64).reshape(-1, 2),
         ShellTable.of([sp.skeleton for sp in spiders]))

@@ -17,11 +17,12 @@ from mathutils import Vector
 from . import gait as gait_mod
 from .abdomen import AbdomenSettings
 from .behaviour import PauseSettings, PauseState
+from .body_mesh import leg_tube_radii
 from .direct import build_course
 from .ik import IKSolver
 from .orientation import UpInterpolator, body_frame
 from .path_follow import PathFollower
-from .rig_fit import CreatureBuild, adopted_skeleton
+from .rig_fit import CreatureBuild, adopted_skeleton, leg_radii
 from .skeleton import Skeleton, build_skeleton, settle_rest_pose
 from .steering import SteeringSettings
 from .stepping import find_foothold
@@ -281,6 +282,11 @@ class Spider:
         self.step_height = t.step_height_share * S * params.step_height
         self.probe_radius = t.probe_share * S
         self.reach = self.skeleton.reach  # (L,) metres
+        # (L, B) metres: each leg bone's radius, by which the leg IK keeps neighbouring legs apart; the render
+        # mesh's tubes, or an adopted rig's skin where it is known.
+        self.leg_radii = leg_tube_radii(self.skeleton) * S
+        if params.creature is not None:
+            self.leg_radii = leg_radii(params.creature, params.span / params.creature.span, self.leg_radii)
         # Per-leg body-frame rows as Python floats, for the per-leg foothold search.
         self.neutral_rows = self.skeleton.neutral_feet.tolist()
         self.hip_rows = self.skeleton.hips.tolist()

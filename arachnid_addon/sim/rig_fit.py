@@ -16,6 +16,7 @@ import numpy as np
 
 from .rig_detect import BACK_WORDS, Adoption, RestBone, has_word
 from .skeleton import Skeleton, Species, leg_fk, leg_layout
+from .skin_radii import chain_radii
 
 ADOPTED_TOP_SPEED_SPANS = 1.0
 """The top cruising speed of an adopted rig, leg spans per second (every adopted test rig holds every walk
@@ -54,6 +55,8 @@ class AdoptedLeg:
     points : (B + 1) chain points (heads of its bones, then the last tail), body frame, armature units.
     hip_free : whether the hip may yaw, pitch and roll (a hinge hip has one True).
     ranges : its joint ranges.
+    radii : each bone's skin radius (one per bone of ``bones``), armature units (see ``skin_radii``), or None
+        when its skin is not known (the walk then gives it a generated spider's leg thickness).
     """
 
     name: str
@@ -61,6 +64,7 @@ class AdoptedLeg:
     points: tuple[tuple[float, float, float], ...]
     hip_free: tuple[bool, bool, bool]
     ranges: LegRanges
+    radii: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -103,11 +107,14 @@ def _unit(v) -> np.ndarray:
 
 
 def creature_build(adoption: Adoption, bones: list[RestBone], ranges: dict[str, LegRanges] | None = None,
-                   hip_hinges: dict[str, bool] | None = None, abdomen_bone: str | None = None) -> CreatureBuild:
+                   hip_hinges: dict[str, bool] | None = None, abdomen_bone: str | None = None,
+                   bone_radii: dict[str, float] | None = None) -> CreatureBuild:
     """The creature of a rig, from what :func:`~.rig_detect.detect` found (or the user set) and its rest
     bones. ``ranges``: per leg name, joint ranges (default :func:`default_ranges`). ``hip_hinges``: per leg
     name, whether its hip is a hinge (default: where the hip bone's pose channels lock two rotation axes).
-    ``abdomen_bone``: the bone the abdomen bend turns ('' for none; None: find it, see :func:`find_abdomen`)."""
+    ``abdomen_bone``: the bone the abdomen bend turns ('' for none; None: find it, see :func:`find_abdomen`).
+    ``bone_radii``: per bone name, its skin radius, armature units (:func:`.skin_radii.chain_radii` fills a leg's
+    unmeasured bones; a leg with none keeps ``radii`` None)."""
     by_name = {b.name: b for b in bones}
     up = _unit(adoption.up)
     fwd = _unit(adoption.forward - np.dot(adoption.forward, up) * up)
@@ -125,7 +132,8 @@ def creature_build(adoption: Adoption, bones: list[RestBone], ranges: dict[str, 
         rng = (ranges or {}).get(leg.name) or default_ranges(len(leg.bones))
         hinge = (hip_hinges or {}).get(leg.name)
         free = _hip_freedom(by_name[leg.bones[0]], axes, local, hinge)
-        legs.append(AdoptedLeg(leg.name, leg.bones, tuple(tuple(map(float, p)) for p in local), free, rng))
+        legs.append(AdoptedLeg(leg.name, leg.bones, tuple(tuple(map(float, p)) for p in local), free, rng,
+                               chain_radii(bone_radii or {}, leg.bones)))
     span = float(np.max(np.linalg.norm(tips[:, None] - tips[None], axis=-1)))
     leg_bones = {n for leg in adoption.legs for n in leg.bones}
     body_parts = _descendants(adoption.body_bone, bones) - leg_bones
@@ -232,6 +240,20 @@ def fit_leg(points: np.ndarray, n_bones: int) -> tuple[np.ndarray, np.ndarray, n
     hinges = np.diff(cum)
     angles[3: 3 + len(hinges)] = (hinges + np.pi) % (2.0 * np.pi) - np.pi
     return mount, lengths, angles
+
+
+def leg_radii(build: CreatureBuild, scale: float, default: np.ndarray) -> np.ndarray:
+    """(L, B) each leg bone's radius at world size, metres: the skin radii of ``build`` (armature units)
+    times ``scale``, and 0 for the zero-length bones that pad a leg of fewer than B bones; a leg whose skin is
+    not known keeps its row of ``default`` (L, B) metres."""
+    out = np.array(default, dtype=np.float64)
+    if out.shape != (len(build.legs), build.n_bones):
+        raise ValueError(f"default must have shape ({len(build.legs)}, {build.n_bones}), got {out.shape}")
+    for row, leg in zip(out, build.legs, strict=True):
+        if leg.radii is not None:
+            row[:] = 0.0
+            row[: len(leg.radii)] = np.asarray(leg.radii) * scale
+    return out
 
 
 def adopted_skeleton(build: CreatureBuild, scale: float) -> Skeleton:
