@@ -53,6 +53,14 @@ class ArachnidLeg(bpy.types.PropertyGroup):
                                         "locks); off: a ball joint")
 
 
+class ArachnidBoneRadius(bpy.types.PropertyGroup):
+    """One leg bone's skin radius on an adopted rig (``name`` is the bone's)."""
+
+    radius: FloatProperty(name="Radius", default=0.0, min=0.0, subtype="DISTANCE", unit="LENGTH",
+                          description="How far the bone's skin reaches from its centre line (at object scale 1); "
+                                      "the walk keeps legs at least the sum of their bones' radii apart")
+
+
 class ArachnidSettings(bpy.types.PropertyGroup):
     """Everything Arachnid needs to simulate one spider rig."""
 
@@ -68,6 +76,10 @@ class ArachnidSettings(bpy.types.PropertyGroup):
     abdomen_bone: StringProperty(name="Abdomen Bone", default="",
                                  description="On an adopted rig, the bone the walk bends to keep the abdomen "
                                              "clear of the surface (empty: none)")
+    bone_radii: CollectionProperty(type=ArachnidBoneRadius, name="Leg Bone Radii",
+                                   description="On an adopted rig, each leg bone's skin radius, measured from the "
+                                               "mesh it deforms by Adopt Rig (a leg with none measured gets a "
+                                               "generated spider's leg thickness)")
     adopted: BoolProperty(name="Adopted", default=False, options={"HIDDEN"},
                           description="The rig is the user's own, made a walker by Adopt Rig")
     forward_axis: EnumProperty(name="Forward", items=FORWARD_ITEMS, default="NEG_Y",
@@ -138,7 +150,7 @@ class ArachnidSettings(bpy.types.PropertyGroup):
                           description="Pose the rig from the simulation as the timeline plays (until baked)")
 
 
-classes = (ArachnidLeg, ArachnidSettings)
+classes = (ArachnidLeg, ArachnidBoneRadius, ArachnidSettings)
 
 
 def register() -> None:

@@ -753,3 +753,108 @@ def test_an_adopted_rigs_leg_clearance_is_measured_with_its_own_skin(campaign, k
         # Every leg of these designs has the same spindles, thickest at the hip: built in that order.
         want = np.array(built[::-1]) / design_span * SPANS[kind] / m["read_span"]
         np.testing.assert_allclose(radii, np.broadcast_to(want, radii.shape), rtol=0.03, err_msg=walk)
+
+
+
+#: The rigs' designs (tests/user_rigs.py): each leg bone carries a spindle of skin of its ``radius``.
+DESIGNS = {"spider8": lambda: user_rigs._spider_design(8), "spider8_fbx": lambda: user_rigs._spider_design(8),
+           "insect6": user_rigs._insect_design, "crab10": user_rigs._crab_design}
+
+
+def _built_radii(kind) -> dict[str, float]:
+    """Each leg bone's spindle radius as the rig was built, in leg spans."""
+    design = DESIGNS[kind]()
+    span = user_rigs.leg_span(user_rigs.foot_tips(design))
+    return {b.name: b.radius / span for b in design if b.radius > 0}
+
+
+def test_skin_radii_are_the_enclosing_radius_of_the_vertices_each_bone_drives():
+    """The pure core: points scattered round random bones at random radii (one in twelve sticking out
+    further, as spines) give each bone its radius within 2 %; a bone that drives none is NaN, and in a leg it
+    takes its nearest measured neighbour's radius."""
+    from arachnid_addon.sim.skin_radii import bone_radii, chain_radii
+
+    rng = np.random.default_rng(12)
+    heads = rng.normal(size=(4, 3))
+    tails = heads + rng.normal(size=(4, 3))
+    radii = rng.uniform(0.02, 0.2, size=4)
+    points, owner = [], []
+    for bone in range(3):  # bone 3 drives nothing
+        axis = tails[bone] - heads[bone]
+        side = np.cross(axis, rng.normal(size=(400, 3)))
+        side /= np.linalg.norm(side, axis=1, keepdims=True)
+        out = np.where(np.arange(400) % 12 == 0, 2.5, rng.uniform(0.985, 1.0, size=400))
+        points.append(heads[bone] + rng.uniform(0, 1, (400, 1)) * axis + side * (radii[bone] * out)[:, None])
+        owner.append(np.full(400, bone))
+    got = bone_radii(np.concatenate(points), np.concatenate(owner), heads, tails)
+    np.testing.assert_allclose(got[:3], radii[:3], rtol=0.02)
+    assert np.isnan(got[3])
+    assert chain_radii({"a": 1.0, "c": 3.0}, ("a", "b", "c", "d")) == (1.0, 1.0, 3.0, 3.0)
+    assert chain_radii({}, ("a", "b")) is None
+    with pytest.raises(ValueError, match="owner"):
+        bone_radii(np.zeros((5, 3)), np.zeros(4, dtype=int), heads, tails)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_adopting_measures_each_leg_bones_radius_from_its_skin_and_the_walk_keeps_legs_that_far_apart(addon,
+                                                                                                       kind):
+    """Adopt Rig reads each leg bone's radius from the skin it deforms and stores it in ``rig.arachnid``:
+    every leg bone's is the spindle it was built with within 3 % (the crab's claws twice as thick as its other
+    legs, the FBX rig in its centimetres), and the walk built from the rig keeps its legs apart by those radii
+    (its spider's leg radii, metres at world size, are the spindles within 3 %)."""
+    rig, _skin = build(kind)
+    assert adopt(rig) == {"FINISHED"}
+    s = rig.arachnid
+    built = _built_radii(kind)
+    stored = {item.name: item.radius / s.span for item in s.bone_radii}
+    leg_bones = {n for _name, root, tip in expected_legs(kind) for n in chain(rig, root, tip)}
+    assert set(stored) == leg_bones, sorted(set(stored) ^ leg_bones)
+    for name in leg_bones:
+        assert stored[name] == pytest.approx(built[name], rel=0.03), name
+    scene_io = sys.modules[addon + ".arachnid_addon.blender.scene_io"]
+    model = sys.modules[addon + ".arachnid_addon.sim.model"]
+    spider = model.Spider(scene_io.spider_params(rig, bpy.context.scene))
+    for leg, (name, root, tip) in enumerate(expected_legs(kind)):
+        bones = chain(rig, root, tip)
+        want = [built[n] for n in bones] + [0.0] * (spider.leg_radii.shape[1] - len(bones))  # padding: none
+        np.testing.assert_allclose(spider.leg_radii[leg] / spider.S, want, rtol=0.03, err_msg=name)
+
+
+def test_a_rig_without_a_skin_keeps_the_generated_leg_thickness_and_says_so(addon, capfd):
+    """With its skin deleted, the crab adopts, its message says no skin is weighted to its legs, it stores no
+    radii and its walk keeps the legs apart by a generated spider's leg thickness."""
+    rig, skin = build("crab10")
+    bpy.data.objects.remove(skin)
+    capfd.readouterr()
+    assert adopt(rig) == {"FINISHED"}
+    said = capfd.readouterr()
+    assert "no skin" in said.out + said.err, (said.out + said.err)[-600:]
+    assert len(rig.arachnid.bone_radii) == 0
+    scene_io = sys.modules[addon + ".arachnid_addon.blender.scene_io"]
+    model = sys.modules[addon + ".arachnid_addon.sim.model"]
+    body_mesh = sys.modules[addon + ".arachnid_addon.sim.body_mesh"]
+    spider = model.Spider(scene_io.spider_params(rig, bpy.context.scene))
+    np.testing.assert_allclose(spider.leg_radii, body_mesh.leg_tube_radii(spider.skeleton) * spider.S)
+
+
+#: The most a rig's legs may touch (share of frames, averaged over the campaign's walks) measured with its own
+#: skin. Measured: crab10 0.26 (0.18..0.35 a walk; 0.32 when the walk kept its legs apart by a generated
+#: spider's thinner tubes), spider8 and spider8_fbx 0.027 (0.060 with the tubes).
+TOUCHING_MEAN_MAX = {"crab10": 0.29, "spider8": 0.04, "spider8_fbx": 0.04}
+
+
+@pytest.mark.parametrize("kind", TOUCHING_MEAN_MAX)
+def test_an_adopted_rigs_legs_touch_less_measured_with_its_own_skin(campaign, kind):
+    """Issue #12 for adopted rigs: the walk keeps the legs apart by the radii of the rig's own skin, so
+    measured with that skin after reload the legs touch in at most ``TOUCHING_MEAN_MAX`` of the frames, on
+    average over the walks (the crab's thick claws and two-bone legs touch most)."""
+    res = _kind(campaign, kind)
+    assert "measured" in res, res.get("measure_error") or res.get("errors")
+    shares = {}
+    for walk in WALKS:
+        m = res["measured"]["walks"].get(f"{kind}.{walk}")
+        if m is not None and "error" not in m:
+            shares[walk] = m["figures"]["legs_touching_share"]
+    assert len(shares) == len(WALKS), f"walks not measured: {set(WALKS) - set(shares)}"
+    print(kind, {w: round(v, 3) for w, v in shares.items()})
+    assert np.mean(list(shares.values())) <= TOUCHING_MEAN_MAX[kind], shares

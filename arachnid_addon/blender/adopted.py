@@ -1,5 +1,6 @@
-"""The user's own rig as a walker: reading its rest bones, adopting it (``rig.arachnid`` filled from what
-``sim.rig_detect`` finds), and the creature and pose mapping a walk of it uses.
+"""The user's own rig as a walker: reading its rest bones and its skin, adopting it (``rig.arachnid`` filled
+from what ``sim.rig_detect`` finds and ``sim.skin_radii`` measures), and the creature and pose mapping a walk of
+it uses.
 
 Reads the rig; only :func:`adopt` writes, and only ``rig.arachnid``.
 """
@@ -8,11 +9,13 @@ from __future__ import annotations
 
 import math
 
+import bpy
 import numpy as np
 
 from ..sim.rig_detect import AdoptError, Adoption, LegChain, RestBone, detect, mapped
 from ..sim.rig_fit import CreatureBuild, LegRanges, creature_build, default_ranges
 from ..sim.rig_pose import AdoptedPoseMapper, posed_bones
+from ..sim.skin_radii import bone_radii
 from . import scene_io  # a module import: scene_io imports this module too
 
 #: Constraint types on a mapped bone that set its rotation or location, fighting the bake's keys.
@@ -65,6 +68,44 @@ def leg_chain(rig, leg) -> tuple[str, ...]:
     return tuple(reversed(chain))
 
 
+def skins(rig) -> list:
+    """The meshes ``rig`` deforms: mesh objects with an Armature modifier on ``rig`` that uses vertex groups."""
+    return [obj for obj in bpy.data.objects if obj.type == "MESH" and any(
+        m.type == "ARMATURE" and m.object == rig and m.use_vertex_groups for m in obj.modifiers)]
+
+
+def skin_bone_radii(rig, names: list[str]) -> dict[str, float]:
+    """The skin radius (armature units) of each bone of ``names`` that drives vertices of ``rig``'s skins
+    (:func:`skins`), measured in the rest pose by :func:`..sim.skin_radii.bone_radii`; a vertex belongs to the
+    deforming bone whose vertex group gives it the largest weight. Bones that drive none are left out."""
+    bones = rig.data.bones
+    index = {name: i for i, name in enumerate(names)}
+    deforming = {b.name for b in bones if b.use_deform}
+    heads = np.array([bones[n].head_local for n in names], dtype=np.float64).reshape(-1, 3)
+    tails = np.array([bones[n].tail_local for n in names], dtype=np.float64).reshape(-1, 3)
+    rig_inv = np.linalg.inv(np.array(rig.matrix_world, dtype=np.float64))
+    points, owners = [], []
+    for skin in skins(rig):
+        verts = skin.data.vertices
+        co = np.empty(len(verts) * 3)
+        verts.foreach_get("co", co)
+        to_armature = rig_inv @ np.array(skin.matrix_world, dtype=np.float64)
+        points.append(co.reshape(-1, 3) @ to_armature[:3, :3].T + to_armature[:3, 3])
+        group_bone = [index.get(g.name, -1) if g.name in deforming else None for g in skin.vertex_groups]
+        owner = np.full(len(verts), -1)
+        for v in verts:
+            best = 0.0
+            for g in v.groups:
+                bone = group_bone[g.group] if g.group < len(group_bone) else None
+                if bone is not None and g.weight > best:
+                    best, owner[v.index] = g.weight, bone
+        owners.append(owner)
+    if not points:
+        return {}
+    radii = bone_radii(np.concatenate(points), np.concatenate(owners), heads, tails)
+    return {name: float(r) for name, r in zip(names, radii, strict=True) if np.isfinite(r)}
+
+
 def adoption_of(rig) -> Adoption:
     """What ``rig.arachnid`` says of the adopted rig (body bone, legs, forward axis), checked."""
     s = rig.arachnid
@@ -108,12 +149,14 @@ def creature_of(rig) -> CreatureBuild:
                            {s.body_bone, *(n for leg in adoption.legs for n in leg.bones)}):
         raise scene_io.InputError(f"{rig.name}: the abdomen bone '{s.abdomen_bone}' is not in the armature or is "
                                   "the body or a leg bone; pick another or clear it")
-    return creature_build(adoption, rest_bones(rig), ranges, hinges, abdomen_bone=s.abdomen_bone)
+    radii = {item.name: item.radius for item in s.bone_radii}
+    return creature_build(adoption, rest_bones(rig), ranges, hinges, abdomen_bone=s.abdomen_bone, bone_radii=radii)
 
 
 def adopt(rig, body_bone: str = "", forward_axis: str = "") -> Adoption:
-    """Find ``rig``'s body, legs and forward axis (the user's ``body_bone`` / ``forward_axis`` where given)
-    and set up ``rig.arachnid`` for them; raises InputError (nothing changed) when the rig cannot walk."""
+    """Find ``rig``'s body, legs and forward axis (the user's ``body_bone`` / ``forward_axis`` where given),
+    measure its leg bones' skin radii, and set up ``rig.arachnid`` for them; raises InputError (nothing
+    changed) when the rig cannot walk."""
     bones = rest_bones(rig)
     try:
         found = detect(bones, up_hint(rig), body_bone, forward_axis)
@@ -121,6 +164,7 @@ def adopt(rig, body_bone: str = "", forward_axis: str = "") -> Adoption:
     except AdoptError as exc:
         raise scene_io.InputError(f"{rig.name}: {exc}") from exc
     _check_bones(rig, found)
+    radii = skin_bone_radii(rig, [n for leg in found.legs for n in leg.bones])
     s = rig.arachnid
     s.is_spider = True
     s.adopted = True
@@ -136,6 +180,10 @@ def adopt(rig, body_bone: str = "", forward_axis: str = "") -> Adoption:
         item.hip_range = math.radians(ranges.hip_deg)
         item.knee_range = math.radians(ranges.knee_deg)
         item.hip_hinge = sum(fitted.hip_free) == 1
+    s.bone_radii.clear()
+    for name, radius in radii.items():
+        item = s.bone_radii.add()
+        item.name, item.radius = name, radius
     return found
 
 

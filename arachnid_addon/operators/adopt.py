@@ -64,7 +64,11 @@ class ARACHNID_OT_rig_adopt(bpy.types.Operator):
             fighting, notes = [], [*notes, str(exc)]
         if fighting:
             notes.append("constraints that will override the walk's keys: " + ", ".join(fighting))
-        message = (f"Adopted {rig.name}: body bone {found.body_bone}, facing {axis}, {n} legs ({chains})")
+        skins = ", ".join(sorted(obj.name for obj in adopted.skins(rig)))
+        thickness = (f"leg thickness from {skins}" if len(rig.arachnid.bone_radii) else
+                     "no skin weighted to its legs: they get a generated spider's thickness")
+        message = (f"Adopted {rig.name}: body bone {found.body_bone}, facing {axis}, {n} legs ({chains}), "
+                   f"{thickness}")
         self.report({"WARNING"} if notes else {"INFO"}, "; ".join([message, *notes]))
         return {"FINISHED"}
 
