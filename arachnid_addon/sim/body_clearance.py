@@ -36,6 +36,8 @@ class BodyClearanceSettings:
     """The most a foot may miss its target more than before for the body's sake."""
     min_lever: float = 0.25
     """A joint is moved at most 1 / min_lever times as far as the point of its bone nearest the shell must."""
+    iterations: int = 6
+    """Null-space iterations of each solve (:meth:`.ik.IKSolver.clear_joint`)."""
     rounds: int = 2
     """Solves per step (the null-space step moves a joint only part of the way)."""
 
@@ -224,7 +226,8 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
         goal = joints[rows, point] + normal[at, bone] * move[:, None]
         mask = np.zeros(len(angles), dtype=bool)
         mask[rows] = True
-        new, res = solver.subset(mask).clear_joint(angles[mask], targets[mask], point, goal)
+        new, res = solver.subset(mask).clear_joint(angles[mask], targets[mask], point, goal,
+                                                   iterations=settings.iterations)
         keep = res <= allowed[mask]
         idx = rows[keep]
         angles, residual = angles.copy(), residual.copy()
