@@ -163,7 +163,8 @@ class IKSolver:
         out[:, 1:] = self.hips[rows][:, None, :] + along * ey[:, None, :] + up * ez[:, None, :]
         return out
 
-    def solve(self, angles: np.ndarray, targets: np.ndarray, iterations: int = 8, restart: bool = True):
+    def solve(self, angles: np.ndarray, targets: np.ndarray, iterations: int = 8, restart: bool = True,
+              joints_out: np.ndarray | None = None):
         """Move the feet toward ``targets``.
 
         Parameters
@@ -171,6 +172,9 @@ class IKSolver:
         angles : (N, B + 2) starting joint angles, radians (warm start: last frame's solution).
         targets : (N, 3) foot targets in each leg's body frame, metres.
         iterations : most iterations; stops early once every leg is within tolerance.
+        joints_out : when given, an (N, B + 1, 3) array filled with the chain at the returned angles (hip,
+            inner joints, foot; body frame, metres): the same numbers as :meth:`joints`, from the chain the
+            last iteration computed anyway.
 
         Returns
         -------
@@ -230,6 +234,10 @@ class IKSolver:
             if previous is not None:
                 active &= residual < stall * previous
             if it == iterations or not np.count_nonzero(active):
+                if joints_out is not None:
+                    joints_out[:, 0] = self.hips
+                    joints_out[:, 1:] = self.hips[:, None, :] + chain[:, 0, :, None] * ey[:, None, :] \
+                        + chain[:, 1, :, None] * ez[:, None, :]
                 break
             axes[:, :, 1], axes[:, :, 2] = pitch_axis, ey  # (N, component, axis)
             _fill_jacobian(J, axes, ey, ez, rel, tip - chain[:, :, :-1])
@@ -245,26 +253,32 @@ class IKSolver:
             step *= (active * (max_step / biggest))[:, None]
             theta = np.minimum(np.maximum(theta + step, jmin), jmax)
         if restart:
-            self._restart_stuck(theta, residual, targets, iterations)
+            self._restart_stuck(theta, residual, targets, iterations, joints_out)
         return theta, residual
 
-    def _restart_stuck(self, theta: np.ndarray, residual: np.ndarray, targets: np.ndarray, iterations: int) -> None:
+    def _restart_stuck(self, theta: np.ndarray, residual: np.ndarray, targets: np.ndarray, iterations: int,
+                       joints_out: np.ndarray | None = None) -> None:
         """Legs left far from their targets, solved again from the comfortable pose; the better of the two
-        solutions is kept (``theta`` (N, B + 2) and ``residual`` (N,) updated in place)."""
+        solutions is kept (``theta`` (N, B + 2), ``residual`` (N,) and, when given, the chain ``joints_out``
+        (N, B + 1, 3) updated in place)."""
         stuck = residual > self._restart_at
         if not np.count_nonzero(stuck):
             return
         sub = self.subset(stuck)
         comfort = 0.5 * (sub.comfort_min + sub.comfort_max)
         runs = max(iterations, self.settings.restart_iterations)
-        again, again_res = sub.solve(comfort, targets[stuck], iterations=runs, restart=False)
+        chain = None if joints_out is None else np.empty((len(sub.hips),) + joints_out.shape[1:])
+        again, again_res = sub.solve(comfort, targets[stuck], iterations=runs, restart=False, joints_out=chain)
         better = again_res < residual[stuck] - 1e-9
         idx = np.flatnonzero(stuck)[better]
         theta[idx] = again[better]
         residual[idx] = again_res[better]
+        if joints_out is not None:
+            joints_out[idx] = chain[better]
 
     def clear_joint(self, angles: np.ndarray, foot_targets: np.ndarray, joint: np.ndarray,
-                    joint_targets: np.ndarray, iterations: int = 6, weight: float = 0.7):
+                    joint_targets: np.ndarray, iterations: int = 6, weight: float = 0.7,
+                    joints_out: np.ndarray | None = None):
         """Move one inner joint per leg toward a target while keeping the foot on its target.
 
         Used to lift a knee out of the surface at an edge without moving a planted foot: damped least
@@ -276,6 +290,7 @@ class IKSolver:
         angles : (N, B + 2) radians.  foot_targets : (N, 3) metres, body frame.
         joint : (N,) int, which chain point to move: 2 (knee: femur tip), 3 or 4 (the joints below it).
         joint_targets : (N, 3) where that joint should go, metres, body frame.
+        joints_out : when given, (N, B + 1, 3) filled with the chain at the returned angles (as :meth:`solve`).
 
         Returns
         -------
@@ -321,7 +336,7 @@ class IKSolver:
             step *= np.minimum(1.0, self.settings.max_step_rad / np.maximum(biggest, 1e-12))
             theta = np.clip(theta + step, self.joint_min, self.joint_max)
         # The damped null space is not exact: settle the foot back onto its target.
-        return self.solve(theta, foot_targets, iterations=4, restart=False)
+        return self.solve(theta, foot_targets, iterations=4, restart=False, joints_out=joints_out)
 
     def subset(self, mask: np.ndarray) -> IKSolver:
         """A solver for the legs selected by ``mask`` (N,) bool."""

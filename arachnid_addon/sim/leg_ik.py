@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .ik import IKSolver
-from .leg_table import leg_table
+from .leg_table import BonePairs, leg_table
 from .surface import Surface, norm3
 
 if TYPE_CHECKING:
@@ -37,15 +37,19 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     far = dist > reach
     if np.count_nonzero(far):
         targets[far] = solver.hips[far] + rel[far] * (reach[far] / dist[far])[:, None]
-    angles, residual = solver.solve(angles, targets, iterations=iterations)
-    angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual)
-    angles, residual = _keep_knees_apart(spiders, states, solver, angles, targets, residual)
-    angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual, frames)
+    # The chain (N*L, B + 1, 3) body frame at the current angles: the solve's own, kept up to date by every
+    # phase below that solves legs again (each reads it instead of computing the legs' FK once more).
+    joints = np.empty((len(angles), solver.lengths.shape[1] + 1, 3))
+    angles, residual = solver.solve(angles, targets, iterations=iterations, joints_out=joints)
+    angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual, joints)
+    angles, residual = _keep_knees_apart(spiders, states, solver, angles, targets, residual, joints)
+    angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual, frames,
+                                               joints)
     # The residual the gait and the strain see: how far each foot is from where it should be, not from
     # the eased target the solver was given (the two differ only where the target was moved).
     moved = np.flatnonzero((targets != wanted).any(axis=1))
     if moved.size:
-        off = solver.joints(moved, angles[moved])[:, -1] - wanted[moved]
+        off = joints[moved, -1] - wanted[moved]
         residual[moved] = np.sqrt(np.einsum("ij,ij->i", off, off))
     for k, state in enumerate(states):
         state.angles = angles[k * n:(k + 1) * n]
@@ -65,10 +69,11 @@ def _first_crossing(surface: Surface, chain: np.ndarray, first: int, last: int):
     return None
 
 
-def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, targets, residual):
+def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, targets, residual, joints):
     """Legs that missed their target may have pushed the foot through the surface: re-aim those just
     outside the point where the distal leg meets the surface and solve them again (up to three rays per
-    missing leg and round; a second round catches a foot the first re-aim left just short)."""
+    missing leg and round; a second round catches a foot the first re-aim left just short). ``joints``
+    (N*L, B + 1, 3): the chain at ``angles``, updated with them."""
     c = leg_table(spiders)
     n = c.legs.n_legs
     scale = np.repeat(c.span, n)
@@ -76,13 +81,12 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
     for _round in range(2 if candidates.size else 0):
         if candidates.size == 0:
             break
-        joints = solver.joints(candidates, angles[candidates])
         redo = []
-        for row, leg in enumerate(candidates.tolist()):
+        for leg in candidates.tolist():
             state = states[leg // n]
             # The distal leg: its last three bones at most, never the first (for a spider, from the femur's
             # tip to the foot; for a two-bone leg, its last bone).
-            crossing = _first_crossing(world.surface, state.origin + joints[row] @ state.frame.T,
+            crossing = _first_crossing(world.surface, state.origin + joints[leg] @ state.frame.T,
                                        max(1, joints.shape[1] - 4), joints.shape[1] - 1)
             if crossing is not None:
                 # The distal leg passes through the surface: aim the foot just outside where it does.
@@ -95,7 +99,10 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
         mask = np.zeros(len(angles), dtype=bool)
         mask[redo] = True
         sub = solver.subset(mask)
-        angles[mask], residual[mask] = sub.solve(angles[mask], targets[mask], iterations=6, restart=False)
+        chain = np.empty((len(redo),) + joints.shape[1:])
+        angles[mask], residual[mask] = sub.solve(angles[mask], targets[mask], iterations=6, restart=False,
+                                                 joints_out=chain)
+        joints[mask] = chain
         candidates = np.asarray(redo)
     return angles, residual
 
@@ -109,15 +116,23 @@ class KneeSpacing:
     push_share : a leg is moved apart by its half of the overlap plus this (S), so it clears with some room.
     slack_share : a leg moved apart may miss its foot target by up to this much more (S) than it did.
     rounds : at most this many rounds of moving apart per step.
+    box_slack_share : bone pairs whose bounding boxes are farther apart than the margin plus this (S) are left
+        out of the exact distance test (far above rounding, so leaving them out never changes what it finds).
     """
 
     margin_share: float = 0.002
     push_share: float = 0.004
     slack_share: float = 0.004
     rounds: int = 2
+    box_slack_share: float = 1e-6
 
 
 KNEE_SPACING = KneeSpacing()
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    """``x`` clamped to 0..1 (the numbers of np.clip, without its wrapper's cost on small arrays)."""
+    return np.minimum(np.maximum(x, 0.0), 1.0)
 
 
 def segment_gaps(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> tuple:
@@ -130,68 +145,94 @@ def segment_gaps(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray)
     f = np.einsum("...i,...i->...", d2, r)
     c = np.einsum("...i,...i->...", d1, r)
     b = np.einsum("...i,...i->...", d1, d2)
-    denom = a * e - b * b
-    with np.errstate(invalid="ignore", divide="ignore"):
-        s = np.where(denom > 1e-30 * np.maximum(a * e, 1e-300), np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
-        t = np.where(e > 1e-30, (b * s + f) / e, 0.0)
-        s = np.where(t < 0.0, np.where(a > 1e-30, np.clip(-c / a, 0.0, 1.0), 0.0), s)
-        s = np.where(t > 1.0, np.where(a > 1e-30, np.clip((b - c) / a, 0.0, 1.0), 0.0), s)
-    t = np.clip(t, 0.0, 1.0)
+    ae = a * e
+    denom = ae - b * b
+    # A degenerate divisor (a segment shrunk to a point, parallel segments) is replaced by infinity, so its
+    # ratio is 0 without a warning: s from p0, t from q0.
+    s = _unit((b * f - c * e) / np.where(denom > 1e-30 * np.maximum(ae, 1e-300), denom, np.inf))
+    t = (b * s + f) / np.where(e > 1e-30, e, np.inf)
+    t_in = _unit(t)
+    # Where the point on q fell off its segment: s again, nearest the end of q it was clamped to.
+    s = np.where(t != t_in, _unit((b * t_in - c) / np.where(a > 1e-30, a, np.inf)), s)
     cp = p0 + d1 * s[..., None]
-    cq = q0 + d2 * t[..., None]
+    cq = q0 + d2 * t_in[..., None]
     return np.sqrt(np.einsum("...i,...i->...", cp - cq, cp - cq)), cp, cq, s
 
 
-def _keep_knees_apart(spiders, states, solver: IKSolver, angles, targets, residual):
+def _near_bone_pairs(bones: BonePairs, pairs: np.ndarray, joints: np.ndarray, within: np.ndarray) -> np.ndarray:
+    """The entries of ``bones`` (indices into its E bone pairs) whose two tubes' bounding boxes (each bone's
+    segment grown by its tube radius) are less than ``within`` (N,) metres (the entry's spider's) apart
+    along every axis: the only bone pairs whose tubes can be that close (a gap is at least the boxes'
+    distance along any axis). ``pairs`` (P, 2): the legs paired; ``joints`` (N*L, B + 1, 3): the chains,
+    body frame, metres."""
+    points = joints[:, bones.first:]
+    shape = (len(within), -1) + bones.bone_radii.shape[1:-1] + (3,)  # (N, L, M, 3)
+    lo = (np.minimum(points[:, :-1], points[:, 1:]) - bones.bone_radii).reshape(shape)
+    hi = (np.maximum(points[:, :-1], points[:, 1:]) + bones.bone_radii).reshape(shape)
+    a, b = pairs[:, 0], pairs[:, 1]
+    # (N, P, M, M, 3) how far the boxes are apart along each axis (negative where they overlap), metres
+    apart = np.maximum(lo[:, a, :, None] - hi[:, b, None], lo[:, b, None] - hi[:, a, :, None])
+    farthest = np.maximum(np.maximum(apart[..., 0], apart[..., 1]), apart[..., 2])
+    return np.flatnonzero(farthest < within[:, None, None, None])
+
+
+def _keep_knees_apart(spiders, states, solver: IKSolver, angles, targets, residual, joints):
     """Same-side neighbouring legs whose bones (from the femur on, as the render mesh's tubes) come within
     ``margin_share`` of touching: move each leg's joint nearest the contact apart by its half of the overlap,
     keeping its foot where it is (the foot task first, the joint in its null space), when that costs the foot
     at most ``slack_share`` more miss. The legs of every spider are checked together; only legs that come
-    close are solved again (two rounds: the null-space step moves a joint only part of the way)."""
+    close are solved again (two rounds: the null-space step moves a joint only part of the way). ``joints``
+    (N*L, B + 1, 3): the chain at ``angles``, updated with them."""
     c = leg_table(spiders)
-    n_spiders, n = len(states), c.legs.n_legs
-    pairs = c.same_side_pairs
-    if pairs.size == 0:
+    n = c.legs.n_legs
+    if c.same_side_pairs.size == 0 or joints.shape[1] < 3:
         return angles, residual
     allowed = residual + np.repeat(KNEE_SPACING.slack_share * c.span, n)  # (N*L,) the most each foot may miss
     for _round in range(KNEE_SPACING.rounds):
-        angles, residual, close = _knees_apart_round(c, pairs, n_spiders, solver, angles, targets, residual,
-                                                     allowed)
+        angles, residual, close = _knees_apart_round(c, len(states), solver, angles, targets, residual, allowed,
+                                                     joints)
         if not close:
             break
     return angles, residual
 
 
-def _knees_apart_round(c, pairs, n_spiders: int, solver: IKSolver, angles, targets, residual, allowed):
-    """One round of :func:`_keep_knees_apart` (``pairs`` (P, 2) the same-side neighbours; ``allowed`` (N*L,)
-    metres, the most each foot may miss); returns (angles, residual, whether any leg was close)."""
+def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, residual, allowed, joints):
+    """One round of :func:`_keep_knees_apart` (``allowed`` (N*L,) metres, the most each foot may miss;
+    ``joints`` (N*L, B + 1, 3) the chains, updated for the legs moved); returns (angles, residual, whether any
+    leg was close)."""
     n = c.legs.n_legs
-    joints = solver.joints(np.arange(n_spiders * n), angles)
-    k = joints.shape[1]
-    if k < 3:
+    bones, pairs = c.bone_pairs, c.same_side_pairs
+    k, first = joints.shape[1], bones.first
+    m = k - 1 - first  # the bones counted a leg
+    margin = KNEE_SPACING.margin_share * c.span  # (N,) metres
+    # Only bone pairs whose boxes come within the margin can be close; the rest are left out of the exact
+    # test (with an allowance far above rounding, so the test finds just what it would over every pair).
+    near = _near_bone_pairs(bones, pairs, joints, margin + KNEE_SPACING.box_slack_share * c.span)
+    if near.size == 0:
         return angles, residual, False
-    legs = joints.reshape(n_spiders, n, k, 3)
-    first = 1 if k > 3 else 0  # from the femur on (a spider's coxae meet inside the carapace)
-    seg0, seg1 = legs[:, :, first:-1], legs[:, :, first + 1:]  # (N, L, M, 3) the bones counted
-    radii = c.tube_radii[:, :, first:]  # (N, L, M)
-    a, b = pairs[:, 0], pairs[:, 1]
-    # Every bone of leg a against every bone of leg b: (N, P, M, M).
-    dist, pa, pb, s = segment_gaps(seg0[:, a, :, None], seg1[:, a, :, None], seg0[:, b, None], seg1[:, b, None])
-    gap = dist - (radii[:, a, :, None] + radii[:, b, None, :])
-    m = gap.shape[-1]
-    flat = gap.reshape(n_spiders, len(pairs), m * m)
+    ends = bones.starts[near]  # (Q, 2)
+    points = joints.reshape(-1, 3)
+    dist, pa, pb, s = segment_gaps(points[ends[:, 0]], points[ends[:, 0] + 1], points[ends[:, 1]],
+                                   points[ends[:, 1] + 1])
+    gap = dist - bones.radii[near]  # (Q,) metres
+    if not np.count_nonzero(gap < margin[bones.spider[near]]):
+        return angles, residual, False
+    # The closest bones of every pair of legs (N, P) (a bone pair left out is farther than any close one).
+    every = np.full(len(bones.radii), np.inf)
+    every[near] = gap
+    flat = every.reshape(n_spiders, len(pairs), m * m)
     worst = flat.argmin(axis=2)  # (N, P)
     worst_gap = np.take_along_axis(flat, worst[..., None], axis=2)[..., 0]
-    span = c.span[:, None]
-    close = worst_gap < KNEE_SPACING.margin_share * span
-    if not close.any():
-        return angles, residual, False
+    close = worst_gap < margin[:, None]
+    found = np.full(len(bones.radii), -1)
+    found[near] = np.arange(near.size)  # each entry's row in the exact test's results
+    a, b = pairs[:, 0], pairs[:, 1]
     rows, joint, goal = [], [], []
     taken = set()
     for spider, pair in zip(*np.nonzero(close), strict=True):
         ia, ib = divmod(int(worst[spider, pair]), m)
-        p_a = pa[spider, pair].reshape(m * m, 3)[worst[spider, pair]]
-        p_b = pb[spider, pair].reshape(m * m, 3)[worst[spider, pair]]
+        at = found[(spider * len(pairs) + pair) * m * m + worst[spider, pair]]
+        p_a, p_b = pa[at], pb[at]
         away = p_a - p_b
         length = float(np.sqrt(away @ away))
         if length < 1e-12:
@@ -199,15 +240,15 @@ def _knees_apart_round(c, pairs, n_spiders: int, solver: IKSolver, angles, targe
         away /= length
         push = 0.5 * (KNEE_SPACING.margin_share * c.span[spider] - worst_gap[spider, pair]) \
             + KNEE_SPACING.push_share * c.span[spider]
-        s_a = float(s[spider, pair].reshape(m * m)[worst[spider, pair]])
+        s_a = float(s[at])
         for leg, bone, sign, s_here in ((a[pair], ia, 1.0, s_a), (b[pair], ib, -1.0, None)):
             row = spider * n + int(leg)
             if row in taken:
                 continue
             # The chain point nearest the contact on that bone, never the hip or the foot.
             if s_here is None:
-                end = legs[spider, leg, first + bone + 1] - legs[spider, leg, first + bone]
-                to = p_b - legs[spider, leg, first + bone]
+                end = joints[row, first + bone + 1] - joints[row, first + bone]
+                to = p_b - joints[row, first + bone]
                 s_here = float(np.clip(to @ end / max(float(end @ end), 1e-30), 0.0, 1.0))
             point = int(np.clip(first + bone + (1 if s_here >= 0.5 else 0), max(first + 1, 1), k - 2))
             taken.add(row)
@@ -221,20 +262,24 @@ def _knees_apart_round(c, pairs, n_spiders: int, solver: IKSolver, angles, targe
     mask = np.zeros(len(angles), dtype=bool)
     mask[rows_sorted] = True
     sub = solver.subset(mask)
-    new, res = sub.clear_joint(angles[mask], targets[mask], np.asarray(joint)[order], np.asarray(goal)[order])
+    chain = np.empty((len(rows),) + joints.shape[1:])
+    new, res = sub.clear_joint(angles[mask], targets[mask], np.asarray(joint)[order], np.asarray(goal)[order],
+                               joints_out=chain)
     keep = res <= allowed[mask]
     idx = rows_sorted[keep]
     angles[idx], residual[idx] = new[keep], res[keep]
+    joints[idx] = chain[keep]
     return angles, residual, True
 
 
-def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, angles, targets, residual, frames):
+def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, angles, targets, residual, frames,
+                            joints):
     """Planted legs whose bones pass through the surface (a knee dipping into an edge): lift the joint
     out, keeping the foot where it is, and mark the leg so the gait steps it next (a reflex).
 
     Only legs at risk are tested (a foot on a surface turned away from the body, or a missed target): on
     open ground this costs nothing; at an edge it is up to four rays per leg. ``frames`` (N, 3, 3): the
-    body frames of the ``states``.
+    body frames of the ``states``; ``joints`` (N*L, B + 1, 3): the chain at ``angles``, updated with them.
     """
     fix_rows, fix_joint, fix_target = [], [], []
     # Planted legs on a face turned away from the body, or that missed their target; swinging legs
@@ -254,7 +299,7 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         t = spider.tuning
         legs = np.flatnonzero(risky[k])
         rows = k * n + legs
-        world_joints = state.origin + solver.joints(rows, angles[rows]) @ state.frame.T
+        world_joints = state.origin + joints[rows] @ state.frame.T
         for row, leg in enumerate(legs.tolist()):
             # From the coxa's tip to the last joint above the foot (the tibia's tip for a spider); a leg of
             # two bones from its hip to its knee.
@@ -272,10 +317,12 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         mask[fix_rows] = True
         order = np.argsort(fix_rows)
         sub = solver.subset(mask)
+        chain = np.empty((len(fix_rows),) + joints.shape[1:])
         new, res = sub.clear_joint(angles[mask], targets[mask], np.asarray(fix_joint)[order],
-                                   np.asarray(fix_target)[order])
+                                   np.asarray(fix_target)[order], joints_out=chain)
         slack = np.repeat([sp.tuning.knee_fix_slack_share * sp.S for sp in spiders], n)
         keep = res <= residual[mask] + slack[mask]
         idx = np.flatnonzero(mask)[keep]
         angles[idx], residual[idx] = new[keep], res[keep]
+        joints[idx] = chain[keep]
     return angles, residual

@@ -50,6 +50,41 @@ class LegTable:
     abdomen_ventral_max: np.ndarray
     tube_radii: np.ndarray  # (N, L, B) each leg bone's render tube radius, metres (body_mesh.leg_tube_radii)
     same_side_pairs: np.ndarray  # (P, 2) int, the same-side neighbouring legs (of legs.neighbour_pairs)
+    bone_pairs: BonePairs  # the bones of those pairs, every one against every one, over all spiders
+
+
+@dataclass(frozen=True)
+class BonePairs:
+    """Every bone of one leg of a same-side pair against every bone of the other, over all spiders, flattened
+    to E = N * P * M * M entries ordered (spider, pair, bone of the first leg, bone of the second). The bones
+    counted are a leg's last M, from ``first`` on (from the femur: a spider's coxae meet inside the carapace;
+    every bone of a leg of two bones).
+
+    first : the first bone counted.  starts : (E, 2) int, the chain points the entry's two bones start at
+    (each ends at the next), as rows of the N * L * (B + 1) chain points.  bone_radii : (N * L, M, 1) metres,
+    each counted bone's tube radius.  radii : (E,) metres, the entry's two tube radii summed.
+    spider : (E,) int, the entry's spider.
+    """
+
+    first: int
+    starts: np.ndarray
+    bone_radii: np.ndarray
+    radii: np.ndarray
+    spider: np.ndarray
+
+    @classmethod
+    def of(cls, pairs: np.ndarray, tube_radii: np.ndarray) -> BonePairs:
+        """The bone pairs of same-side ``pairs`` (P, 2) of legs with ``tube_radii`` (N, L, B) metres."""
+        n_spiders, n_legs, n_bones = tube_radii.shape
+        first = 1 if n_bones > 2 else 0
+        m = n_bones - first
+        spider, pair, i, j = (g.ravel() for g in np.meshgrid(np.arange(n_spiders), np.arange(len(pairs)),
+                                                              np.arange(m), np.arange(m), indexing="ij"))
+        rows = spider[:, None] * n_legs + pairs[pair]  # (E, 2) the two legs, as rows of the N * L legs
+        bone = np.stack([i, j], axis=1)
+        radii = tube_radii[:, :, first:]
+        return cls(first, rows * (n_bones + 1) + first + bone, radii.reshape(n_spiders * n_legs, m, 1),
+                   radii[spider, pairs[pair, 0], i] + radii[spider, pairs[pair, 1], j], spider)
 
 
 _cache: list[LegTable] = []
@@ -68,6 +103,9 @@ def leg_table(spiders: list[Spider]) -> LegTable:
         return np.array([[f(sp)] for sp in spiders])
 
     legs = spiders[0].skeleton.legs
+    radii = np.array([leg_tube_radii(sp.skeleton) * sp.S for sp in spiders])
+    pairs = np.array([(a, b) for a, b in legs.neighbour_pairs if legs.side[a] == legs.side[b]],
+                     dtype=np.int64).reshape(-1, 2)
     if any(sp.skeleton.legs.names != legs.names for sp in spiders):
         raise ValueError("spiders stepped together must have the same legs; got "
                          + ", ".join(sorted({"/".join(sp.skeleton.legs.names) for sp in spiders})))
@@ -86,8 +124,6 @@ def leg_table(spiders: list[Spider]) -> LegTable:
             lambda sp: sp.tuning.drift_stride, lambda sp: sp.tuning.drift_min_share * sp.S,
             lambda sp: sp.tuning.drift_slack_share * sp.S, lambda sp: sp.params.abdomen.elevation_gain,
             lambda sp: sp.params.abdomen.dorsal_max_rad, lambda sp: sp.params.abdomen.ventral_max_rad)),
-        np.array([leg_tube_radii(sp.skeleton) * sp.S for sp in spiders]),
-        np.array([(a, b) for a, b in legs.neighbour_pairs if legs.side[a] == legs.side[b]],
-                 dtype=np.int64).reshape(-1, 2))
+        radii, pairs, BonePairs.of(pairs, radii))
     _cache[:] = [consts]
     return consts
