@@ -118,6 +118,9 @@ class KneeSpacing:
     rounds : at most this many rounds of moving apart per step.
     box_slack_share : bone pairs whose bounding boxes are farther apart than the margin plus this (S) are left
         out of the exact distance test (far above rounding, so leaving them out never changes what it finds).
+    box_test_from : the box test runs only on at least this many bone pairs at once (under it, about four
+        spiders' worth, the exact test over every pair costs less than the box test: numpy's per-call cost
+        dominates such small arrays; measured on the Clouds grid of issue #13).
     """
 
     margin_share: float = 0.002
@@ -125,6 +128,7 @@ class KneeSpacing:
     slack_share: float = 0.004
     rounds: int = 2
     box_slack_share: float = 1e-6
+    box_test_from: int = 400
 
 
 KNEE_SPACING = KneeSpacing()
@@ -207,7 +211,10 @@ def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, res
     margin = KNEE_SPACING.margin_share * c.span  # (N,) metres
     # Only bone pairs whose boxes come within the margin can be close; the rest are left out of the exact
     # test (with an allowance far above rounding, so the test finds just what it would over every pair).
-    near = _near_bone_pairs(bones, pairs, joints, margin + KNEE_SPACING.box_slack_share * c.span)
+    if len(bones.radii) >= KNEE_SPACING.box_test_from:
+        near = _near_bone_pairs(bones, pairs, joints, margin + KNEE_SPACING.box_slack_share * c.span)
+    else:
+        near = bones.every
     if near.size == 0:
         return angles, residual, False
     ends = bones.starts[near]  # (Q, 2)

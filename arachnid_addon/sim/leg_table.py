@@ -63,7 +63,7 @@ class BonePairs:
     first : the first bone counted.  starts : (E, 2) int, the chain points the entry's two bones start at
     (each ends at the next), as rows of the N * L * (B + 1) chain points.  bone_radii : (N * L, M, 1) metres,
     each counted bone's tube radius.  radii : (E,) metres, the entry's two tube radii summed.
-    spider : (E,) int, the entry's spider.
+    spider : (E,) int, the entry's spider.  every : (E,) int, 0 .. E - 1.
     """
 
     first: int
@@ -71,6 +71,7 @@ class BonePairs:
     bone_radii: np.ndarray
     radii: np.ndarray
     spider: np.ndarray
+    every: np.ndarray
 
     @classmethod
     def of(cls, pairs: np.ndarray, tube_radii: np.ndarray) -> BonePairs:
@@ -84,7 +85,7 @@ class BonePairs:
         bone = np.stack([i, j], axis=1)
         radii = tube_radii[:, :, first:]
         return cls(first, rows * (n_bones + 1) + first + bone, radii.reshape(n_spiders * n_legs, m, 1),
-                   radii[spider, pairs[pair, 0], i] + radii[spider, pairs[pair, 1], j], spider)
+                   radii[spider, pairs[pair, 0], i] + radii[spider, pairs[pair, 1], j], spider, np.arange(len(spider)))
 
 
 _cache: list[LegTable] = []
