@@ -688,3 +688,42 @@ def test_neighbouring_legs_are_kept_apart_where_the_feet_gather_at_edges(species
     _world, _spider, _records, fig = walk(SCENES["cube_outside"], frames=240, seed=seed, species=species)
     assert not check_issue_targets(fig)
     assert fig["legs_touching_share"] <= 0.01, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])
+
+
+def test_ik_solve_gives_the_chain_at_the_angles_it_returns():
+    """Issue #13: the leg solve hands the chain it computed to the phases after it (which no longer compute the
+    legs' FK again): its hips, joints and feet are exactly those of the angles it returns, for legs solved
+    from a warm start and legs out of reach (solved again from the comfortable pose)."""
+    skel = build_skeleton(1.0)
+    solver = IKSolver.concat([IKSolver(skel)] * 2)
+    rng = np.random.default_rng(5)
+    targets = np.tile(skel.neutral_feet, (2, 1)) + rng.normal(0.0, 0.06, (16, 3))
+    targets[3] = solver.hips[3] + np.array([0.0, 0.0, -5.0])  # out of reach
+    chain = np.empty((16, skel.lengths.shape[1] + 1, 3))
+    angles, residual = solver.solve(np.tile(skel.rest_angles, (2, 1)), targets, iterations=8, joints_out=chain)
+    assert residual[3] > 1.0
+    np.testing.assert_array_equal(chain, solver.joints(np.arange(16), angles))
+
+
+def test_knee_spacing_moves_the_same_legs_apart_in_a_crowd_as_alone():
+    """Issue #13: in a crowd the knee spacing first leaves out the bone pairs whose boxes are apart (a crowd has
+    enough of them for that to pay), a spider alone has every pair tested exactly; for poses where neighbouring
+    legs cross, both move the same legs apart to the same angles, to the last bit."""
+    from arachnid_addon.sim.leg_ik import _keep_knees_apart
+
+    spiders = [Spider(SpiderParams(span=1.0, seed=k + 1)) for k in range(8)]
+    skel = spiders[0].skeleton
+    rng = np.random.default_rng(7)
+    angles = rng.uniform(skel.joint_min, skel.joint_max, (8,) + skel.joint_min.shape).reshape(64, -1)
+    solver = IKSolver.concat([sp.solver for sp in spiders])
+    chain = solver.joints(np.arange(64), angles)
+    targets, residual = chain[:, -1].copy(), np.zeros(64)
+    crowd, crowd_res = _keep_knees_apart(spiders, solver, angles.copy(), targets, residual.copy(), chain.copy())
+    moved = (crowd != angles).any(axis=1)
+    assert moved.sum() >= 8, moved.sum()
+    for k, sp in enumerate(spiders):
+        rows = slice(8 * k, 8 * k + 8)
+        alone, alone_res = _keep_knees_apart([sp], sp.solver, angles[rows].copy(), targets[rows], residual[rows].copy(),
+                                             chain[rows].copy())
+        np.testing.assert_array_equal(alone, crowd[rows])
+        np.testing.assert_array_equal(alone_res, crowd_res[rows])

@@ -42,7 +42,7 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     joints = np.empty((len(angles), solver.lengths.shape[1] + 1, 3))
     angles, residual = solver.solve(angles, targets, iterations=iterations, joints_out=joints)
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual, joints)
-    angles, residual = _keep_knees_apart(spiders, states, solver, angles, targets, residual, joints)
+    angles, residual = _keep_knees_apart(spiders, solver, angles, targets, residual, joints)
     angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual, frames,
                                                joints)
     # The residual the gait and the strain see: how far each foot is from where it should be, not from
@@ -180,7 +180,7 @@ def _near_bone_pairs(bones: BonePairs, pairs: np.ndarray, joints: np.ndarray, wi
     return np.flatnonzero(farthest < within[:, None, None, None])
 
 
-def _keep_knees_apart(spiders, states, solver: IKSolver, angles, targets, residual, joints):
+def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, joints):
     """Same-side neighbouring legs whose bones (from the femur on, as the render mesh's tubes) come within
     ``margin_share`` of touching: move each leg's joint nearest the contact apart by its half of the overlap,
     keeping its foot where it is (the foot task first, the joint in its null space), when that costs the foot
@@ -193,7 +193,7 @@ def _keep_knees_apart(spiders, states, solver: IKSolver, angles, targets, residu
         return angles, residual
     allowed = residual + np.repeat(KNEE_SPACING.slack_share * c.span, n)  # (N*L,) the most each foot may miss
     for _round in range(KNEE_SPACING.rounds):
-        angles, residual, close = _knees_apart_round(c, len(states), solver, angles, targets, residual, allowed,
+        angles, residual, close = _knees_apart_round(c, len(spiders), solver, angles, targets, residual, allowed,
                                                      joints)
         if not close:
             break
