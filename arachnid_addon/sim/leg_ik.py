@@ -213,16 +213,15 @@ def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, res
     # test (with an allowance far above rounding, so the test finds just what it would over every pair).
     if len(bones.radii) >= KNEE_SPACING.box_test_from:
         near = _near_bone_pairs(bones, pairs, joints, margin + KNEE_SPACING.box_slack_share * c.span)
+        if near.size == 0:
+            return angles, residual, False
+        ends, radii, spider = bones.ends[:, near], bones.radii[near], bones.spider[near]
     else:
-        near = bones.every
-    if near.size == 0:
-        return angles, residual, False
-    ends = bones.starts[near]  # (Q, 2)
-    points = joints.reshape(-1, 3)
-    dist, pa, pb, s = segment_gaps(points[ends[:, 0]], points[ends[:, 0] + 1], points[ends[:, 1]],
-                                   points[ends[:, 1] + 1])
-    gap = dist - bones.radii[near]  # (Q,) metres
-    if not np.count_nonzero(gap < margin[bones.spider[near]]):
+        near, ends, radii, spider = bones.every, bones.ends, bones.radii, bones.spider
+    # (Q, 3) each: the two bones' ends, of every bone pair tested
+    dist, pa, pb, s = segment_gaps(*joints.reshape(-1, 3)[ends])
+    gap = dist - radii  # (Q,) metres
+    if not np.count_nonzero(gap < margin[spider]):
         return angles, residual, False
     # The closest bones of every pair of legs (N, P) (a bone pair left out is farther than any close one).
     every = np.full(len(bones.radii), np.inf)

@@ -60,14 +60,14 @@ class BonePairs:
     counted are a leg's last M, from ``first`` on (from the femur: a spider's coxae meet inside the carapace;
     every bone of a leg of two bones).
 
-    first : the first bone counted.  starts : (E, 2) int, the chain points the entry's two bones start at
-    (each ends at the next), as rows of the N * L * (B + 1) chain points.  bone_radii : (N * L, M, 1) metres,
-    each counted bone's tube radius.  radii : (E,) metres, the entry's two tube radii summed.
-    spider : (E,) int, the entry's spider.  every : (E,) int, 0 .. E - 1.
+    first : the first bone counted.  ends : (4, E) int, the chain points the entry's bones start and end at
+    (first bone's start, its end, second bone's start, its end), as rows of the N * L * (B + 1) chain points.
+    bone_radii : (N * L, M, 1) metres, each counted bone's tube radius.  radii : (E,) metres, the entry's two
+    tube radii summed.  spider : (E,) int, the entry's spider.  every : (E,) int, 0 .. E - 1.
     """
 
     first: int
-    starts: np.ndarray
+    ends: np.ndarray
     bone_radii: np.ndarray
     radii: np.ndarray
     spider: np.ndarray
@@ -84,7 +84,9 @@ class BonePairs:
         rows = spider[:, None] * n_legs + pairs[pair]  # (E, 2) the two legs, as rows of the N * L legs
         bone = np.stack([i, j], axis=1)
         radii = tube_radii[:, :, first:]
-        return cls(first, rows * (n_bones + 1) + first + bone, radii.reshape(n_spiders * n_legs, m, 1),
+        starts = rows * (n_bones + 1) + first + bone  # (E, 2)
+        ends = np.stack([starts[:, 0], starts[:, 0] + 1, starts[:, 1], starts[:, 1] + 1])
+        return cls(first, ends, radii.reshape(n_spiders * n_legs, m, 1),
                    radii[spider, pairs[pair, 0], i] + radii[spider, pairs[pair, 1], j], spider, np.arange(len(spider)))
 
 
