@@ -85,17 +85,23 @@ _COF_PQRT = np.array([4, 2, 1, 0, 2, 0, 8, 7, 5, 8, 3, 4, 5, 1, 2, 2, 0, 1, 7, 8
 _SYM = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])  # the six unique entries back to a full 3x3, row-major
 
 
+def _adjugate_sym3(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The adjugates (N, 3, 3) and determinants (N,) of symmetric (N, 3, 3) matrices ``A`` (the inverse is
+    their ratio)."""
+    a = A.reshape(-1, 9)
+    f = a[:, _COF_PQRT].reshape(-1, 4, 6)
+    cof = f[:, 0] * f[:, 1] - f[:, 2] * f[:, 3]  # (N, 6)
+    return cof[:, _SYM].reshape(-1, 3, 3), np.einsum("ni,ni->n", a[:, :3], cof[:, :3])
+
+
 def _solve_sym3(A: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Solve the symmetric positive definite (N, 3, 3) systems ``A x = r`` for (N, 3) ``r`` by the adjugate.
 
     A is damped, so never singular; a few whole-array operations, several times faster than
     np.linalg.solve on many tiny systems.
     """
-    a = A.reshape(-1, 9)
-    f = a[:, _COF_PQRT].reshape(-1, 4, 6)
-    cof = f[:, 0] * f[:, 1] - f[:, 2] * f[:, 3]  # (N, 6)
-    det = np.einsum("ni,ni->n", a[:, :3], cof[:, :3])
-    return np.einsum("nij,nj->ni", cof[:, _SYM].reshape(-1, 3, 3), r) / det[:, None]
+    adjugate, det = _adjugate_sym3(A)
+    return np.einsum("nij,nj->ni", adjugate, r) / det[:, None]
 
 
 class IKSolver:
@@ -296,45 +302,45 @@ class IKSolver:
         -------
         angles : (N, B + 2) inside the hard limits.  residual : (N,) foot distance to its target, metres.
         """
-        theta = np.clip(np.array(angles, float), self.joint_min, self.joint_max)
+        jmin, jmax = self.joint_min, self.joint_max
+        theta = np.minimum(np.maximum(np.array(angles, float), jmin), jmax)  # (np.clip's numbers)
         n = theta.shape[0]
-        rows = np.arange(n)
         mx, my, mz = self.mounts[:, :, 0], self.mounts[:, :, 1], self.mounts[:, :, 2]
         lam2 = (self._lambda2[:, None, None] * np.eye(6))
         bones = self.lengths.shape[1]
         cum = np.zeros((n, bones))
         J = np.zeros((n, 6, bones + 2))
+        # The two tasks side by side (task-major: the foot, then the joint), each task's rows scaled by its
+        # weight: where each wants its point (from the hip), and the hinges that move that point (those
+        # distal to the moved joint do not).
+        w = np.array([1.0, weight])[:, None, None]  # (2, 1, 1)
+        goal = np.stack([foot_targets - self.hips, joint_targets - self.hips])  # (2, N, 3)
+        point = np.stack([np.full(n, bones - 1), joint - 1])  # (2, N) chain point (1..B) as an index of 0..B-1
+        fixed = np.arange(bones - 1)[None, None, :] >= point[:, :, None]  # (2, N, B - 1)
+        rows = np.arange(n)
         for _ in range(iterations):
             c, s = np.cos(theta[:, :3]), np.sin(theta[:, :3])
             ca, sa, cb, sb, cc, sc = c[:, 0:1], s[:, 0:1], c[:, 1:2], s[:, 1:2], c[:, 2:3], s[:, 2:3]
             pitch_axis = mx * ca + my * sa
             ey = (my * ca - mx * sa) * cb + mz * sb
             ez = pitch_axis * sc + ((mx * sa - my * ca) * sb + mz * cb) * cc
-            cum[:, 1:] = np.cumsum(theta[:, 3:], axis=1)
-            py = np.cumsum(self.lengths * np.cos(cum), axis=1)  # chain points 1..B in the leg plane
-            pz = np.cumsum(self.lengths * np.sin(cum), axis=1)
-            for task, (ty, tz, target, w) in enumerate((
-                    (py[:, -1:], pz[:, -1:], foot_targets, 1.0),
-                    (py[rows, joint - 1][:, None], pz[rows, joint - 1][:, None], joint_targets, weight))):
-                rel = ty * ey + tz * ez
-                J[:, 3 * task:3 * task + 3, 0] = _cross(mz, rel) * w
-                J[:, 3 * task:3 * task + 3, 1] = _cross(pitch_axis, rel) * w
-                J[:, 3 * task:3 * task + 3, 2] = _cross(ey, rel) * w
-                dy, dz = ty - py[:, :-1], tz - pz[:, :-1]
-                # hinges distal to the moved point do not move it
-                distal = np.arange(bones - 1)[None, :] >= (bones - 1 if task == 0 else joint[:, None] - 1)
-                dy, dz = np.where(distal, 0.0, dy), np.where(distal, 0.0, dz)
-                hinge = ez[:, :, None] * dy[:, None, :] - ey[:, :, None] * dz[:, None, :]
-                J[:, 3 * task:3 * task + 3, 3:] = hinge * w
-                err = (target - self.hips - rel) * w
-                if task == 0:
-                    foot_err = err
-                else:
-                    joint_err = err
-            step = _priority_step(J, lam2, foot_err, joint_err)
+            np.add.accumulate(theta[:, 3:], axis=1, out=cum[:, 1:])  # (= np.cumsum, without its wrapper)
+            py = np.add.accumulate(self.lengths * np.cos(cum), axis=1)  # chain points 1..B in the leg plane
+            pz = np.add.accumulate(self.lengths * np.sin(cum), axis=1)
+            ty, tz = py[rows, point][:, :, None], pz[rows, point][:, :, None]  # (2, N, 1) each task's point
+            rel = ty * ey + tz * ez  # (2, N, 3)
+            # Hip columns: each hip axis (yaw, pitch, roll) crossed with the point, (2, N, axis, component).
+            hip = _cross(np.stack([mz, pitch_axis, ey], axis=1)[None], rel[:, :, None]) * w[:, :, None]
+            J[:, :, 0:3] = hip.transpose(1, 0, 3, 2).reshape(n, 6, 3)
+            dy = np.where(fixed, 0.0, ty - py[:, :-1])  # (2, N, B - 1)
+            dz = np.where(fixed, 0.0, tz - pz[:, :-1])
+            hinge = ez[:, :, None] * dy[:, :, None, :] - ey[:, :, None] * dz[:, :, None, :]  # (2, N, 3, B - 1)
+            J[:, :, 3:] = (hinge * w[:, :, None]).transpose(1, 0, 2, 3).reshape(n, 6, bones - 1)
+            err = (goal - rel) * w  # (2, N, 3)
+            step = _priority_step(J, lam2, err[0], err[1])
             biggest = np.abs(step).max(axis=1, keepdims=True)
             step *= np.minimum(1.0, self.settings.max_step_rad / np.maximum(biggest, 1e-12))
-            theta = np.clip(theta + step, self.joint_min, self.joint_max)
+            theta = np.minimum(np.maximum(theta + step, jmin), jmax)
         # The damped null space is not exact: settle the foot back onto its target.
         return self.solve(theta, foot_targets, iterations=4, restart=False, joints_out=joints_out)
 
