@@ -51,6 +51,44 @@ class LegTable:
     tube_radii: np.ndarray  # (N, L, B) each leg bone's radius, metres (Spider.leg_radii: tubes or skin)
     same_side_pairs: np.ndarray  # (P, 2) int, the same-side neighbouring legs (of legs.neighbour_pairs)
     shells: ShellTable  # the body's shells the legs are kept out of (body_clearance)
+    bone_pairs: BonePairs  # the bones of the same-side pairs, every one against every one, over all spiders
+
+
+@dataclass(frozen=True)
+class BonePairs:
+    """Every bone of one leg of a same-side pair against every bone of the other, over all spiders, flattened
+    to E = N * P * M * M entries ordered (spider, pair, bone of the first leg, bone of the second). The bones
+    counted are a leg's last M, from ``first`` on (from the femur: a spider's coxae meet inside the carapace;
+    every bone of a leg of two bones).
+
+    first : the first bone counted.  ends : (4, E) int, the chain points the entry's bones start and end at
+    (first bone's start, its end, second bone's start, its end), as rows of the N * L * (B + 1) chain points.
+    bone_radii : (N * L, M, 1) metres, each counted bone's tube radius.  radii : (E,) metres, the entry's two
+    tube radii summed.  spider : (E,) int, the entry's spider.  every : (E,) int, 0 .. E - 1.
+    """
+
+    first: int
+    ends: np.ndarray
+    bone_radii: np.ndarray
+    radii: np.ndarray
+    spider: np.ndarray
+    every: np.ndarray
+
+    @classmethod
+    def of(cls, pairs: np.ndarray, tube_radii: np.ndarray) -> BonePairs:
+        """The bone pairs of same-side ``pairs`` (P, 2) of legs with ``tube_radii`` (N, L, B) metres."""
+        n_spiders, n_legs, n_bones = tube_radii.shape
+        first = 1 if n_bones > 2 else 0
+        m = n_bones - first
+        spider, pair, i, j = (g.ravel() for g in np.meshgrid(np.arange(n_spiders), np.arange(len(pairs)),
+                                                              np.arange(m), np.arange(m), indexing="ij"))
+        rows = spider[:, None] * n_legs + pairs[pair]  # (E, 2) the two legs, as rows of the N * L legs
+        bone = np.stack([i, j], axis=1)
+        radii = tube_radii[:, :, first:]
+        starts = rows * (n_bones + 1) + first + bone  # (E, 2)
+        ends = np.stack([starts[:, 0], starts[:, 0] + 1, starts[:, 1], starts[:, 1] + 1])
+        return cls(first, ends, radii.reshape(n_spiders * n_legs, m, 1),
+                   radii[spider, pairs[pair, 0], i] + radii[spider, pairs[pair, 1], j], spider, np.arange(len(spider)))
 
 
 _cache: list[LegTable] = []
@@ -69,6 +107,9 @@ def leg_table(spiders: list[Spider]) -> LegTable:
         return np.array([[f(sp)] for sp in spiders])
 
     legs = spiders[0].skeleton.legs
+    radii = np.array([sp.leg_radii for sp in spiders])
+    pairs = np.array([(a, b) for a, b in legs.neighbour_pairs if legs.side[a] == legs.side[b]],
+                     dtype=np.int64).reshape(-1, 2)
     if any(sp.skeleton.legs.names != legs.names for sp in spiders):
         raise ValueError("spiders stepped together must have the same legs; got "
                          + ", ".join(sorted({"/".join(sp.skeleton.legs.names) for sp in spiders})))
@@ -87,9 +128,6 @@ def leg_table(spiders: list[Spider]) -> LegTable:
             lambda sp: sp.tuning.drift_stride, lambda sp: sp.tuning.drift_min_share * sp.S,
             lambda sp: sp.tuning.drift_slack_share * sp.S, lambda sp: sp.params.abdomen.elevation_gain,
             lambda sp: sp.params.abdomen.dorsal_max_rad, lambda sp: sp.params.abdomen.ventral_max_rad)),
-        np.array([sp.leg_radii for sp in spiders]),
-        np.array([(a, b) for a, b in legs.neighbour_pairs if legs.side[a] == legs.side[b]],
-                 dtype=np.int64).reshape(-1, 2),
-        ShellTable.of([sp.skeleton for sp in spiders]))
+        radii, pairs, ShellTable.of([sp.skeleton for sp in spiders]), BonePairs.of(pairs, radii))
     _cache[:] = [consts]
     return consts
