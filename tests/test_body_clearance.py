@@ -98,9 +98,11 @@ def test_the_ik_moves_a_hind_femur_out_of_the_abdomen_and_keeps_the_foot(species
     assert gap[hind, 0] + radii[0, hind, 1] < 0.0, "could not pose a femur into the abdomen"
     targets = joints[:, -1].copy()
     residual = np.zeros(8)
+    chain = joints.copy()
     new, res = bc.keep_legs_off_body(table, np.array([0.0]), radii, np.array([1.0]), solver, angles, targets,
-                                     residual)
+                                     residual, chain)
     after = solver.joints(np.arange(8), new)
+    assert np.allclose(chain, after, atol=1e-12)  # the chains kept in step with the angles
     gap2, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(table.semi, 8, 0),
                                       np.repeat(table.active, 8, 0), after, radii[0], 1)
     assert gap2[hind].min() >= -0.002, gap2[hind]

@@ -175,7 +175,7 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
 
 def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, span: np.ndarray,
                        solver: IKSolver, angles: np.ndarray, targets: np.ndarray, residual: np.ndarray,
-                       settings: BodyClearanceSettings = BODY_CLEARANCE):
+                       joints: np.ndarray, settings: BodyClearanceSettings = BODY_CLEARANCE):
     """Move leg bones that come near the body out of it, feet kept on their targets.
 
     Parameters
@@ -183,6 +183,8 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
     table : the N spiders' shells.  pitch : (N,) abdomen bends, radians.  radii : (N, L, B) bone tube radii, m.
     span : (N,) leg spans S, metres.  solver : the legs' IK (N * L legs).
     angles : (N * L, B + 2) radians; targets (N * L, 3) feet in each body frame, metres; residual (N * L,) m.
+    joints : (N * L, B + 1, 3) the legs' chains at ``angles`` (body frame, metres), updated in place for the
+        legs moved.
 
     Returns
     -------
@@ -199,9 +201,8 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
     margin = np.repeat(settings.margin_share * span, n_legs)
     trigger = settings.trigger_share * span
     push = np.repeat(settings.push_share * span, n_legs)
+    k = joints.shape[1]
     for _round in range(settings.rounds):
-        joints = solver.joints(np.arange(n_spiders * n_legs), angles)
-        k = joints.shape[1]
         near = _near(table, centre, rot, joints.reshape(n_spiders, n_legs, k, 3),
                      radii[:, :, first:] + trigger[:, None, None], first).reshape(-1)
         if not near.any():
@@ -226,10 +227,11 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
         goal = joints[rows, point] + normal[at, bone] * move[:, None]
         mask = np.zeros(len(angles), dtype=bool)
         mask[rows] = True
+        chain = np.empty((len(rows), k, 3))
         new, res = solver.subset(mask).clear_joint(angles[mask], targets[mask], point, goal,
-                                                   iterations=settings.iterations)
+                                                   iterations=settings.iterations, joints_out=chain)
         keep = res <= allowed[mask]
         idx = rows[keep]
         angles, residual = angles.copy(), residual.copy()
-        angles[idx], residual[idx] = new[keep], res[keep]
+        angles[idx], residual[idx], joints[idx] = new[keep], res[keep], chain[keep]
     return angles, residual

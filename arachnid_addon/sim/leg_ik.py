@@ -43,13 +43,8 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     joints = np.empty((len(angles), solver.lengths.shape[1] + 1, 3))
     angles, residual = solver.solve(angles, targets, iterations=iterations, joints_out=joints)
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual, joints)
-    before = angles
     angles, residual = keep_legs_off_body(c.shells, np.array([st.abdomen_pitch for st in states]), c.tube_radii,
-                                          c.span, solver, angles, targets, residual)
-    if angles is not before:  # (new arrays when it moved legs: their chains again)
-        again = np.flatnonzero((angles != before).any(axis=1))
-        if again.size:
-            joints[again] = solver.joints(again, angles[again])
+                                          c.span, solver, angles, targets, residual, joints)
     angles, residual = _keep_knees_apart(spiders, solver, angles, targets, residual, joints)
     angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual, frames,
                                                joints)
