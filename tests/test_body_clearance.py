@@ -100,7 +100,7 @@ def test_the_ik_moves_a_hind_femur_out_of_the_abdomen_and_keeps_the_foot(species
     residual = np.zeros(8)
     chain = joints.copy()
     new, res = bc.keep_legs_off_body(table, np.array([0.0]), radii, np.array([1.0]), solver, angles, targets,
-                                     residual, chain)
+                                     residual, chain, np.zeros(8, dtype=bool))
     after = solver.joints(np.arange(8), new)
     assert np.allclose(chain, after, atol=1e-12)  # the chains kept in step with the angles
     gap2, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(table.semi, 8, 0),

@@ -719,12 +719,35 @@ def test_knee_spacing_moves_the_same_legs_apart_in_a_crowd_as_alone():
     solver = IKSolver.concat([sp.solver for sp in spiders])
     chain = solver.joints(np.arange(64), angles)
     targets, residual = chain[:, -1].copy(), np.zeros(64)
-    crowd, crowd_res = _keep_knees_apart(spiders, solver, angles.copy(), targets, residual.copy(), chain.copy())
+    crowd, crowd_res = _keep_knees_apart(spiders, solver, angles.copy(), targets, residual.copy(), chain.copy(),
+                                         np.zeros(64, dtype=bool))
     moved = (crowd != angles).any(axis=1)
     assert moved.sum() >= 8, moved.sum()
     for k, sp in enumerate(spiders):
         rows = slice(8 * k, 8 * k + 8)
         alone, alone_res = _keep_knees_apart([sp], sp.solver, angles[rows].copy(), targets[rows], residual[rows].copy(),
-                                             chain[rows].copy())
+                                             chain[rows].copy(), np.zeros(8, dtype=bool))
         np.testing.assert_array_equal(alone, crowd[rows])
         np.testing.assert_array_equal(alone_res, crowd_res[rows])
+
+
+@pytest.mark.parametrize("species", ["huntsman", "wolf"])
+def test_legs_beside_a_box_touch_nowhere_but_at_a_few_hip_frames_and_never_swing_with_a_neighbour(species):
+    """Issue #12 on a floor beside a box, walking onto it: the knee spacing keeps a coxa clear of its
+    neighbour's femur too (the contacts beside the body), and a planted foot the body rolls away from waits
+    for its swinging neighbour to land unless it misses by more than 0.07 S: legs touch in at most 0.5 % of
+    frames and no two neighbouring legs swing together (before, coxae were left out and a 0.04 S miss lifted
+    beside a swinging neighbour: touching in 2.1-2.5 % of frames, up to 4 neighbour-swing frames)."""
+    for seed in (1, 2):
+        _world, _spider, _records, fig = walk(SCENES["floor_box"], frames=240, seed=seed, species=species)
+        assert not check_issue_targets(fig)
+        assert fig["legs_touching_share"] <= 0.005, (seed, fig["legs_touching_share"], fig["leg_clearance_min_bones"])
+        assert fig["neighbour_swing_frames"] == 0, (seed, fig["neighbour_swing_frames"])
+
+
+def test_a_wolf_spider_over_a_cubes_edges_steps_one_neighbour_at_a_time():
+    """Issue #12 at a cube's convex edges: the wolf spider walking from the top over two edges to the bottom
+    (seed 2) never lifts a leg beside a swinging neighbour (before a 0.04 S miss lifted at once: 11 frames)."""
+    _world, _spider, _records, fig = walk(SCENES["cube_outside"], frames=240, seed=2, species="wolf")
+    assert not check_issue_targets(fig)
+    assert fig["neighbour_swing_frames"] == 0, fig["neighbour_swing_frames"]

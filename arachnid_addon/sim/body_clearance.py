@@ -33,7 +33,9 @@ class BodyClearanceSettings:
     push_share: float = 0.004
     """Moved this much beyond the margin, so one null-space solve gets clear."""
     slack_share: float = 0.004
-    """The most a foot may miss its target more than before for the body's sake."""
+    """The most a planted foot may miss its target more than before for the body's sake."""
+    swing_slack_share: float = 0.03
+    """The same for a swinging foot (on its way along an arc: the arc may give)."""
     min_lever: float = 0.25
     """A joint is moved at most 1 / min_lever times as far as the point of its bone nearest the shell must."""
     iterations: int = 6
@@ -175,7 +177,7 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
 
 def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, span: np.ndarray,
                        solver: IKSolver, angles: np.ndarray, targets: np.ndarray, residual: np.ndarray,
-                       joints: np.ndarray, settings: BodyClearanceSettings = BODY_CLEARANCE):
+                       joints: np.ndarray, swinging: np.ndarray, settings: BodyClearanceSettings = BODY_CLEARANCE):
     """Move leg bones that come near the body out of it, feet kept on their targets.
 
     Parameters
@@ -184,7 +186,7 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
     span : (N,) leg spans S, metres.  solver : the legs' IK (N * L legs).
     angles : (N * L, B + 2) radians; targets (N * L, 3) feet in each body frame, metres; residual (N * L,) m.
     joints : (N * L, B + 1, 3) the legs' chains at ``angles`` (body frame, metres), updated in place for the
-        legs moved.
+        legs moved.  swinging : (N * L,) bool, legs in the air (their feet may miss by ``swing_slack_share``).
 
     Returns
     -------
@@ -197,7 +199,7 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
     centre, rot = _posed(table, pitch)
     spider_of = np.repeat(np.arange(n_spiders), n_legs)
     radii_rows = radii.reshape(-1, n_bones)
-    allowed = residual + np.repeat(settings.slack_share * span, n_legs)
+    allowed = residual + np.where(swinging, settings.swing_slack_share, settings.slack_share) * np.repeat(span, n_legs)
     margin = np.repeat(settings.margin_share * span, n_legs)
     trigger = settings.trigger_share * span
     push = np.repeat(settings.push_share * span, n_legs)

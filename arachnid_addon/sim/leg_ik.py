@@ -43,9 +43,10 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     joints = np.empty((len(angles), solver.lengths.shape[1] + 1, 3))
     angles, residual = solver.solve(angles, targets, iterations=iterations, joints_out=joints)
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual, joints)
+    swinging = np.concatenate([st.gait.swinging for st in states])
     angles, residual = keep_legs_off_body(c.shells, np.array([st.abdomen_pitch for st in states]), c.tube_radii,
-                                          c.span, solver, angles, targets, residual, joints)
-    angles, residual = _keep_knees_apart(spiders, solver, angles, targets, residual, joints)
+                                          c.span, solver, angles, targets, residual, joints, swinging)
+    angles, residual = _keep_knees_apart(spiders, solver, angles, targets, residual, joints, swinging)
     angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual, frames,
                                                joints)
     # The residual the gait and the strain see: how far each foot is from where it should be, not from
@@ -114,10 +115,11 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
 class KneeSpacing:
     """Tunables of keeping neighbouring legs apart in the leg solve.
 
-    margin_share : the bones of two same-side neighbouring legs (from the femur on) are kept this far (S)
+    margin_share : the bones of two same-side neighbouring legs (all but coxa against coxa) are kept this far (S)
         beyond touching (their render tubes' radii summed).
     push_share : a leg is moved apart by its half of the overlap plus this (S), so it clears with some room.
-    slack_share : a leg moved apart may miss its foot target by up to this much more (S) than it did.
+    slack_share : a leg moved apart may miss its foot target by up to this much more (S) than it did;
+        swing_slack_share : a swinging leg's (its foot is on its way along an arc, not planted), S.
     rounds : at most this many rounds of moving apart per step.
     box_slack_share : bone pairs whose bounding boxes are farther apart than the margin plus this (S) are left
         out of the exact distance test (far above rounding, so leaving them out never changes what it finds).
@@ -129,7 +131,8 @@ class KneeSpacing:
     margin_share: float = 0.002
     push_share: float = 0.004
     slack_share: float = 0.004
-    rounds: int = 2
+    swing_slack_share: float = 0.03
+    rounds: int = 3
     box_slack_share: float = 1e-6
     box_test_from: int = 400
 
@@ -183,8 +186,8 @@ def _near_bone_pairs(bones: BonePairs, pairs: np.ndarray, joints: np.ndarray, wi
     return np.flatnonzero(farthest < within[:, None, None, None])
 
 
-def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, joints):
-    """Same-side neighbouring legs whose bones (from the femur on, as the render mesh's tubes) come within
+def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, joints, swinging):
+    """Same-side neighbouring legs whose bones (all but coxa against coxa, as the legs' tubes) come within
     ``margin_share`` of touching: move each leg's joint nearest the contact apart by its half of the overlap,
     keeping its foot where it is (the foot task first, the joint in its null space), when that costs the foot
     at most ``slack_share`` more miss. The legs of every spider are checked together; only legs that come
@@ -194,7 +197,9 @@ def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, join
     n = c.legs.n_legs
     if c.same_side_pairs.size == 0 or joints.shape[1] < 3:
         return angles, residual
-    allowed = residual + np.repeat(KNEE_SPACING.slack_share * c.span, n)  # (N*L,) the most each foot may miss
+    # (N*L,) the most each foot may miss: a swinging foot's arc may give more than a planted foot
+    slack = np.where(swinging, KNEE_SPACING.swing_slack_share, KNEE_SPACING.slack_share)
+    allowed = residual + slack * np.repeat(c.span, n)
     for _round in range(KNEE_SPACING.rounds):
         angles, residual, close = _knees_apart_round(c, len(spiders), solver, angles, targets, residual, allowed,
                                                      joints)

@@ -91,7 +91,7 @@ class SpiderTuning:
     reach_land: float = 0.84
     reach_reflex: float = 0.88
     miss_reflex_share: float = 0.01
-    miss_urgent_share: float = 0.04
+    miss_urgent_share: float = 0.07
     drift_stride: float = 0.75
     drift_min_share: float = 0.12
     drift_slack_share: float = 0.08
