@@ -204,12 +204,12 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
     trigger = settings.trigger_share * span
     push = np.repeat(settings.push_share * span, n_legs)
     k = joints.shape[1]
+    near = _near(table, centre, rot, joints.reshape(n_spiders, n_legs, k, 3),
+                 radii[:, :, first:] + trigger[:, None, None], first).reshape(-1)
+    rows = np.flatnonzero(near)
     for _round in range(settings.rounds):
-        near = _near(table, centre, rot, joints.reshape(n_spiders, n_legs, k, 3),
-                     radii[:, :, first:] + trigger[:, None, None], first).reshape(-1)
-        if not near.any():
+        if not rows.size:
             break
-        rows = np.flatnonzero(near)
         sp = spider_of[rows]
         gap, u, normal = bone_shell_gaps(centre[sp], rot[sp], table.semi[sp], table.active[sp], joints[rows],
                                          radii_rows[rows], first)
@@ -236,4 +236,5 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
         idx = rows[keep]
         angles, residual = angles.copy(), residual.copy()
         angles[idx], residual[idx], joints[idx] = new[keep], res[keep], chain[keep]
+        rows = idx  # only the legs just moved can have changed: the others are as they were
     return angles, residual
