@@ -77,6 +77,13 @@ class SpiderTuning:
     spread_keep : a new foothold keeps at least this share of the rest angle (seen from above, about the hips)
         between its leg and each same-side neighbour from where that neighbour's foot is: neighbouring legs
         do not converge until they touch. spread_turn_max_rad : it turns a foothold by at most this much.
+    foot_gap_share / foot_gap_moves : a new foothold keeps at least this far (S) plus the two legs' distal
+        radii (each leg's thicker of its last two bones) from every other foot of the spider, planted or where a
+        swinging foot will land, and as far on its own side of the same-side legs' lines from hip to foot (seen
+        from above); one too close is moved along the surface to gain it, at most this many times and
+        foot_gap_move_share S in all. A line counts from foot_gap_line_from of its length from the hip on, and
+        only for a foothold on ground facing within foot_gap_line_dot (cosine) of the body's up. A move leaves
+        the foothold at least foot_gap_outside_share S outside its hip across the body (or no further in).
     standing_step_height : feet stepping while the body stands lift this share of the step height.
     walking_share : a body faster than this share of the cruising speed is walking (it may pause).
     heading_speed_share : faster than this share of the cruising speed, the body faces where it goes.
@@ -129,6 +136,12 @@ class SpiderTuning:
     settled_share: float = 0.01
     spread_keep: float = 0.5
     spread_turn_max_rad: float = 0.25
+    foot_gap_share: float = 0.01
+    foot_gap_moves: int = 3
+    foot_gap_move_share: float = 0.3
+    foot_gap_line_from: float = 0.25
+    foot_gap_line_dot: float = 0.9
+    foot_gap_outside_share: float = 0.05
     standing_step_height: float = 0.6
     walking_share: float = 0.2
     heading_speed_share: float = 0.05

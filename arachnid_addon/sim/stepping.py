@@ -7,6 +7,7 @@ World space, metres. Single points are mathutils Vectors inside (cheap for 3-vec
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -291,6 +292,157 @@ def _spread(spider: Spider, state: SpiderState, leg: int, offset: Vector, ground
     return hip + turned - ground
 
 
+def foot_radii(spider: Spider) -> np.ndarray:
+    """(L,) metres: each leg's radius at its foot, the thicker of its last two bones of non-zero length (the
+    bones that meet another leg's where two feet stand close; ``Spider.leg_radii`` pads a leg of fewer bones
+    with zero-length bones of radius 0)."""
+    real = spider.skeleton.lengths > 1e-12  # (L, B)
+    rows = np.arange(len(real))
+    last = real.shape[1] - 1 - np.argmax(real[:, ::-1], axis=1)
+    radii = spider.leg_radii
+    return np.maximum(radii[rows, last], radii[rows, np.maximum(last - 1, 0)])
+
+
+def _plan_sides(hips: np.ndarray, feet: np.ndarray, toward: np.ndarray, up: np.ndarray,
+                points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Seen from above (the plane normal to unit ``up`` (3,)), each leg's line from its hip to its foot
+    (``hips``, ``feet`` (K, 3) metres) and a point beside each (``points`` (K, 3)): the unit normals of the
+    lines in that plane, on the side of ``toward`` (K, 3) (the other leg's hip) (K, 3); how far each point is
+    along its line from the hip, as a share of the line's length (K,); and how far it is from the line toward
+    that side (K,) metres."""
+    u = feet - hips
+    u -= np.outer(u @ up, up)
+    length2 = np.maximum(np.einsum("ij,ij->i", u, u), 1e-24)
+    n = np.cross(up, u) / np.sqrt(length2)[:, None]
+    flip = np.einsum("ij,ij->i", n, toward - hips) < 0.0
+    n[flip] *= -1.0
+    rel = points - hips
+    return n, np.einsum("ij,ij->i", rel, u) / length2, np.einsum("ij,ij->i", rel, n)
+
+
+@dataclass(frozen=True)
+class FootSpacing:
+    """The spacing a new foothold of ``leg`` keeps from the spider's other legs (L of them) when it lands.
+
+    hips, feet : (L, 3) metres, where the legs' hips are and where their feet stand (planted, or where a
+        swinging foot lands) then.  need : (L,) metres, the spacing from each leg (the leg's own is not used).
+    same_side : (L,) bool, the legs whose lines are compared seen from above.  up : (3,) the body's unit up.
+    line_from : a line counts from this share of its length from the hip on (where two legs could meet).
+    """
+
+    leg: int
+    hips: np.ndarray
+    feet: np.ndarray
+    need: np.ndarray
+    same_side: np.ndarray
+    up: np.ndarray
+    line_from: float
+
+    def shortfalls(self, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """How far a foothold ``point`` (3,) is short of the spacing, and which way it would move to gain it:
+        (3 L,) metres (positive: too close) and (3 L, 3) unit directions. Three kinds of spacing, L of each: the
+        foothold from each other foot; for the ``same_side`` legs, seen from above, the foothold on its own
+        side of each one's line from hip to foot, and that leg's foot on its own side of the new line from
+        ``leg``'s hip to the foothold (two legs whose lines cross touch, however far apart their feet are),
+        beside a line's outer part only. The ``leg``'s own rows are -inf."""
+        hips, feet, need = self.hips, self.feet, self.need
+        d = point - feet
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        short = [need - dist]
+        dirs = [d / np.maximum(dist, 1e-12)[:, None]]
+        hip = np.broadcast_to(hips[self.leg], hips.shape)
+        mine = np.broadcast_to(point, feet.shape)
+        # The foothold against the other legs' lines; then their feet against the new line (the foothold moves
+        # to turn the line away from a foot on the wrong side).
+        for n, along, side, way in (_plan_sides(hips, feet, hip, self.up, mine) + (1.0,),
+                                    _plan_sides(hip, mine, hips, self.up, feet) + (-1.0,)):
+            beside = self.same_side & (along > self.line_from) & (along < 1.0)
+            short.append(np.where(beside, need - side, -np.inf))
+            dirs.append(way * n)
+        short = np.concatenate(short)
+        n_legs = len(need)
+        short[[self.leg, n_legs + self.leg, 2 * n_legs + self.leg]] = -np.inf
+        return short, np.concatenate(dirs)
+
+    def worst(self, point: np.ndarray) -> float:
+        """The largest shortfall of a foothold ``point`` (3,), metres (at most 0: spaced well enough)."""
+        return float(self.shortfalls(point)[0].max())
+
+    def moves(self, point: np.ndarray, normal: np.ndarray, step: float) -> list[np.ndarray]:
+        """Moves (3,) of ``step`` metres of a foothold ``point`` (3,) on a surface of unit ``normal`` (3,) that
+        would gain spacing, the most promising first: the way that gains the largest shortfall, the second
+        largest or both (a foothold between two legs), in the surface's tangent plane, ranked by the largest
+        shortfall left once moved, and only those that would lessen it."""
+        short, dirs = self.shortfalls(point)
+        first, second = np.argsort(short)[::-1][:2]
+        worst = short[first]
+        ways = [dirs[first]] + ([dirs[second], dirs[first] + dirs[second]] if short[second] > 0.0 else [])
+        found = []
+        for way in ways:
+            way = way - normal * (way @ normal)
+            length = math.sqrt(way @ way)
+            if length < 1e-9:
+                continue
+            way = way * (step / length)
+            left = self.worst(point + way)
+            if left < worst:
+                found.append((left, way))
+        found.sort(key=lambda item: item[0])
+        return [way for _left, way in found]
+
+
+def keep_feet_apart(surface: Surface, spider: Spider, state: SpiderState, leg: int, hit: Hit, hip,
+                    reach: float, hips: np.ndarray, axes, radii: np.ndarray) -> Hit:
+    """The foothold ``hit`` of ``leg``, moved over the surface until it keeps its spacing from the spider's
+    other legs (:class:`FootSpacing`): at least ``foot_gap_share`` S plus both legs' foot ``radii`` (L,) metres
+    from each other foot that is planted and from where each swinging foot will land, and as far on the right
+    side of the same-side legs' lines seen from above, on ground that faces the body's up (so the two legs'
+    distal bones do not meet).
+
+    A foothold short of its spacing is moved along the surface by the largest shortfall, the way that gains
+    it (in the surface's tangent plane), and re-probed by :func:`find_foothold` (so it stays on the surface,
+    within ``reach`` metres of ``hip`` (3,) and seen from it), at most ``foot_gap_moves`` times; a move is
+    kept only while it lessens the largest shortfall and leaves the foothold ``foot_gap_outside_share`` S outside
+    its hip across the body (or no further in than it was: a foot under the body has its leg through it), and
+    the moves take it at most ``foot_gap_move_share`` S from where it was. ``hips`` (L, 3) are the legs' hips
+    when the foot lands, ``axes`` the body's (right, forward, up) unit vectors then. Returns ``hit`` itself
+    when it is spaced well enough.
+    """
+    t = spider.tuning
+    right, up = np.asarray(axes[0]), np.asarray(axes[2])
+    point = start = np.asarray(hit.point)
+    # (lines are compared seen from above only where the foothold's ground faces the body's up: around an
+    # edge they are not)
+    same_side = (np.array(spider.side_sign) == spider.side_sign[leg]) & (float(np.asarray(hit.normal) @ up)
+                                                                          >= t.foot_gap_line_dot)
+    spacing = FootSpacing(leg=leg, hips=hips, feet=np.where(state.gait.swinging[:, None], state.swing_end,
+                                                            state.feet),
+                          need=radii[leg] + radii + t.foot_gap_share * spider.S, same_side=same_side, up=up,
+                          line_from=t.foot_gap_line_from)
+    worst = spacing.worst(point)
+    outward = right * spider.side_sign[leg]
+    inside = min(float((point - hips[leg]) @ outward), t.foot_gap_outside_share * spider.S)
+    for _ in range(t.foot_gap_moves):
+        budget = t.foot_gap_move_share * spider.S - float(np.linalg.norm(point - start))
+        if worst <= 0.0 or budget <= 1e-3 * spider.S:
+            break
+        for way in spacing.moves(point, np.asarray(hit.normal), min(worst, budget)):
+            moved = find_foothold(surface, hit.point, hit.normal, Vector(way.tolist()), hip, reach,
+                                  spider.probe_radius)
+            if moved is None:
+                continue
+            moved_point = np.asarray(moved.point)
+            if (moved_point - hips[leg]) @ outward < inside:
+                continue  # not under the body: a leg there goes through it
+            moved_worst = spacing.worst(moved_point)
+            if moved_worst < worst:
+                hit, point, worst = moved, moved_point, moved_worst
+                break
+        else:
+            break  # no move gains anything
+    return hit
+
+
 def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarray, hips_world: np.ndarray,
                dt: float, moving: bool, duty: float, freq: float, swing_steps: int) -> None:
     """Start the swings of ``legs``: a foothold ahead for each, and the arc to it (hips_world (8, 3))."""
@@ -312,6 +464,8 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
     surface, walker = world.surface, state.walker
     ground = walker.ground  # (the body's walker does not move while its feet are placed)
     hips_rows = hips_world.tolist()
+    radii = foot_radii(spider)
+    hips_land = hips_world + np.asarray(landing - origin)  # (L, 3) the hips when the feet land
     for leg in legs.tolist():
         nx, ny, nz = spider.neutral_rows[leg]
         hx, hy, hz = spider.hip_rows[leg]
@@ -329,6 +483,8 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
                             spider.probe_radius)
         if hit is None:
             continue
+        hit = keep_feet_apart(surface, spider, state, leg, hit, hip_future, t.reach_land * reach[leg], hips_land,
+                              land_axes, radii)
         foot = state.feet[leg]
         foot_v = Vector(foot.tolist())
         if (hit.point - foot_v).length < t.settled_share * spider.S:
