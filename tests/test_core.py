@@ -751,3 +751,50 @@ def test_a_wolf_spider_over_a_cubes_edges_steps_one_neighbour_at_a_time():
     _world, _spider, _records, fig = walk(SCENES["cube_outside"], frames=240, seed=2, species="wolf")
     assert not check_issue_targets(fig)
     assert fig["neighbour_swing_frames"] == 0, fig["neighbour_swing_frames"]
+def _landing(sim, leg: int) -> np.ndarray:
+    """Where ``leg`` of the simulation's only spider would land if it lifted now: a foothold chosen by the walk's
+    stepping on a copy of the state, (3,) metres (the simulation is left as it was)."""
+    from arachnid_addon.sim import stepping
+
+    spider, state = sim.spiders[0], sim.states[0].copy()
+    state.gait.swinging[leg] = False
+    hips = state.origin + spider.skeleton.hips @ state.frame.T
+    stepping._lift_legs(sim.world, spider, state, np.array([leg]), hips, sim.dt, True, 0.68, 2.0, 5)
+    assert state.gait.swinging[leg], "the leg did not step"
+    return np.array(state.swing_end[leg])
+
+
+@pytest.mark.parametrize("where", ["on_the_foothold", "crossing_in_front"])
+def test_a_new_foothold_keeps_its_distance_from_a_planted_neighbours_foot(where):
+    """Issue #12, prevented where it starts: a foothold is chosen at least the two legs' distal bone radii plus
+    0.01 S from a same-side neighbour's planted foot, and seen from above on its own side of that neighbour's
+    line from hip to foot (legs whose lines cross touch however far apart the feet are); it stays on the
+    surface and within reach, and moves no further than it must. Here the front neighbour's foot is put where
+    the huntsman's second leg would land, or 0.08 S behind and 0.03 S inside it (on main the foothold lands
+    on the foot / across the line)."""
+    sc = SCENES["plane"]
+    spider = Spider(SpiderParams(span=1.0, speed=1.0, seed=1, species="huntsman"))
+    sim = Simulation(World.build(sc.vertices, sc.triangles), [spider], [sc.start], 24)
+    for _ in range(24):
+        sim.advance()
+    leg, front = 1, spider.front_leg[1]
+    free = _landing(sim, leg)
+    forward, right, up = sim.states[0].frame[:, 1], sim.states[0].frame[:, 0], sim.states[0].frame[:, 2]
+    outward = right * spider.side_sign[leg]
+    put = free if where == "on_the_foothold" else free - 0.08 * forward - 0.03 * outward
+    sim.states[0].feet[front] = put
+    sim.states[0].gait.swinging[front] = False
+    got = _landing(sim, leg)
+    radii = spider.leg_radii[:, -2:].max(axis=1)
+    need = radii[leg] + radii[front] + 0.01
+    assert np.linalg.norm(got - put) >= need - 1e-6, (np.linalg.norm(got - put), need)
+    assert abs(got[2]) < 1e-6  # on the plane
+    hip = sim.states[0].origin + spider.skeleton.hips[leg] @ sim.states[0].frame.T
+    assert np.linalg.norm(got - hip) <= spider.tuning.reach_land * spider.reach[leg] + 0.05
+    assert np.linalg.norm(got - free) <= 0.3
+    # Seen from above: on the leg's own side of the neighbour's line (its hip at the front), by the spacing.
+    front_hip = sim.states[0].origin + spider.skeleton.hips[front] @ sim.states[0].frame.T
+    line = (put - front_hip) - up * ((put - front_hip) @ up)
+    side = np.cross(up, line / np.linalg.norm(line))
+    side *= np.sign(side @ (hip - front_hip))
+    assert (got - front_hip) @ side >= need - 1e-6, ((got - front_hip) @ side, need)

@@ -341,16 +341,19 @@ class FootSpacing:
     def shortfalls(self, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """How far a foothold ``point`` (3,) is short of the spacing, and which way it would move to gain it:
         (3 L,) metres (positive: too close) and (3 L, 3) unit directions. Three kinds of spacing, L of each: the
-        foothold from each other foot; for the ``same_side`` legs, seen from above, the foothold on its own
-        side of each one's line from hip to foot, and that leg's foot on its own side of the new line from
-        ``leg``'s hip to the foothold (two legs whose lines cross touch, however far apart their feet are),
-        beside a line's outer part only. The ``leg``'s own rows are -inf."""
+        foothold from each other foot (away from it, or from its leg's hip when they coincide); for the
+        ``same_side`` legs, seen from above, the foothold on its own side of each one's line from hip to foot,
+        and that leg's foot on its own side of the new line from ``leg``'s hip to the foothold (two legs whose
+        lines cross touch, however far apart their feet are), beside a line's outer part only. The ``leg``'s
+        own rows are -inf."""
         hips, feet, need = self.hips, self.feet, self.need
+        hip = np.broadcast_to(hips[self.leg], hips.shape)
         d = point - feet
         dist = np.sqrt(np.einsum("ij,ij->i", d, d))
         short = [need - dist]
-        dirs = [d / np.maximum(dist, 1e-12)[:, None]]
-        hip = np.broadcast_to(hips[self.leg], hips.shape)
+        # (away from the other foot; from a foot on the very spot, away from that leg's hip)
+        away = np.where((dist > 1e-9 * np.max(need))[:, None], d, hip - hips)
+        dirs = [away / np.maximum(np.sqrt(np.einsum("ij,ij->i", away, away)), 1e-12)[:, None]]
         mine = np.broadcast_to(point, feet.shape)
         # The foothold against the other legs' lines; then their feet against the new line (the foothold moves
         # to turn the line away from a foot on the wrong side).
