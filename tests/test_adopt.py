@@ -858,3 +858,27 @@ def test_an_adopted_rigs_legs_touch_less_measured_with_its_own_skin(campaign, ki
     assert len(shares) == len(WALKS), f"walks not measured: {set(WALKS) - set(shares)}"
     print(kind, {w: round(v, 3) for w, v in shares.items()})
     assert np.mean(list(shares.values())) <= TOUCHING_MEAN_MAX[kind], shares
+
+
+#: With footholds spaced from the other feet (stepping.keep_feet_apart), the most a rig's legs may touch (share of
+#: frames, mean over the campaign's walks) measured with its own skin. Measured: crab10 0.066 (0.033..0.104 a
+#: walk; 0.26 with feet spaced only by angle), spider8 and spider8_fbx 0.0085 (0.027).
+SPACED_TOUCHING_MEAN_MAX = {"crab10": 0.10, "spider8": 0.015, "spider8_fbx": 0.015}
+
+
+@pytest.mark.parametrize("kind", SPACED_TOUCHING_MEAN_MAX)
+def test_footholds_spaced_from_the_other_feet_keep_an_adopted_rigs_legs_from_touching(campaign, kind):
+    """Issue #12, prevented where it starts: each new foothold keeps the two legs' skin radii plus a margin
+    from every other foot, planted or planned, and does not cross a same-side leg seen from above, so the
+    crab's crowded two-bone legs (whose tips overlap whenever two feet stand within 0.019 S) and the spiders'
+    legs touch, measured with the rig's own skin after reload, in at most ``SPACED_TOUCHING_MEAN_MAX`` of the
+    frames on average over the walks."""
+    res = _kind(campaign, kind)
+    assert "measured" in res, res.get("measure_error") or res.get("errors")
+    shares = {}
+    for walk in WALKS:
+        m = res["measured"]["walks"].get(f"{kind}.{walk}")
+        if m is not None and "error" not in m:
+            shares[walk] = m["figures"]["legs_touching_share"]
+    assert len(shares) == len(WALKS), f"walks not measured: {set(WALKS) - set(shares)}"
+    assert np.mean(list(shares.values())) <= SPACED_TOUCHING_MEAN_MAX[kind], shares
