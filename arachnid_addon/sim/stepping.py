@@ -7,8 +7,7 @@ World space, metres. Single points are mathutils Vectors inside (cheap for 3-vec
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from mathutils import Quaternion, Vector
@@ -303,69 +302,84 @@ def foot_radii(spider: Spider) -> np.ndarray:
     return np.maximum(radii[rows, last], radii[rows, np.maximum(last - 1, 0)])
 
 
-def _plan_sides(hips: np.ndarray, feet: np.ndarray, toward: np.ndarray, up: np.ndarray,
-                points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Seen from above (the plane normal to unit ``up`` (3,)), each leg's line from its hip to its foot
-    (``hips``, ``feet`` (K, 3) metres) and a point beside each (``points`` (K, 3)): the unit normals of the
-    lines in that plane, on the side of ``toward`` (K, 3) (the other leg's hip) (K, 3); how far each point is
-    along its line from the hip, as a share of the line's length (K,); and how far it is from the line toward
-    that side (K,) metres."""
-    u = feet - hips
-    u -= np.outer(u @ up, up)
-    length2 = np.maximum(np.einsum("ij,ij->i", u, u), 1e-24)
-    n = np.cross(up, u) / np.sqrt(length2)[:, None]
-    flip = np.einsum("ij,ij->i", n, toward - hips) < 0.0
-    n[flip] *= -1.0
-    rel = points - hips
-    return n, np.einsum("ij,ij->i", rel, u) / length2, np.einsum("ij,ij->i", rel, n)
+def _plan_basis(up) -> np.ndarray:
+    """(2, 3) two unit vectors spanning the plane normal to unit ``up`` (3,): seen from above."""
+    ux, uy, uz = (float(c) for c in up)
+    # e1 = up x (x axis, or y when up is near it), normalised; e2 = up x e1
+    e1 = (0.0, uz, -uy) if abs(ux) < 0.9 else (-uz, 0.0, ux)
+    norm = math.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+    ax, ay, az = e1[0] / norm, e1[1] / norm, e1[2] / norm
+    return np.array([[ax, ay, az], [uy * az - uz * ay, uz * ax - ux * az, ux * ay - uy * ax]])
 
 
-@dataclass(frozen=True)
 class FootSpacing:
     """The spacing a new foothold of ``leg`` keeps from the spider's other legs (L of them) when it lands.
 
     hips, feet : (L, 3) metres, where the legs' hips are and where their feet stand (planted, or where a
         swinging foot lands) then.  need : (L,) metres, the spacing from each leg (the leg's own is not used).
-    same_side : (L,) bool, the legs whose lines are compared seen from above.  up : (3,) the body's unit up.
-    line_from : a line counts from this share of its length from the hip on (where two legs could meet).
+    same_side : (L,) bool, the legs whose lines are compared seen from above (the plane normal to the body's
+        unit ``up`` (3,)).  line_from : a line counts from this share of its length from the hip on (where two
+        legs could meet).
+
+    Three kinds of spacing, L of each: the foothold from each other foot; for the ``same_side`` legs, seen from
+    above, the foothold on its own side of each one's line from hip to foot, and that leg's foot on its own side
+    of the new line from ``leg``'s hip to the foothold (two legs whose lines cross touch, however far apart
+    their feet are), beside a line's outer part only. Seen from above is worked in 2-D plan coordinates.
     """
 
-    leg: int
-    hips: np.ndarray
-    feet: np.ndarray
-    need: np.ndarray
-    same_side: np.ndarray
-    up: np.ndarray
-    line_from: float
+    def __init__(self, leg: int, hips: np.ndarray, feet: np.ndarray, need: np.ndarray, same_side: np.ndarray,
+                 up: np.ndarray, line_from: float, basis: np.ndarray | None = None, hips2: np.ndarray | None = None):
+        self.leg, self.feet, self.need, self.line_from = leg, feet, need, line_from
+        # (``basis``, :func:`_plan_basis` of ``up``, and ``hips2``, the hips in it (L, 2), when known already)
+        self.basis = basis = _plan_basis(up) if basis is None else basis
+        hips2 = hips @ basis.T if hips2 is None else hips2
+        feet2 = feet @ basis.T  # (L, 2)
+        self.same_side = same_side.copy()
+        self.same_side[leg] = False
+        hip2 = self.hip2 = hips2[leg]
+        # The other legs' lines (L, 2): directions over squared lengths, unit normals toward this leg's hip,
+        # and the hips' offsets along both (a point's place along and across a line is one product each).
+        u = feet2 - hips2
+        len2 = np.maximum(np.einsum("ij,ij->i", u, u), 1e-24)
+        n = np.stack([-u[:, 1], u[:, 0]], axis=1) / np.sqrt(len2)[:, None]
+        n *= np.where(np.einsum("ij,ij->i", n, hip2 - hips2) < 0.0, -1.0, 1.0)[:, None]
+        self.n = n
+        self.along_rows = np.concatenate([u / len2[:, None], n], axis=0).T  # (2, 2 L)
+        self.along_at_hips = np.concatenate([np.einsum("ij,ij->i", hips2, u) / len2, np.einsum("ij,ij->i", hips2,
+                                                                                                 n)])
+        self.feet_from_hip2 = feet2 - hip2  # (L, 2) for the new line, from this leg's hip
+        self.hips_from_hip2 = hips2 - hip2
+        self.away_hips = hips[leg] - hips  # (L, 3) from a foot on the very spot: away from that leg's hip
 
-    def shortfalls(self, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """How far a foothold ``point`` (3,) is short of the spacing, and which way it would move to gain it:
-        (3 L,) metres (positive: too close) and (3 L, 3) unit directions. Three kinds of spacing, L of each: the
-        foothold from each other foot (away from it, or from its leg's hip when they coincide); for the
-        ``same_side`` legs, seen from above, the foothold on its own side of each one's line from hip to foot,
-        and that leg's foot on its own side of the new line from ``leg``'s hip to the foothold (two legs whose
-        lines cross touch, however far apart their feet are), beside a line's outer part only. The ``leg``'s
-        own rows are -inf."""
-        hips, feet, need = self.hips, self.feet, self.need
-        hip = np.broadcast_to(hips[self.leg], hips.shape)
-        d = point - feet
+    def shortfalls(self, point: np.ndarray, with_ways: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """How far a foothold ``point`` (3,) is short of each spacing, (3 L,) metres (positive: too close; the
+        ``leg``'s own and the lines not compared are -inf), and with ``with_ways`` the (3 L, 3) unit directions
+        it would move to gain each (away from the other foot, or from its leg's hip when they coincide; across
+        the lines)."""
+        need, n_legs, line_from = self.need, len(self.need), self.line_from
+        d = point - self.feet
         dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-        short = [need - dist]
-        # (away from the other foot; from a foot on the very spot, away from that leg's hip)
-        away = np.where((dist > 1e-9 * np.max(need))[:, None], d, hip - hips)
-        dirs = [away / np.maximum(np.sqrt(np.einsum("ij,ij->i", away, away)), 1e-12)[:, None]]
-        mine = np.broadcast_to(point, feet.shape)
-        # The foothold against the other legs' lines; then their feet against the new line (the foothold moves
-        # to turn the line away from a foot on the wrong side).
-        for n, along, side, way in (_plan_sides(hips, feet, hip, self.up, mine) + (1.0,),
-                                    _plan_sides(hip, mine, hips, self.up, feet) + (-1.0,)):
-            beside = self.same_side & (along > self.line_from) & (along < 1.0)
-            short.append(np.where(beside, need - side, -np.inf))
-            dirs.append(way * n)
-        short = np.concatenate(short)
-        n_legs = len(need)
-        short[[self.leg, n_legs + self.leg, 2 * n_legs + self.leg]] = -np.inf
-        return short, np.concatenate(dirs)
+        near = need - dist
+        near[self.leg] = -np.inf
+        p2 = self.basis @ point
+        # The foothold against the other legs' lines: how far along each, and across it toward this leg's side.
+        placed = p2 @ self.along_rows - self.along_at_hips
+        along, side = placed[:n_legs], placed[n_legs:]
+        across = np.where(self.same_side & (along > line_from) & (along < 1.0), need - side, -np.inf)
+        # Their feet against the new line, its normal toward each one's hip.
+        mine = p2 - self.hip2
+        mine_len2 = max(float(mine @ mine), 1e-24)
+        mine_n = np.array([-mine[1], mine[0]]) / math.sqrt(mine_len2)
+        sign = np.where(self.hips_from_hip2 @ mine_n < 0.0, -1.0, 1.0)
+        along = (self.feet_from_hip2 @ mine) / mine_len2
+        theirs = np.where(self.same_side & (along > line_from) & (along < 1.0),
+                          need - sign * (self.feet_from_hip2 @ mine_n), -np.inf)
+        short = np.concatenate([near, across, theirs])
+        if not with_ways:
+            return short, None
+        away = np.where((dist > 1e-9 * np.max(need))[:, None], d, self.away_hips)
+        away /= np.maximum(np.sqrt(np.einsum("ij,ij->i", away, away)), 1e-12)[:, None]
+        return short, np.concatenate([away, self.n @ self.basis, -(sign[:, None] * mine_n) @ self.basis])
 
     def worst(self, point: np.ndarray) -> float:
         """The largest shortfall of a foothold ``point`` (3,), metres (at most 0: spaced well enough)."""
@@ -376,7 +390,7 @@ class FootSpacing:
         would gain spacing, the most promising first: the way that gains the largest shortfall, the second
         largest or both (a foothold between two legs), in the surface's tangent plane, ranked by the largest
         shortfall left once moved, and only those that would lessen it."""
-        short, dirs = self.shortfalls(point)
+        short, dirs = self.shortfalls(point, with_ways=True)
         first, second = np.argsort(short)[::-1][:2]
         worst = short[first]
         ways = [dirs[first]] + ([dirs[second], dirs[first] + dirs[second]] if short[second] > 0.0 else [])
@@ -394,52 +408,72 @@ class FootSpacing:
         return [way for _left, way in found]
 
 
+class Landing(NamedTuple):
+    """How the spider stands when its lifting feet land, for :func:`keep_feet_apart`: ``hips`` (L, 3) metres
+    world; the body's unit ``right`` and ``up`` (3,); each leg's foot radius (:func:`foot_radii`) (L,) metres;
+    each leg's side, -1 left, +1 right (L,); seen from above, the plane's (2, 3) basis (:func:`_plan_basis`) and
+    the hips in it (L, 2)."""
+
+    hips: np.ndarray
+    right: np.ndarray
+    up: np.ndarray
+    radii: np.ndarray
+    sides: np.ndarray
+    basis: np.ndarray
+    hips2: np.ndarray
+
+    @classmethod
+    def of(cls, hips: np.ndarray, right: np.ndarray, up: np.ndarray, spider: Spider) -> Landing:
+        basis = _plan_basis(up)
+        return cls(hips, right, up, foot_radii(spider), np.array(spider.side_sign), basis, hips @ basis.T)
+
+
 def keep_feet_apart(surface: Surface, spider: Spider, state: SpiderState, leg: int, hit: Hit, hip,
-                    reach: float, hips: np.ndarray, axes, radii: np.ndarray) -> Hit:
+                    reach: float, landing: Landing) -> Hit:
     """The foothold ``hit`` of ``leg``, moved over the surface until it keeps its spacing from the spider's
-    other legs (:class:`FootSpacing`): at least ``foot_gap_share`` S plus both legs' foot ``radii`` (L,) metres
-    from each other foot that is planted and from where each swinging foot will land, and as far on the right
-    side of the same-side legs' lines seen from above, on ground that faces the body's up (so the two legs'
-    distal bones do not meet).
+    other legs (:class:`FootSpacing`): at least ``foot_gap_share`` S plus both legs' foot radii from each other
+    foot that is planted and from where each swinging foot will land, and as far on the right side of the
+    same-side legs' lines seen from above, on ground that faces the body's up (so the two legs' distal bones do
+    not meet), the spider standing as ``landing`` says.
 
     A foothold short of its spacing is moved along the surface by the largest shortfall, the way that gains
     it (in the surface's tangent plane), and re-probed by :func:`find_foothold` (so it stays on the surface,
     within ``reach`` metres of ``hip`` (3,) and seen from it), at most ``foot_gap_moves`` times; a move is
     kept only while it lessens the largest shortfall and leaves the foothold ``foot_gap_outside_share`` S outside
     its hip across the body (or no further in than it was: a foot under the body has its leg through it), and
-    the moves take it at most ``foot_gap_move_share`` S from where it was. ``hips`` (L, 3) are the legs' hips
-    when the foot lands, ``axes`` the body's (right, forward, up) unit vectors then. Returns ``hit`` itself
-    when it is spaced well enough.
+    the moves take it at most ``foot_gap_move_share`` S from where it was. Returns ``hit`` itself when it is
+    spaced well enough.
     """
     t = spider.tuning
-    right, up = np.asarray(axes[0]), np.asarray(axes[2])
-    point = start = np.asarray(hit.point)
+    hips, up, radii = landing.hips, landing.up, landing.radii
+    point = start = np.array(hit.point[:])
+    normal = np.array(hit.normal[:])
     # (lines are compared seen from above only where the foothold's ground faces the body's up: around an
     # edge they are not)
-    same_side = (np.array(spider.side_sign) == spider.side_sign[leg]) & (float(np.asarray(hit.normal) @ up)
-                                                                          >= t.foot_gap_line_dot)
-    spacing = FootSpacing(leg=leg, hips=hips, feet=np.where(state.gait.swinging[:, None], state.swing_end,
-                                                            state.feet),
-                          need=radii[leg] + radii + t.foot_gap_share * spider.S, same_side=same_side, up=up,
-                          line_from=t.foot_gap_line_from)
+    same_side = (landing.sides == landing.sides[leg]) & (float(normal @ up) >= t.foot_gap_line_dot)
+    spacing = FootSpacing(leg, hips, np.where(state.gait.swinging[:, None], state.swing_end, state.feet),
+                          radii[leg] + radii + t.foot_gap_share * spider.S, same_side, up, t.foot_gap_line_from,
+                          landing.basis, landing.hips2)
     worst = spacing.worst(point)
-    outward = right * spider.side_sign[leg]
+    if worst <= 0.0:
+        return hit
+    outward = landing.right * landing.sides[leg]
     inside = min(float((point - hips[leg]) @ outward), t.foot_gap_outside_share * spider.S)
     for _ in range(t.foot_gap_moves):
         budget = t.foot_gap_move_share * spider.S - float(np.linalg.norm(point - start))
         if worst <= 0.0 or budget <= 1e-3 * spider.S:
             break
-        for way in spacing.moves(point, np.asarray(hit.normal), min(worst, budget)):
+        for way in spacing.moves(point, normal, min(worst, budget)):
             moved = find_foothold(surface, hit.point, hit.normal, Vector(way.tolist()), hip, reach,
                                   spider.probe_radius)
             if moved is None:
                 continue
-            moved_point = np.asarray(moved.point)
+            moved_point = np.array(moved.point[:])
             if (moved_point - hips[leg]) @ outward < inside:
                 continue  # not under the body: a leg there goes through it
             moved_worst = spacing.worst(moved_point)
             if moved_worst < worst:
-                hit, point, worst = moved, moved_point, moved_worst
+                hit, point, normal, worst = moved, moved_point, np.array(moved.normal[:]), moved_worst
                 break
         else:
             break  # no move gains anything
@@ -467,8 +501,8 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
     surface, walker = world.surface, state.walker
     ground = walker.ground  # (the body's walker does not move while its feet are placed)
     hips_rows = hips_world.tolist()
-    radii = foot_radii(spider)
-    hips_land = hips_world + np.asarray(landing - origin)  # (L, 3) the hips when the feet land
+    stance = Landing.of(hips_world + np.array((landing - origin)[:]), np.array(land_axes[0][:]),
+                        np.array(land_axes[2][:]), spider)
     for leg in legs.tolist():
         nx, ny, nz = spider.neutral_rows[leg]
         hx, hy, hz = spider.hip_rows[leg]
@@ -486,8 +520,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
                             spider.probe_radius)
         if hit is None:
             continue
-        hit = keep_feet_apart(surface, spider, state, leg, hit, hip_future, t.reach_land * reach[leg], hips_land,
-                              land_axes, radii)
+        hit = keep_feet_apart(surface, spider, state, leg, hit, hip_future, t.reach_land * reach[leg], stance)
         foot = state.feet[leg]
         foot_v = Vector(foot.tolist())
         if (hit.point - foot_v).length < t.settled_share * spider.S:
