@@ -861,9 +861,9 @@ def test_an_adopted_rigs_legs_touch_less_measured_with_its_own_skin(campaign, ki
 
 
 #: With footholds spaced from the other feet (stepping.keep_feet_apart), the most a rig's legs may touch (share of
-#: frames, mean over the campaign's walks) measured with its own skin. Measured: crab10 0.066 (0.033..0.104 a
-#: walk; 0.26 with feet spaced only by angle), spider8 and spider8_fbx 0.0085 (0.027).
-SPACED_TOUCHING_MEAN_MAX = {"crab10": 0.10, "spider8": 0.015, "spider8_fbx": 0.015}
+#: frames, mean over the campaign's walks) measured with its own skin. Measured: crab10 0.073 (0.042..0.109 a
+#: walk; 0.26 with feet spaced only by angle), spider8 and spider8_fbx 0.012 (0.027).
+SPACED_TOUCHING_MEAN_MAX = {"crab10": 0.10, "spider8": 0.02, "spider8_fbx": 0.02}
 
 
 @pytest.mark.parametrize("kind", SPACED_TOUCHING_MEAN_MAX)

@@ -767,7 +767,7 @@ def _landing(sim, leg: int) -> np.ndarray:
 @pytest.mark.parametrize("where", ["on_the_foothold", "crossing_in_front"])
 def test_a_new_foothold_keeps_its_distance_from_a_planted_neighbours_foot(where):
     """Issue #12, prevented where it starts: a foothold is chosen at least the two legs' distal bone radii plus
-    0.01 S from a same-side neighbour's planted foot, and seen from above on its own side of that neighbour's
+    0.005 S from a same-side neighbour's planted foot, and seen from above on its own side of that neighbour's
     line from hip to foot (legs whose lines cross touch however far apart the feet are); it stays on the
     surface and within reach, and moves no further than it must. Here the front neighbour's foot is put where
     the huntsman's second leg would land, or 0.08 S behind and 0.03 S inside it (on main the foothold lands
@@ -786,7 +786,7 @@ def test_a_new_foothold_keeps_its_distance_from_a_planted_neighbours_foot(where)
     sim.states[0].gait.swinging[front] = False
     got = _landing(sim, leg)
     radii = spider.leg_radii[:, -2:].max(axis=1)
-    need = radii[leg] + radii[front] + 0.01
+    need = radii[leg] + radii[front] + 0.005
     assert np.linalg.norm(got - put) >= need - 1e-6, (np.linalg.norm(got - put), need)
     assert abs(got[2]) < 1e-6  # on the plane
     hip = sim.states[0].origin + spider.skeleton.hips[leg] @ sim.states[0].frame.T

@@ -136,7 +136,7 @@ class SpiderTuning:
     settled_share: float = 0.01
     spread_keep: float = 0.5
     spread_turn_max_rad: float = 0.25
-    foot_gap_share: float = 0.01
+    foot_gap_share: float = 0.005
     foot_gap_moves: int = 3
     foot_gap_move_share: float = 0.3
     foot_gap_line_from: float = 0.25

@@ -1,5 +1,6 @@
-"""Where a foot lands and how it gets there: stride targets on the real topography and swing arcs, and the
-legs phase of a step (``advance_legs``: gait timing, swings moved on, reflexes, new swings started).
+"""Where a foot lands and how it gets there: stride targets on the real topography, spaced from the other feet,
+and swing arcs, and the legs phase of a step (``advance_legs``: gait timing, swings moved on, reflexes, new
+swings started).
 
 World space, metres. Single points are mathutils Vectors inside (cheap for 3-vectors); inputs may be numpy.
 """
@@ -345,8 +346,8 @@ class FootSpacing:
         n *= np.where(np.einsum("ij,ij->i", n, hip2 - hips2) < 0.0, -1.0, 1.0)[:, None]
         self.n = n
         self.along_rows = np.concatenate([u / len2[:, None], n], axis=0).T  # (2, 2 L)
-        self.along_at_hips = np.concatenate([np.einsum("ij,ij->i", hips2, u) / len2, np.einsum("ij,ij->i", hips2,
-                                                                                                 n)])
+        self.along_at_hips = np.concatenate([np.einsum("ij,ij->i", hips2, u) / len2,
+                                             np.einsum("ij,ij->i", hips2, n)])
         self.feet_from_hip2 = feet2 - hip2  # (L, 2) for the new line, from this leg's hip
         self.hips_from_hip2 = hips2 - hip2
         self.away_hips = hips[leg] - hips  # (L, 3) from a foot on the very spot: away from that leg's hip
