@@ -755,7 +755,6 @@ def test_an_adopted_rigs_leg_clearance_is_measured_with_its_own_skin(campaign, k
         np.testing.assert_allclose(radii, np.broadcast_to(want, radii.shape), rtol=0.03, err_msg=walk)
 
 
-
 #: The rigs' designs (tests/user_rigs.py): each leg bone carries a spindle of skin of its ``radius``.
 DESIGNS = {"spider8": lambda: user_rigs._spider_design(8), "spider8_fbx": lambda: user_rigs._spider_design(8),
            "insect6": user_rigs._insect_design, "crab10": user_rigs._crab_design}
@@ -837,32 +836,10 @@ def test_a_rig_without_a_skin_keeps_the_generated_leg_thickness_and_says_so(addo
     np.testing.assert_allclose(spider.leg_radii, body_mesh.leg_tube_radii(spider.skeleton) * spider.S)
 
 
-#: The most a rig's legs may touch (share of frames, averaged over the campaign's walks) measured with its own
-#: skin. Measured: crab10 0.26 (0.18..0.35 a walk; 0.32 when the walk kept its legs apart by a generated
-#: spider's thinner tubes), spider8 and spider8_fbx 0.027 (0.060 with the tubes).
-TOUCHING_MEAN_MAX = {"crab10": 0.29, "spider8": 0.04, "spider8_fbx": 0.04}
-
-
-@pytest.mark.parametrize("kind", TOUCHING_MEAN_MAX)
-def test_an_adopted_rigs_legs_touch_less_measured_with_its_own_skin(campaign, kind):
-    """Issue #12 for adopted rigs: the walk keeps the legs apart by the radii of the rig's own skin, so
-    measured with that skin after reload the legs touch in at most ``TOUCHING_MEAN_MAX`` of the frames, on
-    average over the walks (the crab's thick claws and two-bone legs touch most)."""
-    res = _kind(campaign, kind)
-    assert "measured" in res, res.get("measure_error") or res.get("errors")
-    shares = {}
-    for walk in WALKS:
-        m = res["measured"]["walks"].get(f"{kind}.{walk}")
-        if m is not None and "error" not in m:
-            shares[walk] = m["figures"]["legs_touching_share"]
-    assert len(shares) == len(WALKS), f"walks not measured: {set(WALKS) - set(shares)}"
-    print(kind, {w: round(v, 3) for w, v in shares.items()})
-    assert np.mean(list(shares.values())) <= TOUCHING_MEAN_MAX[kind], shares
-
-
-#: With footholds spaced from the other feet (stepping.keep_feet_apart), the most a rig's legs may touch (share of
-#: frames, mean over the campaign's walks) measured with its own skin. Measured: crab10 0.073 (0.042..0.109 a
-#: walk; 0.26 with feet spaced only by angle), spider8 and spider8_fbx 0.012 (0.027).
+#: With footholds spaced from the other feet (stepping.keep_feet_apart) and the legs kept apart by the rig's own
+#: skin radii, the most a rig's legs may touch (share of frames, mean over the campaign's walks) measured with its
+#: own skin. Measured: crab10 0.073 (0.042..0.109 a walk; 0.26 with feet spaced only by angle, 0.32 with the legs
+#: kept apart by a generated spider's thinner tubes), spider8 and spider8_fbx 0.012 (0.027; 0.060).
 SPACED_TOUCHING_MEAN_MAX = {"crab10": 0.10, "spider8": 0.02, "spider8_fbx": 0.02}
 
 

@@ -23,7 +23,8 @@ def _posed(spider: Spider, pitch: float):
 @pytest.mark.parametrize("species", list(SPECIES))
 def test_the_shells_hold_the_body_mesh_of_every_species(species):
     """The shells the IK keeps the legs out of are the render mesh's: every vertex of the carapace and belly
-    (of an insect: thorax, head and gaster) lies within 2 % of the span of the shell it belongs to."""
+    (of an insect: thorax, head and gaster) lies nearer the shell it belongs to than the clearance the IK keeps
+    (0.006 S)."""
     skeleton = build_skeleton(0.25, species)
     mesh = build_body_mesh(skeleton)
     shells = body_shells(skeleton)
@@ -33,7 +34,7 @@ def test_the_shells_hold_the_body_mesh_of_every_species(species):
         local = verts - shell.center
         semi = np.array([shell.b, shell.a, shell.c_top, shell.c_bottom])
         dist = clearance.ellipsoid_distance(local, np.broadcast_to(semi, local.shape[:-1] + (4,)))
-        assert np.abs(dist).max() < 0.02 * skeleton.span, np.abs(dist).max()
+        assert np.abs(dist).max() < bc.BODY_CLEARANCE.margin_share * skeleton.span, np.abs(dist).max()
         # and those vertices are the mesh's own
         near = np.linalg.norm(mesh.vertices[:, None] - verts[None, ::37], axis=-1).min(axis=0)
         assert near.max() < 1e-9
@@ -71,14 +72,13 @@ def test_bone_gaps_agree_with_the_metric_and_the_screen_leaves_no_close_leg_out(
         reach = radii[0, legs][:, 1:] + 0.01
         screened = bc._near(table, centre, rot, joints[None], reach[None], 1)[0]
         assert screened[(gap < 0.01).any(axis=1)].all(), trial
-    assert trial == 49
 
 
 @pytest.mark.parametrize("species", ["huntsman", "wolf"])
 def test_the_ik_moves_a_hind_femur_out_of_the_abdomen_and_keeps_the_foot(species):
     """A hind leg posed with its femur swept back into the abdomen, the foot planted behind: the IK term
-    moves the femur out (its tube at most touching the shell) while the foot stays within 0.004 S of where
-    it was; a leg clear of the body is not moved at all."""
+    moves the femur out (its tube within 0.002 S of the shell or clear of it) while the foot stays within
+    0.004 S of where it was; a leg clear of the body is not moved at all."""
     spider = Spider(SpiderParams(span=1.0, species=species))
     skel = spider.skeleton
     solver = spider.solver

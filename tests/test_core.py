@@ -751,6 +751,8 @@ def test_a_wolf_spider_over_a_cubes_edges_steps_one_neighbour_at_a_time():
     _world, _spider, _records, fig = walk(SCENES["cube_outside"], frames=240, seed=2, species="wolf")
     assert not check_issue_targets(fig)
     assert fig["neighbour_swing_frames"] == 0, fig["neighbour_swing_frames"]
+
+
 def _landing(sim, leg: int) -> np.ndarray:
     """Where ``leg`` of the simulation's only spider would land if it lifted now: a foothold chosen by the walk's
     stepping on a copy of the state, (3,) metres (the simulation is left as it was)."""

@@ -42,6 +42,9 @@ def main() -> int:
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--dir", default=str(ROOT / "docs"))
     args = parser.parse_args()
+    frames = [int(f) for f in args.render.split(",") if f.strip()]
+    if not all(1 <= f <= args.frames for f in frames):
+        parser.error(f"--render frames must lie in 1..{args.frames} (--frames)")
     bpy = render_kit.install_addon(args.out, "arachnid-closeup-user-")
     import numpy as np
 
@@ -73,7 +76,7 @@ def main() -> int:
                                               "leg_body_through_share", "slip_ratio", "max_foot_depth_S")})
         render_kit.set_world(bpy, scene, 0.4)
         render_kit.cycles(scene, args.samples, (800, 600))
-        for frame in [int(f) for f in args.render.split(",") if f.strip()]:
+        for frame in frames:
             body = np.asarray(rec.body_center[frame - 1])
             up = np.asarray(rec.body_up[frame - 1])
             side = np.cross(up, [0.0, 0.0, 1.0]) if abs(up[2]) < 0.9 else np.array([1.0, 0.0, 0.0])

@@ -83,7 +83,10 @@ def skin_bone_radii(rig, names: list[str]) -> dict[str, float]:
     deforming = {b.name for b in bones if b.use_deform}
     heads = np.array([bones[n].head_local for n in names], dtype=np.float64).reshape(-1, 3)
     tails = np.array([bones[n].tail_local for n in names], dtype=np.float64).reshape(-1, 3)
-    rig_inv = np.linalg.inv(np.array(rig.matrix_world, dtype=np.float64))
+    try:
+        rig_inv = np.linalg.inv(np.array(rig.matrix_world, dtype=np.float64))
+    except np.linalg.LinAlgError as exc:  # a zero scale: nothing to measure in
+        raise scene_io.InputError(f"{rig.name}: its transform has a zero scale; apply or fix its scale") from exc
     points, owners = [], []
     for skin in skins(rig):
         verts = skin.data.vertices

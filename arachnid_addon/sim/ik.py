@@ -294,7 +294,8 @@ class IKSolver:
         Parameters
         ----------
         angles : (N, B + 2) radians.  foot_targets : (N, 3) metres, body frame.
-        joint : (N,) int, which chain point to move: 2 (knee: femur tip), 3 or 4 (the joints below it).
+        joint : (N,) int, which chain point to move: 1 (the coxa's tip: the hip angles alone move it), 2 (knee:
+            femur tip), 3 or 4 (the joints below it).
         joint_targets : (N, 3) where that joint should go, metres, body frame.
         joints_out : when given, (N, B + 1, 3) filled with the chain at the returned angles (as :meth:`solve`).
 

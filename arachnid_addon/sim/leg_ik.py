@@ -116,7 +116,7 @@ class KneeSpacing:
     """Tunables of keeping neighbouring legs apart in the leg solve.
 
     margin_share : the bones of two same-side neighbouring legs (all but coxa against coxa) are kept this far (S)
-        beyond touching (their render tubes' radii summed).
+        beyond touching (their radii summed: Spider.leg_radii, the render tubes or an adopted rig's skin).
     push_share : a leg is moved apart by its half of the overlap plus this (S), so it clears with some room.
     slack_share : a leg moved apart may miss its foot target by up to this much more (S) than it did;
         swing_slack_share : a swinging leg's (its foot is on its way along an arc, not planted), S.
@@ -191,7 +191,7 @@ def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, join
     ``margin_share`` of touching: move each leg's joint nearest the contact apart by its half of the overlap,
     keeping its foot where it is (the foot task first, the joint in its null space), when that costs the foot
     at most ``slack_share`` more miss. The legs of every spider are checked together; only legs that come
-    close are solved again (two rounds: the null-space step moves a joint only part of the way). ``joints``
+    close are solved again (``rounds`` rounds: the null-space step moves a joint only part of the way). ``joints``
     (N*L, B + 1, 3): the chain at ``angles``, updated with them."""
     c = leg_table(spiders)
     n = c.legs.n_legs

@@ -109,12 +109,12 @@ def leg_table(spiders: list[Spider]) -> LegTable:
         return np.array([[f(sp)] for sp in spiders])
 
     legs = spiders[0].skeleton.legs
-    radii = np.array([sp.leg_radii for sp in spiders])
-    pairs = np.array([(a, b) for a, b in legs.neighbour_pairs if legs.side[a] == legs.side[b]],
-                     dtype=np.int64).reshape(-1, 2)
     if any(sp.skeleton.legs.names != legs.names for sp in spiders):
         raise ValueError("spiders stepped together must have the same legs; got "
                          + ", ".join(sorted({"/".join(sp.skeleton.legs.names) for sp in spiders})))
+    radii = np.array([sp.leg_radii for sp in spiders])
+    pairs = np.array([(a, b) for a, b in legs.neighbour_pairs if legs.side[a] == legs.side[b]],
+                     dtype=np.int64).reshape(-1, 2)
     consts = LegTable(
         list(spiders), legs, np.array([sp.skeleton.hips for sp in spiders]),
         np.array([sp.skeleton.neutral_feet for sp in spiders]), np.array([sp.reach for sp in spiders]),
