@@ -8,8 +8,9 @@
   ``path_follow`` (progress along a route), ``direct`` (a path and waypoints built into one course);
 - bodies: ``body`` (travel on the surface-following ``walker``, sensing), ``orientation`` (the body frame);
 - legs: ``gait`` (timing and the neighbour rule), ``stepping`` (footholds, swing arcs, reflexes);
-- leg IK: ``leg_ik`` (the batch, feet kept outside, knees out of edges) on ``ik`` (the solver) and
-  ``skeleton`` (the creature as data: legs, bones, limits, forward kinematics);
+- leg IK: ``leg_ik`` (the batch, feet kept outside, neighbouring legs apart, knees out of edges) on ``ik``
+  (the solver), ``body_clearance`` (leg bones kept out of the body's shells) and ``skeleton`` (the creature as
+  data: legs, bones, limits, forward kinematics); ``skin_radii`` (an adopted rig's leg thickness from its skin);
 - abdomen: ``abdomen``; then ``record`` (what one frame looks like) and ``pose`` (a frame as pose channels);
 - the rig's render mesh: ``body_mesh`` from ``mesh_shapes``; ``topology`` (welding, connectivity).
 
