@@ -59,14 +59,17 @@ def _priority_step(J: np.ndarray, lam2: np.ndarray, foot_err: np.ndarray, joint_
     (rows 3..5, ``joint_err`` (N, 3)); ``lam2`` (N, 6, 6) the squared damping."""
     J1, J2 = J[:, :3], J[:, 3:]
     J1t = np.transpose(J1, (0, 2, 1))
-    pinv1 = J1t @ np.linalg.inv(J1 @ J1t + lam2[:, :3, :3])  # (N, B + 2, 3)
+    # (Both systems are damped 3 x 3 and symmetric positive definite: solved by their adjugates, not LAPACK,
+    # whose per-call cost on small batches was most of a crowd's null-space moves.)
+    adjugate, det = _adjugate_sym3(J1 @ J1t + lam2[:, :3, :3])
+    pinv1 = J1t @ (adjugate / det[:, None, None])  # (N, B + 2, 3)
     step1 = np.einsum("nij,nj->ni", pinv1, foot_err)
     null = np.eye(J.shape[2]) - pinv1 @ J1
     J2n = J2 @ null
     J2nt = np.transpose(J2n, (0, 2, 1))
     rest = joint_err - np.einsum("nij,nj->ni", J2, step1)
     gram = J2n @ J2nt + lam2[:, 3:, 3:]
-    step2 = np.einsum("nij,nj->ni", J2nt, np.linalg.solve(gram, rest[:, :, None])[..., 0])
+    step2 = np.einsum("nij,nj->ni", J2nt, _solve_sym3(gram, rest))
     return step1 + np.einsum("nij,nj->ni", null, step2)
 
 
