@@ -221,6 +221,7 @@ def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, res
     # test (with an allowance far above rounding, so the test finds just what it would over every pair).
     if len(bones.radii) >= KNEE_SPACING.box_test_from:
         near = _near_bone_pairs(bones, pairs, joints, margin + KNEE_SPACING.box_slack_share * c.span)
+        near = near[np.isfinite(bones.radii[near])]  # (a coxa against a coxa is never close: not tested)
         if near.size == 0:
             return angles, residual, False
         ends, radii, spider = bones.ends[:, near], bones.radii[near], bones.spider[near]
