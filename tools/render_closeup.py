@@ -70,7 +70,8 @@ def main() -> int:
         if result != {"FINISHED"}:
             return 1
         rec = read_walk(scene, rig, range(1, args.frames + 1))
-        fig = walk_figures(rec, surface_bvh(surface))
+        bvh = surface_bvh(surface)
+        fig = walk_figures(rec, bvh)
         print(name, {k: fig.get(k) for k in ("legs_touching_share", "leg_clearance_min_spans",
                                               "leg_clearance_min_bones", "neighbour_swing_frames",
                                               "leg_body_through_share", "slip_ratio", "max_foot_depth_S")})
@@ -82,6 +83,8 @@ def main() -> int:
             side = np.cross(up, [0.0, 0.0, 1.0]) if abs(up[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
             side /= np.linalg.norm(side)
             eye = body + (0.45 * up + 1.0 * side) * SPAN * 1.5
+            if bvh.ray_cast(body.tolist(), (eye - body).tolist(), float(np.linalg.norm(eye - body)))[0] is not None:
+                eye = body + (0.45 * up - 1.0 * side) * SPAN * 1.5  # the other side: that one is behind a wall
             scene.frame_set(frame)
             for ob in [o for o in scene.objects if o.type in ("CAMERA", "LIGHT")]:
                 bpy.data.objects.remove(ob)
