@@ -836,6 +836,32 @@ def test_a_rig_without_a_skin_keeps_the_generated_leg_thickness_and_says_so(addo
     np.testing.assert_allclose(spider.leg_radii, body_mesh.leg_tube_radii(spider.skeleton) * spider.S)
 
 
+def test_legs_the_skin_does_not_reach_are_named_and_keep_the_generated_thickness(addon, capfd):
+    """A skin that leaves one leg unweighted (as one mirrored by a modifier leaves a side): the spider rig adopts,
+    the report names that leg as having no skin vertices and the generated thickness, its bones get the generated
+    spider's radii while the other legs keep their skin's."""
+    rig, skin = build("spider8")
+    for name in user_rigs.spider8_leg_names(2, "R"):
+        skin.vertex_groups.remove(skin.vertex_groups[name])
+    capfd.readouterr()
+    assert adopt(rig) == {"FINISHED"}
+    said = capfd.readouterr()
+    text = said.out + said.err
+    assert "no skin vertices are weighted to legs" in text and "R2" in text.split("no skin vertices")[1][:80], \
+        text[-600:]
+    stored = {item.name for item in rig.arachnid.bone_radii}
+    assert not stored.intersection(user_rigs.spider8_leg_names(2, "R"))
+    assert set(user_rigs.spider8_leg_names(2, "L")) <= stored
+    scene_io = sys.modules[addon + ".arachnid_addon.blender.scene_io"]
+    model = sys.modules[addon + ".arachnid_addon.sim.model"]
+    body_mesh = sys.modules[addon + ".arachnid_addon.sim.body_mesh"]
+    spider = model.Spider(scene_io.spider_params(rig, bpy.context.scene))
+    tubes = body_mesh.leg_tube_radii(spider.skeleton) * spider.S
+    r2 = spider.skeleton.legs.names.index("R2")
+    np.testing.assert_allclose(spider.leg_radii[r2], tubes[r2])
+    assert not np.allclose(spider.leg_radii[spider.skeleton.legs.names.index("L2")], tubes[r2])
+
+
 #: With footholds spaced from the other feet (stepping.keep_feet_apart) and the legs kept apart by the rig's own
 #: skin radii, the most a rig's legs may touch (share of frames, mean over the campaign's walks) measured with its
 #: own skin. Measured: crab10 0.073 (0.042..0.109 a walk; 0.26 with feet spaced only by angle, 0.32 with the legs

@@ -65,8 +65,13 @@ class ARACHNID_OT_rig_adopt(bpy.types.Operator):
         if fighting:
             notes.append("constraints that will override the walk's keys: " + ", ".join(fighting))
         skins = ", ".join(sorted(obj.name for obj in adopted.skins(rig)))
-        thickness = (f"leg thickness from {skins}" if len(rig.arachnid.bone_radii) else
+        measured = {item.name for item in rig.arachnid.bone_radii}
+        bare = [leg.name for leg in found.legs if not measured.intersection(leg.bones)]
+        thickness = (f"leg thickness from {skins}" if measured else
                      "no skin weighted to its legs: they get a generated spider's thickness")
+        if measured and bare:  # (a skin mirrored by a modifier has no vertices of its own on that side)
+            notes.append(f"no skin vertices are weighted to legs {', '.join(bare)}: they get a generated spider's "
+                         "thickness (apply a Mirror modifier on the skin to measure them)")
         message = (f"Adopted {rig.name}: body bone {found.body_bone}, facing {axis}, {n} legs ({chains}), "
                    f"{thickness}")
         self.report({"WARNING"} if notes else {"INFO"}, "; ".join([message, *notes]))
