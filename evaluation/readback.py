@@ -14,6 +14,7 @@ from arachnid_addon.properties import FORWARD_ITEMS
 from arachnid_addon.sim.rig_detect import LegChain, mapped
 from arachnid_addon.sim.rig_fit import LegRanges, adopted_skeleton, creature_build, default_ranges
 from arachnid_addon.sim.skeleton import SPECIES, build_skeleton
+from arachnid_addon.sim.skin_radii import SKIN_RADIUS, SkinRadiusSettings, bone_radii, chain_radii
 from evaluation.metrics import Recording
 
 _KEYS = ("span", "species", "adopted", "body_bone", "forward_axis", "abdomen_bone")
@@ -142,18 +143,15 @@ def read_walk(scene, rig, frames, target=None) -> Recording:
     return reader.recording(scene.render.fps / scene.render.fps_base, target)
 
 
-#: Share of a bone's skin vertices its radius encloses (the rest, spines and claws, stick out of the capsule).
-SKIN_RADIUS_QUANTILE = 0.9
-
-
-def skin_leg_radii(rig, skin, quantile: float = SKIN_RADIUS_QUANTILE) -> np.ndarray:
+def skin_leg_radii(rig, skin, quantile: float = SKIN_RADIUS.enclosed_share) -> np.ndarray:
     """(L, B) the radius of each leg bone's skin in leg spans S (issue #12 measures an adopted rig's leg
     clearance with its own skin, not a generated spider's tubes), in the recording's leg and bone order
     (legs of fewer bones padded with zero-length bones of radius 0).
 
     Per bone: the rest-pose distance from its centre line (head to tail, world space) of the ``skin``
-    vertices it drives most (its vertex group holds their largest weight), the ``quantile`` of them. A bone
-    that drives no vertex takes the radius of the nearest bone of its leg that does (0 if none does).
+    vertices it drives most (its vertex group holds their largest weight), the ``quantile`` of them
+    (``sim.skin_radii.bone_radii``). A bone that drives no vertex takes the radius of the nearest bone of its
+    leg that does, 0 if none does (``sim.skin_radii.chain_radii``).
     """
     reader = RigReader(rig)
     mw_rig = np.array(rig.matrix_world)
@@ -161,32 +159,26 @@ def skin_leg_radii(rig, skin, quantile: float = SKIN_RADIUS_QUANTILE) -> np.ndar
     co = np.empty(len(skin.data.vertices) * 3)
     skin.data.vertices.foreach_get("co", co)
     co = np.c_[co.reshape(-1, 3), np.ones(len(skin.data.vertices))] @ np.array(skin.matrix_world).T
-    names = [g.name for g in skin.vertex_groups]
+    groups = [g.name for g in skin.vertex_groups]
     owner = np.full(len(co), -1)
     best = np.zeros(len(co))
     for v in skin.data.vertices:
         for g in v.groups:
             if g.weight > best[v.index]:
                 best[v.index], owner[v.index] = g.weight, g.group
+    names = [name for chain in reader.chains for name in chain if name in groups]
+    ends = [[(mw_rig @ np.append(np.array(getattr(bones[n], end)), 1.0))[:3] for n in names]
+            for end in ("head_local", "tail_local")]
+    # The vertices owned by the bones measured, renumbered to those bones (0..M-1; -1 for the rest).
+    bone_of_group = np.full(len(groups) + 1, -1)
+    bone_of_group[[groups.index(n) for n in names]] = np.arange(len(names))
+    found = bone_radii(co[:, :3], bone_of_group[owner], np.array(ends[0]).reshape(-1, 3),
+                       np.array(ends[1]).reshape(-1, 3), SkinRadiusSettings(quantile))
+    measured = {n: r for n, r in zip(names, found.tolist(), strict=True) if np.isfinite(r)}
     width = max(len(chain) for chain in reader.chains)
     radii = np.zeros((len(reader.chains), width))
     for leg, chain in enumerate(reader.chains):
-        found = np.full(len(chain), np.nan)
-        for b, name in enumerate(chain):
-            if name not in names:
-                continue
-            pts = co[owner == names.index(name), :3]
-            if not len(pts):
-                continue
-            head = (mw_rig @ np.append(np.array(bones[name].head_local), 1.0))[:3]
-            tail = (mw_rig @ np.append(np.array(bones[name].tail_local), 1.0))[:3]
-            axis = tail - head
-            t = np.clip((pts - head) @ axis / max(float(axis @ axis), 1e-30), 0.0, 1.0)
-            dist = np.linalg.norm(pts - (head + t[:, None] * axis), axis=1)
-            found[b] = np.quantile(dist, quantile)
-        have = np.flatnonzero(np.isfinite(found))
-        for b in range(len(chain)):
-            radii[leg, b] = found[have[np.argmin(np.abs(have - b))]] if have.size else 0.0
+        radii[leg, :len(chain)] = chain_radii(measured, tuple(chain)) or 0.0
     return radii / reader.span
 
 
