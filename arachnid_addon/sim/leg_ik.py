@@ -175,7 +175,7 @@ def _near_bone_pairs(bones: BonePairs, pairs: np.ndarray, joints: np.ndarray, wi
     along every axis: the only bone pairs whose tubes can be that close (a gap is at least the boxes'
     distance along any axis). ``pairs`` (P, 2): the legs paired; ``joints`` (N*L, B + 1, 3): the chains,
     body frame, metres."""
-    points = joints[:, bones.first:]
+    points = joints
     shape = (len(within), -1) + bones.bone_radii.shape[1:-1] + (3,)  # (N, L, M, 3)
     lo = (np.minimum(points[:, :-1], points[:, 1:]) - bones.bone_radii).reshape(shape)
     hi = (np.maximum(points[:, :-1], points[:, 1:]) + bones.bone_radii).reshape(shape)
@@ -214,8 +214,8 @@ def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, res
     leg was close)."""
     n = c.legs.n_legs
     bones, pairs = c.bone_pairs, c.same_side_pairs
-    k, first = joints.shape[1], bones.first
-    m = k - 1 - first  # the bones counted a leg
+    k = joints.shape[1]
+    m = k - 1  # the bones counted a leg: all of them
     margin = KNEE_SPACING.margin_share * c.span  # (N,) metres
     # Only bone pairs whose boxes come within the margin can be close; the rest are left out of the exact
     # test (with an allowance far above rounding, so the test finds just what it would over every pair).
@@ -262,10 +262,10 @@ def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, res
                 continue
             # The chain point nearest the contact on that bone, never the hip or the foot.
             if s_here is None:
-                end = joints[row, first + bone + 1] - joints[row, first + bone]
-                to = p_b - joints[row, first + bone]
+                end = joints[row, bone + 1] - joints[row, bone]
+                to = p_b - joints[row, bone]
                 s_here = float(np.clip(to @ end / max(float(end @ end), 1e-30), 0.0, 1.0))
-            point = int(np.clip(first + bone + (1 if s_here >= 0.5 else 0), max(first + 1, 1), k - 2))
+            point = int(np.clip(bone + (1 if s_here >= 0.5 else 0), 1, k - 2))
             taken.add(row)
             rows.append(row)
             joint.append(point)

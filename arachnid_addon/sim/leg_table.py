@@ -57,17 +57,16 @@ class LegTable:
 @dataclass(frozen=True)
 class BonePairs:
     """Every bone of one leg of a same-side pair against every bone of the other, over all spiders, flattened
-    to E = N * P * M * M entries ordered (spider, pair, bone of the first leg, bone of the second). The bones
-    counted are a leg's last M, from ``first`` on (0: every bone; a coxa against its neighbour's coxa has radii
-    -inf, so it is never close: a spider's coxae meet inside the carapace; a coxa against a femur counts).
+    to E = N * P * M * M entries ordered (spider, pair, bone of the first leg, bone of the second), M = B: every
+    bone counts, but a coxa against its neighbour's coxa has radii -inf, so it is never close (a spider's coxae
+    meet inside the carapace; a coxa against a femur counts).
 
-    first : the first bone counted.  ends : (4, E) int, the chain points the entry's bones start and end at
+    ends : (4, E) int, the chain points the entry's bones start and end at
     (first bone's start, its end, second bone's start, its end), as rows of the N * L * (B + 1) chain points.
     bone_radii : (N * L, M, 1) metres, each counted bone's tube radius.  radii : (E,) metres, the entry's two
     tube radii summed.  spider : (E,) int, the entry's spider.  every : (E,) int, 0 .. E - 1.
     """
 
-    first: int
     ends: np.ndarray
     bone_radii: np.ndarray
     radii: np.ndarray
@@ -78,19 +77,18 @@ class BonePairs:
     def of(cls, pairs: np.ndarray, tube_radii: np.ndarray) -> BonePairs:
         """The bone pairs of same-side ``pairs`` (P, 2) of legs with ``tube_radii`` (N, L, B) metres."""
         n_spiders, n_legs, n_bones = tube_radii.shape
-        first = 0
-        m = n_bones - first
+        m = n_bones
         spider, pair, i, j = (g.ravel() for g in np.meshgrid(np.arange(n_spiders), np.arange(len(pairs)),
                                                               np.arange(m), np.arange(m), indexing="ij"))
         rows = spider[:, None] * n_legs + pairs[pair]  # (E, 2) the two legs, as rows of the N * L legs
         bone = np.stack([i, j], axis=1)
-        radii = tube_radii[:, :, first:]
-        starts = rows * (n_bones + 1) + first + bone  # (E, 2)
+        radii = tube_radii
+        starts = rows * (n_bones + 1) + bone  # (E, 2)
         ends = np.stack([starts[:, 0], starts[:, 0] + 1, starts[:, 1], starts[:, 1] + 1])
         summed = radii[spider, pairs[pair, 0], i] + radii[spider, pairs[pair, 1], j]
         if n_bones > 2:  # a spider's coxae meet inside the carapace: coxa against coxa is never close
             summed = np.where((i == 0) & (j == 0), -np.inf, summed)
-        return cls(first, ends, radii.reshape(n_spiders * n_legs, m, 1), summed, spider, np.arange(len(spider)))
+        return cls(ends, radii.reshape(n_spiders * n_legs, m, 1), summed, spider, np.arange(len(spider)))
 
 
 _cache: list[LegTable] = []
