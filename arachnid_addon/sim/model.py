@@ -300,6 +300,13 @@ class Spider:
         self.leg_radii = leg_tube_radii(self.skeleton) * S
         if params.creature is not None:
             self.leg_radii = leg_radii(params.creature, params.span / params.creature.span, self.leg_radii)
+        # (L,) metres: each leg's radius at its foot, the thicker of its last two bones of non-zero length (the
+        # bones that meet another leg's where two feet stand close; a leg of fewer bones is padded with
+        # zero-length bones of radius 0): footholds keep the feet that far apart (stepping.keep_feet_apart).
+        real = self.skeleton.lengths > 1e-12  # (L, B)
+        rows = np.arange(len(real))
+        last = real.shape[1] - 1 - np.argmax(real[:, ::-1], axis=1)
+        self.foot_radii = np.maximum(self.leg_radii[rows, last], self.leg_radii[rows, np.maximum(last - 1, 0)])
         # Per-leg body-frame rows as Python floats, for the per-leg foothold search.
         self.neutral_rows = self.skeleton.neutral_feet.tolist()
         self.hip_rows = self.skeleton.hips.tolist()

@@ -292,17 +292,6 @@ def _spread(spider: Spider, state: SpiderState, leg: int, offset: Vector, ground
     return hip + turned - ground
 
 
-def foot_radii(spider: Spider) -> np.ndarray:
-    """(L,) metres: each leg's radius at its foot, the thicker of its last two bones of non-zero length (the
-    bones that meet another leg's where two feet stand close; ``Spider.leg_radii`` pads a leg of fewer bones
-    with zero-length bones of radius 0)."""
-    real = spider.skeleton.lengths > 1e-12  # (L, B)
-    rows = np.arange(len(real))
-    last = real.shape[1] - 1 - np.argmax(real[:, ::-1], axis=1)
-    radii = spider.leg_radii
-    return np.maximum(radii[rows, last], radii[rows, np.maximum(last - 1, 0)])
-
-
 def _plan_basis(up) -> np.ndarray:
     """(2, 3) two unit vectors spanning the plane normal to unit ``up`` (3,): seen from above."""
     ux, uy, uz = (float(c) for c in up)
@@ -411,7 +400,7 @@ class FootSpacing:
 
 class Landing(NamedTuple):
     """How the spider stands when its lifting feet land, for :func:`keep_feet_apart`: ``hips`` (L, 3) metres
-    world; the body's unit ``right`` and ``up`` (3,); each leg's foot radius (:func:`foot_radii`) (L,) metres;
+    world; the body's unit ``right`` and ``up`` (3,); each leg's foot radius (``Spider.foot_radii``) (L,) metres;
     each leg's side, -1 left, +1 right (L,); seen from above, the plane's (2, 3) basis (:func:`_plan_basis`) and
     the hips in it (L, 2)."""
 
@@ -426,7 +415,7 @@ class Landing(NamedTuple):
     @classmethod
     def of(cls, hips: np.ndarray, right: np.ndarray, up: np.ndarray, spider: Spider) -> Landing:
         basis = _plan_basis(up)
-        return cls(hips, right, up, foot_radii(spider), np.array(spider.side_sign), basis, hips @ basis.T)
+        return cls(hips, right, up, spider.foot_radii, np.array(spider.side_sign), basis, hips @ basis.T)
 
 
 def keep_feet_apart(surface: Surface, spider: Spider, state: SpiderState, leg: int, hit: Hit, hip,
