@@ -10,6 +10,7 @@ from arachnid_addon.sim import body_clearance as bc
 from arachnid_addon.sim.body_mesh import body_shells, build_body_mesh
 from arachnid_addon.sim.leg_table import leg_table
 from arachnid_addon.sim.model import Spider, SpiderParams
+from arachnid_addon.sim.record import FrameRecord
 from arachnid_addon.sim.skeleton import SPECIES, build_skeleton
 from evaluation import clearance
 
@@ -60,12 +61,9 @@ def test_bone_gaps_agree_with_the_metric_and_the_screen_leaves_no_close_leg_out(
                                              np.repeat(table.semi, n, 0), np.repeat(table.active, n, 0), joints,
                                              radii[0, legs], 1)
         assert np.allclose(np.linalg.norm(normal, axis=-1), 1.0)
-        # The metric, on the same bones as one frame each, with the body points bent the same way.
-        points = skel.body_points()
-        ab = points[:, 1] < skel.pedicel_y
-        c, s = np.cos(pitch), np.sin(pitch)
-        pivot = np.array([0.0, skel.pedicel_y, skel.body_height])
-        points[ab] = (points[ab] - pivot) @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]]).T + pivot
+        # The metric, on the same bones as one frame each, with the body points of a frame bent the same way
+        # (a record at the body frame's origin, so its world space is the body frame).
+        points = FrameRecord(skel, np.zeros(3), np.eye(3), skel.rest_angles, pitch, None, None).body_points
         metric = clearance.leg_body_clearance(joints[None], radii[0, legs], points[None])[0]
         near = metric < 0.05
         assert np.abs(gap - metric)[near].max() < 1e-6 * skel.span, (trial, np.abs(gap - metric)[near].max())
