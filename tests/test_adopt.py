@@ -885,3 +885,40 @@ def test_footholds_spaced_from_the_other_feet_keep_an_adopted_rigs_legs_from_tou
             shares[walk] = m["figures"]["legs_touching_share"]
     assert len(shares) == len(WALKS), f"walks not measured: {set(WALKS) - set(shares)}"
     assert np.mean(list(shares.values())) <= SPACED_TOUCHING_MEAN_MAX[kind], shares
+
+
+def test_a_rig_scaled_to_zero_is_refused_with_a_message_and_left_as_it_was(addon, capfd):
+    """A careless user's rig at scale 0: Adopt says its scale is zero and changes nothing (before, a numpy
+    traceback from the up direction's solve)."""
+    rig, _skin = build("spider8")
+    rig.scale = (0.0, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    select_only(rig)
+    refused(capfd, rig, ["zero scale"])
+
+
+def test_skin_radii_survive_detect_again_save_and_reload_and_the_rebake_is_the_same(addon, tmp_path):
+    """Detect pressed twice keeps one radius per leg bone; the radii are saved with the file, and baking again
+    after reloading it gives the same pose as the bake before saving."""
+    bpy.ops.mesh.primitive_plane_add(size=4.0)
+    rig, _skin = build("spider8")
+    assert adopt(rig) == {"FINISHED"}
+    count = len(rig.arachnid.bone_radii)
+    assert count == 32
+    assert adopt(rig) == {"FINISHED"}
+    assert len(rig.arachnid.bone_radii) == count
+    radii = {item.name: item.radius for item in rig.arachnid.bone_radii}
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=24) == {"FINISHED"}
+    bpy.context.scene.frame_set(24)
+    pose = [np.array(pb.matrix_basis) for pb in rig.pose.bones]
+    name, path = rig.name, tmp_path / "adopted.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    rig = bpy.data.objects[name]
+    assert {item.name: item.radius for item in rig.arachnid.bone_radii} == radii
+    select_only(rig)
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=24) == {"FINISHED"}
+    bpy.context.scene.frame_set(24)
+    for before, after in zip(pose, [np.array(pb.matrix_basis) for pb in rig.pose.bones], strict=True):
+        np.testing.assert_allclose(after, before, atol=1e-6)

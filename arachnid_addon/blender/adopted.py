@@ -43,9 +43,14 @@ def rest_bones(rig) -> list[RestBone]:
 
 
 def up_hint(rig) -> np.ndarray:
-    """World up (+Z) in ``rig``'s armature space, unit (3,)."""
+    """World up (+Z) in ``rig``'s armature space, unit (3,); raises InputError for a rig whose transform
+    has no inverse (a zero scale: it has no armature space to walk in)."""
     m = np.array(rig.matrix_world, dtype=np.float64)[:3, :3]
-    up = np.linalg.solve(m, np.array([0.0, 0.0, 1.0]))
+    try:
+        up = np.linalg.solve(m, np.array([0.0, 0.0, 1.0]))
+    except np.linalg.LinAlgError as exc:
+        raise scene_io.InputError(f"{rig.name}: its transform has a zero scale; set its scale (Object "
+                                  "Properties > Transform) before adopting it") from exc
     return up / np.linalg.norm(up)
 
 
@@ -83,10 +88,7 @@ def skin_bone_radii(rig, names: list[str]) -> dict[str, float]:
     deforming = {b.name for b in bones if b.use_deform}
     heads = np.array([bones[n].head_local for n in names], dtype=np.float64).reshape(-1, 3)
     tails = np.array([bones[n].tail_local for n in names], dtype=np.float64).reshape(-1, 3)
-    try:
-        rig_inv = np.linalg.inv(np.array(rig.matrix_world, dtype=np.float64))
-    except np.linalg.LinAlgError as exc:  # a zero scale: nothing to measure in
-        raise scene_io.InputError(f"{rig.name}: its transform has a zero scale; apply or fix its scale") from exc
+    rig_inv = np.linalg.inv(np.array(rig.matrix_world, dtype=np.float64))  # (invertible: adopt checked, up_hint)
     points, owners = [], []
     for skin in skins(rig):
         verts = skin.data.vertices
