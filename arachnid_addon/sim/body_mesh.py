@@ -189,18 +189,19 @@ def build_body_mesh(skeleton: Skeleton, style: BodyStyle | None = None) -> BodyM
     style = style or BODY_STYLES.get(skeleton.species.name, BodyStyle())
     out = _Builder(tuple(b.name for b in skeleton.bones))
     bones = {b.name: b for b in skeleton.bones}
+    shells = body_shells(skeleton)
     if skeleton.species.head_length > 0.0:
-        _add_insect_body(out, skeleton, bones, style)
+        _add_insect_body(out, skeleton, bones, shells, style)
     else:
-        carapace = _add_cephalothorax(out, skeleton, style)
+        carapace = _add_cephalothorax(out, skeleton, shells["carapace"][0], style)
         _add_eyes(out, carapace, skeleton, style)
-        _add_abdomen(out, skeleton, bones["abdomen"], style)
+        _add_abdomen(out, skeleton, bones["abdomen"], shells["belly"][0], style)
         _add_mouthparts(out, skeleton, bones, style)
     _add_legs(out, skeleton, bones, style)
     return out.build()
 
 
-def _add_insect_body(out: _Builder, skeleton: Skeleton, bones: dict, style: BodyStyle) -> None:
+def _add_insect_body(out: _Builder, skeleton: Skeleton, bones: dict, shells: dict, style: BodyStyle) -> None:
     """An insect (an ant): a narrow humped thorax, a head with compound eyes, mandibles and elbowed
     antennae, a node-shaped waist and a round gaster; dark, glossy and faintly mottled."""
     feature = _feature_size(skeleton)
@@ -211,7 +212,6 @@ def _add_insect_body(out: _Builder, skeleton: Skeleton, bones: dict, style: Body
         verts, loops, starts = shell.mesh(style.body_sides, style.body_rings)
         out.add((verts, loops, starts), bone, MATERIAL_BODY, base + 0.08 * mottle(verts, feature))
 
-    shells = body_shells(skeleton)
     add(shells["thorax"][0], "thorax", style.insect_shade)
     head = bones["head"]
     hl = float(np.linalg.norm(head.tail - head.head))
@@ -278,10 +278,9 @@ def _feature_size(skeleton: Skeleton) -> float:
     return 0.02 * skeleton.span
 
 
-def _add_cephalothorax(out: _Builder, skeleton: Skeleton, style: BodyStyle) -> Shell:
+def _add_cephalothorax(out: _Builder, skeleton: Skeleton, carapace: Shell, style: BodyStyle) -> Shell:
     """Low and round, blunt in front where the eyes sit, flatter underneath (the sternum)."""
     a, b, c = skeleton.cephalothorax
-    carapace = body_shells(skeleton)["carapace"][0]
     verts, loops, starts = carapace.mesh(style.body_sides, style.body_rings)
     rel = verts - carapace.center
     u, fx, fz = rel[:, 1] / a, rel[:, 0] / b, rel[:, 2] / c
@@ -315,10 +314,9 @@ def _add_eyes(out: _Builder, carapace: Shell, skeleton: Skeleton, style: BodySty
             out.add(sphere(p - 0.3 * r * n, r, style.eye_sides, style.eye_rings, n), "thorax", MATERIAL_EYES, 1.0)
 
 
-def _add_abdomen(out: _Builder, skeleton: Skeleton, bone, style: BodyStyle) -> None:
+def _add_abdomen(out: _Builder, skeleton: Skeleton, bone, belly: Shell, style: BodyStyle) -> None:
     """An oval from the pedicel back to the bone's tail, tucked a little under the carapace; spinnerets."""
     a, b, c = skeleton.abdomen
-    belly = body_shells(skeleton)["belly"][0]
     a_mesh, center = belly.a, belly.center
     verts, loops, starts = belly.mesh(style.body_sides, style.body_rings)
     rel = verts - center
