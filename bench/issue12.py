@@ -3,7 +3,9 @@
 Every bench scene (the eight walking scenes of ``tests/scenes.py``, the 1M-triangle terrain and the crowd of
 16 on the 32 S terrain, as ``bench/cases.py`` builds them), at S = 0.25, 1 and 3 m, seeds 1-5, wandering and
 with the scene's target (the crowd only wanders, as in the bench), for every generated species (huntsman, wolf,
-harvestman, ant): 240 frames at 24 fps, 1 S/s. Each spider's walk is measured by
+harvestman, ant): 240 frames at 24 fps, 1 S/s or the species' top speed where that is lower (the ant's 0.8 S/s:
+the bake caps a spider's speed there, ``blender.scene_io.speed_limit``, so a faster walk is none a user can
+bake). Each spider's walk is measured by
 ``evaluation.metrics.walk_figures`` on its frame records (``to_recording``) and checked against the walk
 figures that hold today (``check_issue_targets``) and issue #12's marks (``check_clearance_targets``,
 ``ClearanceTargets``): no frame with legs touching, no leg bone through the body, no neighbour-swing frame,
@@ -29,6 +31,7 @@ import numpy as np
 
 from arachnid_addon.sim.model import Spider, SpiderParams, start_state
 from arachnid_addon.sim.simulate import simulate
+from arachnid_addon.sim.skeleton import SPECIES
 from arachnid_addon.sim.world import World
 from evaluation.metrics import (
     ClearanceTargets,
@@ -43,7 +46,7 @@ from tests import scenes as test_scenes
 from . import timing
 
 FPS = 24
-SPEED_S = 1.0  # cruising speed, spans per second
+SPEED_S = 1.0  # cruising speed, spans per second (capped at each species' top speed, as the bake caps it)
 #: The crowd's wanderers start this many spans apart on a square grid round the terrain's middle (as the bench's).
 CROWD_SPACING_S = 1.5
 #: Walk figures kept per walk (the rest of ``walk_figures`` is not needed for the table).
@@ -105,6 +108,12 @@ def _walk_row(records, span: float, target, world: World, terrain: bool) -> dict
             "edge_frames": _edge_frames(centres, world.surface.vertices, span) if terrain else 0}
 
 
+def walk_speed_S(species: str) -> float:
+    """The matrix's cruising speed for ``species``, spans per second: :data:`SPEED_S`, or the species' top speed
+    where that is lower (the bake walks a faster setting at the top speed)."""
+    return min(SPEED_S, SPECIES[species].top_speed_spans)
+
+
 def run_task(name: str, span: float, species: str, cfg: Config) -> list[dict]:
     """Every seed and mode of ``species`` on scene ``name`` at ``span`` metres: one row per spider's walk."""
     sc = build_scene(name, span, cfg)
@@ -118,16 +127,17 @@ def run_task(name: str, span: float, species: str, cfg: Config) -> list[dict]:
                 continue  # the bench's crowd wanders
             t0 = time.perf_counter()
             target = tuple(sc.target) if mode == "target" else None
+            speed = walk_speed_S(species) * span
             if crowd:
                 xy = timing.grid_positions(cfg.crowd, CROWD_SPACING_S * span)[:, :2]
                 points, _normals = timing.drop_points(world, xy, span)
                 headings = np.random.default_rng(seed).uniform(0.0, 2.0 * np.pi, cfg.crowd)
-                spiders = [Spider(SpiderParams(span=span, speed=SPEED_S * span, seed=100 * seed + k, species=species))
+                spiders = [Spider(SpiderParams(span=span, speed=speed, seed=100 * seed + k, species=species))
                            for k in range(cfg.crowd)]
                 starts = [start_state(world, sp, p, forward=np.array([math.cos(h), math.sin(h), 0.0]))
                           for sp, p, h in zip(spiders, points, headings, strict=True)]
             else:
-                spiders = [Spider(SpiderParams(span=span, speed=SPEED_S * span, seed=seed, species=species,
+                spiders = [Spider(SpiderParams(span=span, speed=speed, seed=seed, species=species,
                                                target=target))]
                 starts = [sc.start]
             records = simulate(world, spiders, starts, cfg.frames, FPS)
@@ -284,12 +294,19 @@ HEADER = ["walks", "walk figures met", "legs touching mean / max", "walks touchi
           "#12 marks (touch, body, swing, slip, depth, today)"]
 
 
+def _capped(species) -> str:
+    """The species the matrix walks below :data:`SPEED_S`, with their speeds, or 'none'."""
+    slow = [f"the {n} {walk_speed_S(n):g} S/s" for n in species if walk_speed_S(n) < SPEED_S]
+    return ", ".join(slow) or "none"
+
+
 def markdown(r: dict) -> list[str]:
     c, s = r["config"], r["summary"]
     lines = ["## Issue #12: legs that never touch", ""]
     lines += [f"Every bench scene at S = {', '.join(f'{v:g}' for v in c['spans'])} m, seeds "
               f"{', '.join(str(v) for v in c['seeds'])}, {' and '.join(c['modes'])} (the crowd of {c['crowd']} only "
-              f"wanders), for {', '.join(c['species'])}: {c['frames']} frames at {FPS} fps, {SPEED_S:g} S/s, on the "
+              f"wanders), for {', '.join(c['species'])}: {c['frames']} frames at {FPS} fps, {SPEED_S:g} S/s (each "
+              f"species' top speed where lower: {_capped(c['species'])}), on the "
               f"simulation core; each spider's walk is one walk. {len(r['walks'])} walks in {r['seconds']:.0f} s "
               f"({c['workers']} processes).", ""]
     if s["all"]:
