@@ -3,9 +3,9 @@
 Every bench scene (the eight walking scenes of ``tests/scenes.py``, the 1M-triangle terrain and the crowd of
 16 on the 32 S terrain, as ``bench/cases.py`` builds them), at S = 0.25, 1 and 3 m, seeds 1-5, wandering and
 with the scene's target (the crowd only wanders, as in the bench), for every generated species (huntsman, wolf,
-harvestman, ant): 240 frames at 24 fps, 1 S/s or the species' top speed where that is lower (the ant's 0.8 S/s:
+harvestman, ant): 240 frames at 24 fps, 1 S/s, or the species' top speed where that is lower (the ant's 0.8 S/s:
 the bake caps a spider's speed there, ``blender.scene_io.speed_limit``, so a faster walk is none a user can
-bake). Each spider's walk is measured by
+bake) for as many more frames as walk the same distance (the ant 300). Each spider's walk is measured by
 ``evaluation.metrics.walk_figures`` on its frame records (``to_recording``) and checked against the walk
 figures that hold today (``check_issue_targets``) and issue #12's marks (``check_clearance_targets``,
 ``ClearanceTargets``): no frame with legs touching, no leg bone through the body, no neighbour-swing frame,
@@ -114,6 +114,12 @@ def walk_speed_S(species: str) -> float:
     return min(SPEED_S, SPECIES[species].top_speed_spans)
 
 
+def walk_frames(frames: int, species: str) -> int:
+    """Frames of ``species``' walks: ``frames`` at :data:`SPEED_S`, more at a lower top speed, so that every
+    species walks the same distance (and reaches the same targets)."""
+    return round(frames * SPEED_S / walk_speed_S(species))
+
+
 def run_task(name: str, span: float, species: str, cfg: Config) -> list[dict]:
     """Every seed and mode of ``species`` on scene ``name`` at ``span`` metres: one row per spider's walk."""
     sc = build_scene(name, span, cfg)
@@ -140,7 +146,7 @@ def run_task(name: str, span: float, species: str, cfg: Config) -> list[dict]:
                 spiders = [Spider(SpiderParams(span=span, speed=speed, seed=seed, species=species,
                                                target=target))]
                 starts = [sc.start]
-            records = simulate(world, spiders, starts, cfg.frames, FPS)
+            records = simulate(world, spiders, starts, walk_frames(cfg.frames, species), FPS)
             seconds = time.perf_counter() - t0
             for k, recs in enumerate(records):
                 row = _walk_row(recs, span, target, world, terrain)
@@ -294,9 +300,10 @@ HEADER = ["walks", "walk figures met", "legs touching mean / max", "walks touchi
           "#12 marks (touch, body, swing, slip, depth, today)"]
 
 
-def _capped(species) -> str:
+def _capped(species, frames: int) -> str:
     """The species the matrix walks below :data:`SPEED_S`, with their speeds, or 'none'."""
-    slow = [f"the {n} {walk_speed_S(n):g} S/s" for n in species if walk_speed_S(n) < SPEED_S]
+    slow = [f"the {n} {walk_speed_S(n):g} S/s for {walk_frames(frames, n)} frames" for n in species
+            if walk_speed_S(n) < SPEED_S]
     return ", ".join(slow) or "none"
 
 
@@ -306,7 +313,7 @@ def markdown(r: dict) -> list[str]:
     lines += [f"Every bench scene at S = {', '.join(f'{v:g}' for v in c['spans'])} m, seeds "
               f"{', '.join(str(v) for v in c['seeds'])}, {' and '.join(c['modes'])} (the crowd of {c['crowd']} only "
               f"wanders), for {', '.join(c['species'])}: {c['frames']} frames at {FPS} fps, {SPEED_S:g} S/s (each "
-              f"species' top speed where lower: {_capped(c['species'])}), on the "
+              f"species' top speed where lower: {_capped(c['species'], c['frames'])}), on the "
               f"simulation core; each spider's walk is one walk. {len(r['walks'])} walks in {r['seconds']:.0f} s "
               f"({c['workers']} processes).", ""]
     if s["all"]:
