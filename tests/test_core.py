@@ -800,3 +800,17 @@ def test_a_new_foothold_keeps_its_distance_from_a_planted_neighbours_foot(where)
     side = np.cross(up, line / np.linalg.norm(line))
     side *= np.sign(side @ (hip - front_hip))
     assert (got - front_hip) @ side >= need - 1e-6, ((got - front_hip) @ side, need)
+
+
+@pytest.mark.parametrize("species, seed, target", [("huntsman", 2, False), ("harvestman", 1, False),
+                                                   ("ant", 1, True)])
+def test_feet_stay_out_of_the_walls_in_the_concave_corners_inside_a_cube(species, seed, target):
+    """Issue #12, feet no deeper than 0.005 S: inside the cube a foot in the corner between floor and wall is
+    not pushed into the other face by the knee lift, the body term or a reach it cannot make (the leg solve puts
+    the feet outside once more, last). On the commit before, these walks' feet went 0.0069, 0.0070 and 0.0061 S
+    into a wall or the floor; the ant walks at its 0.8 S/s top speed, as the bake caps it."""
+    speed = 0.8 if species == "ant" else 1.0
+    _world, _spider, _records, fig = walk(SCENES["cube_inside"], frames=round(240 / speed), target=target,
+                                          seed=seed, species=species, speed=speed)
+    assert fig["max_foot_depth_S"] <= 0.005, fig["max_foot_depth_S"]
+    assert not check_issue_targets(fig), check_issue_targets(fig)

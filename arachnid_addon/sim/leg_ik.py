@@ -49,6 +49,9 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     angles, residual = _keep_knees_apart(spiders, solver, angles, targets, residual, joints, swinging)
     angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual, frames,
                                                joints)
+    # The terms above may move a foot off its target by their slack, in a corner into the other face (and a
+    # foot left out of reach may still be in it): the feet are put outside once more, last.
+    angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual, joints)
     # The residual the gait and the strain see: how far each foot is from where it should be, not from
     # the eased target the solver was given (the two differ only where the target was moved).
     moved = np.flatnonzero((targets != wanted).any(axis=1))
@@ -290,7 +293,9 @@ def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, res
 def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, angles, targets, residual, frames,
                             joints):
     """Planted legs whose bones pass through the surface (a knee dipping into an edge): lift the joint
-    out, keeping the foot where it is, and mark the leg so the gait steps it next (a reflex).
+    out, keeping the foot where it is (within ``knee_fix_slack_share`` S, and no deeper than
+    ``knee_fix_depth_share`` S under the plane of its face), and mark the leg so the gait steps it next (a
+    reflex).
 
     Only legs at risk are tested (a foot on a surface turned away from the body, or a missed target): on
     open ground this costs nothing; at an edge it is up to four rays per leg. ``frames`` (N, 3, 3): the
@@ -336,7 +341,27 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         new, res = sub.clear_joint(angles[mask], targets[mask], np.asarray(fix_joint)[order],
                                    np.asarray(fix_target)[order], joints_out=chain)
         slack = np.repeat([sp.tuning.knee_fix_slack_share * sp.S for sp in spiders], n)
-        keep = res <= residual[mask] + slack[mask]
+        depth = np.repeat([sp.tuning.knee_fix_depth_share * sp.S for sp in spiders], n)
+        # The foot's face normal in its body frame, (M, 3): the foot may leave its target, not go under it.
+        spider_of = np.flatnonzero(mask) // n
+        face = np.einsum("mi,mij->mj", normals.reshape(-1, 3)[mask], frames[spider_of])
+        under = np.einsum("mi,mi->m", targets[mask] - chain[:, -1], face)
+        deep = (res <= residual[mask] + slack[mask]) & (under > depth[mask])
+        if deep.any():
+            # Lifted that way the foot went under its face: lift the joint again with the foot aimed as far
+            # above its target as it went under, so that the way off target ends on the face.
+            rows = np.flatnonzero(mask)[deep]
+            again = np.zeros(len(angles), dtype=bool)
+            again[rows] = True
+            aim = targets[rows] + face[deep] * under[deep, None]
+            redo = np.empty((len(rows),) + joints.shape[1:])
+            new2, _res2 = solver.subset(again).clear_joint(angles[again], aim, np.asarray(fix_joint)[order][deep],
+                                                           np.asarray(fix_target)[order][deep], joints_out=redo)
+            off = redo[:, -1] - targets[rows]
+            new[deep], chain[deep] = new2, redo
+            res[deep] = np.sqrt(np.einsum("mi,mi->m", off, off))
+            under[deep] = np.einsum("mi,mi->m", -off, face[deep])
+        keep = (res <= residual[mask] + slack[mask]) & (under <= depth[mask])
         idx = np.flatnonzero(mask)[keep]
         angles[idx], residual[idx] = new[keep], res[keep]
         joints[idx] = chain[keep]

@@ -61,6 +61,8 @@ class SpiderTuning:
         for legs passing through an edge.  edge_miss_share : or feet missing their target by this, S.
     knee_clearance_share : how far outside the surface a lifted joint is aimed, S.
     knee_fix_slack_share : a knee lifted out of the surface may move its foot off target by up to this, S.
+    knee_fix_depth_share : but not deeper than this below the plane of the face its foot stands on (or lands
+        on), S: in a concave corner the foot's way off target can be into the other face.
     personal_space_share / crowd_push_gain : spiders keep this far apart (S, between their centres) and
         steer away from a neighbour inside it with up to this many cruising speeds.
     reroute_share / reroute_every : a moving target is followed by a new route once it is this far (S)
@@ -120,6 +122,7 @@ class SpiderTuning:
     edge_miss_share: float = 0.004
     knee_clearance_share: float = 0.03
     knee_fix_slack_share: float = 0.02
+    knee_fix_depth_share: float = 0.002
     personal_space_share: float = 1.0
     crowd_push_gain: float = 3.0
     reroute_share: float = 0.25
