@@ -814,3 +814,15 @@ def test_feet_stay_out_of_the_walls_in_the_concave_corners_inside_a_cube(species
                                           seed=seed, species=species, speed=speed)
     assert fig["max_foot_depth_S"] <= 0.005, fig["max_foot_depth_S"]
     assert not check_issue_targets(fig), check_issue_targets(fig)
+
+
+@pytest.mark.parametrize("name", ["cube_outside", "cube_inside", "sphere_inside"])
+def test_opposite_legs_are_kept_apart_where_they_fold_toward_each_other(name):
+    """Issue #12, legs that never touch: the knee spacing keeps every two legs apart, not only same-side
+    neighbours: over a cube's edges, in its corners and inside a sphere the harvestman's long legs from both
+    sides fold toward each other under or over its small body. Walking to the target (seed 1), no frame has
+    two legs touching and every walk figure holds; with same-side neighbours only these walks touched in
+    0.8 %, 0.8 % and 0.4 % of frames."""
+    _world, _spider, _records, fig = walk(SCENES[name], frames=240, seed=1, species="harvestman")
+    assert not check_issue_targets(fig), check_issue_targets(fig)
+    assert fig["legs_touching_share"] == 0.0, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])

@@ -116,9 +116,9 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
 
 @dataclass(frozen=True)
 class KneeSpacing:
-    """Tunables of keeping neighbouring legs apart in the leg solve.
+    """Tunables of keeping the legs apart in the leg solve.
 
-    margin_share : the bones of two same-side neighbouring legs (all but coxa against coxa) are kept this far (S)
+    margin_share : the bones of any two legs (all but coxa against coxa) are kept this far (S)
         beyond touching (their radii summed: Spider.leg_radii, the render tubes or an adopted rig's skin).
     push_share : a leg is moved apart by its half of the overlap plus this (S), so it clears with some room.
     slack_share : a leg moved apart may miss its foot target by up to this much more (S) than it did;
@@ -126,9 +126,10 @@ class KneeSpacing:
     rounds : at most this many rounds of moving apart per step.
     box_slack_share : bone pairs whose bounding boxes are farther apart than the margin plus this (S) are left
         out of the exact distance test (far above rounding, so leaving them out never changes what it finds).
-    box_test_from : the box test runs only on at least this many bone pairs at once (under it, about four
-        spiders' worth, the exact test over every pair costs less than the box test: numpy's per-call cost
-        dominates such small arrays; measured on the Clouds grid of issue #13).
+    box_test_from : the box test runs only on at least this many bone pairs at once (under it the exact test
+        over every pair costs less than the box test: numpy's per-call cost dominates such small arrays;
+        measured on the Clouds grid of issue #13 when only same-side neighbours were paired, 96 bone pairs a
+        spider; with every two legs paired an eight-legged spider has 700, so it always runs the box test).
     """
 
     margin_share: float = 0.002
@@ -190,7 +191,7 @@ def _near_bone_pairs(bones: BonePairs, pairs: np.ndarray, joints: np.ndarray, wi
 
 
 def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, joints, swinging):
-    """Same-side neighbouring legs whose bones (all but coxa against coxa, as the legs' tubes) come within
+    """Any two legs whose bones (all but coxa against coxa, as the legs' tubes) come within
     ``margin_share`` of touching: move each leg's joint nearest the contact apart by its half of the overlap,
     keeping its foot where it is (the foot task first, the joint in its null space), when that costs the foot
     at most ``slack_share`` more miss. The legs of every spider are checked together; only legs that come
@@ -198,7 +199,7 @@ def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, join
     (N*L, B + 1, 3): the chain at ``angles``, updated with them."""
     c = leg_table(spiders)
     n = c.legs.n_legs
-    if c.same_side_pairs.size == 0 or joints.shape[1] < 3:
+    if c.spacing_pairs.size == 0 or joints.shape[1] < 3:
         return angles, residual
     # (N*L,) the most each foot may miss: a swinging foot's arc may give more than a planted foot
     slack = np.where(swinging, KNEE_SPACING.swing_slack_share, KNEE_SPACING.slack_share)
@@ -216,7 +217,7 @@ def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, res
     ``joints`` (N*L, B + 1, 3) the chains, updated for the legs moved); returns (angles, residual, whether any
     leg was close)."""
     n = c.legs.n_legs
-    bones, pairs = c.bone_pairs, c.same_side_pairs
+    bones, pairs = c.bone_pairs, c.spacing_pairs
     k = joints.shape[1]
     m = k - 1  # the bones counted a leg: all of them
     margin = KNEE_SPACING.margin_share * c.span  # (N,) metres

@@ -49,14 +49,14 @@ class LegTable:
     abdomen_dorsal_max: np.ndarray
     abdomen_ventral_max: np.ndarray
     tube_radii: np.ndarray  # (N, L, B) each leg bone's radius, metres (Spider.leg_radii: tubes or skin)
-    same_side_pairs: np.ndarray  # (P, 2) int, the same-side neighbouring legs (of legs.neighbour_pairs)
+    spacing_pairs: np.ndarray  # (P, 2) int, the pairs of legs kept apart: every two legs (a < b)
     shells: ShellTable  # the body's shells the legs are kept out of (body_clearance)
-    bone_pairs: BonePairs  # the bones of the same-side pairs, every one against every one, over all spiders
+    bone_pairs: BonePairs  # the bones of the spacing pairs, every one against every one, over all spiders
 
 
 @dataclass(frozen=True)
 class BonePairs:
-    """Every bone of one leg of a same-side pair against every bone of the other, over all spiders, flattened
+    """Every bone of one leg of a spacing pair against every bone of the other, over all spiders, flattened
     to E = N * P * M * M entries ordered (spider, pair, bone of the first leg, bone of the second), M = B: every
     bone counts, but a coxa against its neighbour's coxa has radii -inf, so it is never close (a spider's coxae
     meet inside the carapace; a coxa against a femur counts).
@@ -75,7 +75,7 @@ class BonePairs:
 
     @classmethod
     def of(cls, pairs: np.ndarray, tube_radii: np.ndarray) -> BonePairs:
-        """The bone pairs of same-side ``pairs`` (P, 2) of legs with ``tube_radii`` (N, L, B) metres."""
+        """The bone pairs of the ``pairs`` (P, 2) of legs with ``tube_radii`` (N, L, B) metres."""
         n_spiders, n_legs, n_bones = tube_radii.shape
         m = n_bones
         spider, pair, i, j = (g.ravel() for g in np.meshgrid(np.arange(n_spiders), np.arange(len(pairs)),
@@ -111,7 +111,8 @@ def leg_table(spiders: list[Spider]) -> LegTable:
         raise ValueError("spiders stepped together must have the same legs; got "
                          + ", ".join(sorted({"/".join(sp.skeleton.legs.names) for sp in spiders})))
     radii = np.array([sp.leg_radii for sp in spiders])
-    pairs = np.array([(a, b) for a, b in legs.neighbour_pairs if legs.side[a] == legs.side[b]],
+    # Every two legs are kept apart: over an edge or in a corner opposite legs fold toward each other too.
+    pairs = np.array([(a, b) for a in range(legs.n_legs) for b in range(a + 1, legs.n_legs)],
                      dtype=np.int64).reshape(-1, 2)
     consts = LegTable(
         list(spiders), legs, np.array([sp.skeleton.hips for sp in spiders]),
