@@ -826,3 +826,17 @@ def test_opposite_legs_are_kept_apart_where_they_fold_toward_each_other(name):
     _world, _spider, _records, fig = walk(SCENES[name], frames=240, seed=1, species="harvestman")
     assert not check_issue_targets(fig), check_issue_targets(fig)
     assert fig["legs_touching_share"] == 0.0, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])
+
+
+@pytest.mark.parametrize("name, species, seed, target", [
+    ("floor_box", "harvestman", 3, True), ("cube_inside", "huntsman", 2, False),
+    ("cube_inside", "harvestman", 1, False), ("bevelled_box", "harvestman", 2, False),
+    ("cube_outside", "wolf", 4, True)])
+def test_legs_gathered_at_edges_are_moved_fully_apart(name, species, seed, target):
+    """Issue #12: where many feet gather by edges and corners the knee spacing moves legs apart in up to five
+    rounds, each by its half of the overlap plus 0.008 S, so that legs pressed together by several neighbours
+    come fully apart: none of these walks has a frame with legs touching, and every walk figure holds (with
+    three rounds of 0.004 S they touched in 1.7, 2.1, 2.5, 1.7 and 0.8 % of frames)."""
+    _world, _spider, _records, fig = walk(SCENES[name], frames=240, target=target, seed=seed, species=species)
+    assert not check_issue_targets(fig), check_issue_targets(fig)
+    assert fig["legs_touching_share"] == 0.0, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])

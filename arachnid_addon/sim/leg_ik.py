@@ -133,10 +133,10 @@ class KneeSpacing:
     """
 
     margin_share: float = 0.002
-    push_share: float = 0.004
+    push_share: float = 0.008
     slack_share: float = 0.004
     swing_slack_share: float = 0.03
-    rounds: int = 3
+    rounds: int = 5
     box_slack_share: float = 1e-6
     box_test_from: int = 400
 
