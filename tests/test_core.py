@@ -840,3 +840,31 @@ def test_legs_gathered_at_edges_are_moved_fully_apart(name, species, seed, targe
     _world, _spider, _records, fig = walk(SCENES[name], frames=240, target=target, seed=seed, species=species)
     assert not check_issue_targets(fig), check_issue_targets(fig)
     assert fig["legs_touching_share"] == 0.0, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])
+
+
+def test_the_quick_foothold_spacing_check_agrees_with_the_full_one():
+    """A foothold the quick check passes as spaced is one the full FootSpacing finds spaced by more than the
+    room given, over 4,000 random footholds among random feet (some close, some crossing lines), and the quick
+    check passes most of those the full one finds clearly spaced (it is not simply always False)."""
+    from arachnid_addon.sim import stepping
+
+    rng = np.random.default_rng(7)
+    spider = Spider(SpiderParams(span=1.0, speed=1.0, seed=1, species="huntsman"))
+    up = np.array([0.0, 0.0, 1.0])
+    agreed = passed = 0
+    for _ in range(4000):
+        hips = spider.skeleton.hips + rng.normal(0.0, 0.01, (8, 3))
+        feet = spider.skeleton.neutral_feet + rng.normal(0.0, 0.12, (8, 3)) * [1.0, 1.0, 0.1]
+        landing = stepping.Landing.of(hips, np.array([1.0, 0.0, 0.0]), up, spider)
+        leg = int(rng.integers(8))
+        point = feet[leg] + rng.normal(0.0, 0.1, 3)
+        need = landing.radii[leg] + landing.radii + 0.005
+        same_side = landing.sides == landing.sides[leg]
+        room = 1e-9
+        quick = stepping._clearly_spaced(leg, point, feet, need, same_side, landing, 0.25, room)
+        full = stepping.FootSpacing(leg, hips, feet, need, same_side, up, 0.25, landing.basis,
+                                    landing.hips2).worst(point)
+        assert not quick or full < -room, (quick, full)
+        agreed += quick == (full < -1e-6)
+        passed += quick
+    assert passed > 1000 and agreed >= 3990, (passed, agreed)

@@ -418,6 +418,52 @@ class Landing(NamedTuple):
         return cls(hips, right, up, spider.foot_radii, np.array(spider.side_sign), basis, hips @ basis.T)
 
 
+def _clearly_spaced(leg: int, point: np.ndarray, feet: np.ndarray, need: np.ndarray, same_side: np.ndarray,
+                    landing: Landing, line_from: float, room: float) -> bool:
+    """Whether a foothold ``point`` (3,) of ``leg`` keeps every spacing of :class:`FootSpacing` (the same
+    ``feet`` (L, 3), ``need`` (L,) metres, ``same_side`` (L,) and ``line_from``, the plane of ``landing``) by
+    more than ``room`` metres: :meth:`FootSpacing.worst` below ``-room``, worked out in Python numbers (for
+    eight legs several times quicker than the arrays; ``room`` far above their rounding difference, and a line's
+    ends widened by 1e-9 of its length, so that no spacing the arrays would count is left out here)."""
+    px, py, pz = point.tolist()
+    (ax, ay, az), (bx, by, bz) = landing.basis.tolist()
+    p2x, p2y = ax * px + ay * py + az * pz, bx * px + by * py + bz * pz
+    hips2 = landing.hips2.tolist()
+    hx, hy = hips2[leg]
+    mx, my = p2x - hx, p2y - hy  # the new line, from this leg's hip, seen from above
+    m_len2 = max(mx * mx + my * my, 1e-24)
+    m_len = math.sqrt(m_len2)
+    mnx, mny = -my / m_len, mx / m_len
+    limit = -room
+    for i, ((fx, fy, fz), r, side_i, (gx, gy)) in enumerate(zip(feet.tolist(), need.tolist(), same_side.tolist(),
+                                                                 hips2, strict=True)):
+        if i == leg:
+            continue
+        dx, dy, dz = px - fx, py - fy, pz - fz
+        if r - math.sqrt(dx * dx + dy * dy + dz * dz) >= limit:
+            return False
+        if not side_i:
+            continue
+        f2x, f2y = ax * fx + ay * fy + az * fz, bx * fx + by * fy + bz * fz
+        # The foothold against leg i's line from its hip to its foot.
+        ux, uy = f2x - gx, f2y - gy
+        u_len2 = max(ux * ux + uy * uy, 1e-24)
+        u_len = math.sqrt(u_len2)
+        nx, ny = -uy / u_len, ux / u_len
+        if nx * (hx - gx) + ny * (hy - gy) < 0.0:
+            nx, ny = -nx, -ny
+        along = ((p2x - gx) * ux + (p2y - gy) * uy) / u_len2
+        if line_from - 1e-9 < along < 1.0 + 1e-9 and r - ((p2x - gx) * nx + (p2y - gy) * ny) >= limit:
+            return False
+        # Leg i's foot against the new line.
+        sign = -1.0 if (gx - hx) * mnx + (gy - hy) * mny < 0.0 else 1.0
+        ex, ey = f2x - hx, f2y - hy
+        along = (ex * mx + ey * my) / m_len2
+        if line_from - 1e-9 < along < 1.0 + 1e-9 and r - sign * (ex * mnx + ey * mny) >= limit:
+            return False
+    return True
+
+
 def keep_feet_apart(surface: Surface, spider: Spider, state: SpiderState, leg: int, hit: Hit, hip,
                     reach: float, landing: Landing) -> Hit:
     """The foothold ``hit`` of ``leg``, moved over the surface until it keeps its spacing from the spider's
@@ -441,9 +487,14 @@ def keep_feet_apart(surface: Surface, spider: Spider, state: SpiderState, leg: i
     # (lines are compared seen from above only where the foothold's ground faces the body's up: around an
     # edge they are not)
     same_side = (landing.sides == landing.sides[leg]) & (float(normal @ up) >= t.foot_gap_line_dot)
-    spacing = FootSpacing(leg, hips, np.where(state.gait.swinging[:, None], state.swing_end, state.feet),
-                          radii[leg] + radii + t.foot_gap_share * spider.S, same_side, up, t.foot_gap_line_from,
-                          landing.basis, landing.hips2)
+    feet = np.where(state.gait.swinging[:, None], state.swing_end, state.feet)
+    need = radii[leg] + radii + t.foot_gap_share * spider.S
+    # Most footholds are spaced well enough: that is told in plain numbers first, and only a foothold within
+    # rounding of its spacing, or short of it, is measured and moved by the full FootSpacing.
+    if _clearly_spaced(leg, point, feet, need, same_side, landing, t.foot_gap_line_from, 1e-9 * spider.S):
+        return hit
+    spacing = FootSpacing(leg, hips, feet, need, same_side, up, t.foot_gap_line_from, landing.basis,
+                          landing.hips2)
     worst = spacing.worst(point)
     if worst <= 0.0:
         return hit
