@@ -151,7 +151,7 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
     scale = np.concatenate([semi[..., :2], 0.5 * (semi[..., 2:3] + semi[..., 3:4])], axis=-1)
     hs, ds = h / scale, d / scale
     dd = np.einsum("...i,...i->...", ds, ds)
-    u = np.clip(-np.einsum("...i,...i->...", hs, ds) / np.where(dd > 0.0, dd, 1.0), 0.0, 1.0)
+    u = np.minimum(np.maximum(-np.einsum("...i,...i->...", hs, ds) / np.where(dd > 0.0, dd, 1.0), 0.0), 1.0)
     # The distance is estimated at that point and at BONE_SAMPLES evenly along the bone: (R, E, M, T).
     t = np.concatenate([np.broadcast_to(_SAMPLES, u.shape + _SAMPLES.shape), u[..., None]], axis=-1)
     q = h[..., None, :] + t[..., None] * d[..., None, :]  # (R, E, M, T, 3)
@@ -197,20 +197,20 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
         return angles, residual
     first = 1 if n_bones > 2 else 0  # from the femur on (a spider's coxa is rooted in its body)
     centre, rot = _posed(table, pitch)
-    spider_of = np.repeat(np.arange(n_spiders), n_legs)
-    radii_rows = radii.reshape(-1, n_bones)
-    allowed = residual + np.where(swinging, settings.swing_slack_share, settings.slack_share) * np.repeat(span, n_legs)
-    margin = np.repeat(settings.margin_share * span, n_legs)
     trigger = settings.trigger_share * span
-    push = np.repeat(settings.push_share * span, n_legs)
     k = joints.shape[1]
     near = _near(table, centre, rot, joints.reshape(n_spiders, n_legs, k, 3),
                  radii[:, :, first:] + trigger[:, None, None], first).reshape(-1)
     rows = np.flatnonzero(near)
+    if not rows.size:
+        return angles, residual
+    # Each leg's numbers below, for the legs near only (rows stay in ascending order: each round keeps a subset).
+    radii_rows = radii.reshape(-1, n_bones)
+    given_residual = residual
     for _round in range(settings.rounds):
         if not rows.size:
             break
-        sp = spider_of[rows]
+        sp = rows // n_legs  # each leg's spider
         gap, u, normal = bone_shell_gaps(centre[sp], rot[sp], table.semi[sp], table.active[sp], joints[rows],
                                          radii_rows[rows], first)
         bone = gap.argmin(axis=1)  # each leg's nearest bone
@@ -219,20 +219,21 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
         close = worst < trigger[sp]
         if not close.any():
             break
-        rows, bone, at, worst = rows[close], bone[close], at[close], worst[close]
+        rows, bone, at, worst, sp = rows[close], bone[close], at[close], worst[close], sp[close]
         # The chain point at the bone's nearer end: never the hip, the coxa's tip (rooted in the body) or the foot.
         where = u[at, bone]
-        point = np.clip(first + bone + (where >= 0.5), 2, k - 2)
+        point = np.minimum(np.maximum(first + bone + (where >= 0.5), 2), k - 2)
         # The bone turns about its other end: the point at ``where`` moves ``lever`` times as far as the joint.
         lever = np.where(point > first + bone, where, 1.0 - where)
-        move = (margin[rows] - worst + push[rows]) / np.maximum(lever, settings.min_lever)
+        move = (settings.margin_share * span[sp] - worst + settings.push_share * span[sp]) \
+            / np.maximum(lever, settings.min_lever)
         goal = joints[rows, point] + normal[at, bone] * move[:, None]
-        mask = np.zeros(len(angles), dtype=bool)
-        mask[rows] = True
         chain = np.empty((len(rows), k, 3))
-        new, res = solver.subset(mask).clear_joint(angles[mask], targets[mask], point, goal,
+        new, res = solver.subset(rows).clear_joint(angles[rows], targets[rows], point, goal,
                                                    iterations=settings.iterations, joints_out=chain)
-        keep = res <= allowed[mask]
+        # (The most each foot may miss: a swinging foot's arc may give more than a planted foot.)
+        slack = np.where(swinging[rows], settings.swing_slack_share, settings.slack_share)
+        keep = res <= given_residual[rows] + slack * span[sp]
         idx = rows[keep]
         angles, residual = angles.copy(), residual.copy()
         angles[idx], residual[idx], joints[idx] = new[keep], res[keep], chain[keep]

@@ -64,13 +64,25 @@ def _priority_step(J: np.ndarray, lam2: np.ndarray, foot_err: np.ndarray, joint_
     adjugate, det = _adjugate_sym3(J1 @ J1t + lam2[:, :3, :3])
     pinv1 = J1t @ (adjugate / det[:, None, None])  # (N, B + 2, 3)
     step1 = np.einsum("nij,nj->ni", pinv1, foot_err)
-    null = np.eye(J.shape[2]) - pinv1 @ J1
+    null = _eye(J.shape[2]) - pinv1 @ J1
     J2n = J2 @ null
     J2nt = np.transpose(J2n, (0, 2, 1))
     rest = joint_err - np.einsum("nij,nj->ni", J2, step1)
     gram = J2n @ J2nt + lam2[:, 3:, 3:]
     step2 = np.einsum("nij,nj->ni", J2nt, _solve_sym3(gram, rest))
     return step1 + np.einsum("nij,nj->ni", null, step2)
+
+
+_EYES: dict[int, np.ndarray] = {}
+
+
+def _eye(size: int) -> np.ndarray:
+    """The (size, size) identity, made once per size (read only)."""
+    eye = _EYES.get(size)
+    if eye is None:
+        eye = _EYES[size] = np.eye(size)
+        eye.flags.writeable = False
+    return eye
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -310,9 +322,8 @@ class IKSolver:
         theta = np.minimum(np.maximum(np.array(angles, float), jmin), jmax)  # (np.clip's numbers)
         n = theta.shape[0]
         mx, my, mz = self.mounts[:, :, 0], self.mounts[:, :, 1], self.mounts[:, :, 2]
-        lam2 = (self._lambda2[:, None, None] * np.eye(6))
+        lam2 = self._lambda2[:, None, None] * _eye(6)
         bones = self.lengths.shape[1]
-        cum = np.zeros((n, bones))
         J = np.zeros((n, 6, bones + 2))
         # The two tasks side by side (task-major: the foot, then the joint), each task's rows scaled by its
         # weight: where each wants its point (from the hip), and the hinges that move that point (those
@@ -322,15 +333,21 @@ class IKSolver:
         point = np.stack([np.full(n, bones - 1), joint - 1])  # (2, N) chain point (1..B) as an index of 0..B-1
         fixed = np.arange(bones - 1)[None, None, :] >= point[:, :, None]  # (2, N, B - 1)
         rows = np.arange(n)
+        # The hip angles, then the leg plane's cumulative hinge angles (0 for the coxa): one cosine and one sine
+        # call for both.
+        ang = np.zeros((n, bones + 3))
         for _ in range(iterations):
-            c, s = np.cos(theta[:, :3]), np.sin(theta[:, :3])
-            ca, sa, cb, sb, cc, sc = c[:, 0:1], s[:, 0:1], c[:, 1:2], s[:, 1:2], c[:, 2:3], s[:, 2:3]
+            ang[:, :3] = theta[:, :3]
+            np.add.accumulate(theta[:, 3:], axis=1, out=ang[:, 4:])  # (= np.cumsum, without its wrapper)
+            cos, sin = np.cos(ang), np.sin(ang)
+            ca, sa, cb, sb, cc, sc = cos[:, 0:1], sin[:, 0:1], cos[:, 1:2], sin[:, 1:2], cos[:, 2:3], sin[:, 2:3]
             pitch_axis = mx * ca + my * sa
-            ey = (my * ca - mx * sa) * cb + mz * sb
-            ez = pitch_axis * sc + ((mx * sa - my * ca) * sb + mz * cb) * cc
-            np.add.accumulate(theta[:, 3:], axis=1, out=cum[:, 1:])  # (= np.cumsum, without its wrapper)
-            py = np.add.accumulate(self.lengths * np.cos(cum), axis=1)  # chain points 1..B in the leg plane
-            pz = np.add.accumulate(self.lengths * np.sin(cum), axis=1)
+            d = my * ca - mx * sa
+            ey = d * cb + mz * sb
+            # (mz cb - d sb is the same number as (mx sa - my ca) sb + mz cb: IEEE negation and sums are exact)
+            ez = pitch_axis * sc + (mz * cb - d * sb) * cc
+            py = np.add.accumulate(self.lengths * cos[:, 3:], axis=1)  # chain points 1..B in the leg plane
+            pz = np.add.accumulate(self.lengths * sin[:, 3:], axis=1)
             ty, tz = py[rows, point][:, :, None], pz[rows, point][:, :, None]  # (2, N, 1) each task's point
             rel = ty * ey + tz * ez  # (2, N, 3)
             # Hip columns: each hip axis (yaw, pitch, roll) crossed with the point, (2, N, axis, component).
@@ -349,8 +366,14 @@ class IKSolver:
         return self.solve(theta, foot_targets, iterations=4, restart=False, joints_out=joints_out)
 
     def subset(self, mask: np.ndarray) -> IKSolver:
-        """A solver for the legs selected by ``mask`` (N,) bool."""
-        return IKSolver(hips=self.hips[mask], mounts=self.mounts[mask], lengths=self.lengths[mask],
-                        joint_min=self.joint_min[mask], joint_max=self.joint_max[mask],
-                        comfort_min=self.comfort_min[mask], comfort_max=self.comfort_max[mask],
-                        settings=self.settings)
+        """A solver for the legs selected by ``mask`` (N,) bool (or an index array).
+
+        The legs' arrays and the numbers worked out from them are taken from this solver (the same numbers
+        :meth:`__init__` would work out again: each is a function of its own leg alone).
+        """
+        sub = IKSolver.__new__(IKSolver)
+        for name in ("hips", "mounts", "lengths", "joint_min", "joint_max", "comfort_min", "comfort_max", "reach",
+                     "_lambda2", "_lam2_3", "_lengths_yz", "_tol", "_restart_at"):
+            setattr(sub, name, getattr(self, name)[mask])
+        sub.settings = self.settings
+        return sub
