@@ -868,3 +868,23 @@ def test_the_quick_foothold_spacing_check_agrees_with_the_full_one():
         agreed += quick == (full < -1e-6)
         passed += quick
     assert passed > 1000 and agreed >= 3990, (passed, agreed)
+
+
+def test_a_swing_round_a_cubes_edge_never_passes_through_the_cube():
+    """A foot stepping from a cube's side face round the edge onto its bottom face (the huntsman's left front
+    foot, seed 5, as a walk met it): its swing arc stays outside the cube everywhere. The arc used to be
+    accepted by its chord test alone, whose skipped end slivers held both crossings of an arc that left the
+    side face outward but came down on the bottom face from inside the cube: its foot passed 0.057 S deep."""
+    from arachnid_addon.sim import stepping
+
+    sc = SCENES["cube_outside"]
+    surface = World.build(sc.vertices, sc.triangles).surface
+    start = np.array([1.5, 0.583380937576294, -1.4977226257324219])
+    end = np.array([1.191859245300293, 0.636530876159668, -1.5])
+    ctrl = stepping.swing_control(surface, start, end, np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, -1.0]),
+                                  0.09, np.array([1.60002863407135, 0.294298380613327, -1.3809255361557007]),
+                                  edge_height=0.045)
+    t = np.linspace(0.0, 1.0, 201)[1:-1]
+    arc = stepping.swing_point(start[None], ctrl[None], end[None], t)
+    inside = np.min(1.5 - np.abs(arc), axis=1)  # > 0: inside the 3 S cube
+    assert inside.max() <= 1e-9, inside.max()

@@ -115,19 +115,25 @@ def swing_control(surface: Surface, start, end, n_start, n_end, height: float, h
     eps = 1e-3 * max(height, 1e-6)
     raised = ctrl
     for _ in range(4):
-        if _arc_clear(surface, start, raised, end, eps):
+        if _arc_clear(surface, start, raised, end, eps, n_start, n_end):
             return np.array(raised)
         raised = raised + lift * height
     # Still through the surface (a long stride around an edge, where raising toward the hip tips the arc
     # into the face it leaves): an arc over both faces' planes, which clears any one edge, convex or
     # concave (see _over_both_planes).
     over = _over_both_planes(start, end, n_start, n_end, height)
-    return np.array(over if _arc_clear(surface, start, over, end, eps) else raised)
+    return np.array(over if _arc_clear(surface, start, over, end, eps, n_start, n_end) else raised)
 
 
-def _arc_clear(surface: Surface, start: Vector, ctrl: Vector, end: Vector, eps: float) -> bool:
-    """Whether the swing arc misses the surface (tested chord by chord between its samples; a sliver
-    ``eps`` metres long at each end is skipped: the arc touches the surface there by design)."""
+def _arc_clear(surface: Surface, start: Vector, ctrl: Vector, end: Vector, eps: float, n_start: Vector,
+               n_end: Vector) -> bool:
+    """Whether the swing arc misses the surface: it leaves ``start`` off its face (unit normal ``n_start``) and
+    comes down on ``end`` from outside its face (``n_end``), and no chord between its samples passes through
+    the surface (a sliver ``eps`` metres long at each end is skipped: the arc touches the surface there by
+    design; the two ends' directions rule out an arc that leaves or lands through the face, whose crossings
+    would lie in those slivers)."""
+    if (ctrl - start).dot(n_start) <= 0.0 or (end - ctrl).dot(n_end) >= 0.0:
+        return False  # (a quadratic arc's ends run along ctrl - start and end - ctrl)
     pts = [_arc_point(start, ctrl, end, u) for u in _ARC_EASED]
     for a, b in zip(pts[:-1], pts[1:], strict=True):
         seg = b - a
