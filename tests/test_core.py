@@ -12,7 +12,7 @@ from arachnid_addon.sim.model import Spider, SpiderParams
 from arachnid_addon.sim.orientation import UpInterpolator
 from arachnid_addon.sim.record import record
 from arachnid_addon.sim.simulate import Simulation, simulate
-from arachnid_addon.sim.skeleton import SPIDER_LEGS, build_skeleton
+from arachnid_addon.sim.skeleton import SPECIES, SPIDER_LEGS, build_skeleton
 from arachnid_addon.sim.surface import Surface
 from arachnid_addon.sim.world import World
 from evaluation.metrics import check_issue_targets, to_recording, walk_figures
@@ -809,11 +809,15 @@ def test_feet_stay_out_of_the_walls_in_the_concave_corners_inside_a_cube(species
     not pushed into the other face by the knee lift, the body term or a reach it cannot make (the leg solve puts
     the feet outside once more, last). On the commit before, these walks' feet went 0.0069, 0.0070 and 0.0061 S
     into a wall or the floor; the ant walks at its 0.8 S/s top speed, as the bake caps it."""
-    speed = 0.8 if species == "ant" else 1.0
+    speed = min(1.0, SPECIES[species].top_speed_spans)
     _world, _spider, _records, fig = walk(SCENES["cube_inside"], frames=round(240 / speed), target=target,
                                           seed=seed, species=species, speed=speed)
     assert fig["max_foot_depth_S"] <= 0.005, fig["max_foot_depth_S"]
     assert not check_issue_targets(fig), check_issue_targets(fig)
+    # Putting the feet outside last does not undo the legs' spacing (the huntsman's walk has one frame, of 240,
+    # with a hind femur at the abdomen, as before the feet were put outside last).
+    assert fig["legs_touching_share"] == 0.0, fig["legs_touching_share"]
+    assert fig["leg_body_through_share"] <= 1.0 / 240 + 1e-9, fig["leg_body_through_share"]
 
 
 @pytest.mark.parametrize("name", ["cube_outside", "cube_inside", "sphere_inside"])
@@ -858,11 +862,12 @@ def test_the_quick_foothold_spacing_check_agrees_with_the_full_one():
         landing = stepping.Landing.of(hips, np.array([1.0, 0.0, 0.0]), up, spider)
         leg = int(rng.integers(8))
         point = feet[leg] + rng.normal(0.0, 0.1, 3)
-        need = landing.radii[leg] + landing.radii + 0.005
+        t = spider.tuning
+        need = landing.radii[leg] + landing.radii + t.foot_gap_share * spider.S
         same_side = landing.sides == landing.sides[leg]
         room = 1e-9
-        quick = stepping._clearly_spaced(leg, point, feet, need, same_side, landing, 0.25, room)
-        full = stepping.FootSpacing(leg, hips, feet, need, same_side, up, 0.25, landing.basis,
+        quick = stepping._clearly_spaced(leg, point, feet, need, same_side, landing, t.foot_gap_line_from, room)
+        full = stepping.FootSpacing(leg, hips, feet, need, same_side, up, t.foot_gap_line_from, landing.basis,
                                     landing.hips2).worst(point)
         assert not quick or full < -room, (quick, full)
         agreed += quick == (full < -1e-6)
@@ -888,3 +893,24 @@ def test_a_swing_round_a_cubes_edge_never_passes_through_the_cube():
     arc = stepping.swing_point(start[None], ctrl[None], end[None], t)
     inside = np.min(1.5 - np.abs(arc), axis=1)  # > 0: inside the 3 S cube
     assert inside.max() <= 1e-9, inside.max()
+
+
+def test_a_solver_subset_is_the_solver_of_those_legs():
+    """IKSolver.subset (used by every leg-IK term that solves a few legs again) gives exactly the solver built
+    from those legs' arrays, every attribute of it: a per-leg array added to the solver but not to PER_LEG
+    would leave subsets without it (or with the whole batch's)."""
+    spiders = [Spider(SpiderParams(span=1.0, speed=1.0, seed=k, species=s)) for k, s in enumerate(
+        ["huntsman", "wolf", "harvestman"])]
+    solver = IKSolver.concat([sp.solver for sp in spiders])
+    keep = np.array([1, 4, 9, 17, 23])
+    sub = solver.subset(keep)
+    fresh = IKSolver(hips=solver.hips[keep], mounts=solver.mounts[keep], lengths=solver.lengths[keep],
+                     joint_min=solver.joint_min[keep], joint_max=solver.joint_max[keep],
+                     comfort_min=solver.comfort_min[keep], comfort_max=solver.comfort_max[keep],
+                     settings=solver.settings)
+    assert set(vars(sub)) == set(vars(fresh))
+    for name, value in vars(fresh).items():
+        if isinstance(value, np.ndarray):
+            np.testing.assert_allclose(getattr(sub, name), value, rtol=0, atol=1e-15, err_msg=name)
+        else:
+            assert getattr(sub, name) is value or getattr(sub, name) == value, name

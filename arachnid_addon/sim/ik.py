@@ -128,6 +128,10 @@ class IKSolver:
     (B bones a leg).  joint_min, joint_max, comfort_min, comfort_max : (N, B + 2) radians.
     """
 
+    #: Every per-leg array of a solver (leading axis N): what :meth:`subset` takes for the legs it keeps.
+    PER_LEG = ("hips", "mounts", "lengths", "joint_min", "joint_max", "comfort_min", "comfort_max", "reach",
+               "_lambda2", "_lam2_3", "_lengths_yz", "_tol", "_restart_at")
+
     def __init__(self, skeleton=None, *, hips=None, mounts=None, lengths=None, joint_min=None, joint_max=None,
                  comfort_min=None, comfort_max=None, settings: IKSettings | None = None):
         if skeleton is not None:
@@ -372,8 +376,7 @@ class IKSolver:
         :meth:`__init__` would work out again: each is a function of its own leg alone).
         """
         sub = IKSolver.__new__(IKSolver)
-        for name in ("hips", "mounts", "lengths", "joint_min", "joint_max", "comfort_min", "comfort_max", "reach",
-                     "_lambda2", "_lam2_3", "_lengths_yz", "_tol", "_restart_at"):
+        for name in self.PER_LEG:
             setattr(sub, name, getattr(self, name)[mask])
         sub.settings = self.settings
         return sub

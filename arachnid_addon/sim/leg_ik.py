@@ -128,7 +128,7 @@ class KneeSpacing:
         out of the exact distance test (far above rounding, so leaving them out never changes what it finds).
     box_test_from : the box test runs only on at least this many bone pairs at once (under it the exact test
         over every pair costs less than the box test: numpy's per-call cost dominates such small arrays;
-        measured on the Clouds grid of issue #13 when only same-side neighbours were paired, 96 bone pairs a
+        measured on the Clouds grid of issue #13 when only same-side neighbours were paired, 150 bone pairs a
         spider; with every two legs paired an eight-legged spider has 700, so it always runs the box test).
     """
 
@@ -294,7 +294,7 @@ def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, res
 def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, angles, targets, residual, frames,
                             joints):
     """Planted legs whose bones pass through the surface (a knee dipping into an edge): lift the joint
-    out, keeping the foot where it is (within ``knee_fix_slack_share`` S, and no deeper than
+    out, keeping the foot where it is (within ``knee_fix_slack_share`` S, and a planted foot no deeper than
     ``knee_fix_depth_share`` S under the plane of its face), and mark the leg so the gait steps it next (a
     reflex).
 
@@ -334,36 +334,35 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
                 fix_joint.append(joint)
                 fix_target.append((lifted - state.origin) @ state.frame)
     if fix_rows:
-        mask = np.zeros(len(angles), dtype=bool)
-        mask[fix_rows] = True
-        order = np.argsort(fix_rows)
-        sub = solver.subset(mask)
-        chain = np.empty((len(fix_rows),) + joints.shape[1:])
-        new, res = sub.clear_joint(angles[mask], targets[mask], np.asarray(fix_joint)[order],
-                                   np.asarray(fix_target)[order], joints_out=chain)
-        slack = np.repeat([sp.tuning.knee_fix_slack_share * sp.S for sp in spiders], n)
-        depth = np.repeat([sp.tuning.knee_fix_depth_share * sp.S for sp in spiders], n)
-        # The foot's face normal in its body frame, (M, 3): the foot may leave its target, not go under it.
-        spider_of = np.flatnonzero(mask) // n
-        face = np.einsum("mi,mij->mj", normals.reshape(-1, 3)[mask], frames[spider_of])
-        under = np.einsum("mi,mi->m", targets[mask] - chain[:, -1], face)
-        deep = (res <= residual[mask] + slack[mask]) & (under > depth[mask])
+        rows = np.asarray(fix_rows)  # ascending: built spider by spider, leg by leg
+        fix_joint, fix_target = np.asarray(fix_joint), np.asarray(fix_target)
+        chain = np.empty((len(rows),) + joints.shape[1:])
+        new, res = solver.subset(rows).clear_joint(angles[rows], targets[rows], fix_joint, fix_target,
+                                                   joints_out=chain)
+        slack = np.repeat([sp.tuning.knee_fix_slack_share * sp.S for sp in spiders], n)[rows]
+        depth = np.repeat([sp.tuning.knee_fix_depth_share * sp.S for sp in spiders], n)[rows]
+        # A planted foot's face normal in its body frame, (M, 3): the foot may leave its target (on the face),
+        # not go under it. (A swinging foot's target is in the air on its arc; a swinging foot left in the
+        # surface is put outside by the solve's last pass.)
+        spider_of = rows // n
+        face = np.einsum("mi,mij->mj", normals.reshape(-1, 3)[rows], frames[spider_of])
+        planted = ~swinging.reshape(-1)[rows]
+        under = np.where(planted, np.einsum("mi,mi->m", targets[rows] - chain[:, -1], face), 0.0)
+        deep = (res <= residual[rows] + slack) & (under > depth)
         if deep.any():
             # Lifted that way the foot went under its face: lift the joint again with the foot aimed as far
             # above its target as it went under, so that the way off target ends on the face.
-            rows = np.flatnonzero(mask)[deep]
-            again = np.zeros(len(angles), dtype=bool)
-            again[rows] = True
-            aim = targets[rows] + face[deep] * under[deep, None]
-            redo = np.empty((len(rows),) + joints.shape[1:])
-            new2, _res2 = solver.subset(again).clear_joint(angles[again], aim, np.asarray(fix_joint)[order][deep],
-                                                           np.asarray(fix_target)[order][deep], joints_out=redo)
-            off = redo[:, -1] - targets[rows]
+            again = rows[deep]
+            aim = targets[again] + face[deep] * under[deep, None]
+            redo = np.empty((len(again),) + joints.shape[1:])
+            new2, _res2 = solver.subset(again).clear_joint(angles[again], aim, fix_joint[deep], fix_target[deep],
+                                                           joints_out=redo)
+            off = redo[:, -1] - targets[again]
             new[deep], chain[deep] = new2, redo
             res[deep] = np.sqrt(np.einsum("mi,mi->m", off, off))
             under[deep] = np.einsum("mi,mi->m", -off, face[deep])
-        keep = (res <= residual[mask] + slack[mask]) & (under <= depth[mask])
-        idx = np.flatnonzero(mask)[keep]
+        keep = (res <= residual[rows] + slack) & (under <= depth)
+        idx = rows[keep]
         angles[idx], residual[idx] = new[keep], res[keep]
         joints[idx] = chain[keep]
     return angles, residual

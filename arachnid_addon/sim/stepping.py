@@ -87,8 +87,10 @@ def swing_control(surface: Surface, start, end, n_start, n_end, height: float, h
     The arc lies in the plane of the start and end points and their mean normal, its apex ``height``
     above the chord. When the chord cuts through geometry (a foot stepping around an edge), the apex is
     pulled back toward the ``hip`` (which sees both footholds) until it is ``height`` clear of the surface.
-    The arc is then checked and raised further until no part of it passes through the surface; around
-    an edge it is lifted at least ``edge_height`` metres (so that even flat steps clear edges).
+    The arc is then checked and raised further until no part of it passes through the surface and it leaves
+    the start face and lands on the end face from outside them (:func:`_arc_clear`); around an edge it is lifted
+    at least ``edge_height`` metres (so that even flat steps clear edges). Where no candidate passes, the arc
+    over both faces' planes is taken if its chords clear, else the last raised one (untested).
     Inputs are (3,) numpy arrays or Vectors.
     """
     start, end, n_start, n_end, hip = Vector(start), Vector(end), Vector(n_start), Vector(n_end), Vector(hip)
@@ -122,17 +124,22 @@ def swing_control(surface: Surface, start, end, n_start, n_end, height: float, h
     # into the face it leaves): an arc over both faces' planes, which clears any one edge, convex or
     # concave (see _over_both_planes).
     over = _over_both_planes(start, end, n_start, n_end, height)
-    return np.array(over if _arc_clear(surface, start, over, end, eps, n_start, n_end) else raised)
+    if _arc_clear(surface, start, over, end, eps, n_start, n_end):
+        return np.array(over)
+    # No arc passes (faces turned right back on each other, as round the edge of a thin slab, leave no quadratic
+    # arc that both leaves and lands from outside): the arc over both planes if its chords at least clear.
+    return np.array(over if _arc_clear(surface, start, over, end, eps) else raised)
 
 
-def _arc_clear(surface: Surface, start: Vector, ctrl: Vector, end: Vector, eps: float, n_start: Vector,
-               n_end: Vector) -> bool:
-    """Whether the swing arc misses the surface: it leaves ``start`` off its face (unit normal ``n_start``) and
-    comes down on ``end`` from outside its face (``n_end``), and no chord between its samples passes through
-    the surface (a sliver ``eps`` metres long at each end is skipped: the arc touches the surface there by
-    design; the two ends' directions rule out an arc that leaves or lands through the face, whose crossings
-    would lie in those slivers)."""
-    if (ctrl - start).dot(n_start) <= 0.0 or (end - ctrl).dot(n_end) >= 0.0:
+def _arc_clear(surface: Surface, start: Vector, ctrl: Vector, end: Vector, eps: float,
+               n_start: Vector | None = None, n_end: Vector | None = None) -> bool:
+    """Whether the swing arc misses the surface: no chord between its samples passes through the surface (a
+    sliver ``eps`` metres long at each end is skipped: the arc touches the surface there by design) and, given
+    the ends' unit normals, it leaves ``start`` off ``n_start``'s side and comes down on ``end`` from
+    ``n_end``'s side (ruling out an arc that leaves or lands through the face, whose crossings would lie in
+    those slivers). ``n_start`` is the start face's normal, or the body's up where the foot's is unknown."""
+    if n_start is not None and (ctrl - start).dot(n_start) <= 0.0 \
+            or n_end is not None and (end - ctrl).dot(n_end) >= 0.0:
         return False  # (a quadratic arc's ends run along ctrl - start and end - ctrl)
     pts = [_arc_point(start, ctrl, end, u) for u in _ARC_EASED]
     for a, b in zip(pts[:-1], pts[1:], strict=True):
@@ -430,7 +437,8 @@ def _clearly_spaced(leg: int, point: np.ndarray, feet: np.ndarray, need: np.ndar
     ``feet`` (L, 3), ``need`` (L,) metres, ``same_side`` (L,) and ``line_from``, the plane of ``landing``) by
     more than ``room`` metres: :meth:`FootSpacing.worst` below ``-room``, worked out in Python numbers (for
     eight legs several times quicker than the arrays; ``room`` far above their rounding difference, and a line's
-    ends widened by 1e-9 of its length, so that no spacing the arrays would count is left out here)."""
+    ends widened by 1e-9 of its length, so that no spacing the arrays would count is left out here: both hold
+    while world coordinates stay within about 1e6 lines' lengths of the origin). A NaN anywhere is never spaced."""
     px, py, pz = point.tolist()
     (ax, ay, az), (bx, by, bz) = landing.basis.tolist()
     p2x, p2y = ax * px + ay * py + az * pz, bx * px + by * py + bz * pz
@@ -446,7 +454,7 @@ def _clearly_spaced(leg: int, point: np.ndarray, feet: np.ndarray, need: np.ndar
         if i == leg:
             continue
         dx, dy, dz = px - fx, py - fy, pz - fz
-        if r - math.sqrt(dx * dx + dy * dy + dz * dz) >= limit:
+        if not r - math.sqrt(dx * dx + dy * dy + dz * dz) < limit:  # (not <: a NaN is never spaced)
             return False
         if not side_i:
             continue
@@ -459,13 +467,13 @@ def _clearly_spaced(leg: int, point: np.ndarray, feet: np.ndarray, need: np.ndar
         if nx * (hx - gx) + ny * (hy - gy) < 0.0:
             nx, ny = -nx, -ny
         along = ((p2x - gx) * ux + (p2y - gy) * uy) / u_len2
-        if line_from - 1e-9 < along < 1.0 + 1e-9 and r - ((p2x - gx) * nx + (p2y - gy) * ny) >= limit:
+        if line_from - 1e-9 < along < 1.0 + 1e-9 and not r - ((p2x - gx) * nx + (p2y - gy) * ny) < limit:
             return False
         # Leg i's foot against the new line.
         sign = -1.0 if (gx - hx) * mnx + (gy - hy) * mny < 0.0 else 1.0
         ex, ey = f2x - hx, f2y - hy
         along = (ex * mx + ey * my) / m_len2
-        if line_from - 1e-9 < along < 1.0 + 1e-9 and r - sign * (ex * mnx + ey * mny) >= limit:
+        if line_from - 1e-9 < along < 1.0 + 1e-9 and not r - sign * (ex * mnx + ey * mny) < limit:
             return False
     return True
 
