@@ -1,7 +1,8 @@
 """Render close-ups of a spider's legs where feet gather (issue #12): inside a sphere and beside a box on a floor.
 
 Usage: ``python tools/render_closeup.py --out out`` (after ``tools/build_zip.py --out out``). Installs the built
-extension as a user would, builds the test scenes ``sphere_inside`` and ``floor_box`` (``tests/scenes.py``) at
+extension as a user would, builds the test scenes ``sphere_inside`` and ``floor_box`` (``--scenes``: any of
+``tests/scenes.py``) at
 S = 0.25 m as meshes, bakes a spider (``--species``) walking to each scene's target, and renders Cycles frames
 with the camera a span or so from the body, aimed at it (``docs/closeup_<scene>_<frame>.png`` unless ``--dir``).
 Prints the walk's leg-clearance figures (``evaluation.metrics.walk_figures`` on the baked keys).
@@ -41,6 +42,7 @@ def main() -> int:
     parser.add_argument("--render", default="60,120", help="frames to render (comma separated)")
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--dir", default=str(ROOT / "docs"))
+    parser.add_argument("--scenes", default="sphere_inside,floor_box", help="test scenes (comma separated)")
     args = parser.parse_args()
     frames = [int(f) for f in args.render.split(",") if f.strip()]
     if not all(1 <= f <= args.frames for f in frames):
@@ -52,7 +54,7 @@ def main() -> int:
     from evaluation.readback import read_walk
     from tests import scenes as test_scenes
 
-    for name in ("sphere_inside", "floor_box"):
+    for name in [n.strip() for n in args.scenes.split(",") if n.strip()]:
         bpy.ops.wm.read_homefile(use_empty=True)
         scene = bpy.context.scene
         scene.frame_start, scene.frame_end = 1, args.frames
