@@ -88,9 +88,10 @@ def swing_control(surface: Surface, start, end, n_start, n_end, height: float, h
     above the chord. When the chord cuts through geometry (a foot stepping around an edge), the apex is
     pulled back toward the ``hip`` (which sees both footholds) until it is ``height`` clear of the surface.
     The arc is then checked and raised further until no part of it passes through the surface and it leaves
-    the start face and lands on the end face from outside them (:func:`_arc_clear`); around an edge it is lifted
-    at least ``edge_height`` metres (so that even flat steps clear edges). Where no candidate passes, the arc
-    over both faces' planes is taken if its chords clear, else the last raised one (untested).
+    the start face and lands on the end face from outside them (:func:`_chords_clear`, :func:`_ends_outside`);
+    around an edge it is lifted at least ``edge_height`` metres (so that even flat steps clear edges). Where no
+    raised arc passes, the arc over both faces' planes is taken if its chords clear, else the last raised one
+    (untested).
     Inputs are (3,) numpy arrays or Vectors.
     """
     start, end, n_start, n_end, hip = Vector(start), Vector(end), Vector(n_start), Vector(n_end), Vector(hip)
@@ -117,30 +118,29 @@ def swing_control(surface: Surface, start, end, n_start, n_end, height: float, h
     eps = 1e-3 * max(height, 1e-6)
     raised = ctrl
     for _ in range(4):
-        if _arc_clear(surface, start, raised, end, eps, n_start, n_end):
+        if _ends_outside(start, raised, end, n_start, n_end) and _chords_clear(surface, start, raised, end, eps):
             return np.array(raised)
         raised = raised + lift * height
     # Still through the surface (a long stride around an edge, where raising toward the hip tips the arc
     # into the face it leaves): an arc over both faces' planes, which clears any one edge, convex or
-    # concave (see _over_both_planes).
+    # concave (see _over_both_planes). Where even its ends do not pass (faces turned right back on each other,
+    # as round the edge of a thin slab, leave no quadratic arc that both leaves and lands from outside), it is
+    # taken if its chords at least clear.
     over = _over_both_planes(start, end, n_start, n_end, height)
-    if _arc_clear(surface, start, over, end, eps, n_start, n_end):
-        return np.array(over)
-    # No arc passes (faces turned right back on each other, as round the edge of a thin slab, leave no quadratic
-    # arc that both leaves and lands from outside): the arc over both planes if its chords at least clear.
-    return np.array(over if _arc_clear(surface, start, over, end, eps) else raised)
+    return np.array(over if _chords_clear(surface, start, over, end, eps) else raised)
 
 
-def _arc_clear(surface: Surface, start: Vector, ctrl: Vector, end: Vector, eps: float,
-               n_start: Vector | None = None, n_end: Vector | None = None) -> bool:
-    """Whether the swing arc misses the surface: no chord between its samples passes through the surface (a
-    sliver ``eps`` metres long at each end is skipped: the arc touches the surface there by design) and, given
-    the ends' unit normals, it leaves ``start`` off ``n_start``'s side and comes down on ``end`` from
-    ``n_end``'s side (ruling out an arc that leaves or lands through the face, whose crossings would lie in
-    those slivers). ``n_start`` is the start face's normal, or the body's up where the foot's is unknown."""
-    if n_start is not None and (ctrl - start).dot(n_start) <= 0.0 \
-            or n_end is not None and (end - ctrl).dot(n_end) >= 0.0:
-        return False  # (a quadratic arc's ends run along ctrl - start and end - ctrl)
+def _ends_outside(start: Vector, ctrl: Vector, end: Vector, n_start: Vector, n_end: Vector) -> bool:
+    """Whether the swing arc leaves ``start`` off ``n_start``'s side and comes down on ``end`` from ``n_end``'s
+    side (unit normals: the start face's, or the body's up where the foot's is unknown, and the end face's): an
+    arc that leaves or lands through the face has its crossings in the end slivers :func:`_chords_clear`
+    skips. (A quadratic arc's ends run along ctrl - start and end - ctrl.)"""
+    return (ctrl - start).dot(n_start) > 0.0 and (end - ctrl).dot(n_end) < 0.0
+
+
+def _chords_clear(surface: Surface, start: Vector, ctrl: Vector, end: Vector, eps: float) -> bool:
+    """Whether no chord between the swing arc's samples passes through the surface (a sliver ``eps`` metres
+    long at each end is skipped: the arc touches the surface there by design)."""
     pts = [_arc_point(start, ctrl, end, u) for u in _ARC_EASED]
     for a, b in zip(pts[:-1], pts[1:], strict=True):
         seg = b - a
