@@ -15,9 +15,9 @@ from arachnid_addon.sim.skeleton import SPECIES, build_skeleton
 from evaluation import clearance
 
 
-def _posed(spider: Spider, pitch: float):
+def posed_shells(spider: Spider, pitch: float):
     table = leg_table([spider]).shells
-    centre, rot = bc._posed(table, np.array([pitch]))
+    centre, rot = bc.posed_shells(table, np.array([pitch]), np.zeros(1))
     return table, centre, rot
 
 
@@ -52,7 +52,7 @@ def test_bone_gaps_agree_with_the_metric_and_the_screen_leaves_no_close_leg_out(
     radii = leg_table([spider]).tube_radii  # (1, 8, 5)
     for trial in range(50):
         pitch = rng.uniform(-0.3, 0.3)
-        table, centre, rot = _posed(spider, pitch)
+        table, centre, rot = posed_shells(spider, pitch)
         legs = np.tile(np.arange(8), 10)
         angles = rng.uniform(skel.joint_min[legs], skel.joint_max[legs])
         joints = spider.solver.joints(legs, angles)
@@ -68,7 +68,7 @@ def test_bone_gaps_agree_with_the_metric_and_the_screen_leaves_no_close_leg_out(
         near = metric < 0.05
         assert np.abs(gap - metric)[near].max() < 1e-6 * skel.span, (trial, np.abs(gap - metric)[near].max())
         reach = radii[0, legs][:, 1:] + 0.01
-        screened = bc._near(table, centre, rot, joints[None], reach[None], 1)[0]
+        screened = bc.legs_near(table, centre, rot, joints[None], reach[None], 1)[0]
         assert screened[(gap < 0.01).any(axis=1)].all(), trial
 
 
@@ -80,7 +80,7 @@ def test_the_ik_moves_a_hind_femur_out_of_the_abdomen_and_keeps_the_foot(species
     spider = Spider(SpiderParams(span=1.0, species=species))
     skel = spider.skeleton
     solver = spider.solver
-    table, centre, rot = _posed(spider, 0.0)
+    table, centre, rot = posed_shells(spider, 0.0)
     radii = leg_table([spider]).tube_radii
     angles = skel.rest_angles.copy()
     hind = 3  # L4
@@ -97,8 +97,8 @@ def test_the_ik_moves_a_hind_femur_out_of_the_abdomen_and_keeps_the_foot(species
     targets = joints[:, -1].copy()
     residual = np.zeros(8)
     chain = joints.copy()
-    new, res = bc.keep_legs_off_body(table, np.array([0.0]), radii, np.array([1.0]), solver, angles, targets,
-                                     residual, chain, np.zeros(8, dtype=bool))
+    new, res, _pressed = bc.keep_legs_off_body(table, np.array([0.0]), np.zeros(1), radii, np.array([1.0]), solver,
+                                               angles, targets, residual, chain, np.zeros(8, dtype=bool))
     after = solver.joints(np.arange(8), new)
     assert np.allclose(chain, after, atol=1e-12)  # the chains kept in step with the angles
     gap2, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(table.semi, 8, 0),
@@ -108,3 +108,79 @@ def test_the_ik_moves_a_hind_femur_out_of_the_abdomen_and_keeps_the_foot(species
     assert res[hind] <= 0.004
     clear = gap.min(axis=1) > 0.0
     assert np.array_equal(new[clear], angles[clear])
+
+
+def _abdomen_room(spider: Spider, pitch: float, sway: float, joints: np.ndarray) -> np.ndarray:
+    """(8, M) each leg bone's clearance (metres) from the abdomen's shells at this bend and sway (the IK's full
+    estimate, samples along each bone included)."""
+    table = leg_table([spider]).shells
+    on = table.on_abdomen & table.active
+    abdomen = bc.ShellTable(table.centre, table.semi, on, on, table.pivot)
+    centre, rot = bc.posed_shells(abdomen, np.array([pitch]), np.array([sway]))
+    radii = leg_table([spider]).tube_radii[0]
+    gap, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(abdomen.semi, 8, 0),
+                                     np.repeat(abdomen.active, 8, 0), joints, radii, 1)
+    return gap
+
+
+@pytest.mark.parametrize("species, hind", [("huntsman", 3), ("wolf", 7)])
+def test_the_abdomen_sways_away_from_a_hind_femur_and_back_when_it_has_gone(species, hind):
+    """Issue #12, no leg bone through the body: a hind femur swept back into the abdomen (its centre line
+    0.004 S inside by the walk metric, where the hip's roll limit leaves the IK no room) makes the abdomen sway
+    away from it about the pedicel, at most ``sway_rate_rad`` a step and within ``sway_max_rad``, leaving the
+    legs more room by the IK's measure and by the walk metric on the frame's record (its body points, which
+    the bake's rig follows). With the leg moved away the abdomen sways back to exactly straight; a spider whose
+    legs the IK did not leave against the body is not measured or swayed. (This femur runs close by the pedicel,
+    where the sway moves the abdomen least: the walks in ``test_core`` show it clearing the body.)"""
+    from arachnid_addon.sim.abdomen import sway_abdomens
+
+    spider = Spider(SpiderParams(span=1.0, species=species))
+    skel, solver, settings = spider.skeleton, spider.solver, spider.params.abdomen
+    angles = skel.rest_angles.copy()
+
+    def swept(yaw):  # the hind hip turned by ``yaw`` about its up: the femur swept along the abdomen
+        a = skel.rest_angles.copy()
+        a[hind, 0] += yaw
+        return a
+
+    def through(a, sway=0.0):  # the walk metric's deepest leg centre line in the body (metres; < 0: through)
+        rec = FrameRecord(skel, np.zeros(3), np.eye(3), a, 0.0, None, None, sway)
+        radii = clearance.default_leg_radii(rec.leg_joints[None], 1.0)
+        gap = clearance.leg_body_clearance(rec.leg_joints[None], radii, rec.body_points[None])[0]
+        return (gap + np.broadcast_to(radii, (8, radii.shape[-1]))[:, 1:]).min()
+
+    # The hip turned from rest, one way then the other, until the femur's centre line is 0.004 S inside the
+    # abdomen by the walk metric (as deep as the walks' femurs went: 0.005-0.015 S).
+    yaws = [y for way in (1.0, -1.0) for y in way * np.linspace(0.0, 1.5, 151)]
+    yaw = next((y for y in yaws if through(swept(y)) < -0.004), None)
+    assert yaw is not None, "could not pose a femur into the abdomen"
+    angles = swept(yaw)
+    joints = solver.joints(np.arange(8), angles)
+    class State:  # the two numbers sway_abdomens reads and writes
+        abdomen_pitch, abdomen_sway = 0.0, 0.0
+
+    state = State()
+    room_before = _abdomen_room(spider, 0.0, 0.0, joints).min()
+    pressed = np.zeros(8, dtype=bool)
+    sway_abdomens([spider], [state], joints, pressed)
+    assert state.abdomen_sway == 0.0  # nothing pressed, straight: not measured, not moved
+    pressed[hind] = True
+    sways = [0.0]
+    for _step in range(12):
+        sway_abdomens([spider], [state], joints, pressed)
+        sways.append(state.abdomen_sway)
+    sways = np.array(sways)
+    assert np.abs(np.diff(sways)).max() <= settings.sway_rate_rad + 1e-12
+    assert np.abs(sways).max() <= settings.sway_max_rad + 1e-12
+    # Away from the femur: its middle left of the midline (-X) sways the rear tip right (+X: positive).
+    assert np.sign(sways[-1]) == -np.sign(joints[hind, 1:3, 0].mean()), sways
+    room = _abdomen_room(spider, 0.0, state.abdomen_sway, joints)
+    assert room.min() > room_before + 0.003, (room.min(), room_before)
+    assert through(angles, state.abdomen_sway) > through(angles) + 0.002, (through(angles, state.abdomen_sway),
+                                                                           through(angles))
+    # The leg back at rest: the abdomen comes back to straight, exactly.
+    rest = solver.joints(np.arange(8), skel.rest_angles)
+    pressed[:] = False
+    for _step in range(60):
+        sway_abdomens([spider], [state], rest, pressed)
+    assert state.abdomen_sway == 0.0, state.abdomen_sway

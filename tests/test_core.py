@@ -914,3 +914,23 @@ def test_a_solver_subset_is_the_solver_of_those_legs():
             np.testing.assert_allclose(getattr(sub, name), value, rtol=0, atol=1e-15, err_msg=name)
         else:
             assert getattr(sub, name) is value or getattr(sub, name) == value, name
+
+
+@pytest.mark.parametrize("name, species, seed, target", [
+    ("noise_terrain", "huntsman", 1, True), ("sphere_outside", "wolf", 1, True),
+    ("sphere_inside", "huntsman", 2, False), ("bevelled_box", "wolf", 1, False), ("cube_inside", "wolf", 3, False)])
+def test_the_abdomen_sways_out_of_the_way_of_a_hind_femur(name, species, seed, target):
+    """Issue #12, no leg bone through the body: where a hind foot has ended up straight behind the spider (after
+    the target walk's first turn, on a sphere, by an edge) its femur runs along the abdomen and the IK cannot
+    clear it; the abdomen sways aside about the pedicel, so that no frame has a leg bone through the body, and
+    every walk figure holds. Before the sway these walks had a femur 0.010-0.035 S into the abdomen in 1-7 of
+    their 240 frames. The sway stays within its limit and its rate a step."""
+    _world, spider, records, fig = walk(SCENES[name], frames=240, target=target, seed=seed, species=species)
+    assert not check_issue_targets(fig), check_issue_targets(fig)
+    assert fig["leg_body_through_share"] == 0.0, (fig["leg_body_through_share"], fig["leg_body_min_bone"])
+    sway = np.array([r.abdomen_sway for r in records])
+    settings = spider.params.abdomen
+    assert np.abs(sway).max() > 0.05, "the abdomen never swayed: the test would prove nothing"
+    assert np.abs(sway).max() <= settings.sway_max_rad + 1e-12
+    assert np.abs(np.diff(sway)).max() <= max(settings.sway_rate_rad, settings.sway_return * settings.sway_max_rad) \
+        + 1e-12

@@ -266,7 +266,7 @@ def test_rendering_an_unbaked_spider_renders_the_previewed_pose(room_scene, tmp_
 
 
 def test_baked_rig_matches_the_simulation_bone_for_bone(addon):
-    """Every baked bone, the abdomen bend included, is where the core simulation put it."""
+    """Every baked bone, the abdomen's bend and sway included, is where the core simulation put it."""
     from arachnid_addon.blender import session
     from arachnid_addon.sim.simulate import simulate
     from evaluation import readback
@@ -287,6 +287,8 @@ def test_baked_rig_matches_the_simulation_bone_for_bone(addon):
     records = simulate(prepared.world, [prepared.spider], [prepared.start], 96, 24.0)[0]
     bends = np.array([r.abdomen_pitch for r in records])
     assert np.abs(bends).max() > 0.05, "the walk never bent the abdomen: the test would prove nothing"
+    sways = np.array([r.abdomen_sway for r in records])
+    assert np.abs(sways).max() > 0.05, "the walk never swayed the abdomen: the test would prove nothing"
     np.testing.assert_allclose(baked.body_points, np.array([r.body_points for r in records]), atol=1e-4)
     np.testing.assert_allclose(baked.leg_joints, np.array([r.leg_joints for r in records]), atol=1e-4)
 

@@ -144,7 +144,7 @@ def _wander_digest(world: World, start: np.ndarray) -> str:
     spider = Spider(SpiderParams(span=1.0, speed=1.0, seed=1))
     digest = hashlib.sha256()
     for r in simulate(world, [spider], [start], 48, FPS)[0]:
-        for value in (r.origin, r.frame, r.angles, r.abdomen_pitch, r.palps, r.contact):
+        for value in (r.origin, r.frame, r.angles, r.abdomen_pitch, r.abdomen_sway, r.palps, r.contact):
             digest.update(np.ascontiguousarray(value).tobytes())
     return digest.hexdigest()
 

@@ -24,7 +24,8 @@ FPS = 24.0
 def digest(records) -> str:
     h = hashlib.sha256()
     for r in records:
-        for a in (r.origin, r.frame, r.angles, np.array([r.abdomen_pitch]), r.palps, r.contact.astype(float)):
+        for a in (r.origin, r.frame, r.angles, np.array([r.abdomen_pitch, r.abdomen_sway]), r.palps,
+                  r.contact.astype(float)):
             h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
     return h.hexdigest()[:16]
 

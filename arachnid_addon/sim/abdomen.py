@@ -1,5 +1,11 @@
 """The abdomen phase of a step: the bend at the pedicel from the front/back feet elevation (the paper),
-bent dorsally further where its underside would touch the surface."""
+bent dorsally further where its underside would touch the surface; then swayed sideways about the pedicel,
+out of the way of a leg that passes it (issue #12: no leg bone through the body).
+
+A hind leg whose foot has ended up straight behind the spider (after a turn, or lifting from there) runs its
+femur along the abdomen: the hip's roll limit leaves the IK no room to clear it (:mod:`.body_clearance` moves
+the leg where it can), but the abdomen can give way, as a spider's does at its narrow pedicel.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from mathutils import Vector
 
+from .body_clearance import ShellTable, posed_shells
 from .leg_table import leg_table
 
 
@@ -21,12 +28,30 @@ class AbdomenSettings:
     ventral_max_rad / dorsal_max_rad : the most it bends down (a concave corner: it would touch the floor)
         and up (following the back feet over a crest, about 30 degrees).
     ease : share of the way to the wanted bend it moves per step.
+    sway_max_rad : the most it sways sideways about the pedicel to let a leg pass (about 20 degrees).
+    sway_rate_rad : the most it sways in one step.
+    sway_return : share of the way back to straight it sways a step, where the legs leave it room.
+    sway_trigger_share / sway_margin_share : it sways when a leg's tube comes closer to its shells than the
+        first (shares of S; 0: touching), to where they are the second clear, and back toward straight only
+        as far as they stay that clear.
     """
 
     elevation_gain: float = 0.8
     ventral_max_rad: float = 0.12
     dorsal_max_rad: float = 0.5
     ease: float = 0.35
+    sway_max_rad: float = 0.45
+    sway_rate_rad: float = 0.15
+    sway_return: float = 0.2
+    sway_trigger_share: float = 0.0
+    sway_margin_share: float = 0.002
+
+
+#: Where a leg comes too close, the sways tried: the current one and ``SWAY_STEPS`` evenly each way up to
+#: ``sway_rate_rad``.
+SWAY_STEPS = 4
+#: A sway eased back below this (radians) is straight.
+SWAY_STRAIGHT_RAD = 0.005
 
 
 if TYPE_CHECKING:
@@ -35,11 +60,14 @@ if TYPE_CHECKING:
 
 
 def bend_abdomens(world: World, spiders: list[Spider], states: list[SpiderState], feet: np.ndarray,
-                  frames: np.ndarray) -> None:
+                  frames: np.ndarray, joints: np.ndarray, pressed: np.ndarray) -> None:
     """Body details after the IK: the abdomen bend from the front/back feet elevation difference, then
-    bent up further where its underside would touch the surface (a low-slung abdomen at a concave corner).
+    bent up further where its underside would touch the surface (a low-slung abdomen at a concave corner),
+    then swayed out of the legs' way (:func:`sway_abdomens`).
 
-    feet : (N, 8, 3) world, metres; frames : (N, 3, 3) body frames of the N ``states``.
+    feet : (N, L, 3) world, metres; frames : (N, 3, 3) body frames of the N ``states``; joints (N * L, K, 3) the
+    legs' chains as the IK left them, body frame, metres; pressed (N * L,) bool the legs the IK's body term may
+    have left against the body.
     """
     # Mean of the front feet minus mean of the back feet, in the body frame (y forward, z up).
     legs = spiders[0].skeleton.legs  # one layout for all spiders stepped together (see leg_table)
@@ -57,6 +85,123 @@ def bend_abdomens(world: World, spiders: list[Spider], states: list[SpiderState]
         ease = spider.params.abdomen.ease
         state.abdomen_pitch = _abdomen_clear(world, spider, state,
                                              state.abdomen_pitch + (goal - state.abdomen_pitch) * ease)
+    sway_abdomens(spiders, states, joints, pressed)
+
+
+def sway_abdomens(spiders: list[Spider], states: list[SpiderState], joints: np.ndarray,
+                  pressed: np.ndarray) -> None:
+    """Sway each abdomen (``state.abdomen_sway``, radians) out of the legs' way: back toward straight where the
+    legs' tubes stay ``sway_margin_share`` S clear of its shells there; else kept where it is while they are
+    ``sway_trigger_share`` clear; else the sway nearest the current one that leaves them the margin (at most
+    ``sway_rate_rad`` a step, within ``sway_max_rad``), or the one of those that leaves them the most room.
+
+    joints : (N * L, K, 3) the legs' chains (hip .. foot), body frame, metres. pressed : (N * L,) bool, the legs
+    the IK's body term may have left against the body: only spiders with one, or with a sway to undo, are
+    measured (on open ground, mostly none).
+    """
+    c = leg_table(spiders)
+    shells = _abdomen_shells(c.shells)
+    n, n_legs, n_bones = c.tube_radii.shape
+    if n_bones < 2 or shells is None:
+        return
+    sway = np.array([st.abdomen_sway for st in states])
+    every = np.flatnonzero(pressed.reshape(n, n_legs).any(axis=1) | (sway != 0.0))
+    if not every.size:
+        return
+    legs = joints.reshape(n, n_legs, joints.shape[1], 3)
+    pitch = np.array([st.abdomen_pitch for st in states])
+    sets = [sp.params.abdomen for sp in spiders]
+    margin = np.array([a.sway_margin_share for a in sets]) * c.span
+    trigger = np.array([a.sway_trigger_share for a in sets]) * c.span
+    # The legs' room at the current sway and at the way back toward straight, in one measure.
+    share = np.array([sets[k].sway_return for k in every.tolist()])
+    value = sway[every] * (1.0 - share)
+    value[np.abs(value) < SWAY_STRAIGHT_RAD] = 0.0  # straight at last (the easing alone never gets there)
+    both = _room(shells, c.tube_radii, legs, pitch, every, np.stack([sway[every], value], axis=1))
+    now = np.full(n, np.inf)
+    now[every] = both[:, 0]
+    new = sway.copy()
+    # Swayed and the legs clear: back toward straight as far as they stay the margin clear there.
+    ok = (sway[every] != 0.0) & (both[:, 0] >= trigger[every]) & (both[:, 1] >= margin[every])
+    new[every[ok]] = value[ok]
+    # A leg closer than the trigger: the sway within one step's reach nearest the current one that clears.
+    rows = np.flatnonzero(now < trigger)
+    if rows.size:
+        rate = np.array([sets[k].sway_rate_rad for k in rows.tolist()])[:, None]
+        limit = np.array([sets[k].sway_max_rad for k in rows.tolist()])[:, None]
+        cand = np.minimum(np.maximum(sway[rows, None] + rate * _OFFSETS, -limit), limit)  # (R, C)
+        room = _room(shells, c.tube_radii, legs, pitch, rows, cand)
+        clear = room >= margin[rows, None]
+        score = np.where(clear, np.abs(cand - sway[rows, None]) + 1e-3 * np.abs(cand), np.inf)
+        pick = np.where(clear.any(axis=1), np.argmin(score, axis=1), np.argmax(room, axis=1))
+        new[rows] = cand[np.arange(len(rows)), pick]
+    for k in np.flatnonzero(new != sway).tolist():
+        states[k].abdomen_sway = float(new[k])
+
+
+#: The sways tried where a leg comes too close, as shares of ``sway_rate_rad`` either way of the current one.
+_OFFSETS = np.linspace(-1.0, 1.0, 2 * SWAY_STEPS + 1)
+
+_shell_cache: list = []
+
+
+def _abdomen_shells(table: ShellTable) -> ShellTable | None:
+    """``table``'s abdomen shells alone (padded to the most a spider has), or None with none: cached for the
+    last table asked (the simulation asks the same one every step)."""
+    if _shell_cache and _shell_cache[0] is table:
+        return _shell_cache[1]
+    on = table.on_abdomen & table.active
+    e = int(on.sum(axis=1).max()) if on.size else 0
+    out = None
+    if e:
+        n = len(on)
+        centre, semi = np.zeros((n, e, 3)), np.ones((n, e, 4))
+        active = np.zeros((n, e), dtype=bool)
+        for k in range(n):
+            idx = np.flatnonzero(on[k])
+            centre[k, :len(idx)], semi[k, :len(idx)], active[k, :len(idx)] = table.centre[k, idx], \
+                table.semi[k, idx], True
+        out = ShellTable(centre, semi, active, active, table.pivot)
+    _shell_cache[:] = [table, out]
+    return out
+
+
+def _room(shells: ShellTable, radii: np.ndarray, legs: np.ndarray, pitch: np.ndarray, rows: np.ndarray,
+          sway: np.ndarray) -> np.ndarray:
+    """(R, C) the least clearance (metres) between the legs' tubes (from the femur on) and the abdomen shells of
+    spiders ``rows`` (R,) at sways ``sway`` (R, C) radians. ``shells`` the abdomen shells alone
+    (:func:`_abdomen_shells`); ``radii`` (N, L, B) tube radii, metres; ``legs`` (N, L, K, 3) chains, body frame,
+    metres; ``pitch`` (N,) bends, radians.
+
+    Each bone is measured at its point nearest the shell's centre in the shell's scaled space (where it enters
+    the shell first), by the ellipsoid distance estimate k0 (k0 - 1) / k1 (:func:`.body_clearance.bone_shell_gaps`
+    also samples along the bone; one point is enough to tell a leg against the abdomen)."""
+    n_cand = sway.shape[1]
+    first = 1 if radii.shape[2] > 2 else 0  # as the body term: a spider's coxa is rooted in its body
+    of = np.repeat(rows, n_cand)  # each candidate's spider
+    sub = ShellTable(shells.centre[of], shells.semi[of], shells.on_abdomen[of], shells.active[of], shells.pivot[of])
+    centre, rot = posed_shells(sub, pitch[of], sway.reshape(-1))  # (Q, E, 3), (Q, E, 3, 3)
+    # Every chain point in every shell's frame: (Q, E, L * K, 3), then the bones (Q, E, L, M, 3).
+    n_legs, k = legs.shape[1:3]
+    local = (legs[of].reshape(len(of), 1, -1, 3) - centre[:, :, None]) @ rot
+    local = local.reshape(len(of), -1, n_legs, k, 3)
+    h, d = local[:, :, :, first:-1], local[:, :, :, first + 1:] - local[:, :, :, first:-1]
+    semi = sub.semi[:, :, None, None, :]  # (Q, E, 1, 1, 4)
+    scale = np.concatenate([semi[..., :2], 0.5 * (semi[..., 2:3] + semi[..., 3:4])], axis=-1)
+    hs, ds = h / scale, d / scale
+    dd = np.einsum("...i,...i->...", ds, ds)
+    u = np.minimum(np.maximum(-np.einsum("...i,...i->...", hs, ds) / np.where(dd > 0.0, dd, 1.0), 0.0), 1.0)
+    q = h + u[..., None] * d
+    axes = np.concatenate([np.broadcast_to(semi[..., :2], q.shape[:-1] + (2,)),
+                           np.where(q[..., 2:3] >= 0.0, semi[..., 2:3], semi[..., 3:4])], axis=-1)
+    g = q / axes
+    k0 = np.sqrt(np.einsum("...i,...i->...", g, g))
+    g = g / axes
+    k1 = np.sqrt(np.einsum("...i,...i->...", g, g))
+    dist = np.where(k1 > 0.0, k0 * (k0 - 1.0) / np.where(k1 > 0.0, k1, 1.0), -axes.min(axis=-1))
+    dist = np.where(sub.active[:, :, None, None], dist, np.inf).min(axis=1)  # (Q, L, M)
+    gap = dist - radii[of][:, :, first:]
+    return gap.reshape(len(rows), n_cand, -1).min(axis=2)
 
 
 def _abdomen_clear(world: World, spider: Spider, state: SpiderState, pitch: float) -> float:
@@ -68,13 +213,17 @@ def _abdomen_clear(world: World, spider: Spider, state: SpiderState, pitch: floa
     axes = Vector(frame[:, 0]), Vector(frame[:, 1]), Vector(frame[:, 2])
     centre = origin + axes[2] * spider.h
     pivot_y, pivot_z = spider.skeleton.pedicel_y, spider.h
+    cw, sw = math.cos(state.abdomen_sway), math.sin(state.abdomen_sway)
     for _ in range(t.abdomen_clear_steps + 1):
         c, s = math.cos(pitch), math.sin(pitch)
         clear = True
         for _x, y, z in spider.abdomen_underside:
-            # The point bent about the pedicel's X axis, in world space.
+            # The point bent about the pedicel's X axis, then swayed about the up (skeleton.abdomen_rotation),
+            # in world space.
             dy, dz = y - pivot_y, z - pivot_z
-            point = origin + axes[1] * (pivot_y + c * dy - s * dz) + axes[2] * (pivot_z + s * dy + c * dz)
+            along = c * dy - s * dz
+            point = origin + axes[0] * (-sw * along) + axes[1] * (pivot_y + cw * along) \
+                + axes[2] * (pivot_z + s * dy + c * dz)
             world.surface.ray_count += 1
             loc, face, _index, dist = world.surface.ties.find_nearest(point, 2.0 * clearance)
             if loc is None:

@@ -19,7 +19,7 @@ import numpy as np
 
 from .body_mesh import body_shells
 from .ik import IKSolver
-from .skeleton import Skeleton
+from .skeleton import Skeleton, abdomen_rotation
 
 
 @dataclass(frozen=True)
@@ -83,21 +83,17 @@ class ShellTable:
         return cls(centre, semi, on_abdomen, active, pivot)
 
 
-def _posed(table: ShellTable, pitch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The shells at abdomen bends ``pitch`` (N,) radians: centres (N, E, 3) and rotations (N, E, 3, 3) (columns:
-    the shell's axes in the body frame)."""
-    c, s = np.cos(pitch), np.sin(pitch)
-    n, e = table.on_abdomen.shape
-    rot = np.zeros((n, 3, 3))
-    rot[:, 0, 0] = 1.0
-    rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = c, -s, s, c
+def posed_shells(table: ShellTable, pitch: np.ndarray, sway: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The shells at abdomen bends ``pitch`` (N,) and sways ``sway`` (N,) radians: centres (N, E, 3) and rotations
+    (N, E, 3, 3) (columns: the shell's axes in the body frame)."""
+    rot = abdomen_rotation(pitch, sway)
     rot = np.where(table.on_abdomen[:, :, None, None], rot[:, None], np.eye(3))
     pivot = table.pivot[:, None, :]
     centre = pivot + np.einsum("neij,nej->nei", rot, table.centre - pivot)
     return centre, rot
 
 
-def _near(table: ShellTable, centre: np.ndarray, rot: np.ndarray, joints: np.ndarray, reach: np.ndarray,
+def legs_near(table: ShellTable, centre: np.ndarray, rot: np.ndarray, joints: np.ndarray, reach: np.ndarray,
           first: int) -> np.ndarray:
     """(N, L) bool: legs with a bone (from ``first`` on) that may come within ``reach`` (N, L, M) metres of a
     shell; a cheap, conservative screen (no leg it leaves out is that close).
@@ -129,7 +125,7 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
 
     Parameters
     ----------
-    centre : (R, E, 3), rot (R, E, 3, 3) the posed shells of each leg's spider (:func:`_posed`), body frame;
+    centre : (R, E, 3), rot (R, E, 3, 3) the posed shells of each leg's spider (:func:`posed_shells`), body frame;
         semi (R, E, 4) their semi-axes x, y, z above, z below (metres); active (R, E) bool.
     joints : (R, K, 3) leg chain points (hip .. foot) in the body frame, metres; the bones from point ``first``
         on are measured (M of them).
@@ -175,14 +171,15 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
     return gap, t[rows, shell, bones, sample], normal / np.where(length > 0.0, length, 1.0)[..., None]
 
 
-def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, span: np.ndarray,
+def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, radii: np.ndarray, span: np.ndarray,
                        solver: IKSolver, angles: np.ndarray, targets: np.ndarray, residual: np.ndarray,
                        joints: np.ndarray, swinging: np.ndarray, settings: BodyClearanceSettings = BODY_CLEARANCE):
     """Move leg bones that come near the body out of it, feet kept on their targets.
 
     Parameters
     ----------
-    table : the N spiders' shells.  pitch : (N,) abdomen bends, radians.  radii : (N, L, B) bone tube radii, m.
+    table : the N spiders' shells.  pitch, sway : (N,) abdomen bends and sways, radians.
+    radii : (N, L, B) bone tube radii, m.
     span : (N,) leg spans S, metres.  solver : the legs' IK (N * L legs).
     angles : (N * L, B + 2) radians; targets (N * L, 3) feet in each body frame, metres; residual (N * L,) m.
     joints : (N * L, B + 1, 3) the legs' chains at ``angles`` (body frame, metres), updated in place for the
@@ -190,20 +187,24 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
 
     Returns
     -------
-    (angles, residual) : updated copies where a leg was moved (others as given).
+    (angles, residual, pressed) : angles and residual, updated copies where a leg was moved (others as given);
+    pressed (N * L,) bool, the legs the term may have left closer to a shell than the trigger (it could not
+    move them out, or moved them in its last round without measuring them again): where the abdomen may have
+    to give way (:func:`.abdomen.sway_abdomens`).
     """
     n_spiders, n_legs, n_bones = radii.shape
+    pressed = np.zeros(len(angles), dtype=bool)
     if n_bones < 2 or not table.active.any():
-        return angles, residual
+        return angles, residual, pressed
     first = 1 if n_bones > 2 else 0  # from the femur on (a spider's coxa is rooted in its body)
-    centre, rot = _posed(table, pitch)
+    centre, rot = posed_shells(table, pitch, sway)
     trigger = settings.trigger_share * span
     k = joints.shape[1]
-    near = _near(table, centre, rot, joints.reshape(n_spiders, n_legs, k, 3),
+    near = legs_near(table, centre, rot, joints.reshape(n_spiders, n_legs, k, 3),
                  radii[:, :, first:] + trigger[:, None, None], first).reshape(-1)
     rows = np.flatnonzero(near)
     if not rows.size:
-        return angles, residual
+        return angles, residual, pressed
     # Each leg's numbers below, for the legs near only (rows stay in ascending order: each round keeps a subset).
     radii_rows = radii.reshape(-1, n_bones)
     given_residual = residual
@@ -218,6 +219,7 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
         worst = gap[at, bone]
         close = worst < trigger[sp]
         if not close.any():
+            rows = rows[:0]
             break
         rows, bone, at, worst, sp = rows[close], bone[close], at[close], worst[close], sp[close]
         # The chain point at the bone's nearer end: never the hip, the coxa's tip (rooted in the body) or the foot.
@@ -234,8 +236,10 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, radii: np.ndarray, 
         # (The most each foot may miss: a swinging foot's arc may give more than a planted foot.)
         slack = np.where(swinging[rows], settings.swing_slack_share, settings.slack_share)
         keep = res <= given_residual[rows] + slack * span[sp]
+        pressed[rows[~keep]] = True
         idx = rows[keep]
         angles, residual = angles.copy(), residual.copy()
         angles[idx], residual[idx], joints[idx] = new[keep], res[keep], chain[keep]
         rows = idx  # only the legs just moved can have changed: the others are as they were
-    return angles, residual
+    pressed[rows] = True  # moved in the last round, not measured since
+    return angles, residual, pressed

@@ -20,10 +20,13 @@ if TYPE_CHECKING:
 
 
 def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], solver: IKSolver,
-               feet: np.ndarray, origins: np.ndarray, frames: np.ndarray, iterations: int = 8) -> None:
+               feet: np.ndarray, origins: np.ndarray, frames: np.ndarray,
+               iterations: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Solve every leg toward its foot target and store the angles (N*8, 7) and residuals in the states.
 
     feet : (N, 8, 3) world, metres; origins (N, 3); frames (N, 3, 3) body frames (columns right, forward, up).
+    Returns the legs' chains at the stored angles, (N * L, B + 1, 3) body frame, metres, and (N * L,) bool the
+    legs the body term may have left against the body (:func:`.body_clearance.keep_legs_off_body`'s pressed).
     """
     c = leg_table(spiders)
     n = c.legs.n_legs
@@ -44,8 +47,9 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     angles, residual = solver.solve(angles, targets, iterations=iterations, joints_out=joints)
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual, joints)
     swinging = np.concatenate([st.gait.swinging for st in states])
-    angles, residual = keep_legs_off_body(c.shells, np.array([st.abdomen_pitch for st in states]), c.tube_radii,
-                                          c.span, solver, angles, targets, residual, joints, swinging)
+    angles, residual, pressed = keep_legs_off_body(c.shells, np.array([st.abdomen_pitch for st in states]),
+                                                   np.array([st.abdomen_sway for st in states]), c.tube_radii,
+                                                   c.span, solver, angles, targets, residual, joints, swinging)
     angles, residual = _keep_knees_apart(spiders, solver, angles, targets, residual, joints, swinging)
     angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual, frames,
                                                joints)
@@ -61,6 +65,7 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     for k, state in enumerate(states):
         state.angles = angles[k * n:(k + 1) * n]
         state.residual = residual[k * n:(k + 1) * n]
+    return joints, pressed
 
 
 def _first_crossing(surface: Surface, chain: np.ndarray, first: int, last: int):

@@ -256,6 +256,7 @@ class SpiderState:
     leg_blocked: np.ndarray | None = None  # (L,) bool, bones through a surface (set by start_state)
     crowd_push: Vector = field(default_factory=lambda: Vector((0.0, 0.0, 0.0)))  # separation from others
     stretch: np.ndarray | None = None  # (L,) foot-hip distance / reach (set by start_state)
+    abdomen_sway: float = 0.0  # radians about the body's up at the pedicel (abdomen.sway_abdomens)
     yaw_rate: float = 0.0  # rad/s about the body up, signed (counter-clockwise seen from above)
     leaving_edge: bool = False  # this step the wander turns off a convex edge (the turn is not strain-slowed)
     arrived: bool = False

@@ -79,7 +79,7 @@ def carry_rigid(rec: FrameRecord, transform: np.ndarray) -> FrameRecord:
     t = np.asarray(transform, float)
     rot = t[:3, :3]
     return FrameRecord(rec.skeleton, rot @ rec.origin + t[:3, 3], rot @ rec.frame, rec.angles, rec.abdomen_pitch,
-                       rec.palps, rec.contact)
+                       rec.palps, rec.contact, rec.abdomen_sway)
 
 
 def to_surface_frame(points: np.ndarray, transform: np.ndarray) -> np.ndarray:
@@ -217,7 +217,8 @@ class Deformation:
             starts = np.cumsum([0, *counts])
             solved = [angles[a:b] if m else rec.angles
                       for a, b, m, rec in zip(starts[:-1], starts[1:], moved, recs, strict=True)]
-        return [FrameRecord(rec.skeleton, origin, frame, angles, rec.abdomen_pitch, rec.palps, rec.contact)
+        return [FrameRecord(rec.skeleton, origin, frame, angles, rec.abdomen_pitch, rec.palps, rec.contact,
+                            rec.abdomen_sway)
                 for rec, (origin, frame), angles in zip(recs, placed, solved, strict=True)]
 
     def to_rest(self, points: np.ndarray, vertices: np.ndarray, bvh: BVHTree | None = None) -> np.ndarray:

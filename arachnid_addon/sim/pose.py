@@ -123,6 +123,7 @@ class PoseMapper:
         angles = np.array([r.angles for r in records])  # (F, L, B + 2)
         n_legs, n_joints = angles.shape[1:]
         pitch = np.array([r.abdomen_pitch for r in records])
+        sway = np.array([r.abdomen_sway for r in records])
         palps = np.array([r.palps for r in records])  # (F, 2, 2)
         if self.lift:
             origins = origins + frames[:, :, 2] * self.lift
@@ -141,8 +142,10 @@ class PoseMapper:
         quats[:, 0] = q[:n]
         quats[:, 1:] = q[n:].reshape(n, n_legs, 4)
         eulers = np.zeros((n, len(self.bones.euler), 3))
-        # The abdomen bone points backward, so its local X is the body's -X: the sign flips.
-        eulers[:, 0, 0] = -pitch
+        # The abdomen bone points backward, so its local X is the body's -X: the bend's sign flips; its local Z
+        # is the body's up, and XYZ Euler angles turn about X first, then Z: the bend, then the sway
+        # (skeleton.abdomen_rotation).
+        eulers[:, 0, 0], eulers[:, 0, 2] = -pitch, sway
         eulers[:, 1:3, 0], eulers[:, 1:3, 2] = palps[..., 0], palps[..., 1]
         eulers[:, 3:5, 0] = -0.5 * palps[..., 0]
         eulers[:, 5:, 0] = (angles[..., 3:] - self.rest.rest_angles[None, :, 3:]).reshape(n, -1)

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .skeleton import Skeleton, leg_fk
+from .skeleton import Skeleton, abdomen_rotation, leg_fk
 
 if TYPE_CHECKING:
     from .model import Spider, SpiderState
@@ -16,18 +16,21 @@ if TYPE_CHECKING:
 class FrameRecord:
     """What one frame of a spider looks like, world space: enough to pose a rig or measure a walk.
 
-    origin (3,), frame (3, 3), angles (L, B + 2) radians, abdomen_pitch radians, palps (2, 2) radians and
+    origin (3,), frame (3, 3), angles (L, B + 2) radians, abdomen_pitch and abdomen_sway radians (the
+    abdomen's bend and sway about the pedicel, :func:`.skeleton.abdomen_rotation`), palps (2, 2) radians and
     contact (L,) bool are stored; the world-space body centre, body points (P, 3) and leg joints
     (L, B + 1, 3) are computed on first use (the bake does not need them, the measurements do).
     """
 
-    __slots__ = ("skeleton", "origin", "frame", "angles", "abdomen_pitch", "palps", "contact", "_joints",
-                 "_points")
+    __slots__ = ("skeleton", "origin", "frame", "angles", "abdomen_pitch", "palps", "contact", "abdomen_sway",
+                 "_joints", "_points")
 
-    def __init__(self, skeleton: Skeleton, origin, frame, angles, abdomen_pitch, palps, contact):
+    def __init__(self, skeleton: Skeleton, origin, frame, angles, abdomen_pitch, palps, contact,
+                 abdomen_sway: float = 0.0):
         self.skeleton = skeleton
         self.origin, self.frame, self.angles = origin, frame, angles
         self.abdomen_pitch, self.palps, self.contact = abdomen_pitch, palps, contact
+        self.abdomen_sway = abdomen_sway
         self._joints = self._points = None
 
     @property
@@ -47,11 +50,10 @@ class FrameRecord:
         if self._points is None:
             skel = self.skeleton
             pts = skel.body_points()
-            # abdomen points follow the abdomen bend about the pedicel
+            # abdomen points follow the abdomen's bend and sway about the pedicel
             ab = pts[:, 1] < skel.pedicel_y
-            c, s = np.cos(self.abdomen_pitch), np.sin(self.abdomen_pitch)
             pivot = np.array([0.0, skel.pedicel_y, skel.body_height])
-            rot = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+            rot = abdomen_rotation(self.abdomen_pitch, self.abdomen_sway)
             pts[ab] = (pts[ab] - pivot) @ rot.T + pivot
             self._points = self.origin + pts @ self.frame.T
         return self._points
@@ -60,4 +62,4 @@ class FrameRecord:
 def record(spider: Spider, state: SpiderState) -> FrameRecord:
     """The pose of ``state`` (copied, so later steps do not change it)."""
     return FrameRecord(spider.skeleton, state.origin.copy(), state.frame.copy(), state.angles.copy(),
-                       state.abdomen_pitch, state.pause.palps.copy(), state.contact.copy())
+                       state.abdomen_pitch, state.pause.palps.copy(), state.contact.copy(), state.abdomen_sway)

@@ -15,7 +15,7 @@ from mathutils import Euler, Matrix
 from .pose import matrix_to_quaternion
 from .record import FrameRecord
 from .rig_fit import CreatureBuild
-from .skeleton import Skeleton, leg_fk
+from .skeleton import Skeleton, abdomen_rotation, leg_fk
 
 _PATHS = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}
 
@@ -109,11 +109,10 @@ class AdoptedPoseMapper:
             channels.append((f'pose.bones["{self.body_bone}"].location', i, basis[:, :3, 3][:, i].copy()))
         channels += self._rotation(self.body_bone, basis[:, :3, :3])
         if self.build.abdomen_bone:
-            # The abdomen bends about the body's right (X) axis at the pedicel, as the walk bends it.
-            pitch = np.array([r.abdomen_pitch for r in records])
-            c, s = np.cos(pitch), np.sin(pitch)
-            bend = np.zeros((len(records), 3, 3))
-            bend[:, 0, 0], bend[:, 1, 1], bend[:, 1, 2], bend[:, 2, 1], bend[:, 2, 2] = 1.0, c, -s, s, c
+            # The abdomen bends about the body's right (X) axis at the pedicel and sways about its up, as the walk
+            # bends and sways it.
+            bend = abdomen_rotation(np.array([r.abdomen_pitch for r in records]),
+                                    np.array([r.abdomen_sway for r in records]))
             r = self.rest_matrices[self.build.abdomen_bone][:3, :3]
             r = r / np.linalg.norm(r, axis=0)
             local = r.T @ self.axes @ bend @ self.axes.T @ r

@@ -53,8 +53,8 @@ class Simulation:
             crowd_push(spiders, states)
         advance_bodies(world, spiders, states, dt)
         feet, origins, frames = advance_legs(world, spiders, states, dt)
-        solve_legs(world, spiders, states, self.solver, feet, origins, frames, IK_ITERATIONS)
-        bend_abdomens(world, spiders, states, feet, frames)
+        joints, pressed = solve_legs(world, spiders, states, self.solver, feet, origins, frames, IK_ITERATIONS)
+        bend_abdomens(world, spiders, states, feet, frames, joints, pressed)
 
     def advance(self) -> list[FrameRecord]:
         """Simulate one more frame for every spider; returns their records of it."""

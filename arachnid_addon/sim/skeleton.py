@@ -297,6 +297,19 @@ def _rot_z(a: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
 
 
+def abdomen_rotation(pitch, sway) -> np.ndarray:
+    """(..., 3, 3) the abdomen's rotation about the pedicel in the body frame: bent by ``pitch`` (...,) radians
+    about the body's X (positive: ventrally), then swayed by ``sway`` (...,) radians about the body's up
+    (counter-clockwise seen from above: positive sways the rear tip to the spider's right, +X)."""
+    p, w = np.broadcast_arrays(np.asarray(pitch, dtype=float), np.asarray(sway, dtype=float))
+    cp, sp, cw, sw = np.cos(p), np.sin(p), np.cos(w), np.sin(w)
+    out = np.zeros(p.shape + (3, 3))
+    out[..., 0, 0], out[..., 0, 1], out[..., 0, 2] = cw, -sw * cp, sw * sp  # Rz(sway) @ Rx(pitch)
+    out[..., 1, 0], out[..., 1, 1], out[..., 1, 2] = sw, cw * cp, -cw * sp
+    out[..., 2, 1], out[..., 2, 2] = sp, cp
+    return out
+
+
 def hip_rotation(mounts: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """Rotation of the coxa frame in the body frame.
 
