@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import einsum
+
 
 @dataclass(frozen=True)
 class IKSettings:
@@ -63,14 +65,14 @@ def _priority_step(J: np.ndarray, lam2: np.ndarray, foot_err: np.ndarray, joint_
     # whose per-call cost on small batches was most of a crowd's null-space moves.)
     adjugate, det = _adjugate_sym3(J1 @ J1t + lam2[:, :3, :3])
     pinv1 = J1t @ (adjugate / det[:, None, None])  # (N, B + 2, 3)
-    step1 = np.einsum("nij,nj->ni", pinv1, foot_err)
+    step1 = einsum("nij,nj->ni", pinv1, foot_err)
     null = _eye(J.shape[2]) - pinv1 @ J1
     J2n = J2 @ null
     J2nt = np.transpose(J2n, (0, 2, 1))
-    rest = joint_err - np.einsum("nij,nj->ni", J2, step1)
+    rest = joint_err - einsum("nij,nj->ni", J2, step1)
     gram = J2n @ J2nt + lam2[:, 3:, 3:]
-    step2 = np.einsum("nij,nj->ni", J2nt, _solve_sym3(gram, rest))
-    return step1 + np.einsum("nij,nj->ni", null, step2)
+    step2 = einsum("nij,nj->ni", J2nt, _solve_sym3(gram, rest))
+    return step1 + einsum("nij,nj->ni", null, step2)
 
 
 _EYES: dict[int, np.ndarray] = {}
@@ -83,14 +85,6 @@ def _eye(size: int) -> np.ndarray:
         eye = _EYES[size] = np.eye(size)
         eye.flags.writeable = False
     return eye
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross products of broadcast (..., 3) arrays, one numpy pass per component (np.cross is several
-    times slower on many small rows)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 # Cofactors of a 3x3 matrix flattened row-major (a0..a8): entries 00 01 02 11 12 22 of its adjugate, each
@@ -106,7 +100,7 @@ def _adjugate_sym3(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a = A.reshape(-1, 9)
     f = a[:, _COF_PQRT].reshape(-1, 4, 6)
     cof = f[:, 0] * f[:, 1] - f[:, 2] * f[:, 3]  # (N, 6)
-    return cof[:, _SYM].reshape(-1, 3, 3), np.einsum("ni,ni->n", a[:, :3], cof[:, :3])
+    return cof[:, _SYM].reshape(-1, 3, 3), einsum("ni,ni->n", a[:, :3], cof[:, :3])
 
 
 def _solve_sym3(A: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -116,7 +110,7 @@ def _solve_sym3(A: np.ndarray, r: np.ndarray) -> np.ndarray:
     np.linalg.solve on many tiny systems.
     """
     adjugate, det = _adjugate_sym3(A)
-    return np.einsum("nij,nj->ni", adjugate, r) / det[:, None]
+    return einsum("nij,nj->ni", adjugate, r) / det[:, None]
 
 
 class IKSolver:
@@ -252,7 +246,7 @@ class IKSolver:
             tip = chain[:, :, -1:]
             rel = tip[:, 0] * ey + tip[:, 1] * ez
             err = goal - rel
-            previous, residual = residual, np.sqrt(np.einsum("ij,ij->i", err, err))
+            previous, residual = residual, np.sqrt(einsum("ij,ij->i", err, err))
             # Converged legs stay put, and so do legs that stopped improving (stuck against a limit or out
             # of reach): a leg's result never depends on its batch.
             active &= residual >= tol
@@ -271,8 +265,8 @@ class IKSolver:
             # matmul is three times slower on a transposed view.)
             spring = gain * (np.minimum(np.maximum(theta, cmin), cmax) - theta)
             x = _solve_sym3(J @ np.ascontiguousarray(J.transpose(0, 2, 1)) + lam2,
-                            err - np.einsum("nij,nj->ni", J, spring))
-            step = np.einsum("nji,nj->ni", J, x) + spring
+                            err - einsum("nij,nj->ni", J, spring))
+            step = einsum("nji,nj->ni", J, x) + spring
             # No joint moves more than max_step in one iteration; converged and stalled legs not at all.
             biggest = np.maximum(np.maximum.reduce(np.abs(step), axis=1), max_step)
             step *= (active * (max_step / biggest))[:, None]
@@ -340,6 +334,8 @@ class IKSolver:
         # The hip angles, then the leg plane's cumulative hinge angles (0 for the coxa): one cosine and one sine
         # call for both.
         ang = np.zeros((n, bones + 3))
+        axes = np.empty((n, 3, 3))  # rows: the three hip axes (yaw about the mount's Z, pitch, roll), body frame
+        axes[:, 0] = mz
         for _ in range(iterations):
             ang[:, :3] = theta[:, :3]
             np.add.accumulate(theta[:, 3:], axis=1, out=ang[:, 4:])  # (= np.cumsum, without its wrapper)
@@ -354,8 +350,11 @@ class IKSolver:
             pz = np.add.accumulate(self.lengths * sin[:, 3:], axis=1)
             ty, tz = py[rows, point][:, :, None], pz[rows, point][:, :, None]  # (2, N, 1) each task's point
             rel = ty * ey + tz * ez  # (2, N, 3)
-            # Hip columns: each hip axis (yaw, pitch, roll) crossed with the point, (2, N, axis, component).
-            hip = _cross(np.stack([mz, pitch_axis, ey], axis=1)[None], rel[:, :, None]) * w[:, :, None]
+            # Hip columns: each hip axis (yaw, pitch, roll) crossed with the point, (2, N, axis, component):
+            # component i is the axis' component i+1 times the point's i+2 minus its i+2 times the point's i+1.
+            axes[:, 1], axes[:, 2] = pitch_axis, ey
+            hip = (axes.take(_NEXT, axis=2) * rel.take(_AFTER, axis=2)[:, :, None]
+                   - axes.take(_AFTER, axis=2) * rel.take(_NEXT, axis=2)[:, :, None]) * w[:, :, None]
             J[:, :, 0:3] = hip.transpose(1, 0, 3, 2).reshape(n, 6, 3)
             dy = np.where(fixed, 0.0, ty - py[:, :-1])  # (2, N, B - 1)
             dz = np.where(fixed, 0.0, tz - pz[:, :-1])
