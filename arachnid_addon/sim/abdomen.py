@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from mathutils import Vector
 
+from .arrays import einsum
 from .body_clearance import ShellTable, posed_shells
 from .leg_table import leg_table
 
@@ -72,8 +73,8 @@ def bend_abdomens(world: World, spiders: list[Spider], states: list[SpiderState]
     # Mean of the front feet minus mean of the back feet, in the body frame (y forward, z up).
     legs = spiders[0].skeleton.legs  # one layout for all spiders stepped together (see leg_table)
     rel = (feet[:, legs.front].sum(axis=1) - feet[:, legs.back].sum(axis=1)) / len(legs.front)
-    dy = np.einsum("ni,ni->n", rel, frames[:, :, 1])
-    dz = np.einsum("ni,ni->n", rel, frames[:, :, 2])
+    dy = einsum("ni,ni->n", rel, frames[:, :, 1])
+    dz = einsum("ni,ni->n", rel, frames[:, :, 2])
     # Pitch of the line from the back feet to the front feet, in the body's sagittal plane.
     elevation = np.arctan2(dz, np.maximum(dy, 1e-6))
     # Positive pitch bends the abdomen ventrally. Following the back feet over a crest bends it up (up to
@@ -189,15 +190,15 @@ def _room(shells: ShellTable, radii: np.ndarray, legs: np.ndarray, pitch: np.nda
     semi = sub.semi[:, :, None, None, :]  # (Q, E, 1, 1, 4)
     scale = np.concatenate([semi[..., :2], 0.5 * (semi[..., 2:3] + semi[..., 3:4])], axis=-1)
     hs, ds = h / scale, d / scale
-    dd = np.einsum("...i,...i->...", ds, ds)
-    u = np.minimum(np.maximum(-np.einsum("...i,...i->...", hs, ds) / np.where(dd > 0.0, dd, 1.0), 0.0), 1.0)
+    dd = einsum("...i,...i->...", ds, ds)
+    u = np.minimum(np.maximum(-einsum("...i,...i->...", hs, ds) / np.where(dd > 0.0, dd, 1.0), 0.0), 1.0)
     q = h + u[..., None] * d
     axes = np.concatenate([np.broadcast_to(semi[..., :2], q.shape[:-1] + (2,)),
                            np.where(q[..., 2:3] >= 0.0, semi[..., 2:3], semi[..., 3:4])], axis=-1)
     g = q / axes
-    k0 = np.sqrt(np.einsum("...i,...i->...", g, g))
+    k0 = np.sqrt(einsum("...i,...i->...", g, g))
     g = g / axes
-    k1 = np.sqrt(np.einsum("...i,...i->...", g, g))
+    k1 = np.sqrt(einsum("...i,...i->...", g, g))
     dist = np.where(k1 > 0.0, k0 * (k0 - 1.0) / np.where(k1 > 0.0, k1, 1.0), -axes.min(axis=-1))
     dist = np.where(sub.active[:, :, None, None], dist, np.inf).min(axis=1)  # (Q, L, M)
     gap = dist - radii[of][:, :, first:]

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import einsum
 from .body_mesh import body_shells
 from .ik import IKSolver
 from .skeleton import Skeleton, abdomen_rotation
@@ -89,7 +90,7 @@ def posed_shells(table: ShellTable, pitch: np.ndarray, sway: np.ndarray) -> tupl
     rot = abdomen_rotation(pitch, sway)
     rot = np.where(table.on_abdomen[:, :, None, None], rot[:, None], np.eye(3))
     pivot = table.pivot[:, None, :]
-    centre = pivot + np.einsum("neij,nej->nei", rot, table.centre - pivot)
+    centre = pivot + einsum("neij,nej->nei", rot, table.centre - pivot)
     return centre, rot
 
 
@@ -111,10 +112,10 @@ def legs_near(table: ShellTable, centre: np.ndarray, rot: np.ndarray, joints: np
     scaled = scaled.reshape(n, -1, n_legs, k, 3)
     h = scaled[:, :, :, first:-1]
     d = scaled[:, :, :, first + 1:] - h
-    dd = np.einsum("...i,...i->...", d, d)
-    u = np.minimum(np.maximum(-np.einsum("...i,...i->...", h, d) / np.maximum(dd, 1e-30), 0.0), 1.0)
+    dd = einsum("...i,...i->...", d, d)
+    u = np.minimum(np.maximum(-einsum("...i,...i->...", h, d) / np.maximum(dd, 1e-30), 0.0), 1.0)
     q = h + u[..., None] * d
-    k0 = np.sqrt(np.einsum("...i,...i->...", q, q))  # (N, E, L, M)
+    k0 = np.sqrt(einsum("...i,...i->...", q, q))  # (N, E, L, M)
     bound = (k0 - 1.0) * axes.min(axis=-1)[:, :, None, None]
     return ((bound < reach[:, None]) & table.active[:, :, None, None]).any(axis=(1, 3))
 
@@ -146,8 +147,8 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
     semi = semi[:, :, None, :]  # (R, E, 1, 4)
     scale = np.concatenate([semi[..., :2], 0.5 * (semi[..., 2:3] + semi[..., 3:4])], axis=-1)
     hs, ds = h / scale, d / scale
-    dd = np.einsum("...i,...i->...", ds, ds)
-    u = np.minimum(np.maximum(-np.einsum("...i,...i->...", hs, ds) / np.where(dd > 0.0, dd, 1.0), 0.0), 1.0)
+    dd = einsum("...i,...i->...", ds, ds)
+    u = np.minimum(np.maximum(-einsum("...i,...i->...", hs, ds) / np.where(dd > 0.0, dd, 1.0), 0.0), 1.0)
     # The distance is estimated at that point and at BONE_SAMPLES evenly along the bone: (R, E, M, T).
     t = np.concatenate([np.broadcast_to(_SAMPLES, u.shape + _SAMPLES.shape), u[..., None]], axis=-1)
     q = h[..., None, :] + t[..., None] * d[..., None, :]  # (R, E, M, T, 3)
@@ -155,9 +156,9 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
     sz = np.where(q[..., 2] >= 0.0, semi[..., 2], semi[..., 3])
     axes = np.stack([np.broadcast_to(semi[..., 0], sz.shape), np.broadcast_to(semi[..., 1], sz.shape), sz], axis=-1)
     g = q / axes
-    k0 = np.sqrt(np.einsum("...i,...i->...", g, g))
+    k0 = np.sqrt(einsum("...i,...i->...", g, g))
     g = g / axes  # the gradient of the scaled radius, (q / axes^2)
-    k1 = np.sqrt(np.einsum("...i,...i->...", g, g))
+    k1 = np.sqrt(einsum("...i,...i->...", g, g))
     dist = np.where(k1 > 0.0, k0 * (k0 - 1.0) / np.where(k1 > 0.0, k1, 1.0), -axes.min(axis=-1))
     dist = np.where(active[:, :, None, None], dist, np.inf)
     r, e, m, n_t = dist.shape
@@ -166,8 +167,8 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
     shell, sample = np.divmod(best, n_t)
     rows, bones = np.arange(r)[:, None], np.arange(m)[None, :]
     gap = flat[rows, bones, best] - radii[:, first:]
-    normal = np.einsum("rmij,rmj->rmi", rot[rows, shell], g[rows, shell, bones, sample])
-    length = np.sqrt(np.einsum("...i,...i->...", normal, normal))
+    normal = einsum("rmij,rmj->rmi", rot[rows, shell], g[rows, shell, bones, sample])
+    length = np.sqrt(einsum("...i,...i->...", normal, normal))
     return gap, t[rows, shell, bones, sample], normal / np.where(length > 0.0, length, 1.0)[..., None]
 
 

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .arrays import einsum
 from .body_clearance import keep_legs_off_body
 from .ik import IKSolver
 from .leg_table import BonePairs, leg_table
@@ -37,7 +38,7 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     # the surface) until the gait's reflex steps it.
     reach = (c.reach_clamp * solver.reach.reshape(len(states), n)).reshape(-1)
     rel = targets - solver.hips
-    dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+    dist = np.sqrt(einsum("ij,ij->i", rel, rel))
     far = dist > reach
     if np.count_nonzero(far):
         targets[far] = solver.hips[far] + rel[far] * (reach[far] / dist[far])[:, None]
@@ -61,7 +62,7 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     moved = np.flatnonzero((targets != wanted).any(axis=1))
     if moved.size:
         off = joints[moved, -1] - wanted[moved]
-        residual[moved] = np.sqrt(np.einsum("ij,ij->i", off, off))
+        residual[moved] = np.sqrt(einsum("ij,ij->i", off, off))
     for k, state in enumerate(states):
         state.angles = angles[k * n:(k + 1) * n]
         state.residual = residual[k * n:(k + 1) * n]
@@ -159,11 +160,11 @@ def segment_gaps(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray)
     (distance (...), point on p (..., 3), point on q (..., 3), s (...) 0..1 along p). Degenerate segments count
     as points."""
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a = np.einsum("...i,...i->...", d1, d1)
-    e = np.einsum("...i,...i->...", d2, d2)
-    f = np.einsum("...i,...i->...", d2, r)
-    c = np.einsum("...i,...i->...", d1, r)
-    b = np.einsum("...i,...i->...", d1, d2)
+    a = einsum("...i,...i->...", d1, d1)
+    e = einsum("...i,...i->...", d2, d2)
+    f = einsum("...i,...i->...", d2, r)
+    c = einsum("...i,...i->...", d1, r)
+    b = einsum("...i,...i->...", d1, d2)
     ae = a * e
     denom = ae - b * b
     # A degenerate divisor (a segment shrunk to a point, parallel segments) is replaced by infinity, so its
@@ -175,7 +176,7 @@ def segment_gaps(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray)
     s = np.where(t != t_in, _unit((b * t_in - c) / np.where(a > 1e-30, a, np.inf)), s)
     cp = p0 + d1 * s[..., None]
     cq = q0 + d2 * t_in[..., None]
-    return np.sqrt(np.einsum("...i,...i->...", cp - cq, cp - cq)), cp, cq, s
+    return np.sqrt(einsum("...i,...i->...", cp - cq, cp - cq)), cp, cq, s
 
 
 def _near_bone_pairs(bones: BonePairs, pairs: np.ndarray, joints: np.ndarray, within: np.ndarray) -> np.ndarray:
@@ -318,7 +319,7 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
     n = c.legs.n_legs
     for state in states:
         state.leg_blocked[:] = False
-    risky = (np.einsum("nlk,nlk->nl", normals, ups) < c.edge_check_dot) \
+    risky = (einsum("nlk,nlk->nl", normals, ups) < c.edge_check_dot) \
         | (residual.reshape(len(states), n) > c.edge_miss)
     for k in np.flatnonzero(risky.any(axis=1)).tolist():
         spider, state = spiders[k], states[k]
@@ -350,9 +351,9 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         # not go under it. (A swinging foot's target is in the air on its arc; a swinging foot left in the
         # surface is put outside by the solve's last pass.)
         spider_of = rows // n
-        face = np.einsum("mi,mij->mj", normals.reshape(-1, 3)[rows], frames[spider_of])
+        face = einsum("mi,mij->mj", normals.reshape(-1, 3)[rows], frames[spider_of])
         planted = ~swinging.reshape(-1)[rows]
-        under = np.where(planted, np.einsum("mi,mi->m", targets[rows] - chain[:, -1], face), 0.0)
+        under = np.where(planted, einsum("mi,mi->m", targets[rows] - chain[:, -1], face), 0.0)
         deep = (res <= residual[rows] + slack) & (under > depth)
         if deep.any():
             # Lifted that way the foot went under its face: lift the joint again with the foot aimed as far
@@ -364,8 +365,8 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
                                                            joints_out=redo)
             off = redo[:, -1] - targets[again]
             new[deep], chain[deep] = new2, redo
-            res[deep] = np.sqrt(np.einsum("mi,mi->m", off, off))
-            under[deep] = np.einsum("mi,mi->m", -off, face[deep])
+            res[deep] = np.sqrt(einsum("mi,mi->m", off, off))
+            under[deep] = einsum("mi,mi->m", -off, face[deep])
         keep = (res <= residual[rows] + slack) & (under <= depth)
         idx = rows[keep]
         angles[idx], residual[idx] = new[keep], res[keep]

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from mathutils import Quaternion, Vector
 
+from .arrays import einsum
 from .path_follow import PathFollower
 from .surface import clamp, norm3
 
@@ -316,11 +317,11 @@ def crowd_push(spiders: list[Spider], states: list[SpiderState]) -> None:
     spans = np.array([sp.S for sp in spiders])
     share = np.array([sp.tuning.personal_space_share for sp in spiders])
     d = origins[:, None, :] - origins[None, :, :]  # (N, N, 3): from each other spider to this one
-    dist = np.sqrt(np.einsum("ijk,ijk->ij", d, d))
+    dist = np.sqrt(einsum("ijk,ijk->ij", d, d))
     space = share[:, None] * 0.5 * (spans[:, None] + spans[None, :])
     near = (dist < space) & (dist > 1e-9)
     np.fill_diagonal(near, False)
     weight = np.where(near, (1.0 - dist / space) / np.where(near, dist, 1.0), 0.0)
-    push = np.einsum("ij,ijk->ik", weight, d)
+    push = einsum("ij,ijk->ik", weight, d)
     for state, p in zip(states, push.tolist(), strict=True):
         state.crowd_push = Vector(p)

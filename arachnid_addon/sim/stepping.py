@@ -14,6 +14,7 @@ import numpy as np
 from mathutils import Quaternion, Vector
 
 from . import gait as gait_mod
+from .arrays import einsum
 from .leg_table import leg_table
 from .orientation import frame_axes
 from .surface import Hit, Surface, clamp
@@ -241,10 +242,10 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
     frames_t = frames.transpose(0, 2, 1)
     hips_world = origins[:, None, :] + np.matmul(c.hips, frames_t)
     to_hip = feet - hips_world
-    dist = np.sqrt(np.einsum("nij,nij->ni", to_hip, to_hip))
+    dist = np.sqrt(einsum("nij,nij->ni", to_hip, to_hip))
     stretch = dist / c.reach
     to_neutral = feet - (origins[:, None, :] + np.matmul(c.neutral, frames_t))
-    drift = np.sqrt(np.einsum("nij,nij->ni", to_neutral, to_neutral))
+    drift = np.sqrt(einsum("nij,nij->ni", to_neutral, to_neutral))
     blocked = np.array([st.leg_blocked for st in states])
     residual = np.array([st.residual for st in states])
     reflex = ~swinging & (blocked | (dist > c.reflex_reach) | (residual > c.miss_reflex) | (drift > lag))
@@ -343,13 +344,13 @@ class FootSpacing:
         # The other legs' lines (L, 2): directions over squared lengths, unit normals toward this leg's hip,
         # and the hips' offsets along both (a point's place along and across a line is one product each).
         u = feet2 - hips2
-        len2 = np.maximum(np.einsum("ij,ij->i", u, u), 1e-24)
+        len2 = np.maximum(einsum("ij,ij->i", u, u), 1e-24)
         n = np.stack([-u[:, 1], u[:, 0]], axis=1) / np.sqrt(len2)[:, None]
-        n *= np.where(np.einsum("ij,ij->i", n, hip2 - hips2) < 0.0, -1.0, 1.0)[:, None]
+        n *= np.where(einsum("ij,ij->i", n, hip2 - hips2) < 0.0, -1.0, 1.0)[:, None]
         self.n = n
         self.along_rows = np.concatenate([u / len2[:, None], n], axis=0).T  # (2, 2 L)
-        self.along_at_hips = np.concatenate([np.einsum("ij,ij->i", hips2, u) / len2,
-                                             np.einsum("ij,ij->i", hips2, n)])
+        self.along_at_hips = np.concatenate([einsum("ij,ij->i", hips2, u) / len2,
+                                             einsum("ij,ij->i", hips2, n)])
         self.feet_from_hip2 = feet2 - hip2  # (L, 2) for the new line, from this leg's hip
         self.hips_from_hip2 = hips2 - hip2
         self.away_hips = hips[leg] - hips  # (L, 3) from a foot on the very spot: away from that leg's hip
@@ -361,7 +362,7 @@ class FootSpacing:
         the lines)."""
         need, n_legs, line_from = self.need, len(self.need), self.line_from
         d = point - self.feet
-        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        dist = np.sqrt(einsum("ij,ij->i", d, d))
         near = need - dist
         near[self.leg] = -np.inf
         p2 = self.basis @ point
@@ -381,7 +382,7 @@ class FootSpacing:
         if not with_ways:
             return short, None
         away = np.where((dist > 1e-9 * np.max(need))[:, None], d, self.away_hips)
-        away /= np.maximum(np.sqrt(np.einsum("ij,ij->i", away, away)), 1e-12)[:, None]
+        away /= np.maximum(np.sqrt(einsum("ij,ij->i", away, away)), 1e-12)[:, None]
         return short, np.concatenate([away, self.n @ self.basis, -(sign[:, None] * mine_n) @ self.basis])
 
     def worst(self, point: np.ndarray) -> float:
