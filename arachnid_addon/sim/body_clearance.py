@@ -51,6 +51,7 @@ BONE_SAMPLES = 9
 """Points evenly along a bone (ends included) at which its distance from a shell is estimated, besides the
 bone's point nearest the shell's centre."""
 _SAMPLES = np.linspace(0.0, 1.0, BONE_SAMPLES)
+_XY_TOP, _XY_BOTTOM = np.array([0, 1, 2]), np.array([0, 1, 3])  # a shell's semi-axes above / below its equator
 
 
 @dataclass(frozen=True)
@@ -150,16 +151,22 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
     dd = einsum("...i,...i->...", ds, ds)
     u = np.minimum(np.maximum(-einsum("...i,...i->...", hs, ds) / np.where(dd > 0.0, dd, 1.0), 0.0), 1.0)
     # The distance is estimated at that point and at BONE_SAMPLES evenly along the bone: (R, E, M, T).
-    t = np.concatenate([np.broadcast_to(_SAMPLES, u.shape + _SAMPLES.shape), u[..., None]], axis=-1)
+    t = np.empty(u.shape + (BONE_SAMPLES + 1,))
+    t[..., :-1] = _SAMPLES
+    t[..., -1] = u
     q = h[..., None, :] + t[..., None] * d[..., None, :]  # (R, E, M, T, 3)
-    semi = semi[..., None, :]
-    sz = np.where(q[..., 2] >= 0.0, semi[..., 2], semi[..., 3])
-    axes = np.stack([np.broadcast_to(semi[..., 0], sz.shape), np.broadcast_to(semi[..., 1], sz.shape), sz], axis=-1)
+    # Each point's semi-axes (R, E, M, T, 3): x, y and the z of the half it is in (above or below the equator),
+    # and the smallest of the three.
+    semi = semi[..., None, :]  # (R, E, 1, 1, 4)
+    top, bottom = semi.take(_XY_TOP, axis=-1), semi.take(_XY_BOTTOM, axis=-1)
+    above = q[..., 2] >= 0.0
+    axes = np.where(above[..., None], top, bottom)
     g = q / axes
     k0 = np.sqrt(einsum("...i,...i->...", g, g))
     g = g / axes  # the gradient of the scaled radius, (q / axes^2)
     k1 = np.sqrt(einsum("...i,...i->...", g, g))
-    dist = np.where(k1 > 0.0, k0 * (k0 - 1.0) / np.where(k1 > 0.0, k1, 1.0), -axes.min(axis=-1))
+    smallest = np.where(above, top.min(axis=-1), bottom.min(axis=-1))
+    dist = np.where(k1 > 0.0, k0 * (k0 - 1.0) / np.where(k1 > 0.0, k1, 1.0), -smallest)
     dist = np.where(active[:, :, None, None], dist, np.inf)
     r, e, m, n_t = dist.shape
     flat = dist.transpose(0, 2, 1, 3).reshape(r, m, e * n_t)

@@ -185,15 +185,15 @@ def _near_bone_pairs(bones: BonePairs, pairs: np.ndarray, joints: np.ndarray, wi
     along every axis: the only bone pairs whose tubes can be that close (a gap is at least the boxes'
     distance along any axis). ``pairs`` (P, 2): the legs paired; ``joints`` (N*L, B + 1, 3): the chains,
     body frame, metres."""
-    points = joints
-    shape = (len(within), -1) + bones.bone_radii.shape[1:-1] + (3,)  # (N, L, M, 3)
-    lo = (np.minimum(points[:, :-1], points[:, 1:]) - bones.bone_radii).reshape(shape)
-    hi = (np.maximum(points[:, :-1], points[:, 1:]) + bones.bone_radii).reshape(shape)
-    a, b = pairs[:, 0], pairs[:, 1]
-    # (N, P, M, M, 3) how far the boxes are apart along each axis (negative where they overlap), metres
-    apart = np.maximum(lo[:, a, :, None] - hi[:, b, None], lo[:, b, None] - hi[:, a, :, None])
-    farthest = np.maximum(np.maximum(apart[..., 0], apart[..., 1]), apart[..., 2])
-    return np.flatnonzero(farthest < within[:, None, None, None])
+    # Each bone's box (N * L * M, 6): its low corner, then its high corner; gathered for the two bones of every
+    # entry component-major, (6, E) each, so that the entries' differences run over long rows.
+    boxes = np.concatenate([np.minimum(joints[:, :-1], joints[:, 1:]) - bones.bone_radii,
+                            np.maximum(joints[:, :-1], joints[:, 1:]) + bones.bone_radii], axis=2).reshape(-1, 6).T
+    first, second = boxes.take(bones.boxes[0], axis=1), boxes.take(bones.boxes[1], axis=1)
+    # (3, E) how far the boxes are apart along each axis (negative where they overlap), metres
+    apart = np.maximum(first[:3] - second[3:], second[:3] - first[3:])
+    farthest = np.maximum(np.maximum(apart[0], apart[1]), apart[2])
+    return np.flatnonzero(farthest.reshape(len(within), -1) < within[:, None])
 
 
 def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, joints, swinging):

@@ -65,6 +65,7 @@ class BonePairs:
     (first bone's start, its end, second bone's start, its end), as rows of the N * L * (B + 1) chain points.
     bone_radii : (N * L, M, 1) metres, each counted bone's tube radius.  radii : (E,) metres, the entry's two
     tube radii summed.  spider : (E,) int, the entry's spider.  every : (E,) int, 0 .. E - 1.
+    boxes : (2, E) int, the entry's two bones as rows of the N * L * M bones (leg-major: row leg * M + bone).
     """
 
     ends: np.ndarray
@@ -72,6 +73,7 @@ class BonePairs:
     radii: np.ndarray
     spider: np.ndarray
     every: np.ndarray
+    boxes: np.ndarray
 
     @classmethod
     def of(cls, pairs: np.ndarray, tube_radii: np.ndarray) -> BonePairs:
@@ -88,7 +90,8 @@ class BonePairs:
         summed = radii[spider, pairs[pair, 0], i] + radii[spider, pairs[pair, 1], j]
         if n_bones > 2:  # a spider's coxae meet inside the carapace: coxa against coxa is never close
             summed = np.where((i == 0) & (j == 0), -np.inf, summed)
-        return cls(ends, radii.reshape(n_spiders * n_legs, m, 1), summed, spider, np.arange(len(spider)))
+        return cls(ends, radii.reshape(n_spiders * n_legs, m, 1), summed, spider, np.arange(len(spider)),
+                   (rows * m + bone).T.copy())
 
 
 _cache: list[LegTable] = []
