@@ -60,7 +60,7 @@ def _priority_step(J: np.ndarray, lam2: np.ndarray, foot_err: np.ndarray, joint_
     of ``J`` (N, 6, B + 2), error ``foot_err`` (N, 3)), the joint only through the foot task's null space
     (rows 3..5, ``joint_err`` (N, 3)); ``lam2`` (N, 6, 6) the squared damping."""
     J1, J2 = J[:, :3], J[:, 3:]
-    J1t = np.transpose(J1, (0, 2, 1))
+    J1t = J1.transpose(0, 2, 1)
     # (Both systems are damped 3 x 3 and symmetric positive definite: solved by their adjugates, not LAPACK,
     # whose per-call cost on small batches was most of a crowd's null-space moves.)
     adjugate, det = _adjugate_sym3(J1 @ J1t + lam2[:, :3, :3])
@@ -68,7 +68,7 @@ def _priority_step(J: np.ndarray, lam2: np.ndarray, foot_err: np.ndarray, joint_
     step1 = einsum("nij,nj->ni", pinv1, foot_err)
     null = _eye(J.shape[2]) - pinv1 @ J1
     J2n = J2 @ null
-    J2nt = np.transpose(J2n, (0, 2, 1))
+    J2nt = J2n.transpose(0, 2, 1)
     rest = joint_err - einsum("nij,nj->ni", J2, step1)
     gram = J2n @ J2nt + lam2[:, 3:, 3:]
     step2 = einsum("nij,nj->ni", J2nt, _solve_sym3(gram, rest))
@@ -226,6 +226,8 @@ class IKSolver:
         ang = np.zeros((n, bones + 3))
         cs = np.empty((n, 2, bones + 3))  # cosines (row 0) and sines (row 1) of ang
         cos, sin = cs[:, 0], cs[:, 1]
+        # (N, 1) views of the hip angles' cosines and sines (filled in place each iteration)
+        ca, sa, cb, sb, cc, sc = cos[:, 0:1], sin[:, 0:1], cos[:, 1:2], sin[:, 1:2], cos[:, 2:3], sin[:, 2:3]
         axes = np.empty((n, 3, 3))  # columns: the three hip axes in the body frame
         axes[:, :, 0] = mz
         active = np.ones(n, dtype=bool)
@@ -235,7 +237,6 @@ class IKSolver:
             np.add.accumulate(theta[:, 3:], axis=1, out=ang[:, 4:])  # = np.cumsum, without its wrapper
             np.cos(ang, out=cos)
             np.sin(ang, out=sin)
-            ca, sa, cb, sb, cc, sc = cos[:, 0:1], sin[:, 0:1], cos[:, 1:2], sin[:, 1:2], cos[:, 2:3], sin[:, 2:3]
             # Columns of mount @ Rz(yaw) @ Rx(pitch) @ Ry(roll), in closed form (see skeleton.hip_rotation).
             pitch_axis = mx * ca + my * sa
             d = my * ca - mx * sa
@@ -330,7 +331,9 @@ class IKSolver:
         goal = np.stack([foot_targets - self.hips, joint_targets - self.hips])  # (2, N, 3)
         point = np.stack([np.full(n, bones - 1), joint - 1])  # (2, N) chain point (1..B) as an index of 0..B-1
         fixed = np.arange(bones - 1)[None, None, :] >= point[:, :, None]  # (2, N, B - 1)
-        rows = np.arange(n)
+        at = np.arange(n) * bones + point  # (2, N) each task's point in the (N, B) chain, flattened
+        # J's rows as (N, task, component, column), for the blocks to be written into in place
+        tasks = J.reshape(n, 2, 3, bones + 2)
         # The hip angles, then the leg plane's cumulative hinge angles (0 for the coxa): one cosine and one sine
         # call for both.
         ang = np.zeros((n, bones + 3))
@@ -348,21 +351,21 @@ class IKSolver:
             ez = pitch_axis * sc + (mz * cb - d * sb) * cc
             py = np.add.accumulate(self.lengths * cos[:, 3:], axis=1)  # chain points 1..B in the leg plane
             pz = np.add.accumulate(self.lengths * sin[:, 3:], axis=1)
-            ty, tz = py[rows, point][:, :, None], pz[rows, point][:, :, None]  # (2, N, 1) each task's point
+            ty, tz = py.take(at)[:, :, None], pz.take(at)[:, :, None]  # (2, N, 1) each task's point
             rel = ty * ey + tz * ez  # (2, N, 3)
             # Hip columns: each hip axis (yaw, pitch, roll) crossed with the point, (2, N, axis, component):
             # component i is the axis' component i+1 times the point's i+2 minus its i+2 times the point's i+1.
             axes[:, 1], axes[:, 2] = pitch_axis, ey
             hip = (axes.take(_NEXT, axis=2) * rel.take(_AFTER, axis=2)[:, :, None]
                    - axes.take(_AFTER, axis=2) * rel.take(_NEXT, axis=2)[:, :, None]) * w[:, :, None]
-            J[:, :, 0:3] = hip.transpose(1, 0, 3, 2).reshape(n, 6, 3)
+            tasks[:, :, :, 0:3] = hip.transpose(1, 0, 3, 2)
             dy = np.where(fixed, 0.0, ty - py[:, :-1])  # (2, N, B - 1)
             dz = np.where(fixed, 0.0, tz - pz[:, :-1])
             hinge = ez[:, :, None] * dy[:, :, None, :] - ey[:, :, None] * dz[:, :, None, :]  # (2, N, 3, B - 1)
-            J[:, :, 3:] = (hinge * w[:, :, None]).transpose(1, 0, 2, 3).reshape(n, 6, bones - 1)
+            tasks[:, :, :, 3:] = (hinge * w[:, :, None]).transpose(1, 0, 2, 3)
             err = (goal - rel) * w  # (2, N, 3)
             step = _priority_step(J, lam2, err[0], err[1])
-            biggest = np.abs(step).max(axis=1, keepdims=True)
+            biggest = np.maximum.reduce(np.abs(step), axis=1, keepdims=True)
             step *= np.minimum(1.0, self.settings.max_step_rad / np.maximum(biggest, 1e-12))
             theta = np.minimum(np.maximum(theta + step, jmin), jmax)
         # The damped null space is not exact: settle the foot back onto its target.
