@@ -51,6 +51,8 @@ BONE_SAMPLES = 9
 """Points evenly along a bone (ends included) at which its distance from a shell is estimated, besides the
 bone's point nearest the shell's centre."""
 _SAMPLES = np.linspace(0.0, 1.0, BONE_SAMPLES)
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
 _XY_TOP, _XY_BOTTOM = np.array([0, 1, 2]), np.array([0, 1, 3])  # a shell's semi-axes above / below its equator
 
 
@@ -60,7 +62,8 @@ class ShellTable:
 
     centre (N, E, 3); semi (N, E, 4) the semi-axes x (width), y (length), z above and z below the equator;
     on_abdomen (N, E) bool, turned with the abdomen's bend about ``pivot`` (N, 3), the pedicel; active (N, E) bool
-    (False: padding, or a rig without shells).
+    (False: padding, or a rig without shells). bound (N, E, 3): the semi-axes of the ellipsoid bounding each shell
+    (its taller half-height both ways; see :func:`legs_near`), and bound_min (N, E) the smallest of them.
     """
 
     centre: np.ndarray
@@ -68,6 +71,8 @@ class ShellTable:
     on_abdomen: np.ndarray
     active: np.ndarray
     pivot: np.ndarray
+    bound: np.ndarray
+    bound_min: np.ndarray
 
     @classmethod
     def of(cls, skeletons: list[Skeleton]) -> ShellTable:
@@ -82,14 +87,25 @@ class ShellTable:
                 on_abdomen[k, j] = bone == "abdomen"
                 active[k, j] = True
         pivot = np.array([[0.0, sk.pedicel_y, sk.body_height] for sk in skeletons])
-        return cls(centre, semi, on_abdomen, active, pivot)
+        return cls.padded(centre, semi, on_abdomen, active, pivot)
+
+    @classmethod
+    def padded(cls, centre, semi, on_abdomen, active, pivot) -> ShellTable:
+        """The table of these arrays (shapes as the class states), its bounds worked out."""
+        bound = np.concatenate([semi[..., :2], np.maximum(semi[..., 2:3], semi[..., 3:4])], axis=-1)
+        return cls(centre, semi, on_abdomen, active, pivot, bound, bound.min(axis=-1))
+
+    def rows(self, of: np.ndarray) -> ShellTable:
+        """The table of spiders ``of`` (R,) indices, repeats allowed."""
+        return ShellTable(self.centre[of], self.semi[of], self.on_abdomen[of], self.active[of], self.pivot[of],
+                          self.bound[of], self.bound_min[of])
 
 
 def posed_shells(table: ShellTable, pitch: np.ndarray, sway: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The shells at abdomen bends ``pitch`` (N,) and sways ``sway`` (N,) radians: centres (N, E, 3) and rotations
     (N, E, 3, 3) (columns: the shell's axes in the body frame)."""
     rot = abdomen_rotation(pitch, sway)
-    rot = np.where(table.on_abdomen[:, :, None, None], rot[:, None], np.eye(3))
+    rot = np.where(table.on_abdomen[:, :, None, None], rot[:, None], _EYE3)
     pivot = table.pivot[:, None, :]
     centre = pivot + einsum("neij,nej->nei", rot, table.centre - pivot)
     return centre, rot
@@ -106,9 +122,7 @@ def legs_near(table: ShellTable, centre: np.ndarray, rot: np.ndarray, joints: np
     shells; ``joints`` (N, L, K, 3) body frame, metres.
     """
     n, n_legs, k = joints.shape[:3]
-    semi = table.semi
-    axes = np.concatenate([semi[..., :2], np.maximum(semi[..., 2:3], semi[..., 3:4])], axis=-1)  # (N, E, 3)
-    to_scaled = rot / axes[:, :, None, :]  # (N, E, 3, 3): body-frame offsets to the shell's scaled space
+    to_scaled = rot / table.bound[:, :, None, :]  # (N, E, 3, 3): body-frame offsets to the shell's scaled space
     scaled = (joints.reshape(n, 1, n_legs * k, 3) - centre[:, :, None, :]) @ to_scaled
     scaled = scaled.reshape(n, -1, n_legs, k, 3)
     h = scaled[:, :, :, first:-1]
@@ -117,7 +131,7 @@ def legs_near(table: ShellTable, centre: np.ndarray, rot: np.ndarray, joints: np
     u = np.minimum(np.maximum(-einsum("...i,...i->...", h, d) / np.maximum(dd, 1e-30), 0.0), 1.0)
     q = h + u[..., None] * d
     k0 = np.sqrt(einsum("...i,...i->...", q, q))  # (N, E, L, M)
-    bound = (k0 - 1.0) * axes.min(axis=-1)[:, :, None, None]
+    bound = (k0 - 1.0) * table.bound_min[:, :, None, None]
     return ((bound < reach[:, None]) & table.active[:, :, None, None]).any(axis=(1, 3))
 
 
