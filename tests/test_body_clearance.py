@@ -115,7 +115,7 @@ def _abdomen_room(spider: Spider, pitch: float, sway: float, joints: np.ndarray)
     estimate, samples along each bone included)."""
     table = leg_table([spider]).shells
     on = table.on_abdomen & table.active
-    abdomen = bc.ShellTable(table.centre, table.semi, on, on, table.pivot)
+    abdomen = bc.ShellTable.padded(table.centre, table.semi, on, on, table.pivot)
     centre, rot = bc.posed_shells(abdomen, np.array([pitch]), np.array([sway]))
     radii = leg_table([spider]).tube_radii[0]
     gap, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(abdomen.semi, 8, 0),

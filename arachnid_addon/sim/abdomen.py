@@ -162,7 +162,7 @@ def _abdomen_shells(table: ShellTable) -> ShellTable | None:
             idx = np.flatnonzero(on[k])
             centre[k, :len(idx)], semi[k, :len(idx)], active[k, :len(idx)] = table.centre[k, idx], \
                 table.semi[k, idx], True
-        out = ShellTable(centre, semi, active, active, table.pivot)
+        out = ShellTable.padded(centre, semi, active, active, table.pivot)
     _shell_cache[:] = [table, out]
     return out
 
@@ -180,7 +180,7 @@ def _room(shells: ShellTable, radii: np.ndarray, legs: np.ndarray, pitch: np.nda
     n_cand = sway.shape[1]
     first = 1 if radii.shape[2] > 2 else 0  # as the body term: a spider's coxa is rooted in its body
     of = np.repeat(rows, n_cand)  # each candidate's spider
-    sub = ShellTable(shells.centre[of], shells.semi[of], shells.on_abdomen[of], shells.active[of], shells.pivot[of])
+    sub = shells.rows(of)
     centre, rot = posed_shells(sub, pitch[of], sway.reshape(-1))  # (Q, E, 3), (Q, E, 3, 3)
     # Every chain point in every shell's frame: (Q, E, L * K, 3), then the bones (Q, E, L, M, 3).
     n_legs, k = legs.shape[1:3]
