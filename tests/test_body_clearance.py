@@ -184,3 +184,35 @@ def test_the_abdomen_sways_away_from_a_hind_femur_and_back_when_it_has_gone(spec
     for _step in range(60):
         sway_abdomens([spider], [state], rest, pressed)
     assert state.abdomen_sway == 0.0, state.abdomen_sway
+
+
+@pytest.mark.parametrize("species", ["huntsman", "ant"])
+def test_the_arc_screen_never_skips_an_arc_that_meets_the_body(species):
+    """The swing arc's quick look from above (``stepping._meets_band``: the triangle of its start, control and
+    end points against the band the body covers) skips no arc that the full measure finds within the clearance
+    of the body, over 3,000 random arcs round the body at random abdomen sways, and skips most of the arcs of
+    ordinary steps out to the side (it is not simply always True)."""
+    from mathutils import Vector
+
+    from arachnid_addon.sim import stepping
+
+    rng = np.random.default_rng(11)
+    spider = Spider(SpiderParams(span=1.0, species=species))
+    y_back, y_front, half = spider.body_band
+    margin = bc.BODY_CLEARANCE.margin_share * spider.S
+    radius = float(spider.foot_radii.max())
+    met = skipped = 0
+    for _ in range(3000):
+        sway = rng.uniform(-0.45, 0.45)
+        start, end = rng.uniform([-0.5, -0.6, 0.0], [0.5, 0.5, 0.0], (2, 3))
+        ctrl = 0.5 * (start + end) + rng.uniform([-0.1, -0.1, 0.0], [0.1, 0.1, 0.3])
+        pts = np.array([stepping._arc_point(Vector(start), Vector(ctrl), Vector(end), u)[:]
+                        for u in stepping._ARC_EASED])
+        near = bc.points_body_gap(spider.shells, 0.0, sway, pts, radius) < margin
+        wide = half + radius + margin + abs(sway) * max(-y_back, 0.0)
+        screened = stepping._meets_band([start[0], ctrl[0], end[0]], [start[1], ctrl[1], end[1]], y_back, y_front,
+                                        wide)
+        assert screened or not near, (start, ctrl, end, sway)
+        met += near
+        skipped += not screened
+    assert met > 50 and skipped > 500, (met, skipped)

@@ -934,3 +934,18 @@ def test_the_abdomen_sways_out_of_the_way_of_a_hind_femur(name, species, seed, t
     assert np.abs(sway).max() <= settings.sway_max_rad + 1e-12
     assert np.abs(np.diff(sway)).max() <= max(settings.sway_rate_rad, settings.sway_return * settings.sway_max_rad) \
         + 1e-12
+
+
+@pytest.mark.parametrize("name, species, seed", [("floor_box", "wolf", 1), ("floor_box", "ant", 1),
+                                                 ("cube_outside", "ant", 2), ("cube_outside", "wolf", 3)])
+def test_a_front_foot_stepping_under_the_head_does_not_swing_through_it(name, species, seed):
+    """Issue #12, no leg bone through the body: going over a convex edge the front feet are placed under the
+    head, and a step from there to there, lifted the usual 0.09 S, rose through it. The arc is lowered toward its
+    chord until it passes under the body, and a swinging foot the IK is given inside the body is put outside it:
+    these target walks (the ant at its 0.8 S/s top speed) have no frame with a leg bone through the body, and
+    every walk figure holds. Before, a front tarsus went 0.010-0.038 S into the head in one frame of each."""
+    speed = min(1.0, SPECIES[species].top_speed_spans)
+    _world, _spider, _records, fig = walk(SCENES[name], frames=round(240 / speed), target=True, seed=seed,
+                                          species=species, speed=speed)
+    assert not check_issue_targets(fig), check_issue_targets(fig)
+    assert fig["leg_body_through_share"] == 0.0, (fig["leg_body_through_share"], fig["leg_body_min_bone"])

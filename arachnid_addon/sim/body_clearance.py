@@ -62,8 +62,11 @@ class ShellTable:
 
     centre (N, E, 3); semi (N, E, 4) the semi-axes x (width), y (length), z above and z below the equator;
     on_abdomen (N, E) bool, turned with the abdomen's bend about ``pivot`` (N, 3), the pedicel; active (N, E) bool
-    (False: padding, or a rig without shells). bound (N, E, 3): the semi-axes of the ellipsoid bounding each shell
-    (its taller half-height both ways; see :func:`legs_near`), and bound_min (N, E) the smallest of them.
+    (False: padding, or a rig without shells). Worked out from those (:meth:`padded`): bound (N, E, 3) the
+    semi-axes of the ellipsoid bounding each shell (its taller half-height both ways; see :func:`legs_near`) and
+    bound_min (N, E) the smallest of them; extent (N,) the radius about the pedicel of a sphere holding every
+    shell however the abdomen bends or sways (it turns about the pedicel); band (N, 3) the band the rest shells
+    cover seen from above: y_back, y_front and the half-width about the midline (zeros without shells).
     """
 
     centre: np.ndarray
@@ -73,6 +76,8 @@ class ShellTable:
     pivot: np.ndarray
     bound: np.ndarray
     bound_min: np.ndarray
+    extent: np.ndarray
+    band: np.ndarray
 
     @classmethod
     def of(cls, skeletons: list[Skeleton]) -> ShellTable:
@@ -91,14 +96,20 @@ class ShellTable:
 
     @classmethod
     def padded(cls, centre, semi, on_abdomen, active, pivot) -> ShellTable:
-        """The table of these arrays (shapes as the class states), its bounds worked out."""
+        """The table of these arrays (shapes as the class states), the rest worked out."""
         bound = np.concatenate([semi[..., :2], np.maximum(semi[..., 2:3], semi[..., 3:4])], axis=-1)
-        return cls(centre, semi, on_abdomen, active, pivot, bound, bound.min(axis=-1))
+        off = centre - pivot[:, None]
+        extent = np.where(active, np.sqrt(einsum("nei,nei->ne", off, off)) + bound.max(axis=-1), 0.0).max(axis=1)
+        y, some = centre[..., 1], active.any(axis=1)[:, None]
+        band = np.where(some, np.stack([np.where(active, y - bound[..., 1], np.inf).min(axis=1),
+                                        np.where(active, y + bound[..., 1], -np.inf).max(axis=1),
+                                        np.where(active, bound[..., 0], 0.0).max(axis=1)], axis=1), 0.0)
+        return cls(centre, semi, on_abdomen, active, pivot, bound, bound.min(axis=-1), extent, band)
 
     def rows(self, of: np.ndarray) -> ShellTable:
         """The table of spiders ``of`` (R,) indices, repeats allowed."""
         return ShellTable(self.centre[of], self.semi[of], self.on_abdomen[of], self.active[of], self.pivot[of],
-                          self.bound[of], self.bound_min[of])
+                          self.bound[of], self.bound_min[of], self.extent[of], self.band[of])
 
 
 def posed_shells(table: ShellTable, pitch: np.ndarray, sway: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -191,6 +202,63 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
     normal = einsum("rmij,rmj->rmi", rot[rows, shell], g[rows, shell, bones, sample])
     length = np.sqrt(einsum("...i,...i->...", normal, normal))
     return gap, t[rows, shell, bones, sample], normal / np.where(length > 0.0, length, 1.0)[..., None]
+
+
+def swinging_feet_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, radii: np.ndarray,
+                           span: np.ndarray, targets: np.ndarray, swinging: np.ndarray,
+                           settings: BodyClearanceSettings = BODY_CLEARANCE) -> np.ndarray:
+    """Swinging feet whose arc would take them into the body (a front foot stepping from under the head over a
+    convex edge, its arc rising through the head) put outside it instead, ``margin_share`` S clear along the
+    shell's normal: the arc gives way (the next step's point is on the arc again, and checked again).
+
+    table : the N spiders' shells; pitch, sway (N,) the abdomens' bends and sways, radians; radii (N, L, B) bone
+    tube radii, metres (the foot's bone's is the foot's); span (N,) S, metres; targets (N * L, 3) feet in each
+    body frame, metres; swinging (N * L,) bool. Returns the targets, a copy where one was moved.
+    """
+    n_spiders, n_legs, n_bones = radii.shape
+    rows = np.flatnonzero(swinging)
+    if not rows.size or not table.active.any():
+        return targets
+    sp = rows // n_legs
+    # Screen: only feet over the band the body covers seen from above (widened by the foot's tube, the margin
+    # and the abdomen's sway) are measured.
+    band = table.band[sp]
+    wide = band[:, 2] + radii[sp, rows % n_legs, -1] + settings.margin_share * span[sp] \
+        + np.abs(sway[sp]) * np.maximum(-band[:, 0], 0.0)
+    foot = targets[rows]
+    near = (np.abs(foot[:, 0]) <= wide) & (foot[:, 1] >= band[:, 0] - wide) & (foot[:, 1] <= band[:, 1] + wide)
+    if not near.any():
+        return targets
+    rows, sp = rows[near], sp[near]
+    centre, rot = posed_shells(table, pitch, sway)
+    moved = False
+    for _pass in range(2):  # (the distance estimate is first-order inside a shell: measured again once)
+        point = targets[rows][:, None, :].repeat(2, axis=1)  # each foot as a bone of no length
+        gap, _u, normal = bone_shell_gaps(centre[sp], rot[sp], table.semi[sp], table.active[sp], point,
+                                          radii[sp, rows % n_legs, -1:], 0)
+        need = settings.margin_share * span[sp] - gap[:, 0]
+        inside = need > 0.0
+        if not inside.any():
+            break
+        if not moved:
+            targets, moved = targets.copy(), True
+        targets[rows[inside]] += normal[inside, 0] * need[inside, None]
+        rows, sp = rows[inside], sp[inside]
+    return targets
+
+
+def points_body_gap(table: ShellTable, pitch: float, sway: float, points: np.ndarray, radius: float) -> float:
+    """The least clearance (metres; negative: into it) of a polyline ``points`` (P, 3), body frame, metres, with
+    a tube of ``radius`` metres round it, from one spider's body shells (``table`` of one spider) at this
+    abdomen bend and sway; inf where no segment comes within the shells' bounding sphere."""
+    rel = points - table.pivot[0]
+    reach = table.extent[0] + radius
+    if not (einsum("pi,pi->p", rel, rel) < reach * reach).any():
+        return np.inf
+    centre, rot = posed_shells(table, np.array([pitch]), np.array([sway]))
+    gap, _u, _n = bone_shell_gaps(centre, rot, table.semi, table.active, points[None],
+                                  np.full((1, len(points) - 1), radius), 0)
+    return float(gap.min())
 
 
 def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, radii: np.ndarray, span: np.ndarray,

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .arrays import einsum
-from .body_clearance import keep_legs_off_body
+from .body_clearance import keep_legs_off_body, swinging_feet_off_body
 from .ik import IKSolver
 from .leg_table import BonePairs, leg_table
 from .surface import Surface, norm3
@@ -33,6 +33,11 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     n = c.legs.n_legs
     angles = np.concatenate([s.angles for s in states])
     targets = np.matmul(feet - origins[:, None, :], frames).reshape(-1, 3)  # feet in each body frame
+    swinging = np.concatenate([st.gait.swinging for st in states])
+    pitch = np.array([st.abdomen_pitch for st in states])
+    sway = np.array([st.abdomen_sway for st in states])
+    # A swinging foot whose arc runs into the body is put outside it (the arc gives way).
+    targets = swinging_feet_off_body(c.shells, pitch, sway, c.tube_radii, c.span, targets, swinging)
     wanted = targets.copy()
     # A foot left out of reach is drawn toward its hip (so the leg lifts clear instead of diving through
     # the surface) until the gait's reflex steps it.
@@ -47,10 +52,8 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     joints = np.empty((len(angles), solver.lengths.shape[1] + 1, 3))
     angles, residual = solver.solve(angles, targets, iterations=iterations, joints_out=joints)
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual, joints)
-    swinging = np.concatenate([st.gait.swinging for st in states])
-    angles, residual, pressed = keep_legs_off_body(c.shells, np.array([st.abdomen_pitch for st in states]),
-                                                   np.array([st.abdomen_sway for st in states]), c.tube_radii,
-                                                   c.span, solver, angles, targets, residual, joints, swinging)
+    angles, residual, pressed = keep_legs_off_body(c.shells, pitch, sway, c.tube_radii, c.span, solver, angles,
+                                                   targets, residual, joints, swinging)
     angles, residual = _keep_knees_apart(spiders, solver, angles, targets, residual, joints, swinging)
     angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual, frames,
                                                joints)

@@ -17,6 +17,7 @@ from mathutils import Vector
 from . import gait as gait_mod
 from .abdomen import AbdomenSettings
 from .behaviour import PauseSettings, PauseState
+from .body_clearance import ShellTable
 from .body_mesh import leg_tube_radii
 from .direct import build_course
 from .ik import IKSolver
@@ -327,6 +328,11 @@ class Spider:
         points = self.skeleton.body_points()
         abdomen = points[points[:, 1] < self.skeleton.pedicel_y]
         self.abdomen_underside = abdomen[np.argsort(abdomen[:, 2])[:2]].tolist()
+        # The body's shells the legs are kept out of (body_clearance), for one spider's own checks, and the
+        # band they cover seen from above, rest body frame, metres: from y_back to y_front within half_width
+        # of the midline (the abdomen's sway moves its part sideways by up to its length times the sway).
+        self.shells = ShellTable.of([self.skeleton])
+        self.body_band = tuple(self.shells.band[0].tolist())
 
     def cruise(self, frame: int) -> float:
         """The cruising speed (m/s) on ``frame`` (0: the start): the keyed Speed there, or the setting."""

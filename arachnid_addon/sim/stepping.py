@@ -15,6 +15,7 @@ from mathutils import Quaternion, Vector
 
 from . import gait as gait_mod
 from .arrays import einsum
+from .body_clearance import BODY_CLEARANCE, points_body_gap
 from .leg_table import leg_table
 from .orientation import frame_axes
 from .surface import Hit, Surface, clamp
@@ -173,6 +174,57 @@ def _over_both_planes(start: Vector, end: Vector, n_start: Vector, n_end: Vector
     r2 = lift - (mid - end).dot(n_end)
     x, y = (r1 - c * r2) / det, (r2 - c * r1) / det
     return mid + n_start * x + n_end * y
+
+
+#: How far a swing arc that would pass through the body is lowered toward its chord, in turn (shares of its
+#: lift): a step from under the head over a convex edge lifts no higher than the head leaves room for.
+_ARC_LOWERED = (0.6, 0.35, 0.15)
+
+
+def _arc_off_body(surface: Surface, spider: Spider, state: SpiderState, leg: int, start: Vector, ctrl: Vector,
+                  end: Vector, n_start: Vector, n_end: Vector, body_at: Vector) -> np.ndarray:
+    """(3,) the swing arc's control point ``ctrl``, or lowered toward the chord (:data:`_ARC_LOWERED`) where
+    the arc would pass through the body (its shells, the body frame moved to ``body_at``, where the body is
+    mid-swing): the first lowered arc that keeps the foot's tube ``BODY_CLEARANCE.margin_share`` S off the body,
+    leaves and lands from outside the faces (unit normals ``n_start``, ``n_end``, as :func:`swing_control`
+    took them) and passes no chord through the surface; ``ctrl`` where none does."""
+    table = spider.shells
+    if not table.active.any():
+        return np.array(ctrl)
+    radius = float(spider.foot_radii[leg])
+    margin = BODY_CLEARANCE.margin_share * spider.S
+    # Seen from above, an arc can meet the body only where its triangle (start, control, end) crosses the body's
+    # band (widened by the foot's tube, the margin and the abdomen's sway): most steps are measured no further.
+    right, forward = Vector(state.frame[:, 0].tolist()), Vector(state.frame[:, 1].tolist())
+    y_back, y_front, half = spider.body_band
+    wide = half + radius + margin + abs(state.abdomen_sway) * max(-y_back, 0.0)
+    hull = [(p - body_at) for p in (start, ctrl, end)]  # the arc lies in their triangle
+    if not _meets_band([p.dot(right) for p in hull], [p.dot(forward) for p in hull], y_back, y_front, wide):
+        return np.array(ctrl)
+    origin = np.array(body_at[:])
+
+    def gap(c: Vector) -> float:
+        pts = np.array([_arc_point(start, c, end, u)[:] for u in _ARC_EASED])
+        return points_body_gap(table, state.abdomen_pitch, state.abdomen_sway, (pts - origin) @ state.frame, radius)
+
+    if gap(ctrl) >= margin:
+        return np.array(ctrl)
+    mid = 0.5 * (start + end)
+    eps = 1e-3 * spider.step_height
+    for share in _ARC_LOWERED:
+        lowered = mid + (ctrl - mid) * share
+        if gap(lowered) >= margin and _ends_outside(start, lowered, end, n_start, n_end) \
+                and _chords_clear(surface, start, lowered, end, eps):
+            return np.array(lowered)
+    return np.array(ctrl)
+
+
+def _meets_band(xs: list[float], ys: list[float], y0: float, y1: float, half: float) -> bool:
+    """Whether the polygon of points (xs, ys) (plane coordinates, metres) may come within ``half`` of the midline
+    segment x = 0, y0 <= y <= y1: conservative, by its x- and y-ranges against the band's."""
+    if max(ys) < y0 - half or min(ys) > y1 + half:
+        return False
+    return not (min(xs) > half or max(xs) < -half)
 
 
 def _arc_point(start: Vector, ctrl: Vector, end: Vector, u: float) -> Vector:
@@ -591,5 +643,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         n_start = Vector(state.foot_normals[leg].tolist())
         if not n_start.dot(up) > -0.5:
             n_start = up
-        state.swing_ctrl[leg] = swing_control(surface, foot_v, hit.point, n_start, hit.normal, height, hip_now,
-                                              edge_height=0.5 * t.step_height_share * spider.S)
+        ctrl = swing_control(surface, foot_v, hit.point, n_start, hit.normal, height, hip_now,
+                             edge_height=0.5 * t.step_height_share * spider.S)
+        state.swing_ctrl[leg] = _arc_off_body(surface, spider, state, leg, foot_v, Vector(ctrl), hit.point,
+                                              n_start, hit.normal, origin + 0.5 * state.velocity * swing_time)
