@@ -918,7 +918,7 @@ def test_a_solver_subset_is_the_solver_of_those_legs():
 
 @pytest.mark.parametrize("name, species, seed, target", [
     ("noise_terrain", "huntsman", 1, True), ("sphere_outside", "wolf", 1, True),
-    ("sphere_inside", "huntsman", 2, False), ("bevelled_box", "wolf", 1, False), ("cube_inside", "wolf", 3, False)])
+    ("sphere_inside", "huntsman", 2, False), ("bevelled_box", "huntsman", 1, False), ("cube_inside", "wolf", 3, False)])
 def test_the_abdomen_sways_out_of_the_way_of_a_hind_femur(name, species, seed, target):
     """Issue #12, no leg bone through the body: where a hind foot has ended up straight behind the spider (after
     the target walk's first turn, on a sphere, by an edge) its femur runs along the abdomen and the IK cannot

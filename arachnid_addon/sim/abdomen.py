@@ -29,12 +29,16 @@ class AbdomenSettings:
     ventral_max_rad / dorsal_max_rad : the most it bends down (a concave corner: it would touch the floor)
         and up (following the back feet over a crest, about 30 degrees).
     ease : share of the way to the wanted bend it moves per step.
-    sway_max_rad : the most it sways sideways about the pedicel to let a leg pass (about 20 degrees).
+    sway_max_rad : the most it sways sideways about the pedicel to let a leg pass (about 26 degrees; none for
+        a body without a waist, whose abdomen is fused to its cephalothorax: a harvestman's). Where no sway
+        clears the legs, it keeps to the side it sways to unless the other gives sway_side_share of the margin
+        more room.
     sway_rate_rad : the most it sways in one step.
-    sway_return : share of the way back to straight it sways a step, where the legs leave it room.
+    sway_return : share of the way back to straight it sways a step, where the legs leave it room; below
+        sway_straight_rad it is straight.
     sway_trigger_share / sway_margin_share : it sways when a leg's tube comes closer to its shells than the
-        first (shares of S; 0: touching), to where they are the second clear, and back toward straight only
-        as far as they stay that clear.
+        first (shares of S; 0: touching; a little more, so that it starts before they touch), to where they are
+        the second clear, and back toward straight only as far as they stay that clear.
     """
 
     elevation_gain: float = 0.8
@@ -42,8 +46,10 @@ class AbdomenSettings:
     dorsal_max_rad: float = 0.5
     ease: float = 0.35
     sway_max_rad: float = 0.45
-    sway_rate_rad: float = 0.15
+    sway_rate_rad: float = 0.1
     sway_return: float = 0.2
+    sway_straight_rad: float = 0.005
+    sway_side_share: float = 0.5
     sway_trigger_share: float = 0.0
     sway_margin_share: float = 0.002
 
@@ -51,8 +57,6 @@ class AbdomenSettings:
 #: Where a leg comes too close, the sways tried: the current one and ``SWAY_STEPS`` evenly each way up to
 #: ``sway_rate_rad``.
 SWAY_STEPS = 4
-#: A sway eased back below this (radians) is straight.
-SWAY_STRAIGHT_RAD = 0.005
 
 
 if TYPE_CHECKING:
@@ -117,7 +121,8 @@ def sway_abdomens(spiders: list[Spider], states: list[SpiderState], joints: np.n
     # The legs' room at the current sway and at the way back toward straight, in one measure.
     share = np.array([sets[k].sway_return for k in every.tolist()])
     value = sway[every] * (1.0 - share)
-    value[np.abs(value) < SWAY_STRAIGHT_RAD] = 0.0  # straight at last (the easing alone never gets there)
+    straight = np.array([sets[k].sway_straight_rad for k in every.tolist()])
+    value[np.abs(value) < straight] = 0.0  # straight at last (the easing alone never gets there)
     both = _room(shells, c.tube_radii, legs, pitch, every, np.stack([sway[every], value], axis=1))
     now = np.full(n, np.inf)
     now[every] = both[:, 0]
@@ -129,12 +134,18 @@ def sway_abdomens(spiders: list[Spider], states: list[SpiderState], joints: np.n
     rows = np.flatnonzero(now < trigger)
     if rows.size:
         rate = np.array([sets[k].sway_rate_rad for k in rows.tolist()])[:, None]
-        limit = np.array([sets[k].sway_max_rad for k in rows.tolist()])[:, None]
+        limit = np.array([sp.params.abdomen.sway_max_rad if sp.skeleton.species.waist_share > 0.0 else 0.0
+                          for sp in (spiders[k] for k in rows.tolist())])[:, None]
         cand = np.minimum(np.maximum(sway[rows, None] + rate * _OFFSETS, -limit), limit)  # (R, C)
         room = _room(shells, c.tube_radii, legs, pitch, rows, cand)
         clear = room >= margin[rows, None]
-        score = np.where(clear, np.abs(cand - sway[rows, None]) + 1e-3 * np.abs(cand), np.inf)
-        pick = np.where(clear.any(axis=1), np.argmin(score, axis=1), np.argmax(room, axis=1))
+        # Nearest the current sway among those that clear; ties to the straighter (by a hair: SWAY_TIE). Where
+        # none clears, the most room, the other side only where it gives sway_side_share of the margin more (so
+        # that the abdomen does not flip from side to side on a near tie).
+        score = np.where(clear, np.abs(cand - sway[rows, None]) + SWAY_TIE * np.abs(cand), np.inf)
+        side = np.array([sets[k].sway_side_share for k in rows.tolist()])[:, None] * margin[rows, None]
+        keep_side = room - side * ((np.sign(cand) * np.sign(sway[rows, None])) < 0.0)
+        pick = np.where(clear.any(axis=1), np.argmin(score, axis=1), np.argmax(keep_side, axis=1))
         new[rows] = cand[np.arange(len(rows)), pick]
     for k in np.flatnonzero(new != sway).tolist():
         states[k].abdomen_sway = float(new[k])
@@ -142,6 +153,8 @@ def sway_abdomens(spiders: list[Spider], states: list[SpiderState], joints: np.n
 
 #: The sways tried where a leg comes too close, as shares of ``sway_rate_rad`` either way of the current one.
 _OFFSETS = np.linspace(-1.0, 1.0, 2 * SWAY_STEPS + 1)
+#: The hair by which ties between sways that clear are broken: radians of straightness per radian of distance.
+SWAY_TIE = 1e-3
 
 _shell_cache: list = []
 

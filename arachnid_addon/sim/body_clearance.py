@@ -250,9 +250,11 @@ def swinging_feet_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarra
 def points_body_gap(table: ShellTable, pitch: float, sway: float, points: np.ndarray, radius: float) -> float:
     """The least clearance (metres; negative: into it) of a polyline ``points`` (P, 3), body frame, metres, with
     a tube of ``radius`` metres round it, from one spider's body shells (``table`` of one spider) at this
-    abdomen bend and sway; inf where no segment comes within the shells' bounding sphere."""
+    abdomen bend and sway; inf where no point comes within the shells' bounding sphere widened by the radius
+    and the longest segment (so no segment can reach in between its points)."""
     rel = points - table.pivot[0]
-    reach = table.extent[0] + radius
+    seg = np.diff(points, axis=0)
+    reach = table.extent[0] + radius + float(np.sqrt(einsum("pi,pi->p", seg, seg).max()))
     if not (einsum("pi,pi->p", rel, rel) < reach * reach).any():
         return np.inf
     centre, rot = posed_shells(table, np.array([pitch]), np.array([sway]))

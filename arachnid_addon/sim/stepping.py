@@ -30,6 +30,8 @@ _MAX_ROLL = math.radians(75.0)  # the foothold probe stops rolling over a convex
 _FLAT_COS = math.cos(math.radians(5.0))  # ground this flat under a whole stride is crossed in one probe step
 #: Eased parameters of the six arc samples checked for clearance (progress 0, 0.2, ... 1).
 _ARC_EASED = (0.5 - 0.5 * np.cos(np.pi * np.linspace(0.0, 1.0, 6))).tolist()
+#: The square of the widest step between those samples.
+_ARC_DU2 = float(np.max(np.diff(_ARC_EASED)) ** 2)
 
 
 def find_foothold(surface: Surface, ground, normal, offset, hip, reach: float, probe_radius: float) -> Hit | None:
@@ -182,12 +184,14 @@ _ARC_LOWERED = (0.6, 0.35, 0.15)
 
 
 def _arc_off_body(surface: Surface, spider: Spider, state: SpiderState, leg: int, start: Vector, ctrl: Vector,
-                  end: Vector, n_start: Vector, n_end: Vector, body_at: Vector) -> np.ndarray:
+                  end: Vector, n_start: Vector, n_end: Vector, body_at: Vector, swing_time: float) -> np.ndarray:
     """(3,) the swing arc's control point ``ctrl``, or lowered toward the chord (:data:`_ARC_LOWERED`) where
     the arc would pass through the body (its shells, the body frame moved to ``body_at``, where the body is
-    mid-swing): the first lowered arc that keeps the foot's tube ``BODY_CLEARANCE.margin_share`` S off the body,
-    leaves and lands from outside the faces (unit normals ``n_start``, ``n_end``, as :func:`swing_control`
-    took them) and passes no chord through the surface; ``ctrl`` where none does."""
+    mid-swing, and turned as it turns by then over the ``swing_time`` seconds; the arc measured at its samples,
+    the margin widened by how far it may sag between them): the first lowered arc that keeps the foot's tube
+    ``BODY_CLEARANCE.margin_share`` S off the body, leaves and lands from outside the faces (unit normals
+    ``n_start``, ``n_end``, as :func:`swing_control` took them) and passes no chord through the surface;
+    ``ctrl`` where none does."""
     table = spider.shells
     if not table.active.any():
         return np.array(ctrl)
@@ -202,18 +206,25 @@ def _arc_off_body(surface: Surface, spider: Spider, state: SpiderState, leg: int
     if not _meets_band([p.dot(right) for p in hull], [p.dot(forward) for p in hull], y_back, y_front, wide):
         return np.array(ctrl)
     origin = np.array(body_at[:])
+    # The body frame mid-swing: turned on about its up by half the swing's turn.
+    up = Vector(state.frame[:, 2].tolist())
+    turn = Quaternion(up, 0.5 * state.yaw_rate * swing_time)
+    frame = np.array([(turn @ right)[:], (turn @ forward)[:], up[:]]).T
 
-    def gap(c: Vector) -> float:
+    def clear(c: Vector) -> bool:
         pts = np.array([_arc_point(start, c, end, u)[:] for u in _ARC_EASED])
-        return points_body_gap(table, state.abdomen_pitch, state.abdomen_sway, (pts - origin) @ state.frame, radius)
+        # Between samples the arc leaves its chord by at most |B''| du^2 / 8, B'' = 2 (start - 2 c + end).
+        sag = 0.25 * (start - 2.0 * c + end).length * _ARC_DU2
+        return points_body_gap(table, state.abdomen_pitch, state.abdomen_sway, (pts - origin) @ frame,
+                               radius) >= margin + sag
 
-    if gap(ctrl) >= margin:
+    if clear(ctrl):
         return np.array(ctrl)
     mid = 0.5 * (start + end)
     eps = 1e-3 * spider.step_height
     for share in _ARC_LOWERED:
         lowered = mid + (ctrl - mid) * share
-        if gap(lowered) >= margin and _ends_outside(start, lowered, end, n_start, n_end) \
+        if clear(lowered) and _ends_outside(start, lowered, end, n_start, n_end) \
                 and _chords_clear(surface, start, lowered, end, eps):
             return np.array(lowered)
     return np.array(ctrl)
@@ -646,4 +657,5 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         ctrl = swing_control(surface, foot_v, hit.point, n_start, hit.normal, height, hip_now,
                              edge_height=0.5 * t.step_height_share * spider.S)
         state.swing_ctrl[leg] = _arc_off_body(surface, spider, state, leg, foot_v, Vector(ctrl), hit.point,
-                                              n_start, hit.normal, origin + 0.5 * state.velocity * swing_time)
+                                              n_start, hit.normal, origin + 0.5 * state.velocity * swing_time,
+                                              swing_time)
