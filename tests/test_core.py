@@ -949,3 +949,18 @@ def test_a_front_foot_stepping_under_the_head_does_not_swing_through_it(name, sp
                                           species=species, speed=speed)
     assert not check_issue_targets(fig), check_issue_targets(fig)
     assert fig["leg_body_through_share"] == 0.0, (fig["leg_body_through_share"], fig["leg_body_min_bone"])
+
+
+@pytest.mark.parametrize("name, species, seed, target", [
+    ("cube_outside", "ant", 2, True), ("cube_inside", "wolf", 1, False), ("cube_inside", "harvestman", 2, False),
+    ("bevelled_box", "harvestman", 1, False), ("cube_outside", "wolf", 4, False), ("cube_inside", "ant", 4, False)])
+def test_a_missed_foot_waits_for_a_neighbour_about_to_land(name, species, seed, target):
+    """Issue #12, no neighbour-swing frame: at a cube's edges a planted foot the IK misses by more than the
+    urgent 0.07 S stepped at once, even while its neighbour was in the air; now it waits for a neighbour that
+    lands within urgent_wait_s (0.1 s, two frames) and steps after it. These walks (the ant at its 0.8 S/s top
+    speed) had 1-3 frames of neighbours swinging together; now none, and every walk figure holds."""
+    speed = min(1.0, SPECIES[species].top_speed_spans)
+    _world, _spider, _records, fig = walk(SCENES[name], frames=round(240 / speed), target=target, seed=seed,
+                                          species=species, speed=speed)
+    assert not check_issue_targets(fig), check_issue_targets(fig)
+    assert fig["neighbour_swing_frames"] == 0, fig["neighbour_swing_frames"]

@@ -48,6 +48,7 @@ class LegTable:
     abdomen_gain: np.ndarray  # (N,) the abdomen bend's settings (see abdomen.AbdomenSettings), stacked
     abdomen_dorsal_max: np.ndarray
     abdomen_ventral_max: np.ndarray
+    urgent_wait: np.ndarray  # (N,) seconds: a missed foot waits for a neighbour landing this soon (SpiderTuning)
     tube_radii: np.ndarray  # (N, L, B) each leg bone's radius, metres (Spider.leg_radii: tubes or skin)
     spacing_pairs: np.ndarray  # (P, 2) int, the pairs of legs kept apart: every two legs (a < b)
     shells: ShellTable  # the body's shells the legs are kept out of (body_clearance)
@@ -131,7 +132,8 @@ def leg_table(spiders: list[Spider]) -> LegTable:
             lambda sp: sp.S, lambda sp: max(sp.params.speed, 1e-6), lambda sp: sp.tuning.turn_rate_foot_share * sp.S,
             lambda sp: sp.tuning.drift_stride, lambda sp: sp.tuning.drift_min_share * sp.S,
             lambda sp: sp.tuning.drift_slack_share * sp.S, lambda sp: sp.params.abdomen.elevation_gain,
-            lambda sp: sp.params.abdomen.dorsal_max_rad, lambda sp: sp.params.abdomen.ventral_max_rad)),
+            lambda sp: sp.params.abdomen.dorsal_max_rad, lambda sp: sp.params.abdomen.ventral_max_rad,
+            lambda sp: sp.tuning.urgent_wait_s)),
         radii, pairs, ShellTable.of([sp.skeleton for sp in spiders]), BonePairs.of(pairs, radii))
     _cache[:] = [consts]
     return consts

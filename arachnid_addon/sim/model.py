@@ -43,7 +43,8 @@ class SpiderTuning:
     reach_land / reach_reflex : a foothold must lie within this share of the leg's reach; a planted foot
         beyond ``reach_reflex`` steps at once.
     miss_reflex_share / miss_urgent_share : a foot this far from where it should be steps at once /
-        steps even beside a swinging neighbour, S.
+        steps even beside a swinging neighbour, S; urgent_wait_s : unless that neighbour lands within this
+        many seconds (then it waits for it, so that neighbours never swing together for a miss).
     drift_stride / drift_min_share / drift_slack_share / drift_still_share : a planted foot that lags its
         neutral place by more than max(drift_stride * stride, drift_min) + drift_slack steps; when
         standing still, beyond drift_still.
@@ -102,6 +103,7 @@ class SpiderTuning:
     reach_reflex: float = 0.88
     miss_reflex_share: float = 0.01
     miss_urgent_share: float = 0.07
+    urgent_wait_s: float = 0.1
     drift_stride: float = 0.75
     drift_min_share: float = 0.12
     drift_slack_share: float = 0.08
