@@ -198,18 +198,20 @@ def test_the_arc_screen_never_skips_an_arc_that_meets_the_body(species):
 
     rng = np.random.default_rng(11)
     spider = Spider(SpiderParams(span=1.0, species=species))
-    y_back, y_front, half = spider.body_band
+    y_back, y_front, _half = spider.body_band
     margin = bc.BODY_CLEARANCE.margin_share * spider.S
     radius = float(spider.foot_radii.max())
     met = skipped = 0
     for _ in range(3000):
-        sway = rng.uniform(-0.45, 0.45)
+        sway, yaw = rng.uniform(-0.45, 0.45), rng.uniform(-0.25, 0.25)
         start, end = rng.uniform([-0.5, -0.6, 0.0], [0.5, 0.5, 0.0], (2, 3))
         ctrl = 0.5 * (start + end) + rng.uniform([-0.1, -0.1, 0.0], [0.1, 0.1, 0.3])
         pts = np.array([stepping._arc_point(Vector(start), Vector(ctrl), Vector(end), u)[:]
                         for u in stepping._ARC_EASED])
-        near = bc.points_body_gap(spider.shells, 0.0, sway, pts, radius) < margin
-        wide = half + radius + margin + abs(sway) * max(-y_back, 0.0)
+        c, s = np.cos(yaw), np.sin(yaw)
+        turned = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # the body's axes turned by yaw
+        near = bc.points_body_gap(spider.shells, 0.0, sway, pts @ turned, radius) < margin
+        wide = stepping.band_half_width(spider.body_band, sway, yaw, radius + margin)
         screened = stepping._meets_band([start[0], ctrl[0], end[0]], [start[1], ctrl[1], end[1]], y_back, y_front,
                                         wide)
         assert screened or not near, (start, ctrl, end, sway)

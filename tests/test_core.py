@@ -964,3 +964,16 @@ def test_a_missed_foot_waits_for_a_neighbour_about_to_land(name, species, seed, 
                                           species=species, speed=speed)
     assert not check_issue_targets(fig), check_issue_targets(fig)
     assert fig["neighbour_swing_frames"] == 0, fig["neighbour_swing_frames"]
+
+
+def test_a_fused_body_never_sways():
+    """A harvestman's cephalothorax and abdomen are one round body (no waist): its abdomen never sways, even
+    inside the cube where its hind femurs press against the rear of the body (the same walk's wolf sways), and
+    the walk figures hold."""
+    _world, spider, records, fig = walk(SCENES["cube_inside"], frames=240, target=False, seed=2,
+                                        species="harvestman")
+    assert spider.sway_max_rad == 0.0
+    assert all(r.abdomen_sway == 0.0 for r in records)
+    assert not check_issue_targets(fig), check_issue_targets(fig)
+    _world, wolf, wolf_records, _fig = walk(SCENES["cube_inside"], frames=240, target=False, seed=2, species="wolf")
+    assert max(abs(r.abdomen_sway) for r in wolf_records) > 0.05  # the test would prove nothing otherwise

@@ -37,8 +37,8 @@ class AbdomenSettings:
     sway_return : share of the way back to straight it sways a step, where the legs leave it room; below
         sway_straight_rad it is straight.
     sway_trigger_share / sway_margin_share : it sways when a leg's tube comes closer to its shells than the
-        first (shares of S; 0: touching; a little more, so that it starts before they touch), to where they are
-        the second clear, and back toward straight only as far as they stay that clear.
+        first (shares of S; 0: touching), to where they are the second clear, and back toward straight only as
+        far as they stay that clear.
     """
 
     elevation_gain: float = 0.8
@@ -134,8 +134,7 @@ def sway_abdomens(spiders: list[Spider], states: list[SpiderState], joints: np.n
     rows = np.flatnonzero(now < trigger)
     if rows.size:
         rate = np.array([sets[k].sway_rate_rad for k in rows.tolist()])[:, None]
-        limit = np.array([sp.params.abdomen.sway_max_rad if sp.skeleton.species.waist_share > 0.0 else 0.0
-                          for sp in (spiders[k] for k in rows.tolist())])[:, None]
+        limit = np.array([spiders[k].sway_max_rad for k in rows.tolist()])[:, None]
         cand = np.minimum(np.maximum(sway[rows, None] + rate * _OFFSETS, -limit), limit)  # (R, C)
         room = _room(shells, c.tube_radii, legs, pitch, rows, cand)
         clear = room >= margin[rows, None]

@@ -44,7 +44,8 @@ class SpiderTuning:
         beyond ``reach_reflex`` steps at once.
     miss_reflex_share / miss_urgent_share : a foot this far from where it should be steps at once /
         steps even beside a swinging neighbour, S; urgent_wait_s : unless that neighbour lands within this
-        many seconds (then it waits for it, so that neighbours never swing together for a miss).
+        many seconds (then it waits for it; a neighbour with longer to go, or lifting in the same step, is not
+        waited for).
     drift_stride / drift_min_share / drift_slack_share / drift_still_share : a planted foot that lags its
         neutral place by more than max(drift_stride * stride, drift_min) + drift_slack steps; when
         standing still, beyond drift_still.
@@ -330,6 +331,8 @@ class Spider:
         points = self.skeleton.body_points()
         abdomen = points[points[:, 1] < self.skeleton.pedicel_y]
         self.abdomen_underside = abdomen[np.argsort(abdomen[:, 2])[:2]].tolist()
+        # The most the abdomen sways (abdomen.sway_abdomens): none for a body without a waist (fused).
+        self.sway_max_rad = params.abdomen.sway_max_rad if self.skeleton.species.waist_share > 0.0 else 0.0
         # The body's shells the legs are kept out of (body_clearance), for one spider's own checks, and the
         # band they cover seen from above, rest body frame, metres: from y_back to y_front within half_width
         # of the midline (the abdomen's sway moves its part sideways by up to its length times the sway).

@@ -198,17 +198,19 @@ def _arc_off_body(surface: Surface, spider: Spider, state: SpiderState, leg: int
     radius = float(spider.foot_radii[leg])
     margin = BODY_CLEARANCE.margin_share * spider.S
     # Seen from above, an arc can meet the body only where its triangle (start, control, end) crosses the body's
-    # band (widened by the foot's tube, the margin and the abdomen's sway): most steps are measured no further.
+    # band (widened by the foot's tube, the margin, the abdomen's sway and the body's turn by mid-swing): most
+    # steps are measured no further.
     right, forward = Vector(state.frame[:, 0].tolist()), Vector(state.frame[:, 1].tolist())
-    y_back, y_front, half = spider.body_band
-    wide = half + radius + margin + abs(state.abdomen_sway) * max(-y_back, 0.0)
+    y_back, y_front, _half = spider.body_band
+    yaw = 0.5 * state.yaw_rate * swing_time  # radians the body turns by mid-swing
+    wide = band_half_width(spider.body_band, state.abdomen_sway, yaw, radius + margin)
     hull = [(p - body_at) for p in (start, ctrl, end)]  # the arc lies in their triangle
     if not _meets_band([p.dot(right) for p in hull], [p.dot(forward) for p in hull], y_back, y_front, wide):
         return np.array(ctrl)
     origin = np.array(body_at[:])
     # The body frame mid-swing: turned on about its up by half the swing's turn.
     up = Vector(state.frame[:, 2].tolist())
-    turn = Quaternion(up, 0.5 * state.yaw_rate * swing_time)
+    turn = Quaternion(up, yaw)
     frame = np.array([(turn @ right)[:], (turn @ forward)[:], up[:]]).T
 
     def clear(c: Vector) -> bool:
@@ -228,6 +230,15 @@ def _arc_off_body(surface: Surface, spider: Spider, state: SpiderState, leg: int
                 and _chords_clear(surface, start, lowered, end, eps):
             return np.array(lowered)
     return np.array(ctrl)
+
+
+def band_half_width(band: tuple[float, float, float], sway: float, yaw: float, pad: float) -> float:
+    """The half-width (metres) of the band seen from above that holds a body of rest ``band`` (y_back, y_front,
+    half-width, metres) with its abdomen swayed by ``sway`` and the whole turned by ``yaw`` about the body's
+    origin (radians), padded by ``pad`` metres: each point moves sideways at most its distance from the pivot
+    (the abdomen's length) times the sway, and its distance from the origin times the turn."""
+    y_back, y_front, half = band
+    return half + pad + abs(sway) * max(-y_back, 0.0) + abs(yaw) * (max(-y_back, y_front) + half)
 
 
 def _meets_band(xs: list[float], ys: list[float], y0: float, y1: float, half: float) -> bool:
