@@ -285,6 +285,7 @@ class GaitState:
     phase : shared cycle phase, cycles (grows without bound).
     swinging : (L,) bool.  swing_t : (L,) swing progress 0..1.  swing_time : (L,) seconds of the swing.
     done_cycle : (L,) int, the last cycle in which each leg has stepped (or skipped).
+    waited : (L,) seconds a missed foot has waited so far for a neighbour about to land (stepping).
     """
 
     phase: float
@@ -292,12 +293,13 @@ class GaitState:
     swing_t: np.ndarray
     swing_time: np.ndarray
     done_cycle: np.ndarray
+    waited: np.ndarray
 
     @classmethod
     def for_legs(cls, n_legs: int) -> GaitState:
         """All ``n_legs`` feet planted, at the start of the cycle."""
         return cls(0.0, np.zeros(n_legs, dtype=bool), np.zeros(n_legs), np.full(n_legs, 0.2),
-                   np.full(n_legs, -1, dtype=np.int64))
+                   np.full(n_legs, -1, dtype=np.int64), np.zeros(n_legs))
 
 
 def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarray, swinging: np.ndarray,

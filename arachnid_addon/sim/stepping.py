@@ -325,12 +325,18 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
     reflex = ~swinging & (blocked | (dist > c.reflex_reach) | (residual > c.miss_reflex) | (drift > lag))
     reflex &= moving[:, None] | (drift > c.drift_still)
     # A foot missed by more than the urgent share steps beside a swinging neighbour, unless that one lands
-    # within urgent_wait_s (then it waits the frame or two).
-    landing_soon = np.zeros_like(swinging)
-    if swinging.any():
+    # within urgent_wait_s (then it waits the frame or two, and never longer than urgent_wait_s in all: back-to-back
+    # swings of its neighbours do not hold it).
+    missed = (residual > c.miss_urgent) & ~swinging
+    waiting = np.zeros_like(swinging)
+    if swinging.any() and missed.any():
         left = np.array([(1.0 - g.swing_t) * g.swing_time for g in gaits])  # (N, L) seconds of swing left
         landing_soon = (swinging & (left <= c.urgent_wait[:, None])).astype(float) @ table.neighbours > 0.0
-    urgent = (blocked | ((residual > c.miss_urgent) & ~landing_soon)) & ~swinging
+        waited = np.array([g.waited for g in gaits])
+        waiting = missed & landing_soon & (waited < c.urgent_wait[:, None] - 1e-9)
+    for g, w in zip(gaits, waiting, strict=True):
+        g.waited[:] = np.where(w, g.waited + dt, 0.0)
+    urgent = (blocked | (missed & ~waiting)) & ~swinging
     done_cycle = np.array([g.done_cycle for g in gaits])
     lift = gait_mod.legs_to_lift_many(table, phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent)
     lifting = lift.any(axis=1).tolist()
