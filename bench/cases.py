@@ -26,7 +26,7 @@ from mathutils import Vector
 
 from arachnid_addon.blender import scene_io
 from arachnid_addon.sim.model import Spider, start_state
-from arachnid_addon.sim.skeleton import abdomen_rotation
+from arachnid_addon.sim.record import FrameRecord
 from arachnid_addon.sim.world import World
 from evaluation.metrics import check_issue_targets, to_recording, walk_figures
 from tests import scenes as test_scenes
@@ -288,11 +288,8 @@ def _body_points(skel, rec, pitch: float) -> np.ndarray:
     """World body points of frame ``rec`` with the abdomen bent by ``pitch`` radians about the body's +X at the
     pedicel and swayed as the frame sways it (``sim.record``'s convention), to tell which way the baked rig
     bends it."""
-    pts = skel.body_points().copy()
-    ab = pts[:, 1] < skel.pedicel_y
-    pivot = np.array([0.0, skel.pedicel_y, skel.body_height])
-    pts[ab] = (pts[ab] - pivot) @ abdomen_rotation(pitch, rec.abdomen_sway).T + pivot
-    return rec.origin + pts @ rec.frame.T
+    return FrameRecord(skel, rec.origin, rec.frame, rec.angles, pitch, rec.palps, rec.contact,
+                       rec.abdomen_sway).body_points
 
 
 def _edge_frames(centres: np.ndarray, vertices: np.ndarray, span: float) -> int:

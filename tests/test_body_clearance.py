@@ -198,7 +198,7 @@ def test_the_arc_screen_never_skips_an_arc_that_meets_the_body(species):
 
     rng = np.random.default_rng(11)
     spider = Spider(SpiderParams(span=1.0, species=species))
-    y_back, y_front, _half = spider.body_band
+    y_back, y_front = spider.shells.band[0, :2]
     margin = bc.BODY_CLEARANCE.margin_share * spider.S
     radius = float(spider.foot_radii.max())
     met = skipped = 0
@@ -211,7 +211,7 @@ def test_the_arc_screen_never_skips_an_arc_that_meets_the_body(species):
         c, s = np.cos(yaw), np.sin(yaw)
         turned = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # the body's axes turned by yaw
         near = bc.points_body_gap(spider.shells, 0.0, sway, pts @ turned, radius) < margin
-        wide = stepping.band_half_width(spider.body_band, sway, yaw, radius + margin)
+        wide = bc.band_half_width(*spider.shells.band[0], sway, yaw, radius + margin)
         screened = stepping._meets_band([start[0], ctrl[0], end[0]], [start[1], ctrl[1], end[1]], y_back, y_front,
                                         wide)
         assert screened or not near, (start, ctrl, end, sway)

@@ -17,7 +17,7 @@ import numpy as np
 from mathutils import Vector
 
 from .arrays import einsum
-from .body_clearance import ShellTable, posed_shells
+from .body_clearance import ShellTable, bone_shell_gaps, posed_shells
 from .leg_table import leg_table
 
 
@@ -105,7 +105,7 @@ def sway_abdomens(spiders: list[Spider], states: list[SpiderState], joints: np.n
     measured (on open ground, mostly none).
     """
     c = leg_table(spiders)
-    shells = _abdomen_shells(c.shells)
+    shells = c.abdomen_shells
     n, n_legs, n_bones = c.tube_radii.shape
     if n_bones < 2 or shells is None:
         return
@@ -155,65 +155,23 @@ _OFFSETS = np.linspace(-1.0, 1.0, 2 * SWAY_STEPS + 1)
 #: The hair by which ties between sways that clear are broken: radians of straightness per radian of distance.
 SWAY_TIE = 1e-3
 
-_shell_cache: list = []
-
-
-def _abdomen_shells(table: ShellTable) -> ShellTable | None:
-    """``table``'s abdomen shells alone (padded to the most a spider has), or None with none: cached for the
-    last table asked (the simulation asks the same one every step)."""
-    if _shell_cache and _shell_cache[0] is table:
-        return _shell_cache[1]
-    on = table.on_abdomen & table.active
-    e = int(on.sum(axis=1).max()) if on.size else 0
-    out = None
-    if e:
-        n = len(on)
-        centre, semi = np.zeros((n, e, 3)), np.ones((n, e, 4))
-        active = np.zeros((n, e), dtype=bool)
-        for k in range(n):
-            idx = np.flatnonzero(on[k])
-            centre[k, :len(idx)], semi[k, :len(idx)], active[k, :len(idx)] = table.centre[k, idx], \
-                table.semi[k, idx], True
-        out = ShellTable.padded(centre, semi, active, active, table.pivot)
-    _shell_cache[:] = [table, out]
-    return out
-
-
 def _room(shells: ShellTable, radii: np.ndarray, legs: np.ndarray, pitch: np.ndarray, rows: np.ndarray,
           sway: np.ndarray) -> np.ndarray:
     """(R, C) the least clearance (metres) between the legs' tubes (from the femur on) and the abdomen shells of
     spiders ``rows`` (R,) at sways ``sway`` (R, C) radians. ``shells`` the abdomen shells alone
-    (:func:`_abdomen_shells`); ``radii`` (N, L, B) tube radii, metres; ``legs`` (N, L, K, 3) chains, body frame,
-    metres; ``pitch`` (N,) bends, radians.
-
-    Each bone is measured at its point nearest the shell's centre in the shell's scaled space (where it enters
-    the shell first), by the ellipsoid distance estimate k0 (k0 - 1) / k1 (:func:`.body_clearance.bone_shell_gaps`
-    also samples along the bone; one point is enough to tell a leg against the abdomen)."""
+    (:attr:`.leg_table.LegTable.abdomen_shells`); ``radii`` (N, L, B) tube radii, metres; ``legs`` (N, L, K, 3)
+    chains, body frame, metres; ``pitch`` (N,) bends, radians. Each bone is measured at its point nearest the
+    shell's centre alone (:func:`.body_clearance.bone_shell_gaps` without its samples along the bone)."""
     n_cand = sway.shape[1]
+    n_legs, k = legs.shape[1:3]
     first = 1 if radii.shape[2] > 2 else 0  # as the body term: a spider's coxa is rooted in its body
     of = np.repeat(rows, n_cand)  # each candidate's spider
     sub = shells.rows(of)
     centre, rot = posed_shells(sub, pitch[of], sway.reshape(-1))  # (Q, E, 3), (Q, E, 3, 3)
-    # Every chain point in every shell's frame: (Q, E, L * K, 3), then the bones (Q, E, L, M, 3).
-    n_legs, k = legs.shape[1:3]
-    local = (legs[of].reshape(len(of), 1, -1, 3) - centre[:, :, None]) @ rot
-    local = local.reshape(len(of), -1, n_legs, k, 3)
-    h, d = local[:, :, :, first:-1], local[:, :, :, first + 1:] - local[:, :, :, first:-1]
-    semi = sub.semi[:, :, None, None, :]  # (Q, E, 1, 1, 4)
-    scale = np.concatenate([semi[..., :2], 0.5 * (semi[..., 2:3] + semi[..., 3:4])], axis=-1)
-    hs, ds = h / scale, d / scale
-    dd = einsum("...i,...i->...", ds, ds)
-    u = np.minimum(np.maximum(-einsum("...i,...i->...", hs, ds) / np.where(dd > 0.0, dd, 1.0), 0.0), 1.0)
-    q = h + u[..., None] * d
-    axes = np.concatenate([np.broadcast_to(semi[..., :2], q.shape[:-1] + (2,)),
-                           np.where(q[..., 2:3] >= 0.0, semi[..., 2:3], semi[..., 3:4])], axis=-1)
-    g = q / axes
-    k0 = np.sqrt(einsum("...i,...i->...", g, g))
-    g = g / axes
-    k1 = np.sqrt(einsum("...i,...i->...", g, g))
-    dist = np.where(k1 > 0.0, k0 * (k0 - 1.0) / np.where(k1 > 0.0, k1, 1.0), -axes.min(axis=-1))
-    dist = np.where(sub.active[:, :, None, None], dist, np.inf).min(axis=1)  # (Q, L, M)
-    gap = dist - radii[of][:, :, first:]
+    each = np.repeat(np.arange(len(of)), n_legs)  # each leg's candidate
+    gap, _u, _n = bone_shell_gaps(centre[each], rot[each], sub.semi[each], sub.active[each],
+                                  legs[of].reshape(-1, k, 3), radii[of].reshape(-1, radii.shape[2]), first,
+                                  samples=False)
     return gap.reshape(len(rows), n_cand, -1).min(axis=2)
 
 

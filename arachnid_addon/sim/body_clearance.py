@@ -106,6 +106,21 @@ class ShellTable:
                                         np.where(active, bound[..., 0], 0.0).max(axis=1)], axis=1), 0.0)
         return cls(centre, semi, on_abdomen, active, pivot, bound, bound.min(axis=-1), extent, band)
 
+    def abdomen(self) -> ShellTable | None:
+        """The abdomen's shells alone (padded to the most a spider has; the abdomen sways them), or None where
+        no spider has one."""
+        on = self.on_abdomen & self.active
+        e = int(on.sum(axis=1).max()) if on.size else 0
+        if not e:
+            return None
+        n = len(on)
+        centre, semi, active = np.zeros((n, e, 3)), np.ones((n, e, 4)), np.zeros((n, e), dtype=bool)
+        for k in range(n):
+            idx = np.flatnonzero(on[k])
+            centre[k, :len(idx)], semi[k, :len(idx)], active[k, :len(idx)] = self.centre[k, idx], \
+                self.semi[k, idx], True
+        return ShellTable.padded(centre, semi, active, active, self.pivot)
+
     def rows(self, of: np.ndarray) -> ShellTable:
         """The table of spiders ``of`` (R,) indices, repeats allowed."""
         return ShellTable(self.centre[of], self.semi[of], self.on_abdomen[of], self.active[of], self.pivot[of],
@@ -147,7 +162,7 @@ def legs_near(table: ShellTable, centre: np.ndarray, rot: np.ndarray, joints: np
 
 
 def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, active: np.ndarray,
-                    joints: np.ndarray, radii: np.ndarray, first: int):
+                    joints: np.ndarray, radii: np.ndarray, first: int, samples: bool = True):
     """Each bone's clearance from the body's shells, for R legs.
 
     Parameters
@@ -157,6 +172,8 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
     joints : (R, K, 3) leg chain points (hip .. foot) in the body frame, metres; the bones from point ``first``
         on are measured (M of them).
     radii : (R, K - 1) each bone's tube radius, metres.
+    samples : also measure at :data:`BONE_SAMPLES` along each bone (False: at the nearest point alone, cheaper,
+        enough to tell a leg against a shell).
 
     Returns
     -------
@@ -176,8 +193,9 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
     dd = einsum("...i,...i->...", ds, ds)
     u = np.minimum(np.maximum(-einsum("...i,...i->...", hs, ds) / np.where(dd > 0.0, dd, 1.0), 0.0), 1.0)
     # The distance is estimated at that point and at BONE_SAMPLES evenly along the bone: (R, E, M, T).
-    t = np.empty(u.shape + (BONE_SAMPLES + 1,))
-    t[..., :-1] = _SAMPLES
+    t = np.empty(u.shape + ((BONE_SAMPLES + 1) if samples else 1,))
+    if samples:
+        t[..., :-1] = _SAMPLES
     t[..., -1] = u
     q = h[..., None, :] + t[..., None] * d[..., None, :]  # (R, E, M, T, 3)
     # Each point's semi-axes (R, E, M, T, 3): x, y and the z of the half it is in (above or below the equator),
@@ -204,6 +222,15 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
     return gap, t[rows, shell, bones, sample], normal / np.where(length > 0.0, length, 1.0)[..., None]
 
 
+def band_half_width(y_back, y_front, half, sway, yaw, pad):
+    """The half-width (metres) of the band seen from above that holds a body whose rest shells cover
+    ``y_back`` .. ``y_front`` within ``half`` of the midline (:attr:`ShellTable.band`, metres) with its abdomen
+    swayed by ``sway`` and the whole turned by ``yaw`` about the body's origin (radians), padded by ``pad``
+    metres; floats or (R,) arrays alike. Each point moves sideways at most its distance from the pivot (the
+    abdomen's length) times the sway, and its distance from the origin times the turn."""
+    return half + pad + abs(sway) * np.maximum(-y_back, 0.0) + abs(yaw) * (np.maximum(-y_back, y_front) + half)
+
+
 def swinging_feet_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, radii: np.ndarray,
                            span: np.ndarray, targets: np.ndarray, swinging: np.ndarray,
                            settings: BodyClearanceSettings = BODY_CLEARANCE) -> np.ndarray:
@@ -223,8 +250,8 @@ def swinging_feet_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarra
     # Screen: only feet over the band the body covers seen from above (widened by the foot's tube, the margin
     # and the abdomen's sway) are measured.
     band = table.band[sp]
-    wide = band[:, 2] + radii[sp, rows % n_legs, -1] + settings.margin_share * span[sp] \
-        + np.abs(sway[sp]) * np.maximum(-band[:, 0], 0.0)
+    wide = band_half_width(band[:, 0], band[:, 1], band[:, 2], sway[sp], 0.0,
+                           radii[sp, rows % n_legs, -1] + settings.margin_share * span[sp])
     foot = targets[rows]
     near = (np.abs(foot[:, 0]) <= wide) & (foot[:, 1] >= band[:, 0] - wide) & (foot[:, 1] <= band[:, 1] + wide)
     if not near.any():

@@ -53,6 +53,7 @@ class LegTable:
     spacing_pairs: np.ndarray  # (P, 2) int, the pairs of legs kept apart: every two legs (a < b)
     shells: ShellTable  # the body's shells the legs are kept out of (body_clearance)
     bone_pairs: BonePairs  # the bones of the spacing pairs, every one against every one, over all spiders
+    abdomen_shells: ShellTable | None  # the abdomen's shells alone, which its sway turns (ShellTable.abdomen)
 
 
 @dataclass(frozen=True)
@@ -115,6 +116,7 @@ def leg_table(spiders: list[Spider]) -> LegTable:
         raise ValueError("spiders stepped together must have the same legs; got "
                          + ", ".join(sorted({"/".join(sp.skeleton.legs.names) for sp in spiders})))
     radii = np.array([sp.leg_radii for sp in spiders])
+    shells = ShellTable.of([sp.skeleton for sp in spiders])
     # Every two legs are kept apart: over an edge or in a corner opposite legs fold toward each other too.
     pairs = np.array([(a, b) for a in range(legs.n_legs) for b in range(a + 1, legs.n_legs)],
                      dtype=np.int64).reshape(-1, 2)
@@ -134,6 +136,6 @@ def leg_table(spiders: list[Spider]) -> LegTable:
             lambda sp: sp.tuning.drift_slack_share * sp.S, lambda sp: sp.params.abdomen.elevation_gain,
             lambda sp: sp.params.abdomen.dorsal_max_rad, lambda sp: sp.params.abdomen.ventral_max_rad,
             lambda sp: sp.tuning.urgent_wait_s)),
-        radii, pairs, ShellTable.of([sp.skeleton for sp in spiders]), BonePairs.of(pairs, radii))
+        radii, pairs, shells, BonePairs.of(pairs, radii), shells.abdomen())
     _cache[:] = [consts]
     return consts

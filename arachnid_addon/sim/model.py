@@ -333,11 +333,8 @@ class Spider:
         self.abdomen_underside = abdomen[np.argsort(abdomen[:, 2])[:2]].tolist()
         # The most the abdomen sways (abdomen.sway_abdomens): none for a body without a waist (fused).
         self.sway_max_rad = params.abdomen.sway_max_rad if self.skeleton.species.waist_share > 0.0 else 0.0
-        # The body's shells the legs are kept out of (body_clearance), for one spider's own checks, and the
-        # band they cover seen from above, rest body frame, metres: from y_back to y_front within half_width
-        # of the midline (the abdomen's sway moves its part sideways by up to its length times the sway).
+        # The body's shells the legs are kept out of (body_clearance), for one spider's own checks.
         self.shells = ShellTable.of([self.skeleton])
-        self.body_band = tuple(self.shells.band[0].tolist())
 
     def cruise(self, frame: int) -> float:
         """The cruising speed (m/s) on ``frame`` (0: the start): the keyed Speed there, or the setting."""

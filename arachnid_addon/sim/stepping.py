@@ -15,7 +15,7 @@ from mathutils import Quaternion, Vector
 
 from . import gait as gait_mod
 from .arrays import einsum
-from .body_clearance import BODY_CLEARANCE, points_body_gap
+from .body_clearance import BODY_CLEARANCE, band_half_width, points_body_gap
 from .leg_table import leg_table
 from .orientation import frame_axes
 from .surface import Hit, Surface, clamp
@@ -201,9 +201,9 @@ def _arc_off_body(surface: Surface, spider: Spider, state: SpiderState, leg: int
     # band (widened by the foot's tube, the margin, the abdomen's sway and the body's turn by mid-swing): most
     # steps are measured no further.
     right, forward = Vector(state.frame[:, 0].tolist()), Vector(state.frame[:, 1].tolist())
-    y_back, y_front, _half = spider.body_band
+    y_back, y_front, half = table.band[0].tolist()
     yaw = 0.5 * state.yaw_rate * swing_time  # radians the body turns by mid-swing
-    wide = band_half_width(spider.body_band, state.abdomen_sway, yaw, radius + margin)
+    wide = float(band_half_width(y_back, y_front, half, state.abdomen_sway, yaw, radius + margin))
     hull = [(p - body_at) for p in (start, ctrl, end)]  # the arc lies in their triangle
     if not _meets_band([p.dot(right) for p in hull], [p.dot(forward) for p in hull], y_back, y_front, wide):
         return np.array(ctrl)
@@ -230,15 +230,6 @@ def _arc_off_body(surface: Surface, spider: Spider, state: SpiderState, leg: int
                 and _chords_clear(surface, start, lowered, end, eps):
             return np.array(lowered)
     return np.array(ctrl)
-
-
-def band_half_width(band: tuple[float, float, float], sway: float, yaw: float, pad: float) -> float:
-    """The half-width (metres) of the band seen from above that holds a body of rest ``band`` (y_back, y_front,
-    half-width, metres) with its abdomen swayed by ``sway`` and the whole turned by ``yaw`` about the body's
-    origin (radians), padded by ``pad`` metres: each point moves sideways at most its distance from the pivot
-    (the abdomen's length) times the sway, and its distance from the origin times the turn."""
-    y_back, y_front, half = band
-    return half + pad + abs(sway) * max(-y_back, 0.0) + abs(yaw) * (max(-y_back, y_front) + half)
 
 
 def _meets_band(xs: list[float], ys: list[float], y0: float, y1: float, half: float) -> bool:
@@ -328,14 +319,15 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
     # within urgent_wait_s (then it waits the frame or two, and never longer than urgent_wait_s in all: back-to-back
     # swings of its neighbours do not hold it).
     missed = (residual > c.miss_urgent) & ~swinging
+    waited = np.array([g.waited for g in gaits])  # (N, L) seconds
     waiting = np.zeros_like(swinging)
     if swinging.any() and missed.any():
         left = np.array([(1.0 - g.swing_t) * g.swing_time for g in gaits])  # (N, L) seconds of swing left
         landing_soon = (swinging & (left <= c.urgent_wait[:, None])).astype(float) @ table.neighbours > 0.0
-        waited = np.array([g.waited for g in gaits])
         waiting = missed & landing_soon & (waited < c.urgent_wait[:, None] - 1e-9)
-    for g, w in zip(gaits, waiting, strict=True):
-        g.waited[:] = np.where(w, g.waited + dt, 0.0)
+    now_waited = np.where(waiting, waited + dt, 0.0)
+    for k in np.flatnonzero((now_waited != waited).any(axis=1)).tolist():  # (most steps: none)
+        gaits[k].waited[:] = now_waited[k]
     urgent = (blocked | (missed & ~waiting)) & ~swinging
     done_cycle = np.array([g.done_cycle for g in gaits])
     lift = gait_mod.legs_to_lift_many(table, phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent)
