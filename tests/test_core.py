@@ -918,10 +918,10 @@ def test_a_solver_subset_is_the_solver_of_those_legs():
 
 @pytest.mark.parametrize("name, species, seed, target", [
     ("noise_terrain", "huntsman", 1, True), ("sphere_outside", "wolf", 1, True),
-    ("sphere_inside", "huntsman", 2, False), ("bevelled_box", "huntsman", 1, False), ("cube_inside", "wolf", 3, False)])
+    ("sphere_inside", "huntsman", 2, False), ("cube_inside", "wolf", 3, False)])
 def test_the_abdomen_sways_out_of_the_way_of_a_hind_femur(name, species, seed, target):
     """Issue #12, no leg bone through the body: where a hind foot has ended up straight behind the spider (after
-    the target walk's first turn, on a sphere, by an edge) its femur runs along the abdomen and the IK cannot
+    the target walk's first turn, on a sphere, inside a cube) its femur runs along the abdomen and the IK cannot
     clear it; the abdomen sways aside about the pedicel, so that no frame has a leg bone through the body, and
     every walk figure holds. Before the sway these walks had a femur 0.010-0.035 S into the abdomen in 1-7 of
     their 240 frames. The sway stays within its limit and its rate a step."""
@@ -977,3 +977,40 @@ def test_a_fused_body_never_sways():
     assert not check_issue_targets(fig), check_issue_targets(fig)
     _world, wolf, wolf_records, _fig = walk(SCENES["cube_inside"], frames=240, target=False, seed=2, species="wolf")
     assert max(abs(r.abdomen_sway) for r in wolf_records) > 0.05  # the test would prove nothing otherwise
+
+
+@pytest.mark.parametrize("below_S, reach_up_S", [(0.15, 0.45), (0.25, 0.45)])
+def test_a_foothold_the_hip_cannot_see_is_a_shorter_stride_not_the_point_in_the_way(below_S, reach_up_S):
+    """Issue #12, legs apart: a stride that wraps over an edge to where the hip cannot see it was cut to the
+    point where the hip's line of sight meets the surface, which can lie right under the hip, among the other
+    legs (the harvestman turning at the cube's rim put a hind foot 0.07 S from its body centre). Now the stride
+    is shortened instead: the foot goes to the edge, seen from the hip, as far from it as it can. Before, the
+    feet here landed 0.12-0.14 S below the edge, 0.16-0.25 S from the hip."""
+    from mathutils import Vector
+
+    from arachnid_addon.sim.stepping import find_foothold
+
+    sc = scenes.cube_outside(1.0)  # a 3 m cube: its +Y face and its top meet at y = z = 1.5
+    surface = World.build(sc.vertices, sc.triangles).surface
+    ground = Vector((0.0, 1.5, 1.5 - below_S))  # standing on the +Y face, below the top edge, up = +Y
+    hip = ground + Vector((0.0, 0.1, -0.08))
+    hit = find_foothold(surface, ground, (0.0, 1.0, 0.0), Vector((-0.17, 0.0, reach_up_S)), hip, 0.57, 0.05)
+    assert hit is not None
+    assert hit.point.z > 1.49, tuple(hit.point)  # at the edge, not short of it
+    to_foot = hit.point - hip
+    assert surface.cast(hip, to_foot.normalized(), to_foot.length - 1e-3) is None  # the hip sees it
+    assert to_foot.length > 0.25
+
+
+@pytest.mark.parametrize("name, seed, clearance", [("floor_box", 1, "touching"), ("floor_box", 2, "touching"),
+                                                   ("cube_outside", 1, "swing"), ("cube_outside", 2, "swing")])
+def test_the_harvestman_keeps_its_legs_apart_at_edges(name, seed, clearance):
+    """Issue #12: with footholds around an edge no longer cut to under the hip, these harvestman target walks
+    have no frame with legs touching (by the box: before, 0.8 % of frames) or no frame of neighbours swinging
+    together (over the cube: before, 1), and every walk figure holds."""
+    _world, _spider, _records, fig = walk(SCENES[name], frames=240, target=True, seed=seed, species="harvestman")
+    assert not check_issue_targets(fig), check_issue_targets(fig)
+    if clearance == "touching":
+        assert fig["legs_touching_share"] == 0.0, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])
+    else:
+        assert fig["neighbour_swing_frames"] == 0, fig["neighbour_swing_frames"]

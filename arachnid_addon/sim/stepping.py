@@ -34,6 +34,9 @@ _ARC_EASED = (0.5 - 0.5 * np.cos(np.pi * np.linspace(0.0, 1.0, 6))).tolist()
 _ARC_DU2 = float(np.max(np.diff(_ARC_EASED)) ** 2)
 
 
+_STRIDE_SCALES = (1.0, 0.75, 0.5, 0.25)  # shares of the stride tried in turn by find_foothold
+
+
 def find_foothold(surface: Surface, ground, normal, offset, hip, reach: float, probe_radius: float) -> Hit | None:
     """The end of a stride: walk ``offset`` (3,) over the surface from ``ground``, then ray along ±up.
 
@@ -47,14 +50,16 @@ def find_foothold(surface: Surface, ground, normal, offset, hip, reach: float, p
 
     The probe follows the surface (it climbs a wall in the way and wraps over an edge) instead of
     projecting in a straight line, so the foothold is never in mid-air or inside geometry. When the
-    stride would land out of reach it is shortened; a foothold hidden from the hip by geometry is
-    replaced by the surface point in the way. Returns a Hit of mathutils Vectors (see Surface.cast).
+    stride would land out of reach, or where the hip cannot see it (around an edge, behind a bump), it is
+    shortened; only the shortest stride's hidden foothold is replaced by the surface point in the way (that
+    point can lie right under the hip, among the other legs). Returns a Hit of mathutils Vectors (see
+    Surface.cast).
     """
     normal, offset, hip = Vector(normal), Vector(offset), Vector(hip)
     start = Vector(ground) + normal * probe_radius
     length = offset.length
     direction = offset / length if length > 1e-9 else None
-    for scale in (1.0, 0.75, 0.5, 0.25):
+    for scale in _STRIDE_SCALES:
         walker = Walker(start, normal, probe_radius)  # the walker replaces, never mutates, its vectors
         if direction is not None and not walker.glide(surface, direction, length * scale, _FLAT_COS):
             walker.advance(surface, direction, length * scale, max_step=3.0 * probe_radius, max_roll=_MAX_ROLL)
@@ -68,11 +73,14 @@ def find_foothold(surface: Surface, ground, normal, offset, hip, reach: float, p
         dist = to_foot.length
         if dist < 1e-9:
             continue
+        shortest = scale == _STRIDE_SCALES[-1]
         blocker = surface.cast(hip, to_foot / dist, dist)
         if blocker is not None and blocker.distance < dist - 0.5 * probe_radius:
+            if not shortest:
+                continue
             hit = blocker
             dist = blocker.distance
-        elif scale > 0.25:
+        elif not shortest:
             # A foot just around an edge the leg would have to wrap: the raised knee needs some room
             # above the foothold as seen from the hip. Otherwise try a shorter stride.
             above = hit.point + hit.normal * (2.0 * probe_radius) - hip
