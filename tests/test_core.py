@@ -290,7 +290,7 @@ def test_lift_timing_is_the_same_for_one_spider_as_in_a_crowd():
     duty = rng.uniform(0.5, 0.7, m)
     phase = rng.uniform(0.0, 20.0, m)
     args = (phase, None, rng.random((m, 8)) < 0.2, gait_mod.phase_offsets_many(table, duty), duty,
-            rng.random(m) < 0.8, rng.random((m, 8)) < 0.15, rng.random((m, 8)) < 0.05)
+            rng.random(m) < 0.8, rng.random((m, 8)) < 0.15, rng.random((m, 8)) < 0.05, 3.0 * rng.random((m, 8)))
     done = np.floor(phase)[:, None].astype(np.int64) - rng.integers(0, 2, (m, 8))
     crowd_done, alone_done = done.copy(), done.copy()
     crowd = gait_mod.legs_to_lift_many(table, args[0], crowd_done, *args[2:])
@@ -1014,3 +1014,40 @@ def test_the_harvestman_keeps_its_legs_apart_at_edges(name, seed, clearance):
         assert fig["legs_touching_share"] == 0.0, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])
     else:
         assert fig["neighbour_swing_frames"] == 0, fig["neighbour_swing_frames"]
+
+
+@pytest.mark.parametrize("spiders", [1, 30])
+def test_of_two_reflex_neighbours_the_needier_lifts_first(spiders):
+    """Issue #12, no neighbour-swing frame: two neighbouring legs both due a reflex step, neither in the air:
+    the one further past its reflex thresholds lifts, the other waits (before, the one further into its swing
+    window went, whatever the need: inside the cube the ant's L1 landed and lifted again three times while R1,
+    its foot left behind, waited until the IK missed it by 0.2 S and it had to step beside it). The same for
+    one spider and in a crowd (the two ways the choice is made)."""
+    table = gait_mod.GaitTable.of([gait_mod.GaitSettings()] * spiders, [1.0] * spiders, SPIDER_LEGS)
+    l1, r1 = SPIDER_LEGS.names.index("L1"), SPIDER_LEGS.names.index("R1")
+    assert table.neighbours[l1, r1]
+    duty = np.full(spiders, 0.6)
+    offsets = gait_mod.phase_offsets_many(table, duty)
+    phase = offsets[:, l1] + 0.3  # L1 is 0.3 into its swing window, R1 elsewhere in its cycle
+    reflex = np.zeros((spiders, 8), dtype=bool)
+    reflex[:, [l1, r1]] = True
+    for needier, other in ((r1, l1), (l1, r1)):
+        need = np.ones((spiders, 8))
+        need[:, needier], need[:, other] = 1.9, 1.2
+        done = np.repeat(np.floor(phase)[:, None].astype(np.int64) - 1, 8, axis=1)
+        lift = gait_mod.legs_to_lift_many(table, phase, done, np.zeros((spiders, 8), dtype=bool), offsets, duty,
+                                          np.ones(spiders, dtype=bool), reflex, np.zeros_like(reflex), need)
+        assert lift[:, needier].all() and not lift[:, other].any(), (SPIDER_LEGS.names[needier], lift[0])
+
+
+@pytest.mark.parametrize("name, seed", [("cube_inside", 1), ("cube_inside", 2), ("floor_box", 1), ("floor_box", 2)])
+def test_the_ant_steps_the_neediest_leg_first_and_never_beside_a_neighbour(name, seed):
+    """Issue #12, no neighbour-swing frame: with reflex legs ranked by need, these ant target walks (at its 0.8
+    S/s top speed) have no frame of neighbours swinging together (before, 4-7 each: a leg held by a neighbour
+    that stepped again and again, until the IK missed it by more than the urgent share), and every walk figure
+    holds."""
+    speed = SPECIES["ant"].top_speed_spans
+    _world, _spider, _records, fig = walk(SCENES[name], frames=round(240 / speed), target=True, seed=seed,
+                                          species="ant", speed=speed)
+    assert not check_issue_targets(fig), check_issue_targets(fig)
+    assert fig["neighbour_swing_frames"] == 0, fig["neighbour_swing_frames"]

@@ -33,6 +33,9 @@ class GaitSettings:
         and never later than this share into its cycle.
     set_gap : share of a cycle kept free between the two alternating sets' swings.
     lag_max : the largest lag between neighbouring legs' swings in a set's wave, cycles.
+    reflex_need_cap : reflex legs lift before routine ones, the neediest first: a reflex leg's need (how far
+        past its reflex thresholds it is, 1 at them: see :func:`legs_to_lift_many`), up to this cap, ranks it
+        ahead of its place in its swing window (0..1).
     """
 
     pattern: str = "TETRAPOD"
@@ -52,6 +55,7 @@ class GaitSettings:
     window_max: float = 0.6
     set_gap: float = 0.02
     lag_max: float = 0.05
+    reflex_need_cap: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,7 @@ class GaitTable:
     window_max: np.ndarray
     set_gap: np.ndarray
     lag_max: np.ndarray
+    reflex_need_cap: np.ndarray
     set_b: np.ndarray  # (L,) 1 for the legs of the second alternating set (R1 L2 R3 L4 for a spider)
     wave_rank: np.ndarray  # (L,) place of each leg in its side's back-to-front wave (the back pair is 0)
     wave_offsets: np.ndarray  # (L,) offsets of the WAVE pattern, cycles
@@ -107,7 +112,7 @@ class GaitTable:
                    col("walk_speed_share"), col("run_speed_share"), col("duty_walk"), col("duty_run"),
                    col("min_frequency_hz"), col("max_frequency_hz"), col("min_swing_s"), col("max_swing_s"),
                    col("duty_wave_walk"), col("duty_wave_run"), col("moving_share"), col("window_extra"),
-                   col("window_max"), col("set_gap"), col("lag_max"),
+                   col("window_max"), col("set_gap"), col("lag_max"), col("reflex_need_cap"),
                    ((legs.pair + legs.side) % 2).astype(float), rank, wave_offsets, neighbours)
 
     def __post_init__(self):
@@ -123,7 +128,7 @@ class GaitTable:
 PATTERNS = ("TETRAPOD", "WAVE")
 _PER_SPIDER = ("wave", "stride_share", "walk_speed_share", "run_speed_share", "duty_walk", "duty_run",
                "min_frequency_hz", "max_frequency_hz", "min_swing_s", "max_swing_s", "duty_wave_walk",
-               "duty_wave_run", "moving_share", "window_extra", "window_max", "set_gap", "lag_max")
+               "duty_wave_run", "moving_share", "window_extra", "window_max", "set_gap", "lag_max", "reflex_need_cap")
 _ONE_BY_ONE = 8
 """Up to this many spiders are timed, and choose the legs that lift, one by one in Python numbers (on so few,
 cheaper than numpy's per-call cost; the same numbers: the same IEEE operations in the same order)."""
@@ -304,7 +309,7 @@ class GaitState:
 
 def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarray, swinging: np.ndarray,
                       offsets: np.ndarray, duty: np.ndarray, moving: np.ndarray, reflex: np.ndarray,
-                      urgent: np.ndarray) -> np.ndarray:
+                      urgent: np.ndarray, need: np.ndarray) -> np.ndarray:
     """Which planted legs of N spiders start a swing now.
 
     Parameters
@@ -316,14 +321,17 @@ def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarra
     swinging : (N, L) bool.  reflex : (N, L) bool, legs whose foot must be moved now (about to leave
         reach), even off-cycle.  urgent : (N, L) bool, reflex legs that lift even while a neighbour is in
         the air (a leg whose bones pass through the surface: a visible fault worse than two neighbours
-        swinging together). (N, L) bool.
+        swinging together). (N, L) bool.  need : (N, L) >= 0, how badly each leg must step: its largest
+        ratio to a reflex threshold (1 at it); of two reflex legs that are neighbours the needier goes
+        first (otherwise a leg that lands and lifts again at once can hold its neighbour until the IK
+        misses it, and it must step beside it).
 
     Returns
     -------
     (N, L) bool. At most one of any neighbouring pair is in the air afterwards; back legs go first.
     """
     if len(phase) <= _ONE_BY_ONE:
-        return _legs_to_lift_each(table, phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent)
+        return _legs_to_lift_each(table, phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent, need)
     leg_phase = phase[:, None] - offsets
     floor = np.floor(leg_phase)
     cycle = floor.astype(np.int64)
@@ -341,9 +349,10 @@ def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarra
     want, reflex_r, urgent_r = want[rows], reflex[rows], urgent[rows]
     airborne = swinging[rows].copy()
     waiting = reflex_r & ~swinging[rows]
-    # Reflex first, then by how far into the window a leg is; ties: back legs first. The legs are visited
-    # in that order.
-    urgency = np.where(reflex_r, 10.0, 0.0) + frac[rows] + 0.001 * (table.wave_rank.max() - table.wave_rank)
+    # Reflex first, the neediest first, then by how far into the window a leg is; ties: back legs first. The
+    # legs are visited in that order.
+    boost = 10.0 + np.minimum(need[rows], table.reflex_need_cap[rows][:, None])
+    urgency = np.where(reflex_r, boost, 0.0) + frac[rows] + 0.001 * (table.wave_rank.max() - table.wave_rank)
     if len(rows) <= _ROWS_ONE_BY_ONE:
         lift[rows] = [_pick(table.neighbour_lists, *lists) for lists in zip(
             want.tolist(), urgency.tolist(), airborne.tolist(), waiting.tolist(), reflex_r.tolist(),
@@ -357,14 +366,14 @@ def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarra
 
 def _legs_to_lift_each(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarray, swinging: np.ndarray,
                        offsets: np.ndarray, duty: np.ndarray, moving: np.ndarray, reflex: np.ndarray,
-                       urgent: np.ndarray) -> np.ndarray:
+                       urgent: np.ndarray, need: np.ndarray) -> np.ndarray:
     """:func:`legs_to_lift_many` (the same arguments and results, ``done_cycle`` updated in place) one
     spider at a time in Python numbers: the same operations in the same order."""
     rank_bias = (0.001 * (table.wave_rank.max() - table.wave_rank)).tolist()
     lift = np.zeros(swinging.shape, dtype=bool)
-    for k, (g, ph, offs, done, air, wants_reflex, is_urgent, d, runs) in enumerate(zip(
+    for k, (g, ph, offs, done, air, wants_reflex, is_urgent, d, runs, needs) in enumerate(zip(
             table.rows, phase.tolist(), offsets.tolist(), done_cycle.tolist(), swinging.tolist(), reflex.tolist(),
-            urgent.tolist(), duty.tolist(), moving.tolist(), strict=True)):
+            urgent.tolist(), duty.tolist(), moving.tolist(), need.tolist(), strict=True)):
         limit = min(1.0 - d + g["window_extra"], g["window_max"])
         want, urgency, due, cycles = [], [], [], []
         for leg, offset in enumerate(offs):
@@ -377,7 +386,8 @@ def _legs_to_lift_each(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarr
             want.append((due[-1] or wants_reflex[leg]) and not air[leg])
             if runs and not window and fresh and not air[leg]:
                 done[leg] = floor  # missed this cycle's window
-            urgency.append((10.0 if wants_reflex[leg] else 0.0) + frac + rank_bias[leg])
+            urgency.append((10.0 + min(needs[leg], g["reflex_need_cap"]) if wants_reflex[leg] else 0.0) + frac
+                           + rank_bias[leg])
             cycles.append(floor)
         if any(want):
             waiting = [r and not a for r, a in zip(wants_reflex, air, strict=True)]

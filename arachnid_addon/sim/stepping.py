@@ -338,7 +338,9 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
         gaits[k].waited[:] = now_waited[k]
     urgent = (blocked | (missed & ~waiting)) & ~swinging
     done_cycle = np.array([g.done_cycle for g in gaits])
-    lift = gait_mod.legs_to_lift_many(table, phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent)
+    need = np.maximum(np.maximum(drift / lag, dist / c.reflex_reach), residual / c.miss_reflex)
+    lift = gait_mod.legs_to_lift_many(table, phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent,
+                                      need)
     lifting = lift.any(axis=1).tolist()
     for k, (spider, state) in enumerate(zip(spiders, states, strict=True)):
         state.stretch = stretch[k]
