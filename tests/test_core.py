@@ -282,21 +282,27 @@ def test_lift_choice_is_the_same_for_one_spider_as_in_a_crowd():
 
 
 def test_lift_timing_is_the_same_for_one_spider_as_in_a_crowd():
-    """The whole lift decision (swing windows, missed cycles, reflexes, the choice) one spider at a time and
-    for a crowd at once: the same legs lift and the same cycles are marked done, over random states."""
+    """The whole lift decision (swing windows, missed cycles, reflexes ranked by need under each spider's own
+    cap, urgent legs, the choice) one spider at a time and for a crowd at once: the same legs lift and the same
+    cycles are marked done, over random states; and the needs do decide some of them."""
     rng = np.random.default_rng(11)
     m = 40
-    table = gait_mod.GaitTable.of([gait_mod.GaitSettings()] * m, [1.0] * m, SPIDER_LEGS)
+    caps = rng.uniform(0.5, 3.0, m)
+    table = gait_mod.GaitTable.of([gait_mod.GaitSettings(reflex_need_cap=c) for c in caps], [1.0] * m, SPIDER_LEGS)
     duty = rng.uniform(0.5, 0.7, m)
     phase = rng.uniform(0.0, 20.0, m)
+    reflex = rng.random((m, 8)) < 0.4
+    urgent = reflex & (rng.random((m, 8)) < 0.15)
     args = (phase, None, rng.random((m, 8)) < 0.2, gait_mod.phase_offsets_many(table, duty), duty,
-            rng.random(m) < 0.8, rng.random((m, 8)) < 0.15, rng.random((m, 8)) < 0.05, 3.0 * rng.random((m, 8)))
+            rng.random(m) < 0.8, reflex, urgent, 3.0 * rng.random((m, 8)))
     done = np.floor(phase)[:, None].astype(np.int64) - rng.integers(0, 2, (m, 8))
     crowd_done, alone_done = done.copy(), done.copy()
     crowd = gait_mod.legs_to_lift_many(table, args[0], crowd_done, *args[2:])
     alone = gait_mod._legs_to_lift_each(table, args[0], alone_done, *args[2:])
     assert crowd.any() and (crowd_done != done).any()
     assert np.array_equal(crowd, alone) and np.array_equal(crowd_done, alone_done)
+    no_need = gait_mod.legs_to_lift_many(table, args[0], done.copy(), *args[2:-1], np.zeros((m, 8)))
+    assert (no_need != crowd).any(), "the needs changed no choice: the test would prove nothing"
 
 
 def test_gait_timing_is_the_same_for_one_spider_as_in_a_crowd():
@@ -1031,13 +1037,26 @@ def test_of_two_reflex_neighbours_the_needier_lifts_first(spiders):
     phase = offsets[:, l1] + 0.3  # L1 is 0.3 into its swing window, R1 elsewhere in its cycle
     reflex = np.zeros((spiders, 8), dtype=bool)
     reflex[:, [l1, r1]] = True
-    for needier, other in ((r1, l1), (l1, r1)):
+    def lifted(need_l1, need_r1, urgent_leg=None):
         need = np.ones((spiders, 8))
-        need[:, needier], need[:, other] = 1.9, 1.2
+        need[:, l1], need[:, r1] = need_l1, need_r1
+        urgent = np.zeros_like(reflex)
+        if urgent_leg is not None:
+            urgent[:, urgent_leg] = True
         done = np.repeat(np.floor(phase)[:, None].astype(np.int64) - 1, 8, axis=1)
         lift = gait_mod.legs_to_lift_many(table, phase, done, np.zeros((spiders, 8), dtype=bool), offsets, duty,
-                                          np.ones(spiders, dtype=bool), reflex, np.zeros_like(reflex), need)
-        assert lift[:, needier].all() and not lift[:, other].any(), (SPIDER_LEGS.names[needier], lift[0])
+                                          np.ones(spiders, dtype=bool), reflex, urgent, need)
+        assert (lift == lift[0]).all()  # every spider the same
+        return [SPIDER_LEGS.names[k] for k in (l1, r1) if lift[0, k]]
+
+    frac_r1 = float((phase[0] - offsets[0, r1]) % 1.0)
+    assert frac_r1 > 0.3 + 0.2  # R1 is further into its window than L1: the window alone would pick R1
+    assert lifted(1.9, 1.2) == ["L1"] and lifted(1.2, 1.9) == ["R1"]
+    # Past the cap (2) needs are equal, and the window decides.
+    assert lifted(2.9, 2.4) == ["R1"]
+    # An urgent leg (bones through the surface) goes first whatever its need: a needier neighbour visited before
+    # it would lift too, beside it.
+    assert lifted(0.5, 1.9, urgent_leg=l1) == ["L1"]
 
 
 @pytest.mark.parametrize("name, seed", [("cube_inside", 1), ("cube_inside", 2), ("floor_box", 1), ("floor_box", 2)])

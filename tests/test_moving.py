@@ -411,10 +411,12 @@ def test_the_frames_a_bake_visits_on_a_deforming_surface_pose_no_previewed_spide
 
 
 def test_an_adopted_rig_rides_the_lifting_arm(addon, tmp_path):
-    """A user's rig adopted as a walker (its own bones keyed) is carried like a generated spider. Seed 2: on
-    the lifting arm a planted foot of this rig moves 0.024-0.039 S over the surface in one stance at seeds 0
-    (since the reflex legs lift neediest first), 1, 3 and 4, and the generated spider's at seed 3 (a known
-    limit, in the README); the rig's adoption and carrying are what this test is for."""
+    """A user's rig adopted as a walker (its own bones keyed) is carried like a generated spider. Seed 2, the
+    only one of seeds 0-5 at which this rig's walk on the lifting arm meets every moving-surface mark: at seeds
+    0 (since 29693b4, reflex legs lifting neediest first), 1, 3 and 4 a planted foot moves 0.024-0.039 S over
+    the arm within one stance, and at seed 5 the body turns 22 degrees in a frame; the generated spider fails
+    the foot mark at seed 3 (a known limit, in the README). The rig's adoption and carrying are what this test
+    is for."""
     from tests import user_rigs
 
     rig, _arm = moving.build("lifting_arm", FRAMES)

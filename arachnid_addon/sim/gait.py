@@ -33,9 +33,10 @@ class GaitSettings:
         and never later than this share into its cycle.
     set_gap : share of a cycle kept free between the two alternating sets' swings.
     lag_max : the largest lag between neighbouring legs' swings in a set's wave, cycles.
-    reflex_need_cap : reflex legs lift before routine ones, the neediest first: a reflex leg's need (how far
-        past its reflex thresholds it is, 1 at them: see :func:`legs_to_lift_many`), up to this cap, ranks it
-        ahead of its place in its swing window (0..1).
+    reflex_need_cap : reflex legs lift before routine ones (urgent ones first of all), ranked by their need
+        (how far past its reflex thresholds a leg is, 1 at them: see :func:`legs_to_lift_many`) up to this cap,
+        plus their place in their swing window (0..1): the need decides between two legs unless their needs
+        are closer than their window places are apart.
     """
 
     pattern: str = "TETRAPOD"
@@ -322,9 +323,10 @@ def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarra
         reach), even off-cycle.  urgent : (N, L) bool, reflex legs that lift even while a neighbour is in
         the air (a leg whose bones pass through the surface: a visible fault worse than two neighbours
         swinging together). (N, L) bool.  need : (N, L) >= 0, how badly each leg must step: its largest
-        ratio to a reflex threshold (1 at it); of two reflex legs that are neighbours the needier goes
-        first (otherwise a leg that lands and lifts again at once can hold its neighbour until the IK
-        misses it, and it must step beside it).
+        ratio to a reflex threshold (1 at it). Urgent legs are visited first, then the other reflex legs by
+        need (up to ``reflex_need_cap``) plus window place, then routine legs by window place: of two reflex
+        legs that are neighbours the needier mostly goes first (otherwise a leg that lands and lifts again at
+        once can hold its neighbour until the IK misses it, and it must step beside it).
 
     Returns
     -------
@@ -349,9 +351,9 @@ def legs_to_lift_many(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarra
     want, reflex_r, urgent_r = want[rows], reflex[rows], urgent[rows]
     airborne = swinging[rows].copy()
     waiting = reflex_r & ~swinging[rows]
-    # Reflex first, the neediest first, then by how far into the window a leg is; ties: back legs first. The
-    # legs are visited in that order.
-    boost = 10.0 + np.minimum(need[rows], table.reflex_need_cap[rows][:, None])
+    # Urgent first (a needier neighbour visited before would lift beside it), then reflex by need plus window
+    # place, then routine by window place; ties: back legs first. The legs are visited in that order.
+    boost = 10.0 + np.minimum(need[rows], table.reflex_need_cap[rows][:, None]) + np.where(urgent_r, 10.0, 0.0)
     urgency = np.where(reflex_r, boost, 0.0) + frac[rows] + 0.001 * (table.wave_rank.max() - table.wave_rank)
     if len(rows) <= _ROWS_ONE_BY_ONE:
         lift[rows] = [_pick(table.neighbour_lists, *lists) for lists in zip(
@@ -386,8 +388,8 @@ def _legs_to_lift_each(table: GaitTable, phase: np.ndarray, done_cycle: np.ndarr
             want.append((due[-1] or wants_reflex[leg]) and not air[leg])
             if runs and not window and fresh and not air[leg]:
                 done[leg] = floor  # missed this cycle's window
-            urgency.append((10.0 + min(needs[leg], g["reflex_need_cap"]) if wants_reflex[leg] else 0.0) + frac
-                           + rank_bias[leg])
+            boost = 10.0 + min(needs[leg], g["reflex_need_cap"]) + (10.0 if is_urgent[leg] else 0.0)
+            urgency.append((boost if wants_reflex[leg] else 0.0) + frac + rank_bias[leg])
             cycles.append(floor)
         if any(want):
             waiting = [r and not a for r, a in zip(wants_reflex, air, strict=True)]

@@ -53,7 +53,7 @@ def find_foothold(surface: Surface, ground, normal, offset, hip, reach: float, p
     stride would land out of reach, or where the hip cannot see it (around an edge, behind a bump), it is
     shortened; only the shortest stride's hidden foothold is replaced by the surface point in the way (that
     point can lie right under the hip, among the other legs). Returns a Hit of mathutils Vectors (see
-    Surface.cast).
+    Surface.cast), or None when no stride works (every one out of reach).
     """
     normal, offset, hip = Vector(normal), Vector(offset), Vector(hip)
     start = Vector(ground) + normal * probe_radius
