@@ -495,3 +495,19 @@ def test_target_path_matches_blender_frame_by_frame_and_follows_key_edits(addon)
     key.handle_left.y = key.handle_right.y = 0.9
     moved = scene_io.target_path(target, 1, 50)
     assert np.linalg.norm(np.array(moved[29]) - np.array(path[29])) > 0.3, "a key edit did not change the path"
+
+
+def test_the_bake_says_when_it_capped_a_speed_in_plain_english(addon, capfd):
+    """A Speed above the creature's top speed is walked at the top speed, and the bake's report says so, with the
+    article the creature's name takes ("an ant", "a huntsman")."""
+    bpy.ops.mesh.primitive_plane_add(size=6.0)
+    bpy.context.scene.cursor.location = (0.0, 0.0, 0.0)
+    assert bpy.ops.arachnid.spider_add(span=0.25, species="ant") == {"FINISHED"}
+    ant = bpy.context.active_object
+    ant.arachnid.speed = 1.0  # m/s: 4 S/s, above the ant's 0.8 S/s
+    select_only(ant)
+    capfd.readouterr()
+    assert bpy.ops.arachnid.bake(frame_start=1, frame_end=6) == {"FINISHED"}
+    text = capfd.readouterr()
+    text = text.out + text.err
+    assert "was capped at 0.2 m/s, the top speed of an ant of its size" in text, text[-400:]

@@ -131,8 +131,10 @@ def _capped_speeds(scene, sims) -> list[str]:
     for rig in _baked_rigs(scene, sims):
         _speed, top, capped = scene_io.speed_limit(rig)
         if capped:
+            creature = scene_io.creature_name(rig)
+            article = "an" if creature[:1].lower() in "aeiou" else "a"
             notes.append(f"{rig.name}'s speed {rig.arachnid.speed:.3g} m/s was capped at {top:.3g} m/s, "
-                         f"the top speed of a {scene_io.creature_name(rig)} of its size")
+                         f"the top speed of {article} {creature} of its size")
     return notes
 
 
