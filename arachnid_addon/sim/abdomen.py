@@ -57,6 +57,10 @@ class AbdomenSettings:
 #: Where a leg comes too close, the sways tried: the current one and ``SWAY_STEPS`` evenly each way up to
 #: ``sway_rate_rad``.
 SWAY_STEPS = 4
+#: The sways tried where a leg comes too close, as shares of ``sway_rate_rad`` either way of the current one.
+_OFFSETS = np.linspace(-1.0, 1.0, 2 * SWAY_STEPS + 1)
+#: The hair by which ties between sways that clear are broken: radians of straightness per radian of distance.
+SWAY_TIE = 1e-3
 
 
 if TYPE_CHECKING:
@@ -149,11 +153,6 @@ def sway_abdomens(spiders: list[Spider], states: list[SpiderState], joints: np.n
     for k in np.flatnonzero(new != sway).tolist():
         states[k].abdomen_sway = float(new[k])
 
-
-#: The sways tried where a leg comes too close, as shares of ``sway_rate_rad`` either way of the current one.
-_OFFSETS = np.linspace(-1.0, 1.0, 2 * SWAY_STEPS + 1)
-#: The hair by which ties between sways that clear are broken: radians of straightness per radian of distance.
-SWAY_TIE = 1e-3
 
 def _room(shells: ShellTable, radii: np.ndarray, legs: np.ndarray, pitch: np.ndarray, rows: np.ndarray,
           sway: np.ndarray) -> np.ndarray:

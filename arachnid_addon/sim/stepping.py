@@ -321,7 +321,9 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
     drift = np.sqrt(einsum("nij,nij->ni", to_neutral, to_neutral))
     blocked = np.array([st.leg_blocked for st in states])
     residual = np.array([st.residual for st in states])
-    reflex = ~swinging & (blocked | (dist > c.reflex_reach) | (residual > c.miss_reflex) | (drift > lag))
+    # How badly each leg must step: its largest ratio to a reflex threshold (reach, miss, drift); past 1 it does.
+    need = np.maximum(np.maximum(drift / lag, dist / c.reflex_reach), residual / c.miss_reflex)
+    reflex = ~swinging & (blocked | (need > 1.0))
     reflex &= moving[:, None] | (drift > c.drift_still)
     # A foot missed by more than the urgent share steps beside a swinging neighbour, unless that one lands
     # within urgent_wait_s (then it waits the frame or two, and never longer than urgent_wait_s in all: back-to-back
@@ -338,7 +340,6 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
         gaits[k].waited[:] = now_waited[k]
     urgent = (blocked | (missed & ~waiting)) & ~swinging
     done_cycle = np.array([g.done_cycle for g in gaits])
-    need = np.maximum(np.maximum(drift / lag, dist / c.reflex_reach), residual / c.miss_reflex)
     lift = gait_mod.legs_to_lift_many(table, phase, done_cycle, swinging, offsets, duty, moving, reflex, urgent,
                                       need)
     lifting = lift.any(axis=1).tolist()
