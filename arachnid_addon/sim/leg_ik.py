@@ -304,8 +304,10 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
                             joints):
     """Planted legs whose bones pass through the surface (a knee dipping into an edge): lift the joint
     out, keeping the foot where it is (within ``knee_fix_slack_share`` S, and a planted foot no deeper than
-    ``knee_fix_depth_share`` S under the plane of its face), and mark the leg so the gait steps it next (a
-    reflex).
+    ``knee_fix_depth_share`` S under the plane of its face), and mark the leg so the gait steps it next: one
+    lifted out while its foot moved at most ``knee_fix_wait_share`` S further off its target is ``leg_lifted``
+    (a reflex that may wait for a neighbour about to land), any other ``leg_blocked`` (it steps at once, beside
+    a swinging neighbour if need be). Both marks are worked out afresh every step.
 
     Only legs at risk are tested (a foot on a surface turned away from the body, or a missed target): on
     open ground this costs nothing; at an edge it is up to four rays per leg. ``frames`` (N, 3, 3): the
@@ -322,6 +324,7 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
     n = c.legs.n_legs
     for state in states:
         state.leg_blocked[:] = False
+        state.leg_lifted[:] = False
     risky = (einsum("nlk,nlk->nl", normals, ups) < c.edge_check_dot) \
         | (residual.reshape(len(states), n) > c.edge_miss)
     for k in np.flatnonzero(risky.any(axis=1)).tolist():
@@ -371,6 +374,16 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
             res[deep] = np.sqrt(einsum("mi,mi->m", off, off))
             under[deep] = einsum("mi,mi->m", -off, face[deep])
         keep = (res <= residual[rows] + slack) & (under <= depth)
+        # A planted leg lifted out of the surface with its foot moved at most knee_fix_wait_share further off
+        # its target is no longer a visible fault: it steps as a reflex that waits for a neighbour landing
+        # within urgent_wait_s, not at once beside it as a leg left through the surface (or a foot pulled off
+        # its target: a foot sliding) does.
+        wait = np.repeat([sp.tuning.knee_fix_wait_share * sp.S for sp in spiders], n)[rows]
+        for row in rows[keep & (res <= residual[rows] + wait)].tolist():
+            state = states[row // n]
+            if state.leg_blocked[row % n]:
+                state.leg_blocked[row % n] = False
+                state.leg_lifted[row % n] = True
         idx = rows[keep]
         angles[idx], residual[idx] = new[keep], res[keep]
         joints[idx] = chain[keep]

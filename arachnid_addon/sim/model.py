@@ -66,6 +66,9 @@ class SpiderTuning:
     knee_fix_slack_share : a knee lifted out of the surface may move its foot off target by up to this, S.
     knee_fix_depth_share : but not deeper than this below the plane of the face its foot stands on (or lands
         on), S: in a concave corner the foot's way off target can be into the other face.
+    knee_fix_wait_share : a planted leg so lifted steps as a reflex that waits for a neighbour landing within
+        urgent_wait_s when the lift moved its foot at most this much further off its target, S; otherwise it
+        steps at once.
     personal_space_share / crowd_push_gain : spiders keep this far apart (S, between their centres) and
         steer away from a neighbour inside it with up to this many cruising speeds.
     reroute_share / reroute_every : a moving target is followed by a new route once it is this far (S)
@@ -78,6 +81,9 @@ class SpiderTuning:
     reach_clamp : a foot target beyond this share of its leg's reach is drawn toward the hip.
     outside_margin_share : a foot pushed through the surface is re-aimed this far outside it, S.
     turn_lead_max_rad : a turning body's footholds lead its heading by at most this angle, radians.
+    stride_carry_deg : where the body's up lags the surface normal under it by more than this (degrees: turning
+        onto another face, up to about 60; on a sphere about 10), the strides, laid out in the body's plane, are
+        carried onto the surface's plane by the turn between the two instead of being projected onto it.
     settled_share : a new foothold this close (S) to the planted foot needs no step.
     spread_keep : a new foothold keeps at least this share of the rest angle (seen from above, about the hips)
         between its leg and each same-side neighbour from where that neighbour's foot is: neighbouring legs
@@ -127,6 +133,7 @@ class SpiderTuning:
     knee_clearance_share: float = 0.03
     knee_fix_slack_share: float = 0.02
     knee_fix_depth_share: float = 0.002
+    knee_fix_wait_share: float = 0.001
     personal_space_share: float = 1.0
     crowd_push_gain: float = 3.0
     reroute_share: float = 0.25
@@ -140,9 +147,10 @@ class SpiderTuning:
     reach_clamp: float = 0.985
     outside_margin_share: float = 0.01
     turn_lead_max_rad: float = 0.6
+    stride_carry_deg: float = 5.0
     settled_share: float = 0.01
     spread_keep: float = 0.5
-    spread_turn_max_rad: float = 0.25
+    spread_turn_max_rad: float = 0.5
     foot_gap_share: float = 0.005
     foot_gap_moves: int = 3
     foot_gap_move_share: float = 0.3
@@ -257,7 +265,8 @@ class SpiderState:
     pause: PauseState
     rng: np.random.Generator
     steps: int = 0
-    leg_blocked: np.ndarray | None = None  # (L,) bool, bones through a surface (set by start_state)
+    leg_blocked: np.ndarray | None = None  # (L,) bool, bones left through a surface (set by start_state)
+    leg_lifted: np.ndarray | None = None  # (L,) bool, bones that were through it, lifted out (set by start_state)
     crowd_push: Vector = field(default_factory=lambda: Vector((0.0, 0.0, 0.0)))  # separation from others
     stretch: np.ndarray | None = None  # (L,) foot-hip distance / reach (set by start_state)
     abdomen_sway: float = 0.0  # radians about the body's up at the pedicel (abdomen.sway_abdomens)
@@ -403,6 +412,7 @@ def start_state(world: World, spider: Spider, position: np.ndarray, forward: np.
         feet=feet, foot_normals=normals, swing_start=feet.copy(), swing_ctrl=feet.copy(), swing_end=feet.copy(),
         swing_end_normal=normals.copy(), angles=skel.rest_angles.copy(), residual=np.zeros(n_legs),
         abdomen_pitch=0.0, pause=PauseState(), rng=rng, leg_blocked=np.zeros(n_legs, dtype=bool),
+        leg_lifted=np.zeros(n_legs, dtype=bool),
         stretch=np.zeros(n_legs),
     )
     if spider.params.directed:  # a path or waypoints first (raises direct.CourseError if they cannot be walked)

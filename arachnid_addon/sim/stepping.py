@@ -320,15 +320,16 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
     to_neutral = feet - (origins[:, None, :] + np.matmul(c.neutral, frames_t))
     drift = np.sqrt(einsum("nij,nij->ni", to_neutral, to_neutral))
     blocked = np.array([st.leg_blocked for st in states])
+    lifted = np.array([st.leg_lifted for st in states])
     residual = np.array([st.residual for st in states])
     # How badly each leg must step: its largest ratio to a reflex threshold (reach, miss, drift); past 1 it does.
     need = np.maximum(np.maximum(drift / lag, dist / c.reflex_reach), residual / c.miss_reflex)
-    reflex = ~swinging & (blocked | (need > 1.0))
+    reflex = ~swinging & (blocked | lifted | (need > 1.0))
     reflex &= moving[:, None] | (drift > c.drift_still)
-    # A foot missed by more than the urgent share steps beside a swinging neighbour, unless that one lands
-    # within urgent_wait_s (then it waits the frame or two, and never longer than urgent_wait_s in all: back-to-back
-    # swings of its neighbours do not hold it).
-    missed = (residual > c.miss_urgent) & ~swinging
+    # A foot missed by more than the urgent share, or a leg just lifted out of an edge, steps beside a swinging
+    # neighbour, unless that one lands within urgent_wait_s (then it waits the frame or two, and never longer than
+    # urgent_wait_s in all: back-to-back swings of its neighbours do not hold it).
+    missed = ((residual > c.miss_urgent) | lifted) & ~swinging
     waited = np.array([g.waited for g in gaits])  # (N, L) seconds
     waiting = np.zeros_like(swinging)
     if swinging.any() and missed.any():
@@ -646,6 +647,13 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
     surface, walker = world.surface, state.walker
     ground = walker.ground  # (the body's walker does not move while its feet are placed)
     hips_rows = hips_world.tolist()
+    # Through a turn onto another face the body's up lags the walker's normal (by up to about 60 degrees; on a
+    # sphere about 10): the strides, laid out in the body's plane, are carried onto the walker's by the turn
+    # between the two planes, not squashed onto it (which swings a side foot's bearing round by as much as 40
+    # degrees). (Not past a right angle: there the shortest turn's axis is arbitrary, and could mirror them.)
+    tilt = up.dot(walker.normal)
+    carry = up.rotation_difference(walker.normal) if -0.5 < tilt < math.cos(math.radians(t.stride_carry_deg)) \
+        else None
     stance = Landing.of(hips_world + np.array((landing - origin)[:]), np.array(land_axes[0][:]),
                         np.array(land_axes[2][:]), spider)
     for leg in legs.tolist():
@@ -661,6 +669,8 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         if ahead_len > 1e-9 and surface.ray(hip_now, ahead / ahead_len, ahead_len) is not None:
             hip_future = hip_now
         offset = _spread(spider, state, leg, offset, ground, landing, land_axes)
+        if carry is not None:
+            offset = carry @ offset
         hit = find_foothold(surface, ground, walker.normal, offset, hip_future, t.reach_land * reach[leg],
                             spider.probe_radius)
         if hit is None:
