@@ -245,7 +245,7 @@ def test_gait_is_an_alternating_tetrapod_with_a_walking_duty_factor():
 
 def test_wave_gait_steps_back_to_front_along_each_side():
     """The slow octopod wave: on each side L4, L3, L2, L1 lift in turn; most feet stay planted (0.4.4: 74 % of
-    the frames after the first second, 0.4.3: 78 %; a foothold is turned up to 0.5 rad to keep its spread from
+    the foot-frames after the first second, 0.4.3: 78 %; a foothold is turned up to 0.5 rad to keep its spread from
     its neighbours' feet, which costs the wave a few more steps)."""
     _w, _s, records, fig = walk(SCENES["plane"], frames=168, target=False, wander_rate=0.0, gait="WAVE", speed=0.4)
     contact = np.array([r.contact for r in records])
@@ -848,7 +848,7 @@ def test_legs_gathered_at_edges_are_moved_fully_apart(name, species, seed, targe
     """Issue #12: where many feet gather by edges and corners the knee spacing moves legs apart in up to five
     rounds, each by its half of the overlap plus 0.008 S, so that legs pressed together by several neighbours
     come fully apart: none of these walks has a frame with legs touching, and every walk figure holds (with
-    three rounds of 0.004 S they touched in 1.7, 2.1, 2.5, 1.7 and 0.8 % of frames). Dropped in 0.4.4: the
+    three rounds of 0.004 S the three kept here touched in 1.7, 1.7 and 0.8 % of frames). Dropped in 0.4.4: the
     huntsman (seed 2) and harvestman (seed 1) wandering inside the cube, whose walks changed and have one frame
     each of a femur against its neighbour's coxa."""
     _world, _spider, _records, fig = walk(SCENES[name], frames=240, target=target, seed=seed, species=species)
@@ -931,9 +931,9 @@ def test_a_solver_subset_is_the_solver_of_those_legs():
     ("sphere_inside", "huntsman", 2, False)])
 def test_the_abdomen_sways_out_of_the_way_of_a_hind_femur(name, species, seed, target):
     """Issue #12, no leg bone through the body: where a hind foot has ended up straight behind the spider (after
-    the target walk's first turn, on a sphere, inside a cube) its femur runs along the abdomen and the IK cannot
-    clear it; the abdomen sways aside about the pedicel, so that no frame has a leg bone through the body, and
-    every walk figure holds. Before the sway these walks had a femur 0.010-0.035 S into the abdomen in 1-7 of
+    the target walk's first turn, on a sphere) its femur runs along the abdomen and the IK cannot clear it; the
+    abdomen sways aside about the pedicel, so that no frame has a leg bone through the body, and every walk figure
+    holds. Before the sway these walks (and the one dropped) had a femur 0.010-0.035 S into the abdomen in 1-7 of
     their 240 frames. The sway stays within its limit and its rate a step. (Dropped in 0.4.4: the wolf wandering
     inside the cube, seed 3, whose walk changed and has a hind femur through the abdomen in 3 frames.)"""
     _world, spider, records, fig = walk(SCENES[name], frames=240, target=target, seed=seed, species=species)
@@ -969,8 +969,8 @@ def test_a_missed_foot_waits_for_a_neighbour_about_to_land(name, species, seed, 
     """Issue #12, no neighbour-swing frame: at a cube's edges a planted foot the IK misses by more than the
     urgent 0.07 S stepped at once, even while its neighbour was in the air; now it waits for a neighbour that
     lands within urgent_wait_s (0.1 s, two frames) and steps after it. These walks (the ant at its 0.8 S/s top
-    speed) had 1-3 frames of neighbours swinging together; now none, and every walk figure holds. (Dropped in
-    0.4.4: the ant wandering inside the cube, seed 4, whose walk changed and has one such frame.)"""
+    speed, and the one dropped) had 1-3 frames of neighbours swinging together; now none, and every walk figure
+    holds. (Dropped in 0.4.4: the ant wandering inside the cube, seed 4, whose walk changed and has one such frame.)"""
     speed = min(1.0, SPECIES[species].top_speed_spans)
     _world, _spider, _records, fig = walk(SCENES[name], frames=round(240 / speed), target=target, seed=seed,
                                           species=species, speed=speed)
@@ -1068,9 +1068,10 @@ def test_of_two_reflex_neighbours_the_needier_lifts_first(spiders):
 @pytest.mark.parametrize("name, seed", [("cube_inside", 1), ("floor_box", 1), ("floor_box", 2)])
 def test_the_ant_steps_the_neediest_leg_first_and_never_beside_a_neighbour(name, seed):
     """Issue #12, no neighbour-swing frame: with reflex legs ranked by need, these ant target walks (at its 0.8
-    S/s top speed) have no frame of neighbours swinging together (before, 4-7 each: a leg held by a neighbour
-    that stepped again and again, until the IK missed it by more than the urgent share), and every walk figure
-    holds. (Dropped in 0.4.4: inside the cube, seed 2, whose walk changed and has one such frame.)"""
+    S/s top speed) have no frame of neighbours swinging together (before, these and the one dropped 4-7 each: a
+    leg held by a neighbour that stepped again and again, until the IK missed it by more than the urgent share),
+    and every walk figure holds. (Dropped in 0.4.4: inside the cube, seed 2, whose walk changed and has one such
+    frame.)"""
     speed = SPECIES["ant"].top_speed_spans
     _world, _spider, _records, fig = walk(SCENES[name], frames=round(240 / speed), target=True, seed=seed,
                                           species="ant", speed=speed)
@@ -1085,7 +1086,8 @@ def test_strides_onto_another_face_keep_the_legs_in_order(species):
     ceiling's: a hind foot's bearing swung round 40 degrees, ahead of its front neighbour's foot, and the legs
     crossed (the huntsman's R3 femur through R4's coxa, the wolf's R1 femur through R2's, one frame each). Now
     the strides are carried onto the surface's plane by the turn between the two, and the spread turns a
-    foothold up to 0.5 rad: no frame with legs touching, and every walk figure holds."""
+    foothold up to 0.5 rad (0.25 before): no frame with legs touching, and every walk figure holds. (The
+    huntsman's walk touches again with the carry undone, the wolf's with the spread back at 0.25.)"""
     _world, _spider, _records, fig = walk(SCENES["cube_inside"], frames=240, target=True, seed=1, species=species)
     assert not check_issue_targets(fig), check_issue_targets(fig)
     assert fig["legs_touching_share"] == 0.0, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])
