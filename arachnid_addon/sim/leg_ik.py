@@ -351,12 +351,11 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         chain = np.empty((len(rows),) + joints.shape[1:])
         new, res = solver.subset(rows).clear_joint(angles[rows], targets[rows], fix_joint, fix_target,
                                                    joints_out=chain)
-        slack = np.repeat([sp.tuning.knee_fix_slack_share * sp.S for sp in spiders], n)[rows]
-        depth = np.repeat([sp.tuning.knee_fix_depth_share * sp.S for sp in spiders], n)[rows]
+        spider_of = rows // n
+        slack, depth = c.knee_fix_slack[spider_of], c.knee_fix_depth[spider_of]
         # A planted foot's face normal in its body frame, (M, 3): the foot may leave its target (on the face),
         # not go under it. (A swinging foot's target is in the air on its arc; a swinging foot left in the
         # surface is put outside by the solve's last pass.)
-        spider_of = rows // n
         face = einsum("mi,mij->mj", normals.reshape(-1, 3)[rows], frames[spider_of])
         planted = ~swinging.reshape(-1)[rows]
         under = np.where(planted, einsum("mi,mi->m", targets[rows] - chain[:, -1], face), 0.0)
@@ -378,12 +377,10 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         # its target is no longer a visible fault: it steps as a reflex that waits for a neighbour landing
         # within urgent_wait_s, not at once beside it as a leg left through the surface (or a foot pulled off
         # its target: a foot sliding) does.
-        wait = np.repeat([sp.tuning.knee_fix_wait_share * sp.S for sp in spiders], n)[rows]
-        for row in rows[keep & (res <= residual[rows] + wait)].tolist():
-            state = states[row // n]
-            if state.leg_blocked[row % n]:
-                state.leg_blocked[row % n] = False
-                state.leg_lifted[row % n] = True
+        for row in rows[keep & (res <= residual[rows] + c.knee_fix_wait[spider_of])].tolist():
+            state, leg = states[row // n], row % n
+            if state.leg_blocked[leg]:  # (only planted legs are: a swinging leg lifted out is not marked)
+                state.leg_blocked[leg], state.leg_lifted[leg] = False, True
         idx = rows[keep]
         angles[idx], residual[idx] = new[keep], res[keep]
         joints[idx] = chain[keep]

@@ -49,6 +49,9 @@ class LegTable:
     abdomen_dorsal_max: np.ndarray
     abdomen_ventral_max: np.ndarray
     urgent_wait: np.ndarray  # (N,) seconds: a missed foot waits for a neighbour landing this soon (SpiderTuning)
+    knee_fix_slack: np.ndarray  # (N,) metres: a knee lifted out of an edge, the most its foot may leave its target
+    knee_fix_depth: np.ndarray  # (N,) metres: and the deepest under its face it may go
+    knee_fix_wait: np.ndarray  # (N,) metres: a leg so lifted waits as a reflex if its foot left it by at most this
     tube_radii: np.ndarray  # (N, L, B) each leg bone's radius, metres (Spider.leg_radii: tubes or skin)
     spacing_pairs: np.ndarray  # (P, 2) int, the pairs of legs kept apart: every two legs (a < b)
     shells: ShellTable  # the body's shells the legs are kept out of (body_clearance)
@@ -135,7 +138,8 @@ def leg_table(spiders: list[Spider]) -> LegTable:
             lambda sp: sp.tuning.drift_stride, lambda sp: sp.tuning.drift_min_share * sp.S,
             lambda sp: sp.tuning.drift_slack_share * sp.S, lambda sp: sp.params.abdomen.elevation_gain,
             lambda sp: sp.params.abdomen.dorsal_max_rad, lambda sp: sp.params.abdomen.ventral_max_rad,
-            lambda sp: sp.tuning.urgent_wait_s)),
+            lambda sp: sp.tuning.urgent_wait_s, lambda sp: sp.tuning.knee_fix_slack_share * sp.S,
+            lambda sp: sp.tuning.knee_fix_depth_share * sp.S, lambda sp: sp.tuning.knee_fix_wait_share * sp.S)),
         radii, pairs, shells, BonePairs.of(pairs, radii), shells.abdomen())
     _cache[:] = [consts]
     return consts

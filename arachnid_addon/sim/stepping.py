@@ -650,7 +650,8 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
     # Through a turn onto another face the body's up lags the walker's normal (by up to about 60 degrees; on a
     # sphere about 10): the strides, laid out in the body's plane, are carried onto the walker's by the turn
     # between the two planes, not squashed onto it (which swings a side foot's bearing round by as much as 40
-    # degrees). (Not past a right angle: there the shortest turn's axis is arbitrary, and could mirror them.)
+    # degrees). (Not past 120 degrees: toward half a turn the shortest turn's axis is arbitrary, and could mirror
+    # them.)
     tilt = up.dot(walker.normal)
     carry = up.rotation_difference(walker.normal) if -0.5 < tilt < math.cos(math.radians(t.stride_carry_deg)) \
         else None
