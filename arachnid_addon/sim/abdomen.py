@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from mathutils import Vector
 
-from .arrays import einsum
+from .arrays import einsum, flatnonzero
 from .body_clearance import ShellTable, bone_shell_gaps, posed_shells
 from .leg_table import leg_table
 
@@ -114,7 +114,7 @@ def sway_abdomens(spiders: list[Spider], states: list[SpiderState], joints: np.n
     if n_bones < 2 or shells is None:
         return
     sway = np.array([st.abdomen_sway for st in states])
-    every = np.flatnonzero(pressed.reshape(n, n_legs).any(axis=1) | (sway != 0.0))
+    every = flatnonzero(pressed.reshape(n, n_legs).any(axis=1) | (sway != 0.0))
     if not every.size:
         return
     legs = joints.reshape(n, n_legs, joints.shape[1], 3)
@@ -135,7 +135,7 @@ def sway_abdomens(spiders: list[Spider], states: list[SpiderState], joints: np.n
     ok = (sway[every] != 0.0) & (both[:, 0] >= trigger[every]) & (both[:, 1] >= margin[every])
     new[every[ok]] = value[ok]
     # A leg closer than the trigger: the sway within one step's reach nearest the current one that clears.
-    rows = np.flatnonzero(now < trigger)
+    rows = flatnonzero(now < trigger)
     if rows.size:
         rate = np.array([sets[k].sway_rate_rad for k in rows.tolist()])[:, None]
         limit = np.array([spiders[k].sway_max_rad for k in rows.tolist()])[:, None]
@@ -150,7 +150,7 @@ def sway_abdomens(spiders: list[Spider], states: list[SpiderState], joints: np.n
         keep_side = room - side * ((np.sign(cand) * np.sign(sway[rows, None])) < 0.0)
         pick = np.where(clear.any(axis=1), np.argmin(score, axis=1), np.argmax(keep_side, axis=1))
         new[rows] = cand[np.arange(len(rows)), pick]
-    for k in np.flatnonzero(new != sway).tolist():
+    for k in flatnonzero(new != sway).tolist():
         states[k].abdomen_sway = float(new[k])
 
 

@@ -10,3 +10,8 @@ except ImportError:  # numpy 1
 
 #: ``np.einsum(subscripts, *operands)`` with its default ``optimize=False``: numpy's wrapper then only calls this.
 einsum = c_einsum
+
+
+def flatnonzero(a):
+    """``np.flatnonzero(a)`` (the indices of the nonzero entries of ``a`` flattened), without its two wrappers."""
+    return a.ravel().nonzero()[0]

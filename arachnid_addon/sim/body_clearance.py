@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .arrays import einsum
+from .arrays import einsum, flatnonzero
 from .body_mesh import body_shells
 from .ik import IKSolver
 from .skeleton import Skeleton, abdomen_rotation
@@ -243,8 +243,8 @@ def swinging_feet_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarra
     body frame, metres; swinging (N * L,) bool. Returns the targets, a copy where one was moved.
     """
     n_spiders, n_legs, n_bones = radii.shape
-    rows = np.flatnonzero(swinging)
-    if not rows.size or not table.active.any():
+    rows = flatnonzero(swinging)
+    if not rows.size or not np.count_nonzero(table.active):
         return targets
     sp = rows // n_legs
     # Screen: only feet over the band the body covers seen from above (widened by the foot's tube, the margin
@@ -254,7 +254,7 @@ def swinging_feet_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarra
                            radii[sp, rows % n_legs, -1] + settings.margin_share * span[sp])
     foot = targets[rows]
     near = (np.abs(foot[:, 0]) <= wide) & (foot[:, 1] >= band[:, 0] - wide) & (foot[:, 1] <= band[:, 1] + wide)
-    if not near.any():
+    if not np.count_nonzero(near):
         return targets
     rows, sp = rows[near], sp[near]
     centre, rot = posed_shells(table, pitch, sway)
@@ -265,7 +265,7 @@ def swinging_feet_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarra
                                           radii[sp, rows % n_legs, -1:], 0)
         need = settings.margin_share * span[sp] - gap[:, 0]
         inside = need > 0.0
-        if not inside.any():
+        if not np.count_nonzero(inside):
             break
         if not moved:
             targets, moved = targets.copy(), True
@@ -282,7 +282,7 @@ def points_body_gap(table: ShellTable, pitch: float, sway: float, points: np.nda
     rel = points - table.pivot[0]
     seg = np.diff(points, axis=0)
     reach = table.extent[0] + radius + float(np.sqrt(einsum("pi,pi->p", seg, seg).max()))
-    if not (einsum("pi,pi->p", rel, rel) < reach * reach).any():
+    if not np.count_nonzero(einsum("pi,pi->p", rel, rel) < reach * reach):
         return np.inf
     centre, rot = posed_shells(table, np.array([pitch]), np.array([sway]))
     gap, _u, _n = bone_shell_gaps(centre, rot, table.semi, table.active, points[None],
@@ -313,7 +313,7 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, r
     """
     n_spiders, n_legs, n_bones = radii.shape
     pressed = np.zeros(len(angles), dtype=bool)
-    if n_bones < 2 or not table.active.any():
+    if n_bones < 2 or not np.count_nonzero(table.active):
         return angles, residual, pressed
     first = 1 if n_bones > 2 else 0  # from the femur on (a spider's coxa is rooted in its body)
     centre, rot = posed_shells(table, pitch, sway)
@@ -321,7 +321,7 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, r
     k = joints.shape[1]
     near = legs_near(table, centre, rot, joints.reshape(n_spiders, n_legs, k, 3),
                  radii[:, :, first:] + trigger[:, None, None], first).reshape(-1)
-    rows = np.flatnonzero(near)
+    rows = flatnonzero(near)
     if not rows.size:
         return angles, residual, pressed
     # Each leg's numbers below, for the legs near only (rows stay in ascending order: each round keeps a subset).
@@ -337,7 +337,7 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, r
         at = np.arange(len(rows))
         worst = gap[at, bone]
         close = worst < trigger[sp]
-        if not close.any():
+        if not np.count_nonzero(close):
             rows = rows[:0]
             break
         rows, bone, at, worst, sp = rows[close], bone[close], at[close], worst[close], sp[close]

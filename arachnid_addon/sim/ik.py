@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .arrays import einsum
+from .arrays import einsum, flatnonzero
 
 
 @dataclass(frozen=True)
@@ -290,7 +290,7 @@ class IKSolver:
         chain = None if joints_out is None else np.empty((len(sub.hips),) + joints_out.shape[1:])
         again, again_res = sub.solve(comfort, targets[stuck], iterations=runs, restart=False, joints_out=chain)
         better = again_res < residual[stuck] - 1e-9
-        idx = np.flatnonzero(stuck)[better]
+        idx = flatnonzero(stuck)[better]
         theta[idx] = again[better]
         residual[idx] = again_res[better]
         if joints_out is not None:

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .arrays import einsum
+from .arrays import einsum, flatnonzero
 from .body_clearance import keep_legs_off_body, swinging_feet_off_body
 from .ik import IKSolver
 from .leg_table import BonePairs, leg_table
@@ -62,7 +62,7 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual, joints)
     # The residual the gait and the strain see: how far each foot is from where it should be, not from
     # the eased target the solver was given (the two differ only where the target was moved).
-    moved = np.flatnonzero((targets != wanted).any(axis=1))
+    moved = flatnonzero((targets != wanted).any(axis=1))
     if moved.size:
         off = joints[moved, -1] - wanted[moved]
         residual[moved] = np.sqrt(einsum("ij,ij->i", off, off))
@@ -92,8 +92,8 @@ def _keep_feet_outside(world: World, spiders, states, solver: IKSolver, angles, 
     (N*L, B + 1, 3): the chain at ``angles``, updated with them."""
     c = leg_table(spiders)
     n = c.legs.n_legs
-    scale = np.repeat(c.span, n)
-    candidates = np.flatnonzero(residual.reshape(len(states), n) > c.edge_miss)
+    scale = c.span.repeat(n)
+    candidates = flatnonzero(residual.reshape(len(states), n) > c.edge_miss)
     for _round in range(2 if candidates.size else 0):
         if candidates.size == 0:
             break
@@ -196,7 +196,7 @@ def _near_bone_pairs(bones: BonePairs, pairs: np.ndarray, joints: np.ndarray, wi
     # (3, E) how far the boxes are apart along each axis (negative where they overlap), metres
     apart = np.maximum(first[:3] - second[3:], second[:3] - first[3:])
     farthest = np.maximum(np.maximum(apart[0], apart[1]), apart[2])
-    return np.flatnonzero(farthest.reshape(len(within), -1) < within[:, None])
+    return flatnonzero(farthest.reshape(len(within), -1) < within[:, None])
 
 
 def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, joints, swinging):
@@ -212,7 +212,7 @@ def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, join
         return angles, residual
     # (N*L,) the most each foot may miss: a swinging foot's arc may give more than a planted foot
     slack = np.where(swinging, KNEE_SPACING.swing_slack_share, KNEE_SPACING.slack_share)
-    allowed = residual + slack * np.repeat(c.span, n)
+    allowed = residual + slack * c.span.repeat(n)
     for _round in range(KNEE_SPACING.rounds):
         angles, residual, close = _knees_apart_round(c, len(spiders), solver, angles, targets, residual, allowed,
                                                      joints)
@@ -327,10 +327,10 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         state.leg_lifted[:] = False
     risky = (einsum("nlk,nlk->nl", normals, ups) < c.edge_check_dot) \
         | (residual.reshape(len(states), n) > c.edge_miss)
-    for k in np.flatnonzero(risky.any(axis=1)).tolist():
+    for k in flatnonzero(risky.any(axis=1)).tolist():
         spider, state = spiders[k], states[k]
         t = spider.tuning
-        legs = np.flatnonzero(risky[k])
+        legs = flatnonzero(risky[k])
         rows = k * n + legs
         world_joints = state.origin + joints[rows] @ state.frame.T
         for row, leg in enumerate(legs.tolist()):
@@ -360,7 +360,7 @@ def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, ang
         planted = ~swinging.reshape(-1)[rows]
         under = np.where(planted, einsum("mi,mi->m", targets[rows] - chain[:, -1], face), 0.0)
         deep = (res <= residual[rows] + slack) & (under > depth)
-        if deep.any():
+        if np.count_nonzero(deep):
             # Lifted that way the foot went under its face: lift the joint again with the foot aimed as far
             # above its target as it went under, so that the way off target ends on the face.
             again = rows[deep]

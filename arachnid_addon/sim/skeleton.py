@@ -301,7 +301,9 @@ def abdomen_rotation(pitch, sway) -> np.ndarray:
     """(..., 3, 3) the abdomen's rotation about the pedicel in the body frame: bent by ``pitch`` (...,) radians
     about the body's X (positive: ventrally), then swayed by ``sway`` (...,) radians about the body's up
     (counter-clockwise seen from above: positive sways the rear tip to the spider's right, +X)."""
-    p, w = np.broadcast_arrays(np.asarray(pitch, dtype=float), np.asarray(sway, dtype=float))
+    p, w = np.asarray(pitch, dtype=float), np.asarray(sway, dtype=float)
+    if p.shape != w.shape:  # (np.broadcast_arrays costs more than the rest on one spider's two numbers)
+        p, w = np.broadcast_arrays(p, w)
     cp, sp, cw, sw = np.cos(p), np.sin(p), np.cos(w), np.sin(w)
     out = np.zeros(p.shape + (3, 3))
     out[..., 0, 0], out[..., 0, 1], out[..., 0, 2] = cw, -sw * cp, sw * sp  # Rz(sway) @ Rx(pitch)

@@ -14,7 +14,7 @@ import numpy as np
 from mathutils import Quaternion, Vector
 
 from . import gait as gait_mod
-from .arrays import einsum
+from .arrays import einsum, flatnonzero
 from .body_clearance import BODY_CLEARANCE, band_half_width, points_body_gap
 from .leg_table import leg_table
 from .orientation import frame_axes
@@ -201,7 +201,7 @@ def _arc_off_body(surface: Surface, spider: Spider, state: SpiderState, leg: int
     ``n_start``, ``n_end``, as :func:`swing_control` took them) and passes no chord through the surface;
     ``ctrl`` where none does."""
     table = spider.shells
-    if not table.active.any():
+    if not np.count_nonzero(table.active):
         return np.array(ctrl)
     radius = float(spider.foot_radii[leg])
     margin = BODY_CLEARANCE.margin_share * spider.S
@@ -307,7 +307,7 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
     lag = (np.maximum(c.drift_stride * stride_len, c.drift_min) + c.drift_slack)[:, None]
     swinging = np.array([g.swinging for g in gaits])
     feet = np.array([st.feet for st in states])
-    if swinging.any():
+    if np.count_nonzero(swinging):
         _move_swings(states, feet, swinging, dt)
     # Reflex: planted feet near the end of their reach, or far behind where they should be.
     origins = np.array([st.origin for st in states])
@@ -331,13 +331,13 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
     # urgent_wait_s in all: back-to-back swings of its neighbours do not hold it).
     missed = ((residual > c.miss_urgent) | lifted) & ~swinging
     waited = np.array([g.waited for g in gaits])  # (N, L) seconds
-    waiting = np.zeros_like(swinging)
-    if swinging.any() and missed.any():
+    waiting = np.zeros(swinging.shape, dtype=bool)
+    if np.count_nonzero(swinging) and np.count_nonzero(missed):
         left = np.array([(1.0 - g.swing_t) * g.swing_time for g in gaits])  # (N, L) seconds of swing left
         landing_soon = (swinging & (left <= c.urgent_wait[:, None])).astype(float) @ table.neighbours > 0.0
         waiting = missed & landing_soon & (waited < c.urgent_wait[:, None] - 1e-9)
     now_waited = np.where(waiting, waited + dt, 0.0)
-    for k in np.flatnonzero((now_waited != waited).any(axis=1)).tolist():  # (most steps: none)
+    for k in flatnonzero((now_waited != waited).any(axis=1)).tolist():  # (most steps: none)
         gaits[k].waited[:] = now_waited[k]
     urgent = (blocked | (missed & ~waiting)) & ~swinging
     done_cycle = np.array([g.done_cycle for g in gaits])
@@ -348,7 +348,7 @@ def advance_legs(world: World, spiders: list[Spider], states: list[SpiderState],
         state.stretch = stretch[k]
         state.gait.done_cycle[:] = done_cycle[k]
         if lifting[k]:
-            _lift_legs(world, spider, state, np.flatnonzero(lift[k]), hips_world[k], dt, bool(moving[k]),
+            _lift_legs(world, spider, state, flatnonzero(lift[k]), hips_world[k], dt, bool(moving[k]),
                        float(duty[k]), float(freq[k]), int(swing_steps[k]))
     return feet, origins, frames
 
