@@ -139,6 +139,9 @@ class KneeSpacing:
         over every pair costs less than the box test: numpy's per-call cost dominates such small arrays;
         measured on the Clouds grid of issue #13 when only same-side neighbours were paired, 150 bone pairs a
         spider; with every two legs paired an eight-legged spider has 700, so it always runs the box test).
+    leg_box_test_from : from this many spiders on, the box test first compares the legs' boxes (each the union
+        of its bones'), and the bones' boxes of near legs only (measured on noise terrain: about 17 % of the leg
+        pairs are near; with fewer spiders the extra calls cost more than the bone pairs they leave out).
     """
 
     margin_share: float = 0.002
@@ -148,6 +151,7 @@ class KneeSpacing:
     rounds: int = 5
     box_slack_share: float = 1e-6
     box_test_from: int = 400
+    leg_box_test_from: int = 4
 
 
 KNEE_SPACING = KneeSpacing()
@@ -183,20 +187,40 @@ def segment_gaps(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray)
 
 
 def _near_bone_pairs(bones: BonePairs, pairs: np.ndarray, joints: np.ndarray, within: np.ndarray) -> np.ndarray:
-    """The entries of ``bones`` (indices into its E bone pairs) whose two tubes' bounding boxes (each bone's
-    segment grown by its tube radius) are less than ``within`` (N,) metres (the entry's spider's) apart
+    """The entries of ``bones`` (indices into its E bone pairs, ascending) whose two tubes' bounding boxes (each
+    bone's segment grown by its tube radius) are less than ``within`` (N,) metres (the entry's spider's) apart
     along every axis: the only bone pairs whose tubes can be that close (a gap is at least the boxes'
     distance along any axis). ``pairs`` (P, 2): the legs paired; ``joints`` (N*L, B + 1, 3): the chains,
     body frame, metres."""
-    # Each bone's box (N * L * M, 6): its low corner, then its high corner; gathered for the two bones of every
-    # entry component-major, (6, E) each, so that the entries' differences run over long rows.
-    boxes = np.concatenate([np.minimum(joints[:, :-1], joints[:, 1:]) - bones.bone_radii,
-                            np.maximum(joints[:, :-1], joints[:, 1:]) + bones.bone_radii], axis=2).reshape(-1, 6).T
-    first, second = boxes.take(bones.boxes[0], axis=1), boxes.take(bones.boxes[1], axis=1)
-    # (3, E) how far the boxes are apart along each axis (negative where they overlap), metres
-    apart = np.maximum(first[:3] - second[3:], second[:3] - first[3:])
+    m = joints.shape[1] - 1
+    # Each bone's box (6, M, N * L): its low corner, then its high corner; component- and bone-major, so that
+    # every difference and reduction below runs over rows of legs (numpy is slow over short inner axes).
+    chain = joints.transpose(2, 1, 0).copy()
+    boxes = np.concatenate([np.minimum(chain[:, :-1], chain[:, 1:]) - bones.bone_radii,
+                            np.maximum(chain[:, :-1], chain[:, 1:]) + bones.bone_radii])
+    # First the leg pairs (N * P), for many spiders: a leg's box is the union of its bones' boxes, so two legs'
+    # boxes are at most as far apart along an axis as any bone of one from any bone of the other (the same
+    # differences of corners at least as far out; rounding keeps the order): legs whose boxes are not near have
+    # no bone pair near.
+    first_legs, second_legs = bones.legs  # (N * P,) each, as rows of the N * L legs
+    by_legs = len(within) >= KNEE_SPACING.leg_box_test_from
+    if by_legs:
+        legs = np.concatenate([boxes[:3].min(axis=1), boxes[3:].max(axis=1)])  # (6, N * L)
+        first, second = legs.take(first_legs, axis=1), legs.take(second_legs, axis=1)
+        apart = np.maximum(first[:3] - second[3:], second[:3] - first[3:])  # (3, N * P) metres, negative: overlap
+        farthest = np.maximum(np.maximum(apart[0], apart[1]), apart[2])
+        near_legs = flatnonzero(farthest.reshape(len(within), -1) < within[:, None])  # (Q,) ascending
+        first_legs, second_legs = first_legs[near_legs], second_legs[near_legs]
+        within = within[near_legs // len(pairs)]  # (Q,)
+    else:
+        within = within.repeat(len(pairs))
+    # Then every bone of one leg of each of those pairs against every bone of the other, (3, M, M, Q)
+    first, second = boxes.take(first_legs, axis=2), boxes.take(second_legs, axis=2)
+    apart = np.maximum(first[:3, :, None] - second[3:, None], second[:3, None] - first[3:, :, None])
     farthest = np.maximum(np.maximum(apart[0], apart[1]), apart[2])
-    return flatnonzero(farthest.reshape(len(within), -1) < within[:, None])
+    # (Q * M * M in the entries' order: leg pair by leg pair, then bone by bone; every leg pair's: the entries)
+    hits = flatnonzero((farthest < within).transpose(2, 0, 1))
+    return near_legs[hits // (m * m)] * (m * m) + hits % (m * m) if by_legs else hits
 
 
 def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, joints, swinging):

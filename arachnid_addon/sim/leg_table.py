@@ -68,9 +68,11 @@ class BonePairs:
 
     ends : (4, E) int, the chain points the entry's bones start and end at
     (first bone's start, its end, second bone's start, its end), as rows of the N * L * (B + 1) chain points.
-    bone_radii : (N * L, M, 1) metres, each counted bone's tube radius.  radii : (E,) metres, the entry's two
-    tube radii summed.  spider : (E,) int, the entry's spider.  every : (E,) int, 0 .. E - 1.
-    boxes : (2, E) int, the entry's two bones as rows of the N * L * M bones (leg-major: row leg * M + bone).
+    bone_radii : (M, N * L) metres, each counted bone's tube radius (bone-major, as the boxes are built).
+    radii : (E,) metres, the entry's two tube radii summed.  spider : (E,) int, the entry's spider.
+    every : (E,) int, 0 .. E - 1.
+    legs : (2, N * P) int, the two legs of each spider's pairs (spider-major), as rows of the N * L legs: the
+    entries of leg pair q are q * M * M .. (q + 1) * M * M - 1.
     """
 
     ends: np.ndarray
@@ -78,7 +80,7 @@ class BonePairs:
     radii: np.ndarray
     spider: np.ndarray
     every: np.ndarray
-    boxes: np.ndarray
+    legs: np.ndarray
 
     @classmethod
     def of(cls, pairs: np.ndarray, tube_radii: np.ndarray) -> BonePairs:
@@ -95,8 +97,8 @@ class BonePairs:
         summed = radii[spider, pairs[pair, 0], i] + radii[spider, pairs[pair, 1], j]
         if n_bones > 2:  # a spider's coxae meet inside the carapace: coxa against coxa is never close
             summed = np.where((i == 0) & (j == 0), -np.inf, summed)
-        return cls(ends, radii.reshape(n_spiders * n_legs, m, 1), summed, spider, np.arange(len(spider)),
-                   (rows * m + bone).T.copy())
+        return cls(ends, radii.reshape(n_spiders * n_legs, m).T.copy(), summed, spider, np.arange(len(spider)),
+                   rows[::m * m].T.copy())
 
 
 _cache: list[LegTable] = []

@@ -334,6 +334,11 @@ class Spider:
         self.front_leg = [leg - 1 if legs.pair[leg] > 0 else -1 for leg in range(legs.n_legs)]
         self.back_leg = [leg + 1 if legs.pair[leg] < n - 1 else -1 for leg in range(legs.n_legs)]
         self.side_sign = [1.0 if s else -1.0 for s in legs.side]
+        # (L, L) for each leg (a row): how far its new foothold keeps from each other foot, metres (both feet's
+        # radii and foot_gap_share S), and the legs on its side (stepping.keep_feet_apart, per foothold).
+        self.foot_gaps = self.foot_radii[:, None] + self.foot_radii + t.foot_gap_share * S
+        sides = np.array(self.side_sign)
+        self.same_side = sides[:, None] == sides
         rel = self.skeleton.neutral_feet - self.skeleton.hips
         self.rest_bearing = np.arctan2(np.array(self.side_sign) * rel[:, 0], rel[:, 1]).tolist()
         # The abdomen's two lowest body points (its underside, rear): the first to touch a floor.

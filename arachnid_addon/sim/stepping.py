@@ -506,7 +506,8 @@ class Landing(NamedTuple):
     """How the spider stands when its lifting feet land, for :func:`keep_feet_apart`: ``hips`` (L, 3) metres
     world; the body's unit ``right`` and ``up`` (3,); each leg's foot radius (``Spider.foot_radii``) (L,) metres;
     each leg's side, -1 left, +1 right (L,); seen from above, the plane's (2, 3) basis (:func:`_plan_basis`) and
-    the hips in it (L, 2)."""
+    the hips in it (L, 2), and both again as lists of rows of Python floats (for :func:`_clearly_spaced`);
+    ``no_legs`` (L,) bool, all False (the same-side legs where the foothold's ground does not face up)."""
 
     hips: np.ndarray
     right: np.ndarray
@@ -515,11 +516,16 @@ class Landing(NamedTuple):
     sides: np.ndarray
     basis: np.ndarray
     hips2: np.ndarray
+    basis_rows: list
+    hips2_rows: list
+    no_legs: np.ndarray
 
     @classmethod
     def of(cls, hips: np.ndarray, right: np.ndarray, up: np.ndarray, spider: Spider) -> Landing:
         basis = _plan_basis(up)
-        return cls(hips, right, up, spider.foot_radii, np.array(spider.side_sign), basis, hips @ basis.T)
+        hips2 = hips @ basis.T
+        return cls(hips, right, up, spider.foot_radii, np.array(spider.side_sign), basis, hips2, basis.tolist(),
+                   hips2.tolist(), np.zeros(len(hips), dtype=bool))
 
 
 def _clearly_spaced(leg: int, point: np.ndarray, feet: np.ndarray, need: np.ndarray, same_side: np.ndarray,
@@ -531,9 +537,9 @@ def _clearly_spaced(leg: int, point: np.ndarray, feet: np.ndarray, need: np.ndar
     ends widened by 1e-9 of its length, so that no spacing the arrays would count is left out here: both hold
     while world coordinates stay within about 1e6 lines' lengths of the origin). A NaN anywhere is never spaced."""
     px, py, pz = point.tolist()
-    (ax, ay, az), (bx, by, bz) = landing.basis.tolist()
+    (ax, ay, az), (bx, by, bz) = landing.basis_rows
     p2x, p2y = ax * px + ay * py + az * pz, bx * px + by * py + bz * pz
-    hips2 = landing.hips2.tolist()
+    hips2 = landing.hips2_rows
     hx, hy = hips2[leg]
     mx, my = p2x - hx, p2y - hy  # the new line, from this leg's hip, seen from above
     m_len2 = max(mx * mx + my * my, 1e-24)
@@ -569,13 +575,13 @@ def _clearly_spaced(leg: int, point: np.ndarray, feet: np.ndarray, need: np.ndar
     return True
 
 
-def keep_feet_apart(surface: Surface, spider: Spider, state: SpiderState, leg: int, hit: Hit, hip,
-                    reach: float, landing: Landing) -> Hit:
+def keep_feet_apart(surface: Surface, spider: Spider, leg: int, hit: Hit, hip, reach: float, landing: Landing,
+                    feet: np.ndarray) -> Hit:
     """The foothold ``hit`` of ``leg``, moved over the surface until it keeps its spacing from the spider's
     other legs (:class:`FootSpacing`): at least ``foot_gap_share`` S plus both legs' foot radii from each other
-    foot that is planted and from where each swinging foot will land, and as far on the right side of the
-    same-side legs' lines seen from above, on ground that faces the body's up (so the two legs' distal bones do
-    not meet), the spider standing as ``landing`` says.
+    foot that is planted and from where each swinging foot will land (``feet`` (L, 3) metres), and as far on the
+    right side of the same-side legs' lines seen from above, on ground that faces the body's up (so the two legs'
+    distal bones do not meet), the spider standing as ``landing`` says.
 
     A foothold short of its spacing is moved along the surface by the largest shortfall, the way that gains
     it (in the surface's tangent plane), and re-probed by :func:`find_foothold` (so it stays on the surface,
@@ -586,14 +592,13 @@ def keep_feet_apart(surface: Surface, spider: Spider, state: SpiderState, leg: i
     spaced well enough.
     """
     t = spider.tuning
-    hips, up, radii = landing.hips, landing.up, landing.radii
+    hips, up = landing.hips, landing.up
     point = start = np.array(hit.point[:])
     normal = np.array(hit.normal[:])
     # (lines are compared seen from above only where the foothold's ground faces the body's up: around an
     # edge they are not)
-    same_side = (landing.sides == landing.sides[leg]) & (float(normal @ up) >= t.foot_gap_line_dot)
-    feet = np.where(state.gait.swinging[:, None], state.swing_end, state.feet)
-    need = radii[leg] + radii + t.foot_gap_share * spider.S
+    same_side = spider.same_side[leg] if float(normal @ up) >= t.foot_gap_line_dot else landing.no_legs
+    need = spider.foot_gaps[leg]
     # Most footholds are spaced well enough: that is told in plain numbers first, and only a foothold within
     # rounding of its spacing, or short of it, is measured and moved by the full FootSpacing.
     if _clearly_spaced(leg, point, feet, need, same_side, landing, t.foot_gap_line_from, 1e-9 * spider.S):
@@ -657,6 +662,9 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         else None
     stance = Landing.of(hips_world + np.array((landing - origin)[:]), np.array(land_axes[0][:]),
                         np.array(land_axes[2][:]), spider)
+    # (L, 3) where each foot stands when the lifting ones land (planted, or where a swinging foot lands): kept
+    # as legs lift, rather than gathered again for each
+    feet_then = np.where(g.swinging[:, None], state.swing_end, state.feet)
     for leg in legs.tolist():
         nx, ny, nz = spider.neutral_rows[leg]
         hx, hy, hz = spider.hip_rows[leg]
@@ -676,7 +684,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
                             spider.probe_radius)
         if hit is None:
             continue
-        hit = keep_feet_apart(surface, spider, state, leg, hit, hip_future, t.reach_land * reach[leg], stance)
+        hit = keep_feet_apart(surface, spider, leg, hit, hip_future, t.reach_land * reach[leg], stance, feet_then)
         foot = state.feet[leg]
         foot_v = Vector(foot.tolist())
         if (hit.point - foot_v).length < t.settled_share * spider.S:
@@ -686,6 +694,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         g.swing_time[leg] = swing_time
         state.swing_start[leg] = foot
         state.swing_end[leg] = hit.point[:]  # (a tuple: quicker into numpy than the Vector itself)
+        feet_then[leg] = state.swing_end[leg]
         state.swing_end_normal[leg] = hit.normal[:]
         height = spider.step_height * (1.0 if moving else t.standing_step_height)
         n_start = Vector(state.foot_normals[leg].tolist())
