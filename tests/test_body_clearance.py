@@ -58,7 +58,7 @@ def test_bone_gaps_agree_with_the_metric_and_the_screen_leaves_no_close_leg_out(
         joints = spider.solver.joints(legs, angles)
         n = len(joints)
         gap, _u, normal = bc.bone_shell_gaps(np.repeat(centre, n, 0), np.repeat(rot, n, 0),
-                                             np.repeat(table.semi, n, 0), np.repeat(table.active, n, 0), joints,
+                                             np.repeat(table.gauge, n, 0), np.repeat(table.active, n, 0), joints,
                                              radii[0, legs], 1)
         assert np.allclose(np.linalg.norm(normal, axis=-1), 1.0)
         # The metric, on the same bones as one frame each, with the body points of a frame bent the same way
@@ -89,7 +89,7 @@ def test_the_ik_moves_a_hind_femur_out_of_the_abdomen_and_keeps_the_foot(species
         angles[hind] = skel.rest_angles[hind]
         angles[hind, 0] = skel.rest_angles[hind, 0] - np.sign(skel.mounts[hind, 1, 1] + 1e-12) * yaw
         joints = solver.joints(np.arange(8), angles)
-        gap, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(table.semi, 8, 0),
+        gap, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(table.gauge, 8, 0),
                                          np.repeat(table.active, 8, 0), joints, radii[0], 1)
         if gap[hind, 0] + radii[0, hind, 1] < 0.0:
             break
@@ -101,7 +101,7 @@ def test_the_ik_moves_a_hind_femur_out_of_the_abdomen_and_keeps_the_foot(species
                                                angles, targets, residual, chain, np.zeros(8, dtype=bool))
     after = solver.joints(np.arange(8), new)
     assert np.allclose(chain, after, atol=1e-12)  # the chains kept in step with the angles
-    gap2, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(table.semi, 8, 0),
+    gap2, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(table.gauge, 8, 0),
                                       np.repeat(table.active, 8, 0), after, radii[0], 1)
     assert gap2[hind].min() >= -0.002, gap2[hind]
     assert np.linalg.norm(after[hind, -1] - targets[hind]) <= 0.004
@@ -118,7 +118,7 @@ def _abdomen_room(spider: Spider, pitch: float, sway: float, joints: np.ndarray)
     abdomen = bc.ShellTable.padded(table.centre, table.semi, on, on, table.pivot)
     centre, rot = bc.posed_shells(abdomen, np.array([pitch]), np.array([sway]))
     radii = leg_table([spider]).tube_radii[0]
-    gap, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(abdomen.semi, 8, 0),
+    gap, _u, _n = bc.bone_shell_gaps(np.repeat(centre, 8, 0), np.repeat(rot, 8, 0), np.repeat(abdomen.gauge, 8, 0),
                                      np.repeat(abdomen.active, 8, 0), joints, radii, 1)
     return gap
 

@@ -165,12 +165,12 @@ def _room(shells: ShellTable, radii: np.ndarray, legs: np.ndarray, pitch: np.nda
     n_legs, k = legs.shape[1:3]
     first = 1 if radii.shape[2] > 2 else 0  # as the body term: a spider's coxa is rooted in its body
     of = np.repeat(rows, n_cand)  # each candidate's spider
-    sub = shells.rows(of)
-    centre, rot = posed_shells(sub, pitch[of], sway.reshape(-1))  # (Q, E, 3), (Q, E, 3, 3)
+    centre, rot = posed_shells(shells, pitch[of], sway.reshape(-1), of)  # (Q, E, 3), (Q, E, 3, 3)
     each = np.repeat(np.arange(len(of)), n_legs)  # each leg's candidate
-    gap, _u, _n = bone_shell_gaps(centre[each], rot[each], sub.semi[each], sub.active[each],
-                                  legs[of].reshape(-1, k, 3), radii[of].reshape(-1, radii.shape[2]), first,
-                                  samples=False)
+    spider = of[each]  # each leg's spider
+    gap, _u, _n = bone_shell_gaps(centre[each], rot[each], shells.gauge[spider],
+                                  None if shells.full else shells.active[spider], legs[of].reshape(-1, k, 3),
+                                  radii[of].reshape(-1, radii.shape[2]), first, samples=False, normals=False)
     return gap.reshape(len(rows), n_cand, -1).min(axis=2)
 
 

@@ -66,7 +66,9 @@ class ShellTable:
     semi-axes of the ellipsoid bounding each shell (its taller half-height both ways; see :func:`legs_near`) and
     bound_min (N, E) the smallest of them; extent (N,) the radius about the pedicel of a sphere holding every
     shell however the abdomen bends or sways (it turns about the pedicel); band (N, 3) the band the rest shells
-    cover seen from above: y_back, y_front and the half-width about the midline (zeros without shells).
+    cover seen from above: y_back, y_front and the half-width about the midline (zeros without shells); offset
+    (N, E, 3) each rest centre from the pivot; gauge (N, E, 11) what :func:`bone_shell_gaps` reads of the
+    semi-axes (:func:`shell_gauge`); full, every shell active (no padding: nothing to mask).
     """
 
     centre: np.ndarray
@@ -78,6 +80,9 @@ class ShellTable:
     bound_min: np.ndarray
     extent: np.ndarray
     band: np.ndarray
+    offset: np.ndarray
+    gauge: np.ndarray
+    full: bool
 
     @classmethod
     def of(cls, skeletons: list[Skeleton]) -> ShellTable:
@@ -104,7 +109,8 @@ class ShellTable:
         band = np.where(some, np.stack([np.where(active, y - bound[..., 1], np.inf).min(axis=1),
                                         np.where(active, y + bound[..., 1], -np.inf).max(axis=1),
                                         np.where(active, bound[..., 0], 0.0).max(axis=1)], axis=1), 0.0)
-        return cls(centre, semi, on_abdomen, active, pivot, bound, bound.min(axis=-1), extent, band)
+        return cls(centre, semi, on_abdomen, active, pivot, bound, bound.min(axis=-1), extent, band,
+                   centre - pivot[:, None], shell_gauge(semi), bool(active.all()))
 
     def abdomen(self) -> ShellTable | None:
         """The abdomen's shells alone (padded to the most a spider has; the abdomen sways them), or None where
@@ -121,19 +127,29 @@ class ShellTable:
                 self.semi[k, idx], True
         return ShellTable.padded(centre, semi, active, active, self.pivot)
 
-    def rows(self, of: np.ndarray) -> ShellTable:
-        """The table of spiders ``of`` (R,) indices, repeats allowed."""
-        return ShellTable(self.centre[of], self.semi[of], self.on_abdomen[of], self.active[of], self.pivot[of],
-                          self.bound[of], self.bound_min[of], self.extent[of], self.band[of])
+
+def shell_gauge(semi: np.ndarray) -> np.ndarray:
+    """(..., 11) what :func:`bone_shell_gaps` reads of shells' semi-axes ``semi`` (..., 4) (x, y, z above, z
+    below, metres), worked out once a table instead of every call: [0:3] the scale the bone's nearest point is
+    found in (x, y and the mean half-height), [3:6] and [6:9] the semi-axes above and below the equator, [9] and
+    [10] the smallest of each."""
+    top, bottom = semi.take(_XY_TOP, axis=-1), semi.take(_XY_BOTTOM, axis=-1)
+    return np.concatenate([semi[..., :2], 0.5 * (semi[..., 2:3] + semi[..., 3:4]), top, bottom,
+                           top.min(axis=-1)[..., None], bottom.min(axis=-1)[..., None]], axis=-1)
 
 
-def posed_shells(table: ShellTable, pitch: np.ndarray, sway: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def posed_shells(table: ShellTable, pitch: np.ndarray, sway: np.ndarray,
+                 of: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The shells at abdomen bends ``pitch`` (N,) and sways ``sway`` (N,) radians: centres (N, E, 3) and rotations
-    (N, E, 3, 3) (columns: the shell's axes in the body frame)."""
+    (N, E, 3, 3) (columns: the shell's axes in the body frame). ``of`` (N,): the table's spiders these are, when
+    not the table's own N (repeats allowed; the same numbers as the table of those rows, :meth:`ShellTable.rows`,
+    without taking its every array)."""
+    on_abdomen, pivot, offset = table.on_abdomen, table.pivot, table.offset
+    if of is not None:
+        on_abdomen, pivot, offset = on_abdomen[of], pivot[of], offset[of]
     rot = abdomen_rotation(pitch, sway)
-    rot = np.where(table.on_abdomen[:, :, None, None], rot[:, None], _EYE3)
-    pivot = table.pivot[:, None, :]
-    centre = pivot + einsum("neij,nej->nei", rot, table.centre - pivot)
+    rot = np.where(on_abdomen[:, :, None, None], rot[:, None], _EYE3)
+    centre = pivot[:, None, :] + einsum("neij,nej->nei", rot, offset)
     return centre, rot
 
 
@@ -152,28 +168,32 @@ def legs_near(table: ShellTable, centre: np.ndarray, rot: np.ndarray, joints: np
     scaled = (joints.reshape(n, 1, n_legs * k, 3) - centre[:, :, None, :]) @ to_scaled
     scaled = scaled.reshape(n, -1, n_legs, k, 3)
     h = scaled[:, :, :, first:-1]
-    d = scaled[:, :, :, first + 1:] - h
-    dd = einsum("...i,...i->...", d, d)
-    u = np.minimum(np.maximum(-einsum("...i,...i->...", h, d) / np.maximum(dd, 1e-30), 0.0), 1.0)
-    q = h + u[..., None] * d
+    back = h - scaled[:, :, :, first + 1:]  # each bone reversed (as in bone_shell_gaps: no negation needed)
+    dd = einsum("...i,...i->...", back, back)
+    u = np.minimum(np.maximum(einsum("...i,...i->...", h, back) / np.maximum(dd, 1e-30), 0.0), 1.0)
+    q = h - u[..., None] * back
     k0 = np.sqrt(einsum("...i,...i->...", q, q))  # (N, E, L, M)
-    bound = (k0 - 1.0) * table.bound_min[:, :, None, None]
-    return ((bound < reach[:, None]) & table.active[:, :, None, None]).any(axis=(1, 3))
+    near = (k0 - 1.0) * table.bound_min[:, :, None, None] < reach[:, None]
+    if not table.full:
+        near &= table.active[:, :, None, None]
+    return np.logical_or.reduce(near, axis=(1, 3))  # (= .any(axis=(1, 3)), without its wrapper)
 
 
-def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, active: np.ndarray,
-                    joints: np.ndarray, radii: np.ndarray, first: int, samples: bool = True):
+def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, gauge: np.ndarray, active: np.ndarray | None,
+                    joints: np.ndarray, radii: np.ndarray, first: int, samples: bool = True, normals: bool = True):
     """Each bone's clearance from the body's shells, for R legs.
 
     Parameters
     ----------
     centre : (R, E, 3), rot (R, E, 3, 3) the posed shells of each leg's spider (:func:`posed_shells`), body frame;
-        semi (R, E, 4) their semi-axes x, y, z above, z below (metres); active (R, E) bool.
+        gauge (R, E, 11) their semi-axes as :func:`shell_gauge` lays them out (:attr:`ShellTable.gauge`,
+        metres); active (R, E) bool, or None where every shell is (:attr:`ShellTable.full`).
     joints : (R, K, 3) leg chain points (hip .. foot) in the body frame, metres; the bones from point ``first``
         on are measured (M of them).
     radii : (R, K - 1) each bone's tube radius, metres.
     samples : also measure at :data:`BONE_SAMPLES` along each bone (False: at the nearest point alone, cheaper,
         enough to tell a leg against a shell).
+    normals : also find ``u`` and ``normal`` below (False: the gaps alone, None for those two).
 
     Returns
     -------
@@ -184,35 +204,44 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, semi: np.ndarray, activ
     u : (R, M) where on the bone that point is (0 head .. 1 tail).
     normal : (R, M, 3) unit outward normal of that shell there, body frame.
     """
+    # (These arrays are small: numpy's per-call cost is most of the time, so the calls are kept few. The bone
+    # is carried reversed, tail to head, ``back``: IEEE negation is exact, so -(h . d) is h . back and
+    # h + t d is h - t back, the same numbers without a negation.)
     # Every bone in every shell's own frame: (R, E, M, 3).
     local = (joints[:, None] - centre[:, :, None]) @ rot
-    h, d = local[:, :, first:-1], local[:, :, first + 1:] - local[:, :, first:-1]
-    semi = semi[:, :, None, :]  # (R, E, 1, 4)
-    scale = np.concatenate([semi[..., :2], 0.5 * (semi[..., 2:3] + semi[..., 3:4])], axis=-1)
-    hs, ds = h / scale, d / scale
-    dd = einsum("...i,...i->...", ds, ds)
-    u = np.minimum(np.maximum(-einsum("...i,...i->...", hs, ds) / np.where(dd > 0.0, dd, 1.0), 0.0), 1.0)
+    h = local[:, :, first:-1]
+    back = h - local[:, :, first + 1:]
+    gauge = gauge[:, :, None, :]  # (R, E, 1, 11)
+    scale = gauge[..., 0:3]
+    hs, bs = h / scale, back / scale
+    dd = einsum("...i,...i->...", bs, bs)
+    u = np.minimum(np.maximum(einsum("...i,...i->...", hs, bs) / np.where(dd > 0.0, dd, 1.0), 0.0), 1.0)
     # The distance is estimated at that point and at BONE_SAMPLES evenly along the bone: (R, E, M, T).
     t = np.empty(u.shape + ((BONE_SAMPLES + 1) if samples else 1,))
     if samples:
         t[..., :-1] = _SAMPLES
     t[..., -1] = u
-    q = h[..., None, :] + t[..., None] * d[..., None, :]  # (R, E, M, T, 3)
-    # Each point's semi-axes (R, E, M, T, 3): x, y and the z of the half it is in (above or below the equator),
-    # and the smallest of the three.
-    semi = semi[..., None, :]  # (R, E, 1, 1, 4)
-    top, bottom = semi.take(_XY_TOP, axis=-1), semi.take(_XY_BOTTOM, axis=-1)
+    q = h[..., None, :] - t[..., None] * back[..., None, :]  # (R, E, M, T, 3)
+    # Each point's semi-axes (R, E, M, T, 3): x, y and the z of the half it is in (above or below the equator).
+    gauge = gauge[..., None, :]  # (R, E, 1, 1, 11)
     above = q[..., 2] >= 0.0
-    axes = np.where(above[..., None], top, bottom)
+    axes = np.where(above[..., None], gauge[..., 3:6], gauge[..., 6:9])
     g = q / axes
     k0 = np.sqrt(einsum("...i,...i->...", g, g))
     g = g / axes  # the gradient of the scaled radius, (q / axes^2)
     k1 = np.sqrt(einsum("...i,...i->...", g, g))
-    smallest = np.where(above, top.min(axis=-1), bottom.min(axis=-1))
-    dist = np.where(k1 > 0.0, k0 * (k0 - 1.0) / np.where(k1 > 0.0, k1, 1.0), -smallest)
-    dist = np.where(active[:, :, None, None], dist, np.inf)
+    dist = k0 * (k0 - 1.0)
+    ok = k1 > 0.0
+    if np.count_nonzero(ok) == ok.size:  # (nearly always: the point at a shell's very centre has no gradient)
+        dist = dist / k1
+    else:  # there, minus the smallest semi-axis of its half
+        dist = np.where(ok, dist / np.where(ok, k1, 1.0), -np.where(above, gauge[..., 9], gauge[..., 10]))
+    if active is not None:
+        dist = np.where(active[:, :, None, None], dist, np.inf)
     r, e, m, n_t = dist.shape
     flat = dist.transpose(0, 2, 1, 3).reshape(r, m, e * n_t)
+    if not normals:  # (the nearest distance is the least: the same number argmin would point at)
+        return flat.min(axis=2) - radii[:, first:], None, None
     best = flat.argmin(axis=2)  # (R, M): the shell and sample nearest
     shell, sample = np.divmod(best, n_t)
     rows, bones = np.arange(r)[:, None], np.arange(m)[None, :]
@@ -233,14 +262,16 @@ def band_half_width(y_back, y_front, half, sway, yaw, pad):
 
 def swinging_feet_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, radii: np.ndarray,
                            span: np.ndarray, targets: np.ndarray, swinging: np.ndarray,
-                           settings: BodyClearanceSettings = BODY_CLEARANCE) -> np.ndarray:
+                           settings: BodyClearanceSettings = BODY_CLEARANCE,
+                           posed: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Swinging feet whose arc would take them into the body (a front foot stepping from under the head over a
     convex edge, its arc rising through the head) put outside it instead, ``margin_share`` S clear along the
     shell's normal: the arc gives way (the next step's point is on the arc again, and checked again).
 
     table : the N spiders' shells; pitch, sway (N,) the abdomens' bends and sways, radians; radii (N, L, B) bone
     tube radii, metres (the foot's bone's is the foot's); span (N,) S, metres; targets (N * L, 3) feet in each
-    body frame, metres; swinging (N * L,) bool. Returns the targets, a copy where one was moved.
+    body frame, metres; swinging (N * L,) bool; posed, :func:`posed_shells` at this pitch and sway where the
+    caller has them already (else worked out here when needed). Returns the targets, a copy where one was moved.
     """
     n_spiders, n_legs, n_bones = radii.shape
     rows = flatnonzero(swinging)
@@ -257,11 +288,12 @@ def swinging_feet_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarra
     if not np.count_nonzero(near):
         return targets
     rows, sp = rows[near], sp[near]
-    centre, rot = posed_shells(table, pitch, sway)
+    centre, rot = posed_shells(table, pitch, sway) if posed is None else posed
     moved = False
     for _pass in range(2):  # (the distance estimate is first-order inside a shell: measured again once)
         point = targets[rows][:, None, :].repeat(2, axis=1)  # each foot as a bone of no length
-        gap, _u, normal = bone_shell_gaps(centre[sp], rot[sp], table.semi[sp], table.active[sp], point,
+        gap, _u, normal = bone_shell_gaps(centre[sp], rot[sp], table.gauge[sp],
+                                          None if table.full else table.active[sp], point,
                                           radii[sp, rows % n_legs, -1:], 0)
         need = settings.margin_share * span[sp] - gap[:, 0]
         inside = need > 0.0
@@ -285,14 +317,15 @@ def points_body_gap(table: ShellTable, pitch: float, sway: float, points: np.nda
     if not np.count_nonzero(einsum("pi,pi->p", rel, rel) < reach * reach):
         return np.inf
     centre, rot = posed_shells(table, np.array([pitch]), np.array([sway]))
-    gap, _u, _n = bone_shell_gaps(centre, rot, table.semi, table.active, points[None],
-                                  np.full((1, len(points) - 1), radius), 0)
+    gap, _u, _n = bone_shell_gaps(centre, rot, table.gauge, None if table.full else table.active, points[None],
+                                  np.full((1, len(points) - 1), radius), 0, normals=False)
     return float(gap.min())
 
 
 def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, radii: np.ndarray, span: np.ndarray,
                        solver: IKSolver, angles: np.ndarray, targets: np.ndarray, residual: np.ndarray,
-                       joints: np.ndarray, swinging: np.ndarray, settings: BodyClearanceSettings = BODY_CLEARANCE):
+                       joints: np.ndarray, swinging: np.ndarray, settings: BodyClearanceSettings = BODY_CLEARANCE,
+                       posed: tuple[np.ndarray, np.ndarray] | None = None):
     """Move leg bones that come near the body out of it, feet kept on their targets.
 
     Parameters
@@ -303,6 +336,7 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, r
     angles : (N * L, B + 2) radians; targets (N * L, 3) feet in each body frame, metres; residual (N * L,) m.
     joints : (N * L, B + 1, 3) the legs' chains at ``angles`` (body frame, metres), updated in place for the
         legs moved.  swinging : (N * L,) bool, legs in the air (their feet may miss by ``swing_slack_share``).
+    posed : :func:`posed_shells` at this pitch and sway where the caller has them already (else worked out here).
 
     Returns
     -------
@@ -316,7 +350,7 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, r
     if n_bones < 2 or not np.count_nonzero(table.active):
         return angles, residual, pressed
     first = 1 if n_bones > 2 else 0  # from the femur on (a spider's coxa is rooted in its body)
-    centre, rot = posed_shells(table, pitch, sway)
+    centre, rot = posed_shells(table, pitch, sway) if posed is None else posed
     trigger = settings.trigger_share * span
     k = joints.shape[1]
     near = legs_near(table, centre, rot, joints.reshape(n_spiders, n_legs, k, 3),
@@ -331,8 +365,9 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, r
         if not rows.size:
             break
         sp = rows // n_legs  # each leg's spider
-        gap, u, normal = bone_shell_gaps(centre[sp], rot[sp], table.semi[sp], table.active[sp], joints[rows],
-                                         radii_rows[rows], first)
+        gap, u, normal = bone_shell_gaps(centre[sp], rot[sp], table.gauge[sp],
+                                         None if table.full else table.active[sp], joints[rows], radii_rows[rows],
+                                         first)
         bone = gap.argmin(axis=1)  # each leg's nearest bone
         at = np.arange(len(rows))
         worst = gap[at, bone]

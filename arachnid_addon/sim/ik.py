@@ -89,8 +89,9 @@ def _eye(size: int) -> np.ndarray:
 
 # Cofactors of a 3x3 matrix flattened row-major (a0..a8): entries 00 01 02 11 12 22 of its adjugate, each
 # a[P] * a[Q] - a[R] * a[T]; for a symmetric matrix these six fill the whole (symmetric) adjugate.
-# The four factors P, Q, R, T of the six cofactors, gathered by one index (rows of 6).
-_COF_PQRT = np.array([4, 2, 1, 0, 2, 0, 8, 7, 5, 8, 3, 4, 5, 1, 2, 2, 0, 1, 7, 8, 4, 6, 5, 3])
+# The four factors P, Q, R, T of the six cofactors, gathered by one index (rows of 6) in the order P, R, Q, T:
+# the two products P * Q and R * T are then one multiply of the gather's halves.
+_COF_PQRT = np.array([4, 2, 1, 0, 2, 0, 5, 1, 2, 2, 0, 1, 8, 7, 5, 8, 3, 4, 7, 8, 4, 6, 5, 3])
 _SYM = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])  # the six unique entries back to a full 3x3, row-major
 
 
@@ -98,8 +99,9 @@ def _adjugate_sym3(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The adjugates (N, 3, 3) and determinants (N,) of symmetric (N, 3, 3) matrices ``A`` (the inverse is
     their ratio)."""
     a = A.reshape(-1, 9)
-    f = a[:, _COF_PQRT].reshape(-1, 4, 6)
-    cof = f[:, 0] * f[:, 1] - f[:, 2] * f[:, 3]  # (N, 6)
+    f = a[:, _COF_PQRT].reshape(-1, 2, 12)
+    pq_rt = f[:, 0] * f[:, 1]  # (N, 12): P * Q, then R * T
+    cof = pq_rt[:, :6] - pq_rt[:, 6:]  # (N, 6)
     return cof[:, _SYM].reshape(-1, 3, 3), einsum("ni,ni->n", a[:, :3], cof[:, :3])
 
 
@@ -331,38 +333,45 @@ class IKSolver:
         goal = np.stack([foot_targets - self.hips, joint_targets - self.hips])  # (2, N, 3)
         point = np.stack([np.full(n, bones - 1), joint - 1])  # (2, N) chain point (1..B) as an index of 0..B-1
         fixed = np.arange(bones - 1)[None, None, :] >= point[:, :, None]  # (2, N, B - 1)
-        at = np.arange(n) * bones + point  # (2, N) each task's point in the (N, B) chain, flattened
+        # (2, N, 2) each task's point's y and z in the (N, 2, B) chain below, flattened
+        at = (np.arange(n) * (2 * bones))[None, :, None] + np.array([0, bones]) + point[:, :, None]
+        fixed = fixed[:, :, None, :]  # (2, N, 1, B - 1): for y and z alike
         # J's rows as (N, task, component, column), for the blocks to be written into in place
         tasks = J.reshape(n, 2, 3, bones + 2)
         # The hip angles, then the leg plane's cumulative hinge angles (0 for the coxa): one cosine and one sine
-        # call for both.
+        # call for both, into one array (cosines row 0, sines row 1) so the chain's y and z come in one go.
         ang = np.zeros((n, bones + 3))
+        cs = np.empty((n, 2, bones + 3))
+        cos, sin = cs[:, 0], cs[:, 1]
+        ca, sa, cb, sb, cc, sc = cos[:, 0:1], sin[:, 0:1], cos[:, 1:2], sin[:, 1:2], cos[:, 2:3], sin[:, 2:3]
         axes = np.empty((n, 3, 3))  # rows: the three hip axes (yaw about the mount's Z, pitch, roll), body frame
         axes[:, 0] = mz
         for _ in range(iterations):
             ang[:, :3] = theta[:, :3]
             np.add.accumulate(theta[:, 3:], axis=1, out=ang[:, 4:])  # (= np.cumsum, without its wrapper)
-            cos, sin = np.cos(ang), np.sin(ang)
-            ca, sa, cb, sb, cc, sc = cos[:, 0:1], sin[:, 0:1], cos[:, 1:2], sin[:, 1:2], cos[:, 2:3], sin[:, 2:3]
+            np.cos(ang, out=cos)
+            np.sin(ang, out=sin)
             pitch_axis = mx * ca + my * sa
             d = my * ca - mx * sa
             ey = d * cb + mz * sb
             # (mz cb - d sb is the same number as (mx sa - my ca) sb + mz cb: IEEE negation and sums are exact)
             ez = pitch_axis * sc + (mz * cb - d * sb) * cc
-            py = np.add.accumulate(self.lengths * cos[:, 3:], axis=1)  # chain points 1..B in the leg plane
-            pz = np.add.accumulate(self.lengths * sin[:, 3:], axis=1)
-            ty, tz = py.take(at)[:, :, None], pz.take(at)[:, :, None]  # (2, N, 1) each task's point
+            chain = np.add.accumulate(self._lengths_yz * cs[:, :, 3:], axis=2)  # (N, 2, B) points 1..B, plane y, z
+            tyz = chain.take(at)  # (2, N, 2) each task's point
+            ty, tz = tyz[:, :, 0:1], tyz[:, :, 1:2]
             rel = ty * ey + tz * ez  # (2, N, 3)
             # Hip columns: each hip axis (yaw, pitch, roll) crossed with the point, (2, N, axis, component):
             # component i is the axis' component i+1 times the point's i+2 minus its i+2 times the point's i+1.
             axes[:, 1], axes[:, 2] = pitch_axis, ey
-            hip = (axes.take(_NEXT, axis=2) * rel.take(_AFTER, axis=2)[:, :, None]
-                   - axes.take(_AFTER, axis=2) * rel.take(_NEXT, axis=2)[:, :, None]) * w[:, :, None]
+            hip = axes.take(_NEXT, axis=2) * rel.take(_AFTER, axis=2)[:, :, None] \
+                - axes.take(_AFTER, axis=2) * rel.take(_NEXT, axis=2)[:, :, None]
             tasks[:, :, :, 0:3] = hip.transpose(1, 0, 3, 2)
-            dy = np.where(fixed, 0.0, ty - py[:, :-1])  # (2, N, B - 1)
-            dz = np.where(fixed, 0.0, tz - pz[:, :-1])
+            dyz = np.where(fixed, 0.0, tyz[:, :, :, None] - chain[:, :, :-1])  # (2, N, 2, B - 1)
+            dy, dz = dyz[:, :, 0], dyz[:, :, 1]
             hinge = ez[:, :, None] * dy[:, :, None, :] - ey[:, :, None] * dz[:, :, None, :]  # (2, N, 3, B - 1)
-            tasks[:, :, :, 3:] = (hinge * w[:, :, None]).transpose(1, 0, 2, 3)
+            tasks[:, :, :, 3:] = hinge.transpose(1, 0, 2, 3)
+            # Each task's rows scaled by its weight, both blocks at once (the foot's weight is 1: x * 1.0 is x).
+            tasks[:, 1] *= weight
             err = (goal - rel) * w  # (2, N, 3)
             step = _priority_step(J, lam2, err[0], err[1])
             biggest = np.maximum.reduce(np.abs(step), axis=1, keepdims=True)

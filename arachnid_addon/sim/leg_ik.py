@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .arrays import einsum, flatnonzero
-from .body_clearance import keep_legs_off_body, swinging_feet_off_body
+from .body_clearance import keep_legs_off_body, posed_shells, swinging_feet_off_body
 from .ik import IKSolver
 from .leg_table import BonePairs, leg_table
 from .surface import Surface, norm3
@@ -36,8 +36,11 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     swinging = np.concatenate([st.gait.swinging for st in states])
     pitch = np.array([st.abdomen_pitch for st in states])
     sway = np.array([st.abdomen_sway for st in states])
+    # The body's shells at this bend and sway, posed once for both body terms below (the abdomen moves only
+    # after the IK, in abdomen.bend_abdomens).
+    posed = posed_shells(c.shells, pitch, sway)
     # A swinging foot whose arc runs into the body is put outside it (the arc gives way).
-    targets = swinging_feet_off_body(c.shells, pitch, sway, c.tube_radii, c.span, targets, swinging)
+    targets = swinging_feet_off_body(c.shells, pitch, sway, c.tube_radii, c.span, targets, swinging, posed=posed)
     wanted = targets.copy()
     # A foot left out of reach is drawn toward its hip (so the leg lifts clear instead of diving through
     # the surface) until the gait's reflex steps it.
@@ -53,7 +56,7 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     angles, residual = solver.solve(angles, targets, iterations=iterations, joints_out=joints)
     angles, residual = _keep_feet_outside(world, spiders, states, solver, angles, targets, residual, joints)
     angles, residual, pressed = keep_legs_off_body(c.shells, pitch, sway, c.tube_radii, c.span, solver, angles,
-                                                   targets, residual, joints, swinging)
+                                                   targets, residual, joints, swinging, posed=posed)
     angles, residual = _keep_knees_apart(spiders, solver, angles, targets, residual, joints, swinging)
     angles, residual = _lift_legs_out_of_edges(world, spiders, states, solver, angles, targets, residual, frames,
                                                joints)
