@@ -688,6 +688,38 @@ def test_segment_gaps_finds_the_closest_points_of_two_segments():
     np.testing.assert_allclose(cp, p0 + (p1 - p0) * s[:, None], atol=1e-12)
 
 
+@pytest.mark.parametrize("spiders", [4, 9])
+def test_knee_spacing_leg_pair_screen_keeps_every_near_bone_pair(spiders, monkeypatch):
+    """Issue #13: from a few spiders on, the knee spacing's box test compares whole legs' boxes before their
+    bones'; it must find exactly the bone pairs the bone test alone finds (the same indices, in order), for legs
+    in random poses with some legs crossing, across species, and with a joint that is NaN (that leg's other
+    bones are still tested)."""
+    import dataclasses
+
+    from arachnid_addon.sim import leg_ik
+    from arachnid_addon.sim.leg_table import leg_table
+
+    rng = np.random.default_rng(spiders)
+    species = ["huntsman", "wolf", "harvestman"]
+    crowd = [Spider(SpiderParams(span=1.0, speed=1.0, seed=k, species=species[k % 3])) for k in range(spiders)]
+    c = leg_table(crowd)
+    solver = IKSolver.concat([sp.solver for sp in crowd])
+    rest = 0.5 * (solver.comfort_min + solver.comfort_max)
+    screen = leg_ik.KNEE_SPACING
+    found = {}
+    for trial in range(6):
+        angles = rest + rng.normal(0.0, 0.6 if trial % 2 else 0.2, rest.shape)
+        joints = solver.joints(np.arange(len(angles)), angles)
+        if trial == 5:
+            joints[3, 2] = np.nan  # one leg of the first spider with a joint that is not a number
+        within = (0.002 + 0.05 * rng.random()) * c.span
+        for name, first in (("legs", 1), ("bones", 10 ** 6)):
+            monkeypatch.setattr(leg_ik, "KNEE_SPACING", dataclasses.replace(screen, leg_box_test_from=first))
+            found[name] = leg_ik._near_bone_pairs(c.bone_pairs, c.spacing_pairs, joints, within)
+        assert found["legs"].size and found["legs"].size < len(c.bone_pairs.radii)
+        np.testing.assert_array_equal(found["legs"], found["bones"])
+
+
 @pytest.mark.parametrize("species", ["huntsman", "wolf"])
 @pytest.mark.parametrize("seed", [1, 2])
 def test_neighbouring_legs_are_kept_apart_where_the_feet_gather_at_edges(species, seed):

@@ -6,8 +6,9 @@ dropped on the same noise terrain (the Clouds grid of issue #13: 24 S, 120 x 120
 for more than 16 spiders), and the two simulations are stepped one frame each in turn, alternating which goes
 first. Each frame's time is the fastest of the runs; the sums are printed as microseconds a spider-frame and
 their ratio (NEW / OLD). A shared, noisy machine moves single runs by 10-30 %; stepping the two in turn within
-the same seconds cancels most of that. Also prints whether the two walks ended with identical joint angles
-(a speed change that must not change the walk should say True).
+the same seconds cancels most of that. Also prints whether the two walks ended with identical joint angles,
+body origins and frames (a speed change that must not change the walk should say True; ``tools/walk_hash.py``
+compares whole walks).
 
 For example, against the commit before a speed change::
 
@@ -68,7 +69,7 @@ def _simulation(core: dict, world, count: int):
 
 def compare(old: dict, new: dict, count: int, frames: int, runs: int) -> tuple[float, float, bool]:
     """(old, new) microseconds a spider-frame, the fastest of ``runs`` for each frame, and whether the walks
-    ended with identical joint angles."""
+    ended with identical joint angles, origins and frames."""
     big = count > 16
     sc = scenes.noise_terrain(1.0, resolution=320 if big else 120, extent_S=64.0 if big else 24.0, amplitude_S=1.2)
     cores = (old, new)
@@ -82,7 +83,9 @@ def compare(old: dict, new: dict, count: int, frames: int, runs: int) -> tuple[f
                 t = time.perf_counter()
                 sims[k].advance()
                 times[k, run, f] = time.perf_counter() - t
-        same = same and all(np.array_equal(a.angles, b.angles) for a, b in zip(*[s.states for s in sims], strict=True))
+        same = same and all(np.array_equal(a.angles, b.angles) and np.array_equal(a.origin, b.origin)
+                            and np.array_equal(a.frame, b.frame)
+                            for a, b in zip(*[s.states for s in sims], strict=True))
     per = times.min(axis=1).sum(axis=1) / (count * (frames - 1)) * 1e6
     return float(per[0]), float(per[1]), same
 
@@ -95,7 +98,7 @@ def main(argv: list[str]) -> None:
         count, frames, runs = (int(x) for x in case.split(","))
         a, b, same = compare(old, new, count, frames, runs)
         print(f"{count} spider(s): old {a:.0f} us a spider-frame, new {b:.0f} us, new / old {b / a:.3f}; "
-              f"identical joint angles at the end: {same}")
+              f"identical at the end: {same}")
 
 
 if __name__ == "__main__":

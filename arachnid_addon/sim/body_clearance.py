@@ -109,8 +109,8 @@ class ShellTable:
         band = np.where(some, np.stack([np.where(active, y - bound[..., 1], np.inf).min(axis=1),
                                         np.where(active, y + bound[..., 1], -np.inf).max(axis=1),
                                         np.where(active, bound[..., 0], 0.0).max(axis=1)], axis=1), 0.0)
-        return cls(centre, semi, on_abdomen, active, pivot, bound, bound.min(axis=-1), extent, band,
-                   centre - pivot[:, None], shell_gauge(semi), bool(active.all()))
+        return cls(centre, semi, on_abdomen, active, pivot, bound, bound.min(axis=-1), extent, band, off,
+                   shell_gauge(semi), bool(active.all()))
 
     def abdomen(self) -> ShellTable | None:
         """The abdomen's shells alone (padded to the most a spider has; the abdomen sways them), or None where
@@ -140,10 +140,9 @@ def shell_gauge(semi: np.ndarray) -> np.ndarray:
 
 def posed_shells(table: ShellTable, pitch: np.ndarray, sway: np.ndarray,
                  of: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The shells at abdomen bends ``pitch`` (N,) and sways ``sway`` (N,) radians: centres (N, E, 3) and rotations
-    (N, E, 3, 3) (columns: the shell's axes in the body frame). ``of`` (N,): the table's spiders these are, when
-    not the table's own N (repeats allowed; the same numbers as the table of those rows, :meth:`ShellTable.rows`,
-    without taking its every array)."""
+    """The shells at abdomen bends ``pitch`` (Q,) and sways ``sway`` (Q,) radians: centres (Q, E, 3) and rotations
+    (Q, E, 3, 3) (columns: the shell's axes in the body frame), Q = the table's N spiders, or with ``of`` (Q,)
+    int the table's spiders these are (repeats allowed: the same numbers as a table of just those rows)."""
     on_abdomen, pivot, offset = table.on_abdomen, table.pivot, table.offset
     if of is not None:
         on_abdomen, pivot, offset = on_abdomen[of], pivot[of], offset[of]
@@ -206,7 +205,8 @@ def bone_shell_gaps(centre: np.ndarray, rot: np.ndarray, gauge: np.ndarray, acti
     """
     # (These arrays are small: numpy's per-call cost is most of the time, so the calls are kept few. The bone
     # is carried reversed, tail to head, ``back``: IEEE negation is exact, so -(h . d) is h . back and
-    # h + t d is h - t back, the same numbers without a negation.)
+    # h + t d is h - t back, the same numbers without a negation, but for the sign of a zero, which no result
+    # here depends on.)
     # Every bone in every shell's own frame: (R, E, M, 3).
     local = (joints[:, None] - centre[:, :, None]) @ rot
     h = local[:, :, first:-1]

@@ -38,7 +38,7 @@ def solve_legs(world: World, spiders: list[Spider], states: list[SpiderState], s
     sway = np.array([st.abdomen_sway for st in states])
     # The body's shells at this bend and sway, posed once for both body terms below (the abdomen moves only
     # after the IK, in abdomen.bend_abdomens).
-    posed = posed_shells(c.shells, pitch, sway)
+    posed = posed_shells(c.shells, pitch, sway) if np.count_nonzero(c.shells.active) else None
     # A swinging foot whose arc runs into the body is put outside it (the arc gives way).
     targets = swinging_feet_off_body(c.shells, pitch, sway, c.tube_radii, c.span, targets, swinging, posed=posed)
     wanted = targets.copy()
@@ -204,11 +204,12 @@ def _near_bone_pairs(bones: BonePairs, pairs: np.ndarray, joints: np.ndarray, wi
     # First the leg pairs (N * P), for many spiders: a leg's box is the union of its bones' boxes, so two legs'
     # boxes are at most as far apart along an axis as any bone of one from any bone of the other (the same
     # differences of corners at least as far out; rounding keeps the order): legs whose boxes are not near have
-    # no bone pair near.
+    # no bone pair near. (fmin / fmax: a leg with a NaN joint keeps the box of its other bones, which are tested
+    # as they would be without this first step.)
     first_legs, second_legs = bones.legs  # (N * P,) each, as rows of the N * L legs
     by_legs = len(within) >= KNEE_SPACING.leg_box_test_from
     if by_legs:
-        legs = np.concatenate([boxes[:3].min(axis=1), boxes[3:].max(axis=1)])  # (6, N * L)
+        legs = np.concatenate([np.fmin.reduce(boxes[:3], axis=1), np.fmax.reduce(boxes[3:], axis=1)])  # (6, N * L)
         first, second = legs.take(first_legs, axis=1), legs.take(second_legs, axis=1)
         apart = np.maximum(first[:3] - second[3:], second[:3] - first[3:])  # (3, N * P) metres, negative: overlap
         farthest = np.maximum(np.maximum(apart[0], apart[1]), apart[2])
