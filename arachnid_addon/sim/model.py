@@ -349,6 +349,14 @@ class Spider:
         self.sway_max_rad = params.abdomen.sway_max_rad if self.skeleton.species.waist_share > 0.0 else 0.0
         # The body's shells the legs are kept out of (body_clearance), for one spider's own checks.
         self.shells = ShellTable.of([self.skeleton])
+        # Per-spider constants of the per-leg swing starts (stepping._lift_legs), worked out once: whether the
+        # body has any shell to keep the arcs off; the band its shells cover seen from above (ShellTable.band:
+        # y_back, y_front, half, metres, as Python floats); each leg's side as an (L,) array and (L,) all False
+        # (stepping.Landing's sides and no_legs, never written).
+        self.has_shells = bool(np.count_nonzero(self.shells.active))
+        self.arc_band = tuple(self.shells.band[0].tolist())
+        self.side_signs = np.array(self.side_sign)
+        self.no_legs = np.zeros(legs.n_legs, dtype=bool)
 
     def cruise(self, frame: int) -> float:
         """The cruising speed (m/s) on ``frame`` (0: the start): the keyed Speed there, or the setting."""

@@ -192,24 +192,25 @@ _ARC_LOWERED = (0.6, 0.35, 0.15)
 
 
 def _arc_off_body(surface: Surface, spider: Spider, state: SpiderState, leg: int, start: Vector, ctrl: Vector,
-                  end: Vector, n_start: Vector, n_end: Vector, body_at: Vector, swing_time: float) -> np.ndarray:
+                  end: Vector, n_start: Vector, n_end: Vector, body_at: Vector, swing_time: float,
+                  axes: tuple[Vector, Vector, Vector]) -> np.ndarray:
     """(3,) the swing arc's control point ``ctrl``, or lowered toward the chord (:data:`_ARC_LOWERED`) where
     the arc would pass through the body (its shells, the body frame moved to ``body_at``, where the body is
     mid-swing, and turned as it turns by then over the ``swing_time`` seconds; the arc measured at its samples,
     the margin widened by how far it may sag between them): the first lowered arc that keeps the foot's tube
     ``BODY_CLEARANCE.margin_share`` S off the body, leaves and lands from outside the faces (unit normals
     ``n_start``, ``n_end``, as :func:`swing_control` took them) and passes no chord through the surface;
-    ``ctrl`` where none does."""
-    table = spider.shells
-    if not np.count_nonzero(table.active):
+    ``ctrl`` where none does. ``axes``: the body's right, forward and up now (``state.frame``'s columns)."""
+    if not spider.has_shells:
         return np.array(ctrl)
+    table = spider.shells
     radius = float(spider.foot_radii[leg])
     margin = BODY_CLEARANCE.margin_share * spider.S
     # Seen from above, an arc can meet the body only where its triangle (start, control, end) crosses the body's
     # band (widened by the foot's tube, the margin, the abdomen's sway and the body's turn by mid-swing): most
     # steps are measured no further.
-    right, forward = Vector(state.frame[:, 0].tolist()), Vector(state.frame[:, 1].tolist())
-    y_back, y_front, half = table.band[0].tolist()
+    right, forward, up = axes
+    y_back, y_front, half = spider.arc_band
     yaw = 0.5 * state.yaw_rate * swing_time  # radians the body turns by mid-swing
     wide = float(band_half_width(y_back, y_front, half, state.abdomen_sway, yaw, radius + margin))
     hull = [(p - body_at) for p in (start, ctrl, end)]  # the arc lies in their triangle
@@ -217,7 +218,6 @@ def _arc_off_body(surface: Surface, spider: Spider, state: SpiderState, leg: int
         return np.array(ctrl)
     origin = np.array(body_at[:])
     # The body frame mid-swing: turned on about its up by half the swing's turn.
-    up = Vector(state.frame[:, 2].tolist())
     turn = Quaternion(up, yaw)
     frame = np.array([(turn @ right)[:], (turn @ forward)[:], up[:]]).T
 
@@ -361,11 +361,12 @@ def _bearing(sign: float, d: Vector, right: Vector, forward: Vector, rest: float
     return rest + (angle - rest + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _spread(spider: Spider, state: SpiderState, leg: int, offset: Vector, ground: Vector, origin: Vector,
+def _spread(spider: Spider, feet: list, leg: int, offset: Vector, ground: Vector, origin: Vector,
             axes: tuple[Vector, Vector, Vector]) -> Vector:
     """``offset`` (the foot's place relative to ``ground``) turned about the leg's hip so that, seen from
-    above, the leg keeps ``spread_keep`` of its rest angle to each same-side neighbour's foot (where it is
-    planted or will land) when the foot lands: the body then stands at ``origin`` with ``axes``."""
+    above, the leg keeps ``spread_keep`` of its rest angle to each same-side neighbour's foot (``feet``, L rows
+    of three floats, metres: where each is planted or will land) when the foot lands: the body then stands at
+    ``origin`` with ``axes``."""
     right, forward, up = axes
     sign = spider.side_sign[leg]
     hx, hy, hz = spider.hip_rows[leg]
@@ -377,7 +378,7 @@ def _spread(spider: Spider, state: SpiderState, leg: int, offset: Vector, ground
     for other, is_front in ((spider.front_leg[leg], True), (spider.back_leg[leg], False)):
         if other < 0:
             continue
-        foot = Vector((state.swing_end[other] if state.gait.swinging[other] else state.feet[other]).tolist())
+        foot = Vector(feet[other])
         hx, hy, hz = spider.hip_rows[other]
         theirs = _bearing(sign, foot - (origin + right * hx + forward * hy + up * hz), right, forward,
                           spider.rest_bearing[other])
@@ -398,7 +399,7 @@ def _spread(spider: Spider, state: SpiderState, leg: int, offset: Vector, ground
 
 def _plan_basis(up) -> np.ndarray:
     """(2, 3) two unit vectors spanning the plane normal to unit ``up`` (3,): seen from above."""
-    ux, uy, uz = (float(c) for c in up)
+    ux, uy, uz = np.asarray(up, dtype=np.float64).tolist()  # (the same floats as float(c) for c in up, quicker)
     # e1 = up x (x axis, or y when up is near it), normalised; e2 = up x e1
     e1 = (0.0, uz, -uy) if abs(ux) < 0.9 else (-uz, 0.0, ux)
     norm = math.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
@@ -524,8 +525,9 @@ class Landing(NamedTuple):
     def of(cls, hips: np.ndarray, right: np.ndarray, up: np.ndarray, spider: Spider) -> Landing:
         basis = _plan_basis(up)
         hips2 = hips @ basis.T
-        return cls(hips, right, up, spider.foot_radii, np.array(spider.side_sign), basis, hips2, basis.tolist(),
-                   hips2.tolist(), np.zeros(len(hips), dtype=bool))
+        # (sides and no_legs are the spider's own arrays: nothing writes to a Landing's arrays)
+        return cls(hips, right, up, spider.foot_radii, spider.side_signs, basis, hips2, basis.tolist(),
+                   hips2.tolist(), spider.no_legs)
 
 
 def _clearly_spaced(leg: int, point: np.ndarray, feet: np.ndarray, need: np.ndarray, same_side: np.ndarray,
@@ -642,7 +644,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
     origin = Vector(state.origin.tolist())  # (numpy rows reach Vectors quicker through lists)
     future_origin = origin + lead
     landing = origin + state.velocity * swing_time  # where the body is when the foot lands
-    _right, forward, up = (Vector(axis) for axis in state.frame.T.tolist())
+    right, forward, up = (Vector(axis) for axis in state.frame.T.tolist())
     # Turning: aim where the neutral foot will be once the body has turned on.
     yaw = clamp(state.yaw_rate * (swing_time + 0.5 * stance_time), -t.turn_lead_max_rad, t.turn_lead_max_rad)
     right_f, forward_f, up_f = frame_axes(up, Quaternion(up, yaw) @ forward, forward)
@@ -665,6 +667,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
     # (L, 3) where each foot stands when the lifting ones land (planted, or where a swinging foot lands): kept
     # as legs lift, rather than gathered again for each
     feet_then = np.where(g.swinging[:, None], state.swing_end, state.feet)
+    feet_rows = feet_then.tolist()  # (the same, as rows of Python floats, for _spread)
     for leg in legs.tolist():
         nx, ny, nz = spider.neutral_rows[leg]
         hx, hy, hz = spider.hip_rows[leg]
@@ -675,9 +678,10 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         # foothold from the hip as it is now (it is always on the spider's side).
         ahead = hip_future - hip_now
         ahead_len = ahead.length
-        if ahead_len > 1e-9 and surface.ray(hip_now, ahead / ahead_len, ahead_len) is not None:
+        # (cast: the same BVH query as ray, on the Vectors as they are, and only whether it hits is used)
+        if ahead_len > 1e-9 and surface.cast(hip_now, ahead / ahead_len, ahead_len) is not None:
             hip_future = hip_now
-        offset = _spread(spider, state, leg, offset, ground, landing, land_axes)
+        offset = _spread(spider, feet_rows, leg, offset, ground, landing, land_axes)
         if carry is not None:
             offset = carry @ offset
         hit = find_foothold(surface, ground, walker.normal, offset, hip_future, t.reach_land * reach[leg],
@@ -695,6 +699,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         state.swing_start[leg] = foot
         state.swing_end[leg] = hit.point[:]  # (a tuple: quicker into numpy than the Vector itself)
         feet_then[leg] = state.swing_end[leg]
+        feet_rows[leg] = hit.point[:]  # (the floats swing_end's row now holds)
         state.swing_end_normal[leg] = hit.normal[:]
         height = spider.step_height * (1.0 if moving else t.standing_step_height)
         n_start = Vector(state.foot_normals[leg].tolist())
@@ -704,4 +709,4 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
                              edge_height=0.5 * t.step_height_share * spider.S)
         state.swing_ctrl[leg] = _arc_off_body(surface, spider, state, leg, foot_v, Vector(ctrl), hit.point,
                                               n_start, hit.normal, origin + 0.5 * state.velocity * swing_time,
-                                              swing_time)
+                                              swing_time, (right, forward, up))
