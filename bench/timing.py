@@ -87,15 +87,20 @@ def run_core(world: World, spiders: list[Spider], starts: list, frames: int, fps
     return run
 
 
-def wander_spiders(world: World, span: float, positions: np.ndarray, seed0: int = 1) -> tuple[list, list]:
-    """Wandering spiders dropped at ``positions`` (N, 3), each with its own seed and heading."""
+def wander_spiders(world: World, span: float, positions: np.ndarray, seed0: int = 1,
+                   model=None) -> tuple[list, list]:
+    """Wandering spiders dropped at ``positions`` (N, 3), each with its own seed and heading. ``model``: the
+    core's ``model`` module to build them with (default this tree's; ``tools/ab_core.py`` passes another's)."""
+    spider_of = Spider if model is None else model.Spider
+    params_of = SpiderParams if model is None else model.SpiderParams
+    start_of = start_state if model is None else model.start_state
     spiders, starts = [], []
     rng = np.random.default_rng(seed0)
     for k, p in enumerate(positions):
-        spider = Spider(SpiderParams(span=span, speed=span, seed=seed0 + k))
+        spider = spider_of(params_of(span=span, speed=span, seed=seed0 + k))
         a = rng.uniform(0.0, 2.0 * np.pi)
         spiders.append(spider)
-        starts.append(start_state(world, spider, p, forward=np.array([np.cos(a), np.sin(a), 0.0])))
+        starts.append(start_of(world, spider, p, forward=np.array([np.cos(a), np.sin(a), 0.0])))
     return spiders, starts
 
 

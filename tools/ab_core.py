@@ -29,6 +29,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 import bpy  # noqa: E402, F401  (mathutils needs bpy imported first)
 import numpy as np  # noqa: E402
 
+from bench.timing import grid_positions, wander_spiders  # noqa: E402
 from tests import scenes  # noqa: E402
 
 
@@ -47,23 +48,8 @@ def load_core(tree: str, name: str) -> dict:
     return {m: importlib.import_module(f"{name}.sim.{m}") for m in ("world", "model", "simulate")}
 
 
-def _grid(count: int, spacing: float) -> np.ndarray:
-    side = int(np.ceil(np.sqrt(count)))
-    idx = np.arange(count)
-    return np.stack([(idx % side - (side - 1) / 2) * spacing, (idx // side - (side - 1) / 2) * spacing,
-                     np.zeros(count)], axis=1)
-
-
 def _simulation(core: dict, world, count: int):
-    model = core["model"]
-    rng = np.random.default_rng(1)
-    spiders, starts = [], []
-    for k, point in enumerate(_grid(count, 2.5)):
-        spider = model.Spider(model.SpiderParams(span=1.0, speed=1.0, seed=1 + k))
-        heading = rng.uniform(0.0, 2.0 * np.pi)
-        spiders.append(spider)
-        starts.append(model.start_state(world, spider, point,
-                                        forward=np.array([np.cos(heading), np.sin(heading), 0.0])))
+    spiders, starts = wander_spiders(world, 1.0, grid_positions(count, 2.5), model=core["model"])
     return core["simulate"].Simulation(world, spiders, starts, 24.0)
 
 

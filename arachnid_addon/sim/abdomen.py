@@ -169,7 +169,7 @@ def _room(shells: ShellTable, radii: np.ndarray, legs: np.ndarray, pitch: np.nda
     each = np.repeat(np.arange(len(of)), n_legs)  # each leg's candidate
     spider = of[each]  # each leg's spider
     gap, _u, _n = bone_shell_gaps(centre[each], rot[each], shells.gauge[spider],
-                                  None if shells.full else shells.active[spider], legs[of].reshape(-1, k, 3),
+                                  shells.active_of(spider), legs[of].reshape(-1, k, 3),
                                   radii[of].reshape(-1, radii.shape[2]), first, samples=False, normals=False)
     return gap.reshape(len(rows), n_cand, -1).min(axis=2)
 

@@ -112,6 +112,11 @@ class ShellTable:
         return cls(centre, semi, on_abdomen, active, pivot, bound, bound.min(axis=-1), extent, band, off,
                    shell_gauge(semi), bool(active.all()))
 
+    def active_of(self, of) -> np.ndarray | None:
+        """The ``active`` rows of spiders ``of`` (an index array, or ``slice(None)`` for all), as
+        :func:`bone_shell_gaps` takes them: None where every shell is active (nothing to mask)."""
+        return None if self.full else self.active[of]
+
     def abdomen(self) -> ShellTable | None:
         """The abdomen's shells alone (padded to the most a spider has; the abdomen sways them), or None where
         no spider has one."""
@@ -293,7 +298,7 @@ def swinging_feet_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarra
     for _pass in range(2):  # (the distance estimate is first-order inside a shell: measured again once)
         point = targets[rows][:, None, :].repeat(2, axis=1)  # each foot as a bone of no length
         gap, _u, normal = bone_shell_gaps(centre[sp], rot[sp], table.gauge[sp],
-                                          None if table.full else table.active[sp], point,
+                                          table.active_of(sp), point,
                                           radii[sp, rows % n_legs, -1:], 0)
         need = settings.margin_share * span[sp] - gap[:, 0]
         inside = need > 0.0
@@ -317,7 +322,7 @@ def points_body_gap(table: ShellTable, pitch: float, sway: float, points: np.nda
     if not np.count_nonzero(einsum("pi,pi->p", rel, rel) < reach * reach):
         return np.inf
     centre, rot = posed_shells(table, np.array([pitch]), np.array([sway]))
-    gap, _u, _n = bone_shell_gaps(centre, rot, table.gauge, None if table.full else table.active, points[None],
+    gap, _u, _n = bone_shell_gaps(centre, rot, table.gauge, table.active_of(slice(None)), points[None],
                                   np.full((1, len(points) - 1), radius), 0, normals=False)
     return float(gap.min())
 
@@ -366,7 +371,7 @@ def keep_legs_off_body(table: ShellTable, pitch: np.ndarray, sway: np.ndarray, r
             break
         sp = rows // n_legs  # each leg's spider
         gap, u, normal = bone_shell_gaps(centre[sp], rot[sp], table.gauge[sp],
-                                         None if table.full else table.active[sp], joints[rows], radii_rows[rows],
+                                         table.active_of(sp), joints[rows], radii_rows[rows],
                                          first)
         bone = gap.argmin(axis=1)  # each leg's nearest bone
         at = np.arange(len(rows))

@@ -334,13 +334,15 @@ class Spider:
         self.front_leg = [leg - 1 if legs.pair[leg] > 0 else -1 for leg in range(legs.n_legs)]
         self.back_leg = [leg + 1 if legs.pair[leg] < n - 1 else -1 for leg in range(legs.n_legs)]
         self.side_sign = [1.0 if s else -1.0 for s in legs.side]
+        self.side_signs = np.array(self.side_sign)  # (L,) the same, as an array
         # (L, L) for each leg (a row): how far its new foothold keeps from each other foot, metres (both feet's
-        # radii and foot_gap_share S), and the legs on its side (stepping.keep_feet_apart, per foothold).
+        # radii and foot_gap_share S), and the legs on its side; (L,) all False: none (stepping.keep_feet_apart,
+        # per foothold; never written).
         self.foot_gaps = self.foot_radii[:, None] + self.foot_radii + t.foot_gap_share * S
-        sides = np.array(self.side_sign)
-        self.same_side = sides[:, None] == sides
+        self.same_side = self.side_signs[:, None] == self.side_signs
+        self.no_legs = np.zeros(legs.n_legs, dtype=bool)
         rel = self.skeleton.neutral_feet - self.skeleton.hips
-        self.rest_bearing = np.arctan2(np.array(self.side_sign) * rel[:, 0], rel[:, 1]).tolist()
+        self.rest_bearing = np.arctan2(self.side_signs * rel[:, 0], rel[:, 1]).tolist()
         # The abdomen's two lowest body points (its underside, rear): the first to touch a floor.
         points = self.skeleton.body_points()
         abdomen = points[points[:, 1] < self.skeleton.pedicel_y]
@@ -349,14 +351,10 @@ class Spider:
         self.sway_max_rad = params.abdomen.sway_max_rad if self.skeleton.species.waist_share > 0.0 else 0.0
         # The body's shells the legs are kept out of (body_clearance), for one spider's own checks.
         self.shells = ShellTable.of([self.skeleton])
-        # Per-spider constants of the per-leg swing starts (stepping._lift_legs), worked out once: whether the
-        # body has any shell to keep the arcs off; the band its shells cover seen from above (ShellTable.band:
-        # y_back, y_front, half, metres, as Python floats); each leg's side as an (L,) array and (L,) all False
-        # (stepping.Landing's sides and no_legs, never written).
+        # For the swing arcs' body check (stepping._arc_off_body), worked out once: whether the body has any shell,
+        # and the band its shells cover seen from above (ShellTable.band: y_back, y_front, half, metres, floats).
         self.has_shells = bool(np.count_nonzero(self.shells.active))
         self.arc_band = tuple(self.shells.band[0].tolist())
-        self.side_signs = np.array(self.side_sign)
-        self.no_legs = np.zeros(legs.n_legs, dtype=bool)
 
     def cruise(self, frame: int) -> float:
         """The cruising speed (m/s) on ``frame`` (0: the start): the keyed Speed there, or the setting."""

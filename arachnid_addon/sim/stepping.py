@@ -507,8 +507,7 @@ class Landing(NamedTuple):
     """How the spider stands when its lifting feet land, for :func:`keep_feet_apart`: ``hips`` (L, 3) metres
     world; the body's unit ``right`` and ``up`` (3,); each leg's foot radius (``Spider.foot_radii``) (L,) metres;
     each leg's side, -1 left, +1 right (L,); seen from above, the plane's (2, 3) basis (:func:`_plan_basis`) and
-    the hips in it (L, 2), and both again as lists of rows of Python floats (for :func:`_clearly_spaced`);
-    ``no_legs`` (L,) bool, all False (the same-side legs where the foothold's ground does not face up)."""
+    the hips in it (L, 2), and both again as lists of rows of Python floats (for :func:`_clearly_spaced`)."""
 
     hips: np.ndarray
     right: np.ndarray
@@ -519,25 +518,25 @@ class Landing(NamedTuple):
     hips2: np.ndarray
     basis_rows: list
     hips2_rows: list
-    no_legs: np.ndarray
 
     @classmethod
     def of(cls, hips: np.ndarray, right: np.ndarray, up: np.ndarray, spider: Spider) -> Landing:
         basis = _plan_basis(up)
         hips2 = hips @ basis.T
-        # (sides and no_legs are the spider's own arrays: nothing writes to a Landing's arrays)
+        # (sides is the spider's own array: nothing writes to a Landing's arrays)
         return cls(hips, right, up, spider.foot_radii, spider.side_signs, basis, hips2, basis.tolist(),
-                   hips2.tolist(), spider.no_legs)
+                   hips2.tolist())
 
 
-def _clearly_spaced(leg: int, point: np.ndarray, feet: np.ndarray, need: np.ndarray, same_side: np.ndarray,
+def _clearly_spaced(leg: int, point: np.ndarray, feet, need: np.ndarray, same_side: np.ndarray,
                     landing: Landing, line_from: float, room: float) -> bool:
     """Whether a foothold ``point`` (3,) of ``leg`` keeps every spacing of :class:`FootSpacing` (the same
-    ``feet`` (L, 3), ``need`` (L,) metres, ``same_side`` (L,) and ``line_from``, the plane of ``landing``) by
-    more than ``room`` metres: :meth:`FootSpacing.worst` below ``-room``, worked out in Python numbers (for
-    eight legs several times quicker than the arrays; ``room`` far above their rounding difference, and a line's
-    ends widened by 1e-9 of its length, so that no spacing the arrays would count is left out here: both hold
-    while world coordinates stay within about 1e6 lines' lengths of the origin). A NaN anywhere is never spaced."""
+    ``feet`` (L, 3) metres, rows of Python floats or an array, ``need`` (L,) metres, ``same_side`` (L,) and
+    ``line_from``, the plane of ``landing``) by more than ``room`` metres: :meth:`FootSpacing.worst` below
+    ``-room``, worked out in Python numbers (for eight legs several times quicker than the arrays; ``room`` far
+    above their rounding difference, and a line's ends widened by 1e-9 of its length, so that no spacing the
+    arrays would count is left out here: both hold while world coordinates stay within about 1e6 lines' lengths
+    of the origin). A NaN anywhere is never spaced."""
     px, py, pz = point.tolist()
     (ax, ay, az), (bx, by, bz) = landing.basis_rows
     p2x, p2y = ax * px + ay * py + az * pz, bx * px + by * py + bz * pz
@@ -548,7 +547,7 @@ def _clearly_spaced(leg: int, point: np.ndarray, feet: np.ndarray, need: np.ndar
     m_len = math.sqrt(m_len2)
     mnx, mny = -my / m_len, mx / m_len
     limit = -room
-    for i, ((fx, fy, fz), r, side_i, (gx, gy)) in enumerate(zip(feet.tolist(), need.tolist(), same_side.tolist(),
+    for i, ((fx, fy, fz), r, side_i, (gx, gy)) in enumerate(zip(feet, need.tolist(), same_side.tolist(),
                                                                  hips2, strict=True)):
         if i == leg:
             continue
@@ -578,10 +577,11 @@ def _clearly_spaced(leg: int, point: np.ndarray, feet: np.ndarray, need: np.ndar
 
 
 def keep_feet_apart(surface: Surface, spider: Spider, leg: int, hit: Hit, hip, reach: float, landing: Landing,
-                    feet: np.ndarray) -> Hit:
+                    feet: list) -> Hit:
     """The foothold ``hit`` of ``leg``, moved over the surface until it keeps its spacing from the spider's
     other legs (:class:`FootSpacing`): at least ``foot_gap_share`` S plus both legs' foot radii from each other
-    foot that is planted and from where each swinging foot will land (``feet`` (L, 3) metres), and as far on the
+    foot that is planted and from where each swinging foot will land (``feet``: L rows of three floats, metres),
+    and as far on the
     right side of the same-side legs' lines seen from above, on ground that faces the body's up (so the two legs'
     distal bones do not meet), the spider standing as ``landing`` says.
 
@@ -599,13 +599,13 @@ def keep_feet_apart(surface: Surface, spider: Spider, leg: int, hit: Hit, hip, r
     normal = np.array(hit.normal[:])
     # (lines are compared seen from above only where the foothold's ground faces the body's up: around an
     # edge they are not)
-    same_side = spider.same_side[leg] if float(normal @ up) >= t.foot_gap_line_dot else landing.no_legs
+    same_side = spider.same_side[leg] if float(normal @ up) >= t.foot_gap_line_dot else spider.no_legs
     need = spider.foot_gaps[leg]
     # Most footholds are spaced well enough: that is told in plain numbers first, and only a foothold within
     # rounding of its spacing, or short of it, is measured and moved by the full FootSpacing.
     if _clearly_spaced(leg, point, feet, need, same_side, landing, t.foot_gap_line_from, 1e-9 * spider.S):
         return hit
-    spacing = FootSpacing(leg, hips, feet, need, same_side, up, t.foot_gap_line_from, landing.basis,
+    spacing = FootSpacing(leg, hips, np.array(feet), need, same_side, up, t.foot_gap_line_from, landing.basis,
                           landing.hips2)
     worst = spacing.worst(point)
     if worst <= 0.0:
@@ -664,10 +664,9 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         else None
     stance = Landing.of(hips_world + np.array((landing - origin)[:]), np.array(land_axes[0][:]),
                         np.array(land_axes[2][:]), spider)
-    # (L, 3) where each foot stands when the lifting ones land (planted, or where a swinging foot lands): kept
-    # as legs lift, rather than gathered again for each
-    feet_then = np.where(g.swinging[:, None], state.swing_end, state.feet)
-    feet_rows = feet_then.tolist()  # (the same, as rows of Python floats, for _spread)
+    # Where each foot stands when the lifting ones land (planted, or where a swinging foot lands), L rows of three
+    # floats: kept as legs lift, rather than gathered again for each.
+    feet_then = np.where(g.swinging[:, None], state.swing_end, state.feet).tolist()
     for leg in legs.tolist():
         nx, ny, nz = spider.neutral_rows[leg]
         hx, hy, hz = spider.hip_rows[leg]
@@ -681,7 +680,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         # (cast: the same BVH query as ray, on the Vectors as they are, and only whether it hits is used)
         if ahead_len > 1e-9 and surface.cast(hip_now, ahead / ahead_len, ahead_len) is not None:
             hip_future = hip_now
-        offset = _spread(spider, feet_rows, leg, offset, ground, landing, land_axes)
+        offset = _spread(spider, feet_then, leg, offset, ground, landing, land_axes)
         if carry is not None:
             offset = carry @ offset
         hit = find_foothold(surface, ground, walker.normal, offset, hip_future, t.reach_land * reach[leg],
@@ -698,8 +697,7 @@ def _lift_legs(world: World, spider: Spider, state: SpiderState, legs: np.ndarra
         g.swing_time[leg] = swing_time
         state.swing_start[leg] = foot
         state.swing_end[leg] = hit.point[:]  # (a tuple: quicker into numpy than the Vector itself)
-        feet_then[leg] = state.swing_end[leg]
-        feet_rows[leg] = hit.point[:]  # (the floats swing_end's row now holds)
+        feet_then[leg] = hit.point[:]  # (the floats swing_end's row now holds)
         state.swing_end_normal[leg] = hit.normal[:]
         height = spider.step_height * (1.0 if moving else t.standing_step_height)
         n_start = Vector(state.foot_normals[leg].tolist())
