@@ -495,6 +495,42 @@ def test_ik_lifts_a_knee_without_moving_the_foot():
     assert np.all(moved[:, 3, 2] > joints[:, 3, 2] + 0.008), "the joint did not lift"
 
 
+@pytest.mark.parametrize("species, seed", [("huntsman", 1), ("ant", 2), ("harvestman", 3), ("wolf", 4)])
+def test_ik_moves_several_points_of_a_leg_apart_at_once_without_moving_the_foot(species, seed):
+    """Issue #12, the knee spacing's solve: up to three points of each leg (anywhere along its bones from the
+    femur to the tibia's tip) each moved along its own direction in one solve, the foot held: the points go
+    most of the way along their own directions (a leg touching another at two places moves away at both at once,
+    instead of moving one contact away by pressing the other in), and the foot stays on its target."""
+    sp = Spider(SpiderParams(span=1.0, species=species))
+    solver = IKSolver(sp.skeleton)
+    n, bones = solver.lengths.shape
+    rng = np.random.default_rng(seed)
+    angles = 0.5 * (solver.comfort_min + solver.comfort_max) + rng.normal(0.0, 0.1, solver.comfort_min.shape)
+    angles = np.clip(angles, solver.joint_min, solver.joint_max)
+    before = solver.joints(np.arange(n), angles)
+
+    def at(chain, where):  # (N, C, 3) the points ``where`` (N, C) along the chains (N, B + 1, 3)
+        low = np.minimum(where.astype(int), bones - 1)
+        share = (where - low)[..., None]
+        first = np.take_along_axis(chain, low[..., None], axis=1)
+        return first + share * (np.take_along_axis(chain, low[..., None] + 1, axis=1) - first)
+
+    for contacts in (1, 2, 3):
+        where = rng.uniform(1.2, bones - 1.2, (n, contacts))
+        directions = rng.normal(size=(n, contacts, 3))
+        directions /= np.linalg.norm(directions, axis=2, keepdims=True)
+        amounts = np.full((n, contacts), 0.004)
+        chain = np.empty_like(before)
+        new, residual = solver.separate(angles, before[:, -1], where, directions, amounts, joints_out=chain)
+        np.testing.assert_allclose(chain, solver.joints(np.arange(n), new), atol=1e-12)
+        moved = np.einsum("nci,nci->nc", at(chain, where) - at(before, where), directions)
+        assert residual.max() < 1e-3, (contacts, residual.max())
+        # (three random contacts of one leg are not always all reachable with its foot held: most of the way
+        # on the whole, and every one of them some way)
+        assert np.median(moved) > (0.7 if contacts < 3 else 0.5) * 0.004, (contacts, moved)
+        assert (moved > 0.0).mean() > 0.9, (contacts, moved)
+
+
 def test_a_wandering_spider_turns_back_at_the_rim_of_a_terrain():
     """On a small open plane it stays on top instead of crawling over the rim onto the underside."""
     v = np.array([[-3, -3, 0], [3, -3, 0], [3, 3, 0], [-3, 3, 0]], float)
@@ -884,6 +920,19 @@ def test_legs_gathered_at_edges_are_moved_fully_apart(name, species, seed, targe
     huntsman (seed 2) and harvestman (seed 1) wandering inside the cube, whose walks changed and have one frame
     each of a femur against its neighbour's coxa."""
     _world, _spider, _records, fig = walk(SCENES[name], frames=240, target=target, seed=seed, species=species)
+    assert not check_issue_targets(fig), check_issue_targets(fig)
+    assert fig["legs_touching_share"] == 0.0, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_leg_touching_a_neighbour_at_two_places_is_moved_away_at_both_at_once(seed):
+    """Issue #12: wandering inside the cube, the huntsman's right legs 2 and 3 fold toward each other at two
+    places at once (traced with seed 1: a patella against the neighbour's tibia, a coxa against its femur); the
+    knee spacing moves each leg away from all its near contacts in one solve (and a swinging foot gives way
+    along them), so no frame has legs touching and every walk figure holds. (Moving only the closest contact
+    of each pair of legs, its rounds ping-ponged between the two: one frame touching in each walk, R2's coxa
+    against R3's femur with seed 1, R3's femur against R4's coxa with seed 2.)"""
+    _world, _spider, _records, fig = walk(SCENES["cube_inside"], frames=240, target=False, seed=seed)
     assert not check_issue_targets(fig), check_issue_targets(fig)
     assert fig["legs_touching_share"] == 0.0, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])
 

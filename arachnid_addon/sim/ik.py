@@ -380,6 +380,96 @@ class IKSolver:
         # The damped null space is not exact: settle the foot back onto its target.
         return self.solve(theta, foot_targets, iterations=4, restart=False, joints_out=joints_out)
 
+    def separate(self, angles: np.ndarray, foot_targets: np.ndarray, points: np.ndarray, directions: np.ndarray,
+                 amounts: np.ndarray, iterations: int = 6, weight: float = 0.7,
+                 joints_out: np.ndarray | None = None):
+        """Move up to three points of each leg, each along its own direction, while keeping the foot on its
+        target.
+
+        Used to move a leg away from the legs it touches at several places at once (moving one contact away
+        alone may press another one in): each contact is one scalar task, the leg's point ``points[:, c]``
+        moved by ``amounts[:, c]`` along ``directions[:, c]`` (a contact that should only stay where it is:
+        amount 0); the foot task first, the contacts (scaled by ``weight``) in its null space. (At most three:
+        the contacts share the 3 x 3 system of :func:`_priority_step`; a contact not used: direction 0.)
+
+        Parameters
+        ----------
+        angles : (N, B + 2) radians.  foot_targets : (N, 3) metres, body frame.
+        points : (N, C) float, C <= 3: where on the chain, 0 (hip) .. B (foot); j + f is the point a share f
+            along bone j (from chain point j to j + 1).
+        directions : (N, C, 3) unit vectors (or 0), body frame.  amounts : (N, C) metres.
+        joints_out : when given, (N, B + 1, 3) filled with the chain at the returned angles (as :meth:`solve`).
+
+        Returns
+        -------
+        angles : (N, B + 2) inside the hard limits.  residual : (N,) foot distance to its target, metres.
+        """
+        jmin, jmax = self.joint_min, self.joint_max
+        theta = np.minimum(np.maximum(np.array(angles, float), jmin), jmax)
+        n, c = points.shape
+        if c > 3:
+            raise ValueError(f"at most 3 contacts a leg, got {c}")
+        mx, my, mz = self.mounts[:, :, 0], self.mounts[:, :, 1], self.mounts[:, :, 2]
+        lam2 = self._lambda2[:, None, None] * _eye(6)
+        bones = self.lengths.shape[1]
+        where = np.zeros((n, 3))
+        where[:, :c] = points
+        low = np.minimum(where.astype(int), bones - 1)  # (N, 3) the bone of each contact
+        share = (where - low)[:, :, None, None]  # (N, 3, 1, 1) how far along it
+        # (T, N) the tasks' chain points 0..B: the foot, each contact's bone start, then its bone end
+        point = np.concatenate([np.full((1, n), bones), low.T, low.T + 1])
+        # hinge h (at chain point h + 1) moves only the points beyond it
+        fixed = (np.arange(bones - 1)[None, None, :] + 1 >= point[:, :, None])[:, :, None, :]  # (T, N, 1, B - 1)
+        at = (np.arange(n) * (2 * (bones + 1)))[None, :, None] + np.array([0, bones + 1]) + point[:, :, None]
+        direction = np.zeros((n, 3, 3))
+        direction[:, :c] = directions
+        direction *= weight
+        amount = np.zeros((n, 3))
+        amount[:, :c] = amounts
+        amount *= weight
+        ang = np.zeros((n, bones + 3))
+        cs = np.empty((n, 2, bones + 3))
+        cos, sin = cs[:, 0], cs[:, 1]
+        ca, sa, cb, sb, cc, sc = cos[:, 0:1], sin[:, 0:1], cos[:, 1:2], sin[:, 1:2], cos[:, 2:3], sin[:, 2:3]
+        axes = np.empty((n, 3, 3))  # rows: the three hip axes, body frame
+        axes[:, 0] = mz
+        J = np.zeros((n, 6, bones + 2))
+        chain = np.zeros((n, 2, bones + 1))  # the chain points 0 (the hip) .. B in the leg plane (y, z)
+        start = None
+        for _ in range(iterations):
+            ang[:, :3] = theta[:, :3]
+            np.add.accumulate(theta[:, 3:], axis=1, out=ang[:, 4:])
+            np.cos(ang, out=cos)
+            np.sin(ang, out=sin)
+            pitch_axis = mx * ca + my * sa
+            d = my * ca - mx * sa
+            ey = d * cb + mz * sb
+            ez = pitch_axis * sc + (mz * cb - d * sb) * cc
+            np.add.accumulate(self._lengths_yz * cs[:, :, 3:], axis=2, out=chain[:, :, 1:])
+            tyz = chain.take(at)  # (T, N, 2)
+            rel = tyz[:, :, 0:1] * ey + tyz[:, :, 1:2] * ez  # (T, N, 3) each task's point from the hip
+            axes[:, 1], axes[:, 2] = pitch_axis, ey
+            hip = axes.take(_NEXT, axis=2) * rel.take(_AFTER, axis=2)[:, :, None] \
+                - axes.take(_AFTER, axis=2) * rel.take(_NEXT, axis=2)[:, :, None]  # (T, N, axis, component)
+            dyz = np.where(fixed, 0.0, tyz[:, :, :, None] - chain[:, :, 1:-1])  # (T, N, 2, B - 1)
+            hinge = ez[:, :, None] * dyz[:, :, 0, None, :] - ey[:, :, None] * dyz[:, :, 1, None, :]
+            full = np.concatenate([hip.transpose(0, 1, 3, 2), hinge], axis=3)  # (T, N, 3, B + 2)
+            # Each contact's point and Jacobian: its bone's ends' blended, (N, 3, 3) and (N, 3, 3, B + 2)
+            ends = full[1:].reshape(2, 3, n, 3, bones + 2).transpose(0, 2, 1, 3, 4)
+            contact = ends[0] + share * (ends[1] - ends[0])
+            spot = rel[1:].reshape(2, 3, n, 3).transpose(0, 2, 1, 3)
+            spot = spot[0] + share[..., 0] * (spot[1] - spot[0])  # (N, 3, 3)
+            if start is None:
+                start = spot.copy()
+            J[:, :3] = full[0]
+            J[:, 3:] = einsum("nci,ncij->ncj", direction, contact)  # each contact's row, weighted
+            moved = einsum("nci,nci->nc", direction, spot - start)
+            step = _priority_step(J, lam2, foot_targets - self.hips - rel[0], amount - moved)
+            biggest = np.maximum.reduce(np.abs(step), axis=1, keepdims=True)
+            step *= np.minimum(1.0, self.settings.max_step_rad / np.maximum(biggest, 1e-12))
+            theta = np.minimum(np.maximum(theta + step, jmin), jmax)
+        return self.solve(theta, foot_targets, iterations=4, restart=False, joints_out=joints_out)
+
     def subset(self, mask: np.ndarray) -> IKSolver:
         """A solver for the legs selected by ``mask`` (N,) bool (or an index array).
 

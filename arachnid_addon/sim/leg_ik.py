@@ -132,12 +132,17 @@ class KneeSpacing:
 
     margin_share : the bones of any two legs (all but coxa against coxa) are kept this far (S)
         beyond touching (their radii summed: Spider.leg_radii, the render tubes or an adopted rig's skin).
-    push_share : a leg is moved apart by its half of the overlap plus this (S), so it clears with some room.
+    push_share : a leg is moved apart by its half of the overlap plus this (S), so it clears with some room;
+        a leg moved apart is also held off its other contacts closer than the margin plus twice this (moving
+        one contact away alone may press another one in: with the closest contact alone, rounds ping-ponged).
     slack_share : a leg moved apart may miss its foot target by up to this much more (S) than it did;
         swing_slack_share : a swinging leg's (its foot is on its way along an arc, not planted), S.
-    rounds : at most this many rounds of moving apart per step.
-    box_slack_share : bone pairs whose bounding boxes are farther apart than the margin plus this (S) are left
-        out of the exact distance test (far above rounding, so leaving them out never changes what it finds).
+    rounds : at most this many rounds of moving apart per step (they run only while legs are close; measured
+        on the 512 walks of the issue #12 sweep before swinging feet gave way: with 5 rounds 28 walks had legs
+        touching in some frame, with 8 rounds 25).
+    box_slack_share : bone pairs whose bounding boxes are farther apart than the margin and twice the push
+        plus this (S) are left out of the exact distance test (far above rounding, so leaving them out never
+        changes what it finds).
     box_test_from : the box test runs only on at least this many bone pairs at once (under it the exact test
         over every pair costs less than the box test: numpy's per-call cost dominates such small arrays;
         measured on the Clouds grid of issue #13 when only same-side neighbours were paired, 150 bone pairs a
@@ -151,7 +156,7 @@ class KneeSpacing:
     push_share: float = 0.008
     slack_share: float = 0.004
     swing_slack_share: float = 0.03
-    rounds: int = 5
+    rounds: int = 8
     box_slack_share: float = 1e-6
     box_test_from: int = 400
     leg_box_test_from: int = 4
@@ -229,11 +234,13 @@ def _near_bone_pairs(bones: BonePairs, pairs: np.ndarray, joints: np.ndarray, wi
 
 def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, joints, swinging):
     """Any two legs whose bones (all but coxa against coxa, as the legs' tubes) come within
-    ``margin_share`` of touching: move each leg's joint nearest the contact apart by its half of the overlap,
-    keeping its foot where it is (the foot task first, the joint in its null space), when that costs the foot
-    at most ``slack_share`` more miss. The legs of every spider are checked together; only legs that come
-    close are solved again (``rounds`` rounds: the null-space step moves a joint only part of the way). ``joints``
-    (N*L, B + 1, 3): the chain at ``angles``, updated with them."""
+    ``margin_share`` of touching: move each such leg away from its (up to three) closest contacts at once,
+    each contact's point by its half of the overlap plus ``push_share``, keeping its foot where it is (the
+    foot task first, the contacts in its null space; a swinging foot's target gives way along them), when
+    that costs the foot at most ``slack_share`` (``swing_slack_share``) more miss. The legs of every spider
+    are checked together; only legs that come close are solved again (``rounds`` rounds: the null-space step
+    moves a point only part of the way). ``joints`` (N*L, B + 1, 3): the chain at ``angles``, updated with
+    them."""
     c = leg_table(spiders)
     n = c.legs.n_legs
     if c.spacing_pairs.size == 0 or joints.shape[1] < 3:
@@ -243,85 +250,112 @@ def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, join
     allowed = residual + slack * c.span.repeat(n)
     for _round in range(KNEE_SPACING.rounds):
         angles, residual, close = _knees_apart_round(c, len(spiders), solver, angles, targets, residual, allowed,
-                                                     joints)
+                                                     joints, swinging)
         if not close:
             break
     return angles, residual
 
 
-def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, residual, allowed, joints):
-    """One round of :func:`_keep_knees_apart` (``allowed`` (N*L,) metres, the most each foot may miss;
-    ``joints`` (N*L, B + 1, 3) the chains, updated for the legs moved); returns (angles, residual, whether any
-    leg was close)."""
-    n = c.legs.n_legs
+def _leg_gaps(c, joints: np.ndarray, within: np.ndarray) -> tuple | None:
+    """The bone pairs of different legs (Spider.leg_radii apart: as the legs' tubes; all but coxa against coxa)
+    that may be less than ``within`` (N,) metres apart (the rest are left out: their boxes are farther), or None
+    when there are none. ``joints`` (N*L, B + 1, 3) the chains, body frame.
+
+    Returns (entry (Q,) int: each pair's entry in ``c.bone_pairs``, spider (Q,) int, gap (Q,) metres between
+    the tubes (negative: overlapping), the closest points on the first and on the second leg's bone (Q, 3)
+    each, and s (Q,) 0..1: how far along the first leg's bone that point is)."""
     bones, pairs = c.bone_pairs, c.spacing_pairs
-    k = joints.shape[1]
-    m = k - 1  # the bones counted a leg: all of them
-    margin = KNEE_SPACING.margin_share * c.span  # (N,) metres
-    # Only bone pairs whose boxes come within the margin can be close; the rest are left out of the exact
+    # Only bone pairs whose boxes come within ``within`` can be that close; the rest are left out of the exact
     # test (with an allowance far above rounding, so the test finds just what it would over every pair).
     if len(bones.radii) >= KNEE_SPACING.box_test_from:
-        near = _near_bone_pairs(bones, pairs, joints, margin + KNEE_SPACING.box_slack_share * c.span)
+        near = _near_bone_pairs(bones, pairs, joints, within + KNEE_SPACING.box_slack_share * c.span)
         near = near[np.isfinite(bones.radii[near])]  # (a coxa against a coxa is never close: not tested)
         if near.size == 0:
-            return angles, residual, False
+            return None
         ends, radii, spider = bones.ends[:, near], bones.radii[near], bones.spider[near]
     else:
         near, ends, radii, spider = bones.every, bones.ends, bones.radii, bones.spider
     # (Q, 3) each: the two bones' ends, of every bone pair tested
     dist, pa, pb, s = segment_gaps(*joints.reshape(-1, 3)[ends])
-    gap = dist - radii  # (Q,) metres
-    if not np.count_nonzero(gap < margin[spider]):
+    return near, spider, dist - radii, pa, pb, s
+
+
+def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, residual, allowed, joints, swinging):
+    """One round of :func:`_keep_knees_apart` (``allowed`` (N*L,) metres, the most each foot may miss;
+    ``joints`` (N*L, B + 1, 3) the chains, updated for the legs moved); returns (angles, residual, whether any
+    leg was close)."""
+    n = c.legs.n_legs
+    pairs = c.spacing_pairs
+    m = joints.shape[1] - 1  # the bones counted a leg: all of them
+    margin = KNEE_SPACING.margin_share * c.span  # (N,) metres
+    clear = margin + 2.0 * KNEE_SPACING.push_share * c.span  # (N,) the gap a pushed contact is left at
+    found = _leg_gaps(c, joints, clear)
+    if found is None:
         return angles, residual, False
-    # The closest bones of every pair of legs (N, P) (a bone pair left out is farther than any close one).
-    every = np.full(len(bones.radii), np.inf)
-    every[near] = gap
-    flat = every.reshape(n_spiders, len(pairs), m * m)
-    worst = flat.argmin(axis=2)  # (N, P)
-    worst_gap = np.take_along_axis(flat, worst[..., None], axis=2)[..., 0]
-    close = worst_gap < margin[:, None]
-    found = np.full(len(bones.radii), -1)
-    found[near] = np.arange(near.size)  # each entry's row in the exact test's results
-    a, b = pairs[:, 0], pairs[:, 1]
-    rows, joint, goal = [], [], []
-    taken = set()
-    for spider, pair in zip(*np.nonzero(close), strict=True):
-        ia, ib = divmod(int(worst[spider, pair]), m)
-        at = found[(spider * len(pairs) + pair) * m * m + worst[spider, pair]]
-        p_a, p_b = pa[at], pb[at]
-        away = p_a - p_b
+    entry, spider, gap, pa, pb, s = found
+    close = gap < margin[spider]
+    if not np.count_nonzero(close):
+        return angles, residual, False
+    # Every contact of a leg that touches another: its close bone pairs, and with them the pairs near enough
+    # that moving the close ones apart could press them in (within the gap a push leaves, margin plus twice
+    # push_share); each leg is moved away from up to three of them at once (moving one contact away alone
+    # may press another one in, and the next round would move that one back).
+    pair_of = entry // (m * m) % len(pairs)
+    first_bone, second_bone = entry % (m * m) // m, entry % m
+    rows_a = spider * n + pairs[pair_of, 0]
+    rows_b = spider * n + pairs[pair_of, 1]
+    movers = np.zeros(len(angles), dtype=bool)
+    movers[rows_a[close]] = True
+    movers[rows_b[close]] = True
+    want = flatnonzero((gap < clear[spider]) & (movers[rows_a] | movers[rows_b]))
+    contacts: dict[int, dict] = {}  # leg row -> {(bone, other leg row): (gap, chain point, direction, amount)}
+    for q in want.tolist():
+        away = pa[q] - pb[q]
         length = float(np.sqrt(away @ away))
         if length < 1e-12:
             continue
-        away /= length
-        push = 0.5 * (KNEE_SPACING.margin_share * c.span[spider] - worst_gap[spider, pair]) \
-            + KNEE_SPACING.push_share * c.span[spider]
-        s_a = float(s[at])
-        for leg, bone, sign, s_here in ((a[pair], ia, 1.0, s_a), (b[pair], ib, -1.0, None)):
-            row = spider * n + int(leg)
-            if row in taken:
+        away = away / length
+        sp = int(spider[q])
+        amount = 0.5 * (clear[sp] - gap[q])
+        for row, other, bone, sign, s_here in ((int(rows_a[q]), int(rows_b[q]), int(first_bone[q]), 1.0,
+                                                float(s[q])),
+                                               (int(rows_b[q]), int(rows_a[q]), int(second_bone[q]), -1.0, None)):
+            if not movers[row]:
                 continue
-            # The chain point nearest the contact on that bone, never the hip or the foot.
+            # Where on that bone the contact is (a share of the way along it)
             if s_here is None:
                 end = joints[row, bone + 1] - joints[row, bone]
-                to = p_b - joints[row, bone]
+                to = pb[q] - joints[row, bone]
                 s_here = float(np.clip(to @ end / max(float(end @ end), 1e-30), 0.0, 1.0))
-            point = int(np.clip(bone + (1 if s_here >= 0.5 else 0), 1, k - 2))
-            taken.add(row)
-            rows.append(row)
-            joint.append(point)
-            goal.append(joints[row, point] + sign * push * away)
-    if not rows:
+            mine = contacts.setdefault(row, {})
+            key = (bone, other)
+            if key not in mine or gap[q] < mine[key][0]:
+                mine[key] = (float(gap[q]), bone + s_here, sign * away, amount)
+    if not contacts:
         return angles, residual, False
-    order = np.argsort(rows)
-    rows_sorted = np.asarray(rows)[order]
-    mask = np.zeros(len(angles), dtype=bool)
-    mask[rows_sorted] = True
-    sub = solver.subset(mask)
-    chain = np.empty((len(rows),) + joints.shape[1:])
-    new, res = sub.clear_joint(angles[mask], targets[mask], np.asarray(joint)[order], np.asarray(goal)[order],
-                               joints_out=chain)
-    keep = res <= allowed[mask]
+    rows_sorted = np.array(sorted(contacts))
+    points = np.zeros((len(rows_sorted), 3))
+    directions = np.zeros((len(rows_sorted), 3, 3))
+    amounts = np.zeros((len(rows_sorted), 3))
+    for i, row in enumerate(rows_sorted.tolist()):
+        # The three closest contacts of the leg
+        worst = sorted(contacts[row].values(), key=lambda item: item[0])[:3]
+        for col, (_gap, point, direction, amount) in enumerate(worst):
+            points[i, col], directions[i, col], amounts[i, col] = point, direction, amount
+    sub = solver.subset(rows_sorted)
+    chain = np.empty((len(rows_sorted),) + joints.shape[1:])
+    # A swinging foot (on its way through the air) gives way too: its target moved along each contact as far
+    # as the contact is toward the foot (a contact at the hip moves it not at all).
+    aims = targets[rows_sorted]
+    give = swinging[rows_sorted]
+    if np.count_nonzero(give):
+        toward_foot = points[give] / m  # (G, 3)
+        aims[give] += einsum("gc,gci->gi", toward_foot * amounts[give], directions[give])
+    new, res = sub.separate(angles[rows_sorted], aims, points, directions, amounts, joints_out=chain)
+    if np.count_nonzero(give):
+        off = chain[:, -1] - targets[rows_sorted]
+        res = np.sqrt(einsum("ij,ij->i", off, off))
+    keep = res <= allowed[rows_sorted]
     idx = rows_sorted[keep]
     angles[idx], residual[idx] = new[keep], res[keep]
     joints[idx] = chain[keep]
