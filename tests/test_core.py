@@ -529,6 +529,14 @@ def test_ik_moves_several_points_of_a_leg_apart_at_once_without_moving_the_foot(
         # on the whole, and every one of them some way)
         assert np.median(moved) > (0.7 if contacts < 3 else 0.5) * 0.004, (contacts, moved)
         assert (moved > 0.0).mean() > 0.9, (contacts, moved)
+        assert moved.max() < 1.3 * 0.004, (contacts, moved)  # (not pushed further than asked)
+        if contacts == 1:
+            # Unused contacts (direction 0) change nothing: one contact is one contact among two unused
+            padded = np.concatenate([where, np.zeros((n, 2))], axis=1)
+            unused = np.concatenate([directions, np.zeros((n, 2, 3))], axis=1)
+            again, again_res = solver.separate(angles, before[:, -1], padded, unused,
+                                               np.concatenate([amounts, np.full((n, 2), 0.004)], axis=1))
+            np.testing.assert_allclose(again, new, atol=1e-12)
 
 
 def test_a_wandering_spider_turns_back_at_the_rim_of_a_terrain():
@@ -926,12 +934,14 @@ def test_legs_gathered_at_edges_are_moved_fully_apart(name, species, seed, targe
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_a_leg_touching_a_neighbour_at_two_places_is_moved_away_at_both_at_once(seed):
-    """Issue #12: wandering inside the cube, the huntsman's right legs 2 and 3 fold toward each other at two
-    places at once (traced with seed 1: a patella against the neighbour's tibia, a coxa against its femur); the
-    knee spacing moves each leg away from all its near contacts in one solve (and a swinging foot gives way
-    along them), so no frame has legs touching and every walk figure holds. (Moving only the closest contact
-    of each pair of legs, its rounds ping-ponged between the two: one frame touching in each walk, R2's coxa
-    against R3's femur with seed 1, R3's femur against R4's coxa with seed 2.)"""
+    """Issue #12, a regression check of two walks: wandering inside the cube, the huntsman's right legs fold
+    toward each other at two places at once (traced with seed 1 at 0.4.5: R2's patella against R3's tibia and
+    R2's coxa against R3's femur, the rounds moving the closest of the two away by pressing the other in); with
+    the knee spacing of 0.4.6 (a leg moved off its near contacts in one solve, a swinging foot giving way) no
+    frame has legs touching and every walk figure holds. At 0.4.5 each walk had one frame touching (R2's coxa
+    against R3's femur with seed 1, R3's femur against R4's coxa with seed 2). The walks are chaotic: the
+    mechanism itself is checked by test_ik_moves_several_points_of_a_leg_apart_at_once_without_moving_the_foot;
+    this checks that these walks a user sees stay clean."""
     _world, _spider, _records, fig = walk(SCENES["cube_inside"], frames=240, target=False, seed=seed)
     assert not check_issue_targets(fig), check_issue_targets(fig)
     assert fig["legs_touching_share"] == 0.0, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])

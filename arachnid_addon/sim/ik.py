@@ -396,13 +396,17 @@ class IKSolver:
         ----------
         angles : (N, B + 2) radians.  foot_targets : (N, 3) metres, body frame.
         points : (N, C) float, C <= 3: where on the chain, 0 (hip) .. B (foot); j + f is the point a share f
-            along bone j (from chain point j to j + 1).
+            along bone j (from chain point j to j + 1). Finite (a NaN has no place on the chain).
         directions : (N, C, 3) unit vectors (or 0), body frame.  amounts : (N, C) metres.
+        iterations : damped steps of both tasks; weight : the contacts' weight against the foot's (1).
         joints_out : when given, (N, B + 1, 3) filled with the chain at the returned angles (as :meth:`solve`).
 
         Returns
         -------
-        angles : (N, B + 2) inside the hard limits.  residual : (N,) foot distance to its target, metres.
+        angles : (N, B + 2) inside the hard limits.  residual : (N,) foot distance to ``foot_targets``, metres.
+
+        The damped null space is not exact: the foot is settled back onto its target last (four steps of
+        :meth:`solve`), which may take back a little of the contacts' moves.
         """
         jmin, jmax = self.joint_min, self.joint_max
         theta = np.minimum(np.maximum(np.array(angles, float), jmin), jmax)

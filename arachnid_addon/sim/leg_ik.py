@@ -133,8 +133,9 @@ class KneeSpacing:
     margin_share : the bones of any two legs (all but coxa against coxa) are kept this far (S)
         beyond touching (their radii summed: Spider.leg_radii, the render tubes or an adopted rig's skin).
     push_share : a leg is moved apart by its half of the overlap plus this (S), so it clears with some room;
-        a leg moved apart is also held off its other contacts closer than the margin plus twice this (moving
-        one contact away alone may press another one in: with the closest contact alone, rounds ping-ponged).
+        a leg moved apart is also pushed off its other contacts closer than the margin plus twice this, out
+        to that gap (moving one contact away alone may press another one in: with the closest contact alone,
+        rounds went back and forth between the two).
     slack_share : a leg moved apart may miss its foot target by up to this much more (S) than it did;
         swing_slack_share : a swinging leg's (its foot is on its way along an arc, not planted), S.
     rounds : at most this many rounds of moving apart per step (they run only while legs are close; measured
@@ -249,9 +250,9 @@ def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, join
     slack = np.where(swinging, KNEE_SPACING.swing_slack_share, KNEE_SPACING.slack_share)
     allowed = residual + slack * c.span.repeat(n)
     for _round in range(KNEE_SPACING.rounds):
-        angles, residual, close = _knees_apart_round(c, len(spiders), solver, angles, targets, residual, allowed,
-                                                     joints, swinging)
-        if not close:
+        angles, residual, moved = _knees_apart_round(c, solver, angles, targets, residual, allowed, joints,
+                                                     swinging)
+        if not moved:
             break
     return angles, residual
 
@@ -280,26 +281,34 @@ def _leg_gaps(c, joints: np.ndarray, within: np.ndarray) -> tuple | None:
     return near, spider, dist - radii, pa, pb, s
 
 
-def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, residual, allowed, joints, swinging):
+def _knees_apart_round(c, solver: IKSolver, angles, targets, residual, allowed, joints, swinging):
     """One round of :func:`_keep_knees_apart` (``allowed`` (N*L,) metres, the most each foot may miss;
-    ``joints`` (N*L, B + 1, 3) the chains, updated for the legs moved); returns (angles, residual, whether any
-    leg was close)."""
+    ``joints`` (N*L, B + 1, 3) the chains, updated for the legs moved; ``swinging`` (N*L,) bool); returns
+    (angles, residual, whether any leg moved: a round that moves none leaves the next one the same legs)."""
     n = c.legs.n_legs
     pairs = c.spacing_pairs
     m = joints.shape[1] - 1  # the bones counted a leg: all of them
     margin = KNEE_SPACING.margin_share * c.span  # (N,) metres
     clear = margin + 2.0 * KNEE_SPACING.push_share * c.span  # (N,) the gap a pushed contact is left at
-    found = _leg_gaps(c, joints, clear)
+    # First whether any legs are close (the narrow screen: most steps none are), then, for the spiders with
+    # legs close only, every contact near enough to matter.
+    found = _leg_gaps(c, joints, margin)
     if found is None:
         return angles, residual, False
-    entry, spider, gap, pa, pb, s = found
-    close = gap < margin[spider]
-    if not np.count_nonzero(close):
+    spider, gap = found[1], found[2]
+    close_spiders = spider[gap < margin[spider]]
+    if not close_spiders.size:
         return angles, residual, False
+    if len(c.bone_pairs.radii) >= KNEE_SPACING.box_test_from:
+        within = np.full(len(c.span), -np.inf)
+        within[close_spiders] = clear[close_spiders]
+        found = _leg_gaps(c, joints, within)
+    entry, spider, gap, pa, pb, s = found  # (without the box screen: every bone pair was tested already)
+    close = gap < margin[spider]
     # Every contact of a leg that touches another: its close bone pairs, and with them the pairs near enough
     # that moving the close ones apart could press them in (within the gap a push leaves, margin plus twice
-    # push_share); each leg is moved away from up to three of them at once (moving one contact away alone
-    # may press another one in, and the next round would move that one back).
+    # push_share: pushed out to it too); each leg is moved away from up to three of them at once (moving one
+    # contact away alone may press another one in, and the next round would move that one back).
     pair_of = entry // (m * m) % len(pairs)
     first_bone, second_bone = entry % (m * m) // m, entry % m
     rows_a = spider * n + pairs[pair_of, 0]
@@ -344,8 +353,9 @@ def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, res
             points[i, col], directions[i, col], amounts[i, col] = point, direction, amount
     sub = solver.subset(rows_sorted)
     chain = np.empty((len(rows_sorted),) + joints.shape[1:])
-    # A swinging foot (on its way through the air) gives way too: its target moved along each contact as far
-    # as the contact is toward the foot (a contact at the hip moves it not at all).
+    # A swinging foot (on its way through the air) gives way too: its target moved along each contact by the
+    # contact's share of the bones from the hip (by bone count, not length: a contact at the hip moves it not
+    # at all, one at the coxa's tip by 1 / B of the amount).
     aims = targets[rows_sorted]
     give = swinging[rows_sorted]
     if np.count_nonzero(give):
@@ -359,7 +369,7 @@ def _knees_apart_round(c, n_spiders: int, solver: IKSolver, angles, targets, res
     idx = rows_sorted[keep]
     angles[idx], residual[idx] = new[keep], res[keep]
     joints[idx] = chain[keep]
-    return angles, residual, True
+    return angles, residual, bool(idx.size)
 
 
 def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, angles, targets, residual, frames,
