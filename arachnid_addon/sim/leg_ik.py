@@ -158,6 +158,7 @@ class KneeSpacing:
     slack_share: float = 0.004
     swing_slack_share: float = 0.03
     rounds: int = 8
+    stall_rounds: int = 2
     box_slack_share: float = 1e-6
     box_test_from: int = 400
     leg_box_test_from: int = 4
@@ -249,11 +250,18 @@ def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, join
     # (N*L,) the most each foot may miss: a swinging foot's arc may give more than a planted foot
     slack = np.where(swinging, KNEE_SPACING.swing_slack_share, KNEE_SPACING.slack_share)
     allowed = residual + slack * c.span.repeat(n)
+    # Each spider's widest closest gap at a round's start so far (N,) metres, and for how many rounds since it
+    # has not widened: a spider whose legs two rounds in a row did not part further is left as it is (its
+    # legs cannot all be parted with their feet held; more rounds would only trade one contact for another).
+    best = np.full(len(spiders), -np.inf)
+    stalled = np.zeros(len(spiders), dtype=int)
     for _round in range(KNEE_SPACING.rounds):
-        angles, residual, moved = _knees_apart_round(c, solver, angles, targets, residual, allowed, joints,
-                                                     swinging)
-        if not moved:
+        angles, residual, closest = _knees_apart_round(c, solver, angles, targets, residual, allowed, joints,
+                                                       swinging, stalled < KNEE_SPACING.stall_rounds)
+        if closest is None:
             break
+        stalled = np.where(closest > best, 0, stalled + 1)
+        best = np.maximum(best, closest)
     return angles, residual
 
 
@@ -281,10 +289,12 @@ def _leg_gaps(c, joints: np.ndarray, within: np.ndarray) -> tuple | None:
     return near, spider, dist - radii, pa, pb, s
 
 
-def _knees_apart_round(c, solver: IKSolver, angles, targets, residual, allowed, joints, swinging):
+def _knees_apart_round(c, solver: IKSolver, angles, targets, residual, allowed, joints, swinging, going):
     """One round of :func:`_keep_knees_apart` (``allowed`` (N*L,) metres, the most each foot may miss;
-    ``joints`` (N*L, B + 1, 3) the chains, updated for the legs moved; ``swinging`` (N*L,) bool); returns
-    (angles, residual, whether any leg moved: a round that moves none leaves the next one the same legs)."""
+    ``joints`` (N*L, B + 1, 3) the chains, updated for the legs moved; ``swinging`` (N*L,) bool; ``going``
+    (N,) bool, the spiders whose legs may move). Returns (angles, residual, each spider's closest gap at the
+    round's start (N,) metres, +inf where no legs are close), or None in its place when no leg moved (the next
+    round would see the same legs)."""
     n = c.legs.n_legs
     pairs = c.spacing_pairs
     m = joints.shape[1] - 1  # the bones counted a leg: all of them
@@ -294,17 +304,20 @@ def _knees_apart_round(c, solver: IKSolver, angles, targets, residual, allowed, 
     # legs close only, every contact near enough to matter.
     found = _leg_gaps(c, joints, margin)
     if found is None:
-        return angles, residual, False
+        return angles, residual, None
     spider, gap = found[1], found[2]
-    close_spiders = spider[gap < margin[spider]]
+    closest = np.full(len(c.span), np.inf)
+    hit = gap < margin[spider]
+    np.minimum.at(closest, spider[hit], gap[hit])
+    close_spiders = flatnonzero((closest < np.inf) & going)
     if not close_spiders.size:
-        return angles, residual, False
+        return angles, residual, None
     if len(c.bone_pairs.radii) >= KNEE_SPACING.box_test_from:
         within = np.full(len(c.span), -np.inf)
         within[close_spiders] = clear[close_spiders]
         found = _leg_gaps(c, joints, within)
     entry, spider, gap, pa, pb, s = found  # (without the box screen: every bone pair was tested already)
-    close = gap < margin[spider]
+    close = (gap < margin[spider]) & going[spider]
     # Every contact of a leg that touches another: its close bone pairs, and with them the pairs near enough
     # that moving the close ones apart could press them in (within the gap a push leaves, margin plus twice
     # push_share: pushed out to it too); each leg is moved away from up to three of them at once (moving one
@@ -341,7 +354,7 @@ def _knees_apart_round(c, solver: IKSolver, angles, targets, residual, allowed, 
             if key not in mine or gap[q] < mine[key][0]:
                 mine[key] = (float(gap[q]), bone + s_here, sign * away, amount)
     if not contacts:
-        return angles, residual, False
+        return angles, residual, None
     rows_sorted = np.array(sorted(contacts))
     points = np.zeros((len(rows_sorted), 3))
     directions = np.zeros((len(rows_sorted), 3, 3))
@@ -369,7 +382,7 @@ def _knees_apart_round(c, solver: IKSolver, angles, targets, residual, allowed, 
     idx = rows_sorted[keep]
     angles[idx], residual[idx] = new[keep], res[keep]
     joints[idx] = chain[keep]
-    return angles, residual, bool(idx.size)
+    return angles, residual, closest if idx.size else None
 
 
 def _lift_legs_out_of_edges(world: World, spiders, states, solver: IKSolver, angles, targets, residual, frames,
