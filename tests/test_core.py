@@ -947,6 +947,40 @@ def test_a_leg_touching_a_neighbour_at_two_places_is_moved_away_at_both_at_once(
     assert fig["legs_touching_share"] == 0.0, (fig["legs_touching_share"], fig["leg_clearance_min_bones"])
 
 
+@pytest.mark.parametrize("species", ["wolf", "ant"])
+def test_knee_spacing_gives_up_on_legs_it_cannot_part_with_their_feet_held(species, monkeypatch):
+    """Issue #12 and the fuzz harness's hang check: two neighbouring feet held at the same point touch there
+    whatever the knees do; the knee spacing stops once two rounds in a row did not part them further, instead
+    of running all its rounds every frame (fuzz case 32, a 2.7 m wolf on a 3.7 cm cube, ran all 8 rounds in
+    every frame and took 5.8 s against its 5 s limit). Without the stop the same legs take every round."""
+    from dataclasses import replace
+
+    from arachnid_addon.sim import leg_ik
+
+    sp = Spider(SpiderParams(span=1.0, species=species))
+    solver, skel = sp.solver, sp.skeleton
+    n = len(solver.hips)
+    feet = skel.neutral_feet.copy()
+    feet[1] = feet[2] = 0.5 * (feet[1] + feet[2])
+    chain = np.empty((n, solver.lengths.shape[1] + 1, 3))
+    angles, residual = solver.solve(skel.rest_angles.copy(), feet, iterations=30, joints_out=chain)
+    assert residual[[1, 2]].max() < 1e-3
+    calls = []
+    separate = IKSolver.separate
+    monkeypatch.setattr(IKSolver, "separate", lambda self, *a, **k: calls.append(1) or separate(self, *a, **k))
+
+    def rounds_taken(spacing):
+        monkeypatch.setattr(leg_ik, "KNEE_SPACING", spacing)
+        calls.clear()
+        leg_ik._keep_knees_apart([sp], solver, angles.copy(), feet, residual.copy(), chain.copy(),
+                                 np.zeros(n, dtype=bool))
+        return len(calls)
+
+    spacing = leg_ik.KNEE_SPACING
+    assert rounds_taken(spacing) <= spacing.stall_rounds + 2
+    assert rounds_taken(replace(spacing, stall_rounds=spacing.rounds + 1)) == spacing.rounds
+
+
 def test_the_quick_foothold_spacing_check_agrees_with_the_full_one():
     """A foothold the quick check passes as spaced is one the full FootSpacing finds spaced by more than the
     room given, over 4,000 random footholds among random feet (some close, some crossing lines), and the quick

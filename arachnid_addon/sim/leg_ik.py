@@ -141,6 +141,9 @@ class KneeSpacing:
     rounds : at most this many rounds of moving apart per step (they run only while legs are close; measured
         on the 512 walks of the issue #12 sweep before swinging feet gave way: with 5 rounds 28 walks had legs
         touching in some frame, with 8 rounds 25).
+    stall_rounds : a spider whose closest gap has not widened for this many rounds in a row takes no more
+        rounds that step (two: with one, progress being uneven, 47 walks of that sweep touched instead of 19;
+        without it, a spider far larger than its surface ran every round in every frame).
     box_slack_share : bone pairs whose bounding boxes are farther apart than the margin and twice the push
         plus this (S) are left out of the exact distance test (far above rounding, so leaving them out never
         changes what it finds).
