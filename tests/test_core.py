@@ -531,12 +531,14 @@ def test_ik_moves_several_points_of_a_leg_apart_at_once_without_moving_the_foot(
         assert (moved > 0.0).mean() > 0.9, (contacts, moved)
         assert moved.max() < 1.3 * 0.004, (contacts, moved)  # (not pushed further than asked)
         if contacts == 1:
-            # Unused contacts (direction 0) change nothing: one contact is one contact among two unused
-            padded = np.concatenate([where, np.zeros((n, 2))], axis=1)
+            # Unused contacts (direction 0, here mid-chain, where a direction would move the leg) change nothing:
+            # one contact is one contact among two unused
+            padded = np.concatenate([where, np.full((n, 2), 2.5)], axis=1)
             unused = np.concatenate([directions, np.zeros((n, 2, 3))], axis=1)
             again, again_res = solver.separate(angles, before[:, -1], padded, unused,
                                                np.concatenate([amounts, np.full((n, 2), 0.004)], axis=1))
             np.testing.assert_allclose(again, new, atol=1e-12)
+            np.testing.assert_allclose(again_res, residual, atol=1e-12)
 
 
 def test_a_wandering_spider_turns_back_at_the_rim_of_a_terrain():
@@ -950,9 +952,10 @@ def test_a_leg_touching_a_neighbour_at_two_places_is_moved_away_at_both_at_once(
 @pytest.mark.parametrize("species", ["wolf", "ant"])
 def test_knee_spacing_gives_up_on_legs_it_cannot_part_with_their_feet_held(species, monkeypatch):
     """Issue #12 and the fuzz harness's hang check: two neighbouring feet held at the same point touch there
-    whatever the knees do; the knee spacing stops once two rounds in a row did not part them further, instead
-    of running all its rounds every frame (fuzz case 32, a 2.7 m wolf on a 3.7 cm cube, ran all 8 rounds in
-    every frame and took 5.8 s against its 5 s limit). Without the stop the same legs take every round."""
+    whatever the knees do; the knee spacing stops once the closest gap has not widened at two round starts in
+    a row (three solves: see KneeSpacing.stall_rounds), instead of running all its rounds every frame (fuzz
+    case 32, a 2.7 m wolf on a 3.7 cm cube, ran all 8 rounds in every frame and took 5.8 s against its 5 s
+    limit). Without the stop the same legs take every round."""
     from dataclasses import replace
 
     from arachnid_addon.sim import leg_ik
@@ -977,7 +980,7 @@ def test_knee_spacing_gives_up_on_legs_it_cannot_part_with_their_feet_held(speci
         return len(calls)
 
     spacing = leg_ik.KNEE_SPACING
-    assert rounds_taken(spacing) <= spacing.stall_rounds + 2
+    assert rounds_taken(spacing) == spacing.stall_rounds + 1
     assert rounds_taken(replace(spacing, stall_rounds=spacing.rounds + 1)) == spacing.rounds
 
 

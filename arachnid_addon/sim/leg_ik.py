@@ -141,9 +141,13 @@ class KneeSpacing:
     rounds : at most this many rounds of moving apart per step (they run only while legs are close; measured
         on the 512 walks of the issue #12 sweep before swinging feet gave way: with 5 rounds 28 walks had legs
         touching in some frame, with 8 rounds 25).
-    stall_rounds : a spider whose closest gap has not widened for this many rounds in a row takes no more
-        rounds that step (two: with one, progress being uneven, 47 walks of that sweep touched instead of 19;
-        without it, a spider far larger than its surface ran every round in every frame).
+    stall_rounds : a spider whose closest gap, measured at the start of each round, has not widened at this
+        many measurements in a row takes no more rounds that step (its legs cannot all be parted with their
+        feet held). The mask for a round is set before that round measures, so a spider stalled at the
+        measurements of rounds 2 and 3 still moves in round 3 and stops from round 4. Per spider, not per pair
+        of legs: one pair that cannot part stops the spider's other pairs too. Measured on the 512-walk sweep
+        (with swinging feet giving way): with 1, progress being uneven, 47 walks touched in some frame; with 2,
+        21 (no stop: 19); without a stop a spider far larger than its surface ran every round in every frame.
     box_slack_share : bone pairs whose bounding boxes are farther apart than the margin and twice the push
         plus this (S) are left out of the exact distance test (far above rounding, so leaving them out never
         changes what it finds).
@@ -253,9 +257,9 @@ def _keep_knees_apart(spiders, solver: IKSolver, angles, targets, residual, join
     # (N*L,) the most each foot may miss: a swinging foot's arc may give more than a planted foot
     slack = np.where(swinging, KNEE_SPACING.swing_slack_share, KNEE_SPACING.slack_share)
     allowed = residual + slack * c.span.repeat(n)
-    # Each spider's widest closest gap at a round's start so far (N,) metres, and for how many rounds since it
-    # has not widened: a spider whose legs two rounds in a row did not part further is left as it is (its
-    # legs cannot all be parted with their feet held; more rounds would only trade one contact for another).
+    # Each spider's widest closest gap at a round's start so far (N,) metres, and at how many such measurements
+    # in a row it has not widened: from stall_rounds on the spider is left as it is (its legs cannot all be
+    # parted with their feet held; more rounds would only trade one contact for another).
     best = np.full(len(spiders), -np.inf)
     stalled = np.zeros(len(spiders), dtype=int)
     for _round in range(KNEE_SPACING.rounds):
