@@ -115,6 +115,51 @@ def _solve_sym3(A: np.ndarray, r: np.ndarray) -> np.ndarray:
     return einsum("nij,nj->ni", adjugate, r) / det[:, None]
 
 
+class _LegPlanes:
+    """The cosines and sines a leg chain needs, and the leg planes' axes from them, for N legs of B bones.
+
+    ``cs`` (N, 2, B + 3): cosines (row 0) and sines (row 1) of the three hip angles, then of the leg plane's
+    cumulative hinge angles (0 for the coxa, which lies along the plane's Y); filled by :meth:`at`.
+    ``mounts`` (N, 3, 3): the legs' base frames.
+    """
+
+    def __init__(self, mounts: np.ndarray, bones: int):
+        n = mounts.shape[0]
+        self.mx, self.my, self.mz = mounts[:, :, 0], mounts[:, :, 1], mounts[:, :, 2]
+        self.ang = np.zeros((n, bones + 3))
+        self.cs = np.empty((n, 2, bones + 3))
+        cos, sin = self.cs[:, 0], self.cs[:, 1]
+        self.cos, self.sin = cos, sin
+        # (N, 1) views of the hip angles' cosines and sines (filled in place by at)
+        self.hip = cos[:, 0:1], sin[:, 0:1], cos[:, 1:2], sin[:, 1:2], cos[:, 2:3], sin[:, 2:3]
+
+    def at(self, theta: np.ndarray) -> tuple:
+        """Fill ``cs`` for angles ``theta`` (N, B + 2) radians; returns the pitch axis, ey and ez (N, 3) each,
+        body frame: columns of mount @ Rz(yaw) @ Rx(pitch) @ Ry(roll), in closed form (see
+        skeleton.hip_rotation); ey, ez span the leg's plane."""
+        ang = self.ang
+        ang[:, :3] = theta[:, :3]
+        np.add.accumulate(theta[:, 3:], axis=1, out=ang[:, 4:])  # = np.cumsum, without its wrapper
+        np.cos(ang, out=self.cos)
+        np.sin(ang, out=self.sin)
+        ca, sa, cb, sb, cc, sc = self.hip
+        mx, my, mz = self.mx, self.my, self.mz
+        pitch_axis = mx * ca + my * sa
+        d = my * ca - mx * sa
+        ey = d * cb + mz * sb
+        # (mz cb - d sb is the same number as (-d) sb + mz cb: IEEE negation and sums are exact that way)
+        ez = pitch_axis * sc + (mz * cb - d * sb) * cc
+        return pitch_axis, ey, ez
+
+
+def _hip_columns(axes: np.ndarray, rel: np.ndarray) -> np.ndarray:
+    """Each hip axis crossed with each task's point, (T, N, axis, component): ``axes`` (N, 3, 3) rows the
+    three hip axes, ``rel`` (T, N, 3) the points from the hip (component i is the axis' component i+1 times
+    the point's i+2 minus its i+2 times the point's i+1)."""
+    return axes.take(_NEXT, axis=2) * rel.take(_AFTER, axis=2)[:, :, None] \
+        - axes.take(_AFTER, axis=2) * rel.take(_NEXT, axis=2)[:, :, None]
+
+
 class IKSolver:
     """Solver for a batch of N legs with fixed hips (body frame of each spider).
 
@@ -217,34 +262,19 @@ class IKSolver:
         max_step = self.settings.max_step_rad
         stall = self.settings.stall_ratio
         cmin, cmax, tol = self.comfort_min, self.comfort_max, self._tol
-        mx, my, mz = self.mounts[:, :, 0], self.mounts[:, :, 1], self.mounts[:, :, 2]
         lam2 = self._lam2_3
         lengths = self._lengths_yz
         goal = targets - self.hips
         bones = self.lengths.shape[1]
         J = np.empty((n, 3, bones + 2))
-        # The angles whose cosines and sines the chain needs: the three hip angles, then the leg plane's
-        # cumulative hinge angles (0 for the coxa, which lies along the plane's Y).
-        ang = np.zeros((n, bones + 3))
-        cs = np.empty((n, 2, bones + 3))  # cosines (row 0) and sines (row 1) of ang
-        cos, sin = cs[:, 0], cs[:, 1]
-        # (N, 1) views of the hip angles' cosines and sines (filled in place each iteration)
-        ca, sa, cb, sb, cc, sc = cos[:, 0:1], sin[:, 0:1], cos[:, 1:2], sin[:, 1:2], cos[:, 2:3], sin[:, 2:3]
+        planes = _LegPlanes(self.mounts, bones)
+        cs = planes.cs
         axes = np.empty((n, 3, 3))  # columns: the three hip axes in the body frame
-        axes[:, :, 0] = mz
+        axes[:, :, 0] = planes.mz
         active = np.ones(n, dtype=bool)
         residual = None
         for it in range(iterations + 1):
-            ang[:, :3] = theta[:, :3]
-            np.add.accumulate(theta[:, 3:], axis=1, out=ang[:, 4:])  # = np.cumsum, without its wrapper
-            np.cos(ang, out=cos)
-            np.sin(ang, out=sin)
-            # Columns of mount @ Rz(yaw) @ Rx(pitch) @ Ry(roll), in closed form (see skeleton.hip_rotation).
-            pitch_axis = mx * ca + my * sa
-            d = my * ca - mx * sa
-            ey = d * cb + mz * sb
-            # (mz cb - d sb is the same number as (-d) sb + mz cb: IEEE negation and sums are exact that way)
-            ez = pitch_axis * sc + (mz * cb - d * sb) * cc
+            pitch_axis, ey, ez = planes.at(theta)
             chain = np.add.accumulate(lengths * cs[:, :, 3:], axis=2)  # (N, 2, B): joints 1..B, leg plane y, z
             tip = chain[:, :, -1:]
             rel = tip[:, 0] * ey + tip[:, 1] * ez
@@ -322,7 +352,6 @@ class IKSolver:
         jmin, jmax = self.joint_min, self.joint_max
         theta = np.minimum(np.maximum(np.array(angles, float), jmin), jmax)  # (np.clip's numbers)
         n = theta.shape[0]
-        mx, my, mz = self.mounts[:, :, 0], self.mounts[:, :, 1], self.mounts[:, :, 2]
         lam2 = self._lambda2[:, None, None] * _eye(6)
         bones = self.lengths.shape[1]
         J = np.zeros((n, 6, bones + 2))
@@ -338,34 +367,21 @@ class IKSolver:
         fixed = fixed[:, :, None, :]  # (2, N, 1, B - 1): for y and z alike
         # J's rows as (N, task, component, column), for the blocks to be written into in place
         tasks = J.reshape(n, 2, 3, bones + 2)
-        # The hip angles, then the leg plane's cumulative hinge angles (0 for the coxa): one cosine and one sine
-        # call for both, into one array (cosines row 0, sines row 1) so the chain's y and z come in one go.
-        ang = np.zeros((n, bones + 3))
-        cs = np.empty((n, 2, bones + 3))
-        cos, sin = cs[:, 0], cs[:, 1]
-        ca, sa, cb, sb, cc, sc = cos[:, 0:1], sin[:, 0:1], cos[:, 1:2], sin[:, 1:2], cos[:, 2:3], sin[:, 2:3]
+        # (one cosine and one sine call for the hip and hinge angles, into one array, so the chain's y and z
+        # come in one go)
+        planes = _LegPlanes(self.mounts, bones)
+        cs = planes.cs
         axes = np.empty((n, 3, 3))  # rows: the three hip axes (yaw about the mount's Z, pitch, roll), body frame
-        axes[:, 0] = mz
+        axes[:, 0] = planes.mz
         for _ in range(iterations):
-            ang[:, :3] = theta[:, :3]
-            np.add.accumulate(theta[:, 3:], axis=1, out=ang[:, 4:])  # (= np.cumsum, without its wrapper)
-            np.cos(ang, out=cos)
-            np.sin(ang, out=sin)
-            pitch_axis = mx * ca + my * sa
-            d = my * ca - mx * sa
-            ey = d * cb + mz * sb
-            # (mz cb - d sb is the same number as (mx sa - my ca) sb + mz cb: IEEE negation and sums are exact)
-            ez = pitch_axis * sc + (mz * cb - d * sb) * cc
+            pitch_axis, ey, ez = planes.at(theta)
             chain = np.add.accumulate(self._lengths_yz * cs[:, :, 3:], axis=2)  # (N, 2, B) points 1..B, plane y, z
             tyz = chain.take(at)  # (2, N, 2) each task's point
             ty, tz = tyz[:, :, 0:1], tyz[:, :, 1:2]
             rel = ty * ey + tz * ez  # (2, N, 3)
-            # Hip columns: each hip axis (yaw, pitch, roll) crossed with the point, (2, N, axis, component):
-            # component i is the axis' component i+1 times the point's i+2 minus its i+2 times the point's i+1.
+            # Hip columns: each hip axis (yaw, pitch, roll) crossed with the point, (2, N, axis, component)
             axes[:, 1], axes[:, 2] = pitch_axis, ey
-            hip = axes.take(_NEXT, axis=2) * rel.take(_AFTER, axis=2)[:, :, None] \
-                - axes.take(_AFTER, axis=2) * rel.take(_NEXT, axis=2)[:, :, None]
-            tasks[:, :, :, 0:3] = hip.transpose(1, 0, 3, 2)
+            tasks[:, :, :, 0:3] = _hip_columns(axes, rel).transpose(1, 0, 3, 2)
             dyz = np.where(fixed, 0.0, tyz[:, :, :, None] - chain[:, :, :-1])  # (2, N, 2, B - 1)
             dy, dz = dyz[:, :, 0], dyz[:, :, 1]
             hinge = ez[:, :, None] * dy[:, :, None, :] - ey[:, :, None] * dz[:, :, None, :]  # (2, N, 3, B - 1)
@@ -413,7 +429,6 @@ class IKSolver:
         n, c = points.shape
         if c > 3:
             raise ValueError(f"at most 3 contacts a leg, got {c}")
-        mx, my, mz = self.mounts[:, :, 0], self.mounts[:, :, 1], self.mounts[:, :, 2]
         lam2 = self._lambda2[:, None, None] * _eye(6)
         bones = self.lengths.shape[1]
         where = np.zeros((n, 3))
@@ -431,30 +446,20 @@ class IKSolver:
         amount = np.zeros((n, 3))
         amount[:, :c] = amounts
         amount *= weight
-        ang = np.zeros((n, bones + 3))
-        cs = np.empty((n, 2, bones + 3))
-        cos, sin = cs[:, 0], cs[:, 1]
-        ca, sa, cb, sb, cc, sc = cos[:, 0:1], sin[:, 0:1], cos[:, 1:2], sin[:, 1:2], cos[:, 2:3], sin[:, 2:3]
+        planes = _LegPlanes(self.mounts, bones)
+        cs = planes.cs
         axes = np.empty((n, 3, 3))  # rows: the three hip axes, body frame
-        axes[:, 0] = mz
+        axes[:, 0] = planes.mz
         J = np.zeros((n, 6, bones + 2))
         chain = np.zeros((n, 2, bones + 1))  # the chain points 0 (the hip) .. B in the leg plane (y, z)
         start = None
         for _ in range(iterations):
-            ang[:, :3] = theta[:, :3]
-            np.add.accumulate(theta[:, 3:], axis=1, out=ang[:, 4:])
-            np.cos(ang, out=cos)
-            np.sin(ang, out=sin)
-            pitch_axis = mx * ca + my * sa
-            d = my * ca - mx * sa
-            ey = d * cb + mz * sb
-            ez = pitch_axis * sc + (mz * cb - d * sb) * cc
+            pitch_axis, ey, ez = planes.at(theta)
             np.add.accumulate(self._lengths_yz * cs[:, :, 3:], axis=2, out=chain[:, :, 1:])
             tyz = chain.take(at)  # (T, N, 2)
             rel = tyz[:, :, 0:1] * ey + tyz[:, :, 1:2] * ez  # (T, N, 3) each task's point from the hip
             axes[:, 1], axes[:, 2] = pitch_axis, ey
-            hip = axes.take(_NEXT, axis=2) * rel.take(_AFTER, axis=2)[:, :, None] \
-                - axes.take(_AFTER, axis=2) * rel.take(_NEXT, axis=2)[:, :, None]  # (T, N, axis, component)
+            hip = _hip_columns(axes, rel)  # (T, N, axis, component)
             dyz = np.where(fixed, 0.0, tyz[:, :, :, None] - chain[:, :, 1:-1])  # (T, N, 2, B - 1)
             hinge = ez[:, :, None] * dyz[:, :, 0, None, :] - ey[:, :, None] * dyz[:, :, 1, None, :]
             full = np.concatenate([hip.transpose(0, 1, 3, 2), hinge], axis=3)  # (T, N, 3, B + 2)
