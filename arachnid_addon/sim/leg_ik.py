@@ -368,8 +368,8 @@ def _knees_apart_round(c, solver: IKSolver, angles, targets, residual, allowed, 
     amounts = np.zeros((len(rows_sorted), 3))
     for i, row in enumerate(rows_sorted.tolist()):
         # The three closest contacts of the leg
-        worst = sorted(contacts[row].values(), key=lambda item: item[0])[:3]
-        for col, (_gap, point, direction, amount) in enumerate(worst):
+        nearest = sorted(contacts[row].values(), key=lambda item: item[0])[:3]
+        for col, (_gap, point, direction, amount) in enumerate(nearest):
             points[i, col], directions[i, col], amounts[i, col] = point, direction, amount
     sub = solver.subset(rows_sorted)
     chain = np.empty((len(rows_sorted),) + joints.shape[1:])
